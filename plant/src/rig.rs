@@ -1,0 +1,532 @@
+//! The simulated rig: many channels of supply + wire + lever + sensor, sub-stepped at a fixed
+//! internal step under the control period with zero-order hold on the command
+//! (plant-model.md section 8). True temperature, phase fraction and current are available
+//! through [`Rig::truth`] for scoring, never through [`Rig::sample`].
+
+use crate::convection::{Convection, Fluid};
+use crate::sensor::{Sensor, SensorParams};
+use crate::supply::{Supply, SupplyParams};
+use crate::wire::{Wire, WireParams};
+use rand::{Rng, SeedableRng};
+use rand_xoshiro::Xoshiro256PlusPlus;
+use serde::{Deserialize, Serialize};
+
+/// Cooling media of the paper (and one beyond it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Medium {
+    /// Still air.
+    #[serde(rename = "still-air")]
+    StillAir,
+    /// Vortex-tube cooled air (about 8 m/s).
+    #[serde(rename = "vortex-air")]
+    VortexAir,
+    /// Water at 0.167 m/s.
+    #[serde(rename = "water-0.167")]
+    Water0167,
+    /// Water at 0.347 m/s.
+    #[serde(rename = "water-0.347")]
+    Water0347,
+    /// Water at 0.415 m/s (the paper's Figs. 11-13).
+    #[serde(rename = "water-0.415")]
+    Water0415,
+}
+
+impl Medium {
+    /// All media.
+    pub const ALL: [Medium; 5] = [Medium::StillAir, Medium::VortexAir, Medium::Water0167, Medium::Water0347, Medium::Water0415];
+
+    /// Config name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Medium::StillAir => "still-air",
+            Medium::VortexAir => "vortex-air",
+            Medium::Water0167 => "water-0.167",
+            Medium::Water0347 => "water-0.347",
+            Medium::Water0415 => "water-0.415",
+        }
+    }
+
+    /// Parse a config name.
+    pub fn from_name(s: &str) -> Option<Medium> {
+        Medium::ALL.into_iter().find(|m| m.name() == s)
+    }
+
+    /// Fluid and flow speed (m/s).
+    pub fn flow(self) -> (Fluid, f64) {
+        match self {
+            Medium::StillAir => (Fluid::Air, 0.0),
+            Medium::VortexAir => (Fluid::Air, 8.0),
+            Medium::Water0167 => (Fluid::Water, 0.167),
+            Medium::Water0347 => (Fluid::Water, 0.347),
+            Medium::Water0415 => (Fluid::Water, 0.415),
+        }
+    }
+
+    /// The paper's Table 1 (alpha 1/s, beta) where it has a row.
+    pub fn table1(self) -> Option<(f64, f64)> {
+        match self {
+            Medium::StillAir => Some((0.06, 1.99)),
+            Medium::VortexAir => Some((0.60, 3.00)),
+            Medium::Water0167 => Some((12.12, 2.69)),
+            Medium::Water0347 => Some((30.76, 3.46)),
+            Medium::Water0415 => None,
+        }
+    }
+
+    /// The paper-matched film coefficient at the reference film (plant-model.md section 5,
+    /// d = 0.508 mm): `h = alpha_Table1 * rho c d / 4`. At 0.415 m/s the correction factor
+    /// of 0.347 m/s (1.06 x Churchill-Bernstein) is held, as the note prescribes.
+    fn paper_h(self) -> Option<f64> {
+        match self {
+            Medium::StillAir => Some(41.0),
+            Medium::VortexAir => Some(411.0),
+            Medium::Water0167 => Some(8_310.0),
+            Medium::Water0347 => Some(21_090.0),
+            Medium::Water0415 => None,
+        }
+    }
+}
+
+/// Preset variant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Variant {
+    /// h scaled so the paper's calibration reproduces Table 1's alpha.
+    #[default]
+    Paper,
+    /// h from the correlations.
+    Physics,
+}
+
+/// Which transformation temperatures (plant-model.md section 4.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Temperatures {
+    /// Flexinol LT table values taken as zero-stress values (default).
+    #[default]
+    LtA,
+    /// Flexinol LT table values minus 17 K (the table read as 172 MPa values).
+    LtB,
+    /// Flexinol HT.
+    Ht,
+}
+
+/// Per-channel parameter spread, so 64 channels are not 64 copies.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Spread {
+    /// Whether channels differ at all.
+    pub enabled: bool,
+    /// Uniform shift of all four transformation temperatures, +- K.
+    pub temps_k: f64,
+    /// Film coefficient factor, +- fraction.
+    pub h_frac: f64,
+    /// Stress coefficient C, +- fraction.
+    pub c_frac: f64,
+    /// Recoverable strain, +- fraction.
+    pub eps_l_frac: f64,
+}
+
+impl Default for Spread {
+    fn default() -> Self {
+        Spread { enabled: false, temps_k: 5.0, h_frac: 0.2, c_frac: 0.1, eps_l_frac: 0.1 }
+    }
+}
+
+/// Everything that defines the simulated rig.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RigParams {
+    /// Cooling medium.
+    pub medium: Medium,
+    /// Paper-matched or physics film coefficient.
+    pub variant: Variant,
+    /// Ambient (water or air) temperature (deg C).
+    pub t_inf: f64,
+    /// Internal integration step (s).
+    pub dt: f64,
+    /// Transformation temperature option.
+    pub temperatures: Temperatures,
+    /// Per-channel spread.
+    pub spread: Spread,
+    /// Seed of noise, line phase and spread.
+    pub seed: u64,
+    /// Wire and load.
+    pub wire: WireParams,
+    /// Supply.
+    pub supply: SupplyParams,
+    /// Sensor chain.
+    pub sensor: SensorParams,
+}
+
+impl Default for RigParams {
+    fn default() -> Self {
+        RigParams {
+            medium: Medium::Water0415,
+            variant: Variant::Paper,
+            t_inf: 20.0,
+            dt: 2e-4,
+            temperatures: Temperatures::LtA,
+            spread: Spread::default(),
+            seed: 1,
+            wire: WireParams::default(),
+            supply: SupplyParams::default(),
+            sensor: SensorParams::default(),
+        }
+    }
+}
+
+impl RigParams {
+    /// Names the first bad field (as a dotted key).
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.t_inf.is_finite() && (-5.0..=60.0).contains(&self.t_inf)) {
+            return Err("t_inf: must be a temperature between -5 and 60 deg C".into());
+        }
+        if !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= 1e-3) {
+            return Err("dt: internal step must be in (0, 1 ms]".into());
+        }
+        self.wire.validate().map_err(|f| format!("wire.{f}: not a valid value"))?;
+        self.supply.validate().map_err(|f| format!("supply.{f}: not a valid value"))?;
+        self.sensor.validate().map_err(|f| format!("sensor.{f}: not a valid value"))?;
+        for (n, v) in [
+            ("temps_k", self.spread.temps_k),
+            ("h_frac", self.spread.h_frac),
+            ("c_frac", self.spread.c_frac),
+            ("eps_l_frac", self.spread.eps_l_frac),
+        ] {
+            if !(v.is_finite() && v >= 0.0 && (n == "temps_k" || v < 0.9)) {
+                return Err(format!("spread.{n}: not a valid value"));
+            }
+        }
+        Ok(())
+    }
+
+    /// The cooling model of this preset.
+    pub fn convection(&self) -> Convection {
+        let (fluid, speed) = self.medium.flow();
+        let emissivity = if fluid == Fluid::Air { 0.5 } else { 0.0 };
+        let physics = Convection { fluid, speed, factor: 1.0, emissivity };
+        match self.variant {
+            Variant::Physics => physics,
+            Variant::Paper => {
+                let d = self.wire.d;
+                // reference film: 310 K in water, a 40 K excess in air
+                let t_ref = match fluid {
+                    Fluid::Water => 2.0 * 310.0 - 273.15 - (self.t_inf + 273.15) + 0.0,
+                    Fluid::Air => self.t_inf + 40.0,
+                };
+                let (h_target, m) = match self.medium.paper_h() {
+                    Some(h) => (h, self.medium),
+                    None => {
+                        // hold the 0.347 m/s correction factor
+                        let at = RigParams { medium: Medium::Water0347, ..self.clone() }.convection();
+                        return Convection { factor: at.factor, ..physics };
+                    }
+                };
+                let _ = m;
+                let h_rad = Convection { factor: 0.0, ..physics }.h(d, t_ref, self.t_inf);
+                let h_conv = Convection { emissivity: 0.0, ..physics }.h(d, t_ref, self.t_inf);
+                Convection { factor: (h_target - h_rad) / h_conv, ..physics }
+            }
+        }
+    }
+
+    /// Wire parameters of `channel` (temperature option and spread applied).
+    pub fn wire_for(&self, channel: usize) -> (WireParams, f64) {
+        let mut w = self.wire;
+        let shift = match self.temperatures {
+            Temperatures::LtA => 0.0,
+            Temperatures::LtB => -17.0,
+            Temperatures::Ht => 20.0,
+        };
+        let mut h_factor = 1.0;
+        let mut dt = shift;
+        if self.spread.enabled {
+            let mut rng = Xoshiro256PlusPlus::seed_from_u64(self.seed ^ 0x5eed_0000 ^ (channel as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            let mut u = || 2.0 * rng.random::<f64>() - 1.0;
+            dt += self.spread.temps_k * u();
+            h_factor *= 1.0 + self.spread.h_frac * u();
+            w.c_stress *= 1.0 + self.spread.c_frac * u();
+            w.eps_l *= 1.0 + self.spread.eps_l_frac * u();
+        }
+        w.m_f += dt;
+        w.m_s += dt;
+        w.a_s += dt;
+        w.a_f += dt;
+        (w, h_factor)
+    }
+}
+
+/// What the DAQ sees of one channel at a sample instant.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Sample {
+    /// Pot ADC code.
+    pub y_code: u16,
+    /// Current-shunt ADC code.
+    pub i_code: u16,
+    /// Displacement from the code through the DAQ calibration (m).
+    pub y: f64,
+    /// Measured current (A).
+    pub i: f64,
+}
+
+/// The hidden truth of one channel (for scoring and logging only).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Truth {
+    /// True temperature (deg C).
+    pub t: f64,
+    /// Martensite fraction.
+    pub xi: f64,
+    /// Supply output current (A).
+    pub i: f64,
+    /// Wire stress (Pa).
+    pub sigma: f64,
+    /// True displacement at the pot (m), before the sensor chain.
+    pub y: f64,
+}
+
+/// One channel of the rig.
+#[derive(Debug, Clone)]
+pub struct RigChannel {
+    /// Supply.
+    pub supply: Supply,
+    /// Wire.
+    pub wire: Wire,
+    /// Sensor.
+    pub sensor: Sensor,
+    rng: Xoshiro256PlusPlus,
+    /// Sub-steps spent above 100 deg C in water (boiling onset).
+    pub boiling_steps: u64,
+    /// Sub-steps spent above 150 deg C (wire training at risk).
+    pub overheat_steps: u64,
+    /// Highest true temperature seen (deg C).
+    pub t_peak: f64,
+}
+
+/// The simulated rig.
+#[derive(Debug, Clone)]
+pub struct Rig {
+    params: RigParams,
+    channels: Vec<RigChannel>,
+    t: f64,
+    last_sample_t: f64,
+    water: bool,
+}
+
+impl Rig {
+    /// A rig of `n` channels, every wire in full martensite at ambient, every supply at 0 A.
+    pub fn new(params: &RigParams, n: usize) -> Result<Rig, String> {
+        params.validate()?;
+        let base = params.convection();
+        let mut master = Xoshiro256PlusPlus::seed_from_u64(params.seed);
+        let line_phase = master.random::<f64>() * std::f64::consts::TAU;
+        let channels = (0..n)
+            .map(|ch| {
+                let (wp, hf) = params.wire_for(ch);
+                let cooling = Convection { factor: base.factor * hf, ..base };
+                let ripple_phase = master.random::<f64>() * std::f64::consts::TAU;
+                RigChannel {
+                    supply: Supply::new(params.supply, line_phase, ripple_phase),
+                    wire: Wire::new(wp, cooling, params.t_inf),
+                    sensor: Sensor::new(params.sensor, line_phase),
+                    rng: Xoshiro256PlusPlus::seed_from_u64(params.seed.wrapping_add(1 + ch as u64).wrapping_mul(0xA24B_AED4_963E_E407)),
+                    boiling_steps: 0,
+                    overheat_steps: 0,
+                    t_peak: params.t_inf,
+                }
+            })
+            .collect();
+        Ok(Rig { params: params.clone(), channels, t: 0.0, last_sample_t: 0.0, water: base.fluid == Fluid::Water })
+    }
+
+    /// Parameters.
+    pub fn params(&self) -> &RigParams {
+        &self.params
+    }
+    /// Number of channels.
+    pub fn n_channels(&self) -> usize {
+        self.channels.len()
+    }
+    /// Simulated time (s).
+    pub fn time(&self) -> f64 {
+        self.t
+    }
+    /// Channel access (tests, calibration).
+    pub fn channel(&self, ch: usize) -> &RigChannel {
+        &self.channels[ch]
+    }
+
+    /// Hold programming voltage `v` (V) on channel `ch`'s supply input (the DAC output).
+    pub fn set_program_volts(&mut self, ch: usize, v: f64) {
+        self.channels[ch].supply.v_prog = if v.is_finite() { v } else { 0.0 };
+    }
+
+    /// Hold a current command (A) on channel `ch`, converted at the supply's programming scale.
+    pub fn set_current(&mut self, ch: usize, amps: f64) {
+        let v = amps * self.params.supply.volts_per_amp;
+        self.set_program_volts(ch, v);
+    }
+
+    /// Advance by `dt` (s), sub-stepped at the internal step with the commands held.
+    pub fn advance(&mut self, dt: f64) {
+        let n = (dt / self.params.dt).ceil().max(1.0) as usize;
+        let h = dt / n as f64;
+        let water = self.water;
+        for k in 0..n {
+            let t = self.t + k as f64 * h;
+            for c in &mut self.channels {
+                let r = c.wire.resistance() + c.wire.p.r_lead;
+                let i0 = c.supply.i_out;
+                let i = c.supply.step(t, h, r);
+                c.wire.step_ramp(i0, i, h);
+                let tw = c.wire.s.t;
+                if tw > c.t_peak {
+                    c.t_peak = tw;
+                }
+                if water && tw > 100.0 {
+                    c.boiling_steps += 1;
+                }
+                if tw > 150.0 {
+                    c.overheat_steps += 1;
+                }
+            }
+        }
+        self.t += dt;
+    }
+
+    /// Sample every channel now into `out` (length >= channels).
+    pub fn sample(&mut self, out: &mut [Sample]) {
+        let dt = (self.t - self.last_sample_t).max(1e-9);
+        self.last_sample_t = self.t;
+        let t = self.t;
+        for (c, o) in self.channels.iter_mut().zip(out.iter_mut()) {
+            let y = c.wire.displacement();
+            let (yc, ic) = c.sensor.sample(&mut c.rng, t, dt, y, c.supply.i_out);
+            *o = Sample { y_code: yc, i_code: ic, y: c.sensor.p.displacement(yc), i: c.sensor.p.current(ic) };
+        }
+    }
+
+    /// Hidden truth of channel `ch`.
+    pub fn truth(&self, ch: usize) -> Truth {
+        let c = &self.channels[ch];
+        Truth { t: c.wire.s.t, xi: c.wire.s.xi, i: c.supply.i_out, sigma: c.wire.s.sigma, y: c.wire.displacement() }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rig(medium: Medium, variant: Variant) -> Rig {
+        Rig::new(&RigParams { medium, variant, ..RigParams::default() }, 1).unwrap()
+    }
+
+    #[test]
+    fn paper_matched_presets_reproduce_table1_alpha_outside_the_bands() {
+        for m in [Medium::StillAir, Medium::VortexAir, Medium::Water0167, Medium::Water0347] {
+            let p = RigParams { medium: m, ..RigParams::default() };
+            let c = p.convection();
+            let w = WireParams::default();
+            let t_ref = if c.fluid == Fluid::Water { 53.7 } else { 60.0 };
+            let alpha = 4.0 * c.h(w.d, t_ref, 20.0) / (w.rho * w.c * w.d);
+            let (a1, _) = m.table1().unwrap();
+            assert!((alpha / a1 - 1.0).abs() < 0.01, "{}: alpha {alpha} vs {a1}", m.name());
+        }
+    }
+
+    #[test]
+    fn water_0347_30a_pulse_strokes_in_about_a_tenth_of_a_second() {
+        // plant-model.md section 8: 90 % stroke in about 0.11 s, relaxation to 10 % in about 0.10 s
+        let mut r = rig(Medium::Water0347, Variant::Paper);
+        let y0 = r.truth(0).y;
+        r.set_current(0, 30.0);
+        let mut t90 = None;
+        let stroke = 0.0327;
+        for k in 0..500 {
+            r.advance(1e-3);
+            if t90.is_none() && r.truth(0).y - y0 > 0.9 * stroke {
+                t90 = Some(k as f64 * 1e-3);
+            }
+        }
+        let t90 = t90.expect("reached 90 % stroke");
+        assert!((0.06..=0.2).contains(&t90), "t90 {t90}");
+        let y_top = r.truth(0).y;
+        r.set_current(0, 0.0);
+        let mut t10 = None;
+        for k in 0..1000 {
+            r.advance(1e-3);
+            if t10.is_none() && r.truth(0).y - y0 < 0.1 * (y_top - y0) {
+                t10 = Some(k as f64 * 1e-3);
+            }
+        }
+        let t10 = t10.expect("relaxed");
+        assert!((0.05..=0.25).contains(&t10), "t10 {t10}");
+    }
+
+    #[test]
+    fn still_air_4a_pulse_contracts_in_about_a_second_and_cools_in_tens() {
+        let mut r = rig(Medium::StillAir, Variant::Physics);
+        let y0 = r.truth(0).y;
+        r.set_current(0, 4.0);
+        for _ in 0..1500 {
+            r.advance(1e-3);
+        }
+        let reached = r.truth(0).y - y0;
+        assert!(reached > 0.5 * 0.0327, "reached {reached}");
+        r.set_current(0, 0.0);
+        let mut t10 = None;
+        for k in 0..60_000 {
+            r.advance(1e-3);
+            if t10.is_none() && r.truth(0).y - y0 < 0.1 * reached {
+                t10 = Some(k as f64 * 1e-3);
+                break;
+            }
+        }
+        let t10 = t10.expect("cooled");
+        assert!((10.0..=40.0).contains(&t10), "t10 {t10}");
+    }
+
+    #[test]
+    fn halving_the_step_changes_the_stroke_by_under_a_tenth_of_a_percent() {
+        let run = |dt: f64| {
+            let mut r = Rig::new(&RigParams { dt, medium: Medium::Water0347, ..RigParams::default() }, 1).unwrap();
+            let mut ys = Vec::new();
+            for k in 0..600 {
+                let i = 19.0 + 11.0 * (2.0 * std::f64::consts::PI * 3.0 * k as f64 * 1e-3).sin();
+                r.set_current(0, i);
+                r.advance(1e-3);
+                ys.push(r.truth(0).y);
+            }
+            ys
+        };
+        let a = run(2e-4);
+        let b = run(1e-4);
+        let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        assert!(worst < 0.001 * 0.0327, "worst difference {worst} m");
+    }
+
+    #[test]
+    fn spread_makes_channels_differ_and_is_reproducible() {
+        let p = RigParams { spread: Spread { enabled: true, ..Spread::default() }, ..RigParams::default() };
+        let (a, _) = p.wire_for(0);
+        let (b, _) = p.wire_for(1);
+        assert_ne!(a.a_s, b.a_s);
+        assert_eq!(p.wire_for(5), p.wire_for(5));
+        let (c, hc) = RigParams::default().wire_for(3);
+        assert_eq!(c.a_s, 68.0);
+        assert_eq!(hc, 1.0);
+    }
+
+    #[test]
+    fn sampling_never_exposes_the_truth_directly() {
+        let mut r = rig(Medium::Water0415, Variant::Paper);
+        r.set_current(0, 20.0);
+        r.advance(0.2);
+        let mut s = [Sample::default()];
+        r.sample(&mut s);
+        let t = r.truth(0);
+        // the measurement is close to, but not equal to, the truth (quantised, noisy)
+        assert!((s[0].y - t.y).abs() < 50e-6);
+        assert_ne!(s[0].y, t.y);
+    }
+}
