@@ -71,7 +71,12 @@ pub enum KpBuildError {
     /// `s_min < s_max` and both finite are required.
     InputRange,
     /// The weight vector length must be `K(K+1)/2`.
-    WeightCount { expected: usize, got: usize },
+    WeightCount {
+        /// k(k+1)/2.
+        expected: usize,
+        /// Given.
+        got: usize,
+    },
     /// Weights must be finite and `>= 0` (the inverse relies on monotonicity).
     NegativeOrNonFiniteWeight(usize),
     /// The bias must be finite.

@@ -1,1 +1,224 @@
-fn main() {}
+//! smactl: the front door. See `smactl --help`.
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use shared::scenario;
+use smactl::sim::{self, CsvTrace, SimResult, TraceRow};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "smactl", version, about = "Adaptive control of SMA wire actuators: simulate, calibrate, run the pipeline")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Run controller and simulated rig in one process, in simulated time.
+    Sim {
+        /// Rig configuration (TOML).
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+        /// Built-in scenario (see `smactl scenarios`); fig11 when neither is given.
+        #[arg(long, short)]
+        scenario: Option<String>,
+        /// Override the run length (s).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Override the control rate (Hz).
+        #[arg(long)]
+        rate: Option<f64>,
+        /// Write per-channel figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Write the per-tick trace (CSV: r, y, y_hat, T_hat, T_r, u, i, true T and xi).
+        #[arg(long)]
+        trace: Option<PathBuf>,
+        /// Save channel 0's adapted KP model (MODEL.json) at the end.
+        #[arg(long)]
+        save_model: Option<PathBuf>,
+    },
+    /// Run the paper's calibration procedure on the simulated rig: print alpha and beta and
+    /// optionally write them into a config.
+    Calibrate {
+        /// Rig configuration whose [rig] is calibrated (and which --write updates).
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+        /// Built-in scenario whose rig is calibrated.
+        #[arg(long, short)]
+        scenario: Option<String>,
+        /// Calibrate every preset (paper-matched and physics) and print them beside Table 1.
+        #[arg(long)]
+        all_presets: bool,
+        /// Write the configuration with the calibrated alpha and beta to this file.
+        #[arg(long)]
+        write: Option<PathBuf>,
+        /// Write the results as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// List the built-in scenarios, or print one as a TOML config.
+    Scenarios {
+        /// Print this scenario's configuration.
+        #[arg(long)]
+        show: Option<String>,
+    },
+}
+
+fn print_summary(res: &SimResult) {
+    println!(
+        "{}: {} channel(s), {:.0} Hz, {:.1} s simulated, scored from {:.1} s, {:.0}x real time",
+        res.name,
+        res.channels.len(),
+        res.rate_hz,
+        res.duration_s,
+        res.score_from_s,
+        res.sim_speed_x_realtime
+    );
+    println!("{:>3} {:>10} {:>9} {:>8} {:>8} {:>9} {:>9}", "ch", "rms %pp", "lag deg", "ratio", "max A", "dI rms A", "max T C");
+    let show = |v: Option<f64>, p: usize| v.map(|x| format!("{x:.p$}")).unwrap_or_else(|| "-".into());
+    for c in &res.channels {
+        println!(
+            "{:>3} {:>10.2} {:>9} {:>8} {:>8.2} {:>9.3} {:>9.1}",
+            c.channel,
+            c.rms_error_pct_pp,
+            show(c.phase_lag_deg, 1),
+            show(c.amplitude_ratio, 3),
+            c.max_current_a,
+            c.rms_current_step_a,
+            c.max_true_temp_c
+        );
+        for s in &c.steps {
+            println!(
+                "      step at {:>6.1} s, {:+.3} mm: settles in {} s, final error {:.1} % of the step",
+                s.t_step,
+                s.height_m * 1e3,
+                show(s.settle_s, 2),
+                s.final_error_pct
+            );
+        }
+    }
+}
+
+fn run() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    match cli.cmd {
+        Cmd::Sim { config, scenario, duration, rate, json, trace, save_model } => {
+            let mut cfg = smactl::resolve_config(config.as_deref(), scenario.as_deref())?;
+            if let Some(d) = duration {
+                cfg.run.duration_s = d;
+                if cfg.run.score_from_s >= d {
+                    cfg.run.score_from_s = (d - 10.0).max(0.0);
+                }
+            }
+            if let Some(r) = rate {
+                cfg.run.rate_hz = r;
+            }
+            cfg.validate()?;
+            let res = match &trace {
+                Some(p) => {
+                    let f = std::fs::File::create(p).with_context(|| format!("cannot create {}", p.display()))?;
+                    let mut w = CsvTrace::new(std::io::BufWriter::new(f))?;
+                    let res = sim::run(&cfg, &mut w)?;
+                    w.finish().with_context(|| format!("writing {}", p.display()))?;
+                    res
+                }
+                None => sim::run(&cfg, &mut |_: &TraceRow| {})?,
+            };
+            print_summary(&res);
+            if let Some(p) = json {
+                std::fs::write(&p, serde_json::to_string_pretty(&res)?).with_context(|| format!("cannot write {}", p.display()))?;
+            }
+            if let Some(p) = save_model {
+                let _ = p;
+                anyhow::bail!("--save-model needs the final controller state (see smactl kp)");
+            }
+        }
+        Cmd::Calibrate { config, scenario, all_presets, write, json } => {
+            use smactl::calibrate::{calibrate, CalSettings, SimCal};
+            use sma_plant::{Medium, RigParams, Variant};
+            let cfg = smactl::resolve_config(config.as_deref(), scenario.as_deref())?;
+            let settings = CalSettings { s_max: cfg.controller.kp.s_max, i_max: cfg.controller.i_max, ..CalSettings::default() };
+            let rate = cfg.run.rate_hz.max(1000.0);
+            if all_presets {
+                println!("{:<12} {:<8} {:>9} {:>7} {:>9} {:>7} {:>8} {:>8} {:>8}", "medium", "variant", "alpha", "beta", "T1 alpha", "T1 beta", "d alpha", "d beta", "u_max");
+                let mut rows = Vec::new();
+                for m in Medium::ALL {
+                    for v in [Variant::Paper, Variant::Physics] {
+                        let p = RigParams { medium: m, variant: v, ..cfg.rig.clone() };
+                        let mut io = SimCal::new(&p, rate).map_err(|e| anyhow::anyhow!("rig.{e}"))?;
+                        let r = calibrate(&mut io, settings)?;
+                        let t1 = m.table1();
+                        let pct = |a: f64, b: Option<f64>| b.map(|b| format!("{:+.0}%", 100.0 * (a / b - 1.0))).unwrap_or_else(|| "-".into());
+                        let num = |b: Option<f64>| b.map(|b| format!("{b:.2}")).unwrap_or_else(|| "-".into());
+                        println!(
+                            "{:<12} {:<8} {:>9.3} {:>7.3} {:>9} {:>7} {:>8} {:>8} {:>8.1}",
+                            m.name(),
+                            format!("{v:?}").to_lowercase(),
+                            r.alpha,
+                            r.beta,
+                            num(t1.map(|t| t.0)),
+                            num(t1.map(|t| t.1)),
+                            pct(r.alpha, t1.map(|t| t.0)),
+                            pct(r.beta, t1.map(|t| t.1)),
+                            r.u_max
+                        );
+                        rows.push(serde_json::json!({"medium": m.name(), "variant": format!("{v:?}").to_lowercase(), "result": r, "table1": t1}));
+                    }
+                }
+                if let Some(p) = json {
+                    std::fs::write(&p, serde_json::to_string_pretty(&rows)?)?;
+                }
+            } else {
+                let mut io = SimCal::new(&cfg.rig, rate).map_err(|e| anyhow::anyhow!("rig.{e}"))?;
+                let r = calibrate(&mut io, settings)?;
+                println!(
+                    "calibrated {} ({:?}): alpha = {:.3} 1/s, beta = {:.3}  (y_max {:.2} mm, u_max {:.1} A^2 = {:.2} A, fall {:.3} s, {:.0} s of rig time)",
+                    cfg.rig.medium.name(),
+                    cfg.rig.variant,
+                    r.alpha,
+                    r.beta,
+                    r.y_max * 1e3,
+                    r.u_max,
+                    r.u_max.sqrt(),
+                    r.dt_fall,
+                    r.duration_s
+                );
+                if let Some(p) = json {
+                    std::fs::write(&p, serde_json::to_string_pretty(&r)?)?;
+                }
+                if let Some(p) = write {
+                    let mut out = cfg.clone();
+                    out.controller.alpha = r.alpha;
+                    out.controller.beta = r.beta;
+                    std::fs::write(&p, out.to_toml()).with_context(|| format!("cannot write {}", p.display()))?;
+                    println!("wrote {} with controller.alpha and controller.beta", p.display());
+                }
+            }
+        }
+        Cmd::Scenarios { show } => match show {
+            Some(n) => {
+                let s = scenario::find(&n).ok_or_else(|| anyhow::anyhow!("no built-in scenario `{n}`"))?;
+                print!("{}", s.config().to_toml());
+            }
+            None => {
+                for s in scenario::SCENARIOS {
+                    println!("{:<10} {}", s.name, s.about);
+                }
+            }
+        },
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("smactl: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

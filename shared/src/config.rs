@@ -1,0 +1,609 @@
+//! The rig configuration (TOML): channels, rates, controller parameters, KP settings, limits,
+//! references and the simulated rig's preset. Unknown keys are errors; every error names the
+//! file, the key and the problem.
+
+use serde::{Deserialize, Serialize};
+use sma_law::kp::OperatorRange;
+use sma_law::reference::INCH;
+use sma_law::{KpSettings, LawParams, Reference};
+use sma_plant::RigParams;
+use std::path::{Path, PathBuf};
+
+/// A configuration error: where and what.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{file}: {key}: {problem}")]
+pub struct ConfigError {
+    /// The file (or `<built-in scenario NAME>`).
+    pub file: String,
+    /// Dotted key, e.g. `controller.alpha` or `channel[3].beta`.
+    pub key: String,
+    /// What is wrong.
+    pub problem: String,
+}
+
+/// Clock mode of the multi-process pipeline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ClockMode {
+    /// Lockstep: simulated time advances when the previous tick's command has arrived.
+    #[default]
+    Lockstep,
+    /// Realtime: absolute clock_nanosleep deadlines.
+    Realtime,
+}
+
+/// `[run]`: channels, rate, duration, scoring window.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Number of channels.
+    pub channels: usize,
+    /// Control (sampling) rate (Hz).
+    pub rate_hz: f64,
+    /// Run length (s).
+    pub duration_s: f64,
+    /// Start of the scored window (s); tracking figures cover [score_from_s, duration_s].
+    pub score_from_s: f64,
+    /// Clock mode of the pipeline.
+    pub clock: ClockMode,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig { channels: 1, rate_hz: 100.0, duration_s: 35.0, score_from_s: 25.0, clock: ClockMode::Lockstep }
+    }
+}
+
+/// Units of displacements in the `[reference]` table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Units {
+    /// Metres.
+    M,
+    /// Millimetres.
+    Mm,
+    /// Inches (the paper's unit).
+    #[default]
+    In,
+}
+
+impl Units {
+    /// Metres per unit.
+    pub fn scale(self) -> f64 {
+        match self {
+            Units::M => 1.0,
+            Units::Mm => 1e-3,
+            Units::In => INCH,
+        }
+    }
+}
+
+/// `[reference]`: what the channels track. Displacements are at the pot, in `units`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum ReferenceConfig {
+    /// A constant.
+    Constant {
+        /// Value.
+        value: f64,
+        /// Units.
+        #[serde(default)]
+        units: Units,
+    },
+    /// Step sequence: `values[k]` from `times_s[k]`.
+    Steps {
+        /// Switching times (s).
+        times_s: Vec<f64>,
+        /// Levels.
+        values: Vec<f64>,
+        /// Units.
+        #[serde(default)]
+        units: Units,
+    },
+    /// Sine.
+    Sine {
+        /// Mean.
+        offset: f64,
+        /// Amplitude.
+        amplitude: f64,
+        /// Frequency (Hz).
+        freq_hz: f64,
+        /// Phase (deg).
+        #[serde(default)]
+        phase_deg: f64,
+        /// Units.
+        #[serde(default)]
+        units: Units,
+    },
+    /// The paper's Eq. 27 (always in inches by definition).
+    Eq27 {
+        /// Frequency f (Hz).
+        freq_hz: f64,
+    },
+    /// Linear chirp.
+    Chirp {
+        /// Mean.
+        offset: f64,
+        /// Amplitude.
+        amplitude: f64,
+        /// Start frequency (Hz).
+        f0_hz: f64,
+        /// End frequency (Hz).
+        f1_hz: f64,
+        /// Sweep length (s).
+        duration_s: f64,
+        /// Units.
+        #[serde(default)]
+        units: Units,
+    },
+    /// A CSV file of `time_s,value` rows (path relative to the config file).
+    Csv {
+        /// File.
+        path: PathBuf,
+        /// Units of the value column.
+        #[serde(default)]
+        units: Units,
+    },
+    /// Travelling wave across channels.
+    Wave {
+        /// Mean.
+        offset: f64,
+        /// Amplitude.
+        amplitude: f64,
+        /// Frequency (Hz).
+        freq_hz: f64,
+        /// Phase step from one channel to the next (deg).
+        phase_step_deg: f64,
+        /// Units.
+        #[serde(default)]
+        units: Units,
+    },
+}
+
+impl Default for ReferenceConfig {
+    fn default() -> Self {
+        ReferenceConfig::Eq27 { freq_hz: 2.0 }
+    }
+}
+
+/// `[controller]` (defaults for every channel) and `[[channel]]` overrides.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerConfig {
+    /// Observer alpha (1/s).
+    pub alpha: f64,
+    /// Observer beta.
+    pub beta: f64,
+    /// Reference model rate.
+    pub alpha_m: f64,
+    /// Adaptation gain.
+    pub gamma: f64,
+    /// Current ceiling (A); at most the supply's rating.
+    pub i_max: f64,
+    /// Projection bound of the weights (m).
+    pub theta_max: f64,
+    /// KP model.
+    pub kp: KpConfig,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        ControllerConfig { alpha: 30.76, beta: 3.46, alpha_m: 80.0, gamma: 20.0, i_max: 30.0, theta_max: 0.04, kp: KpConfig::default() }
+    }
+}
+
+/// `[controller.kp]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KpConfig {
+    /// Lower end of the input range.
+    pub s_min: f64,
+    /// Upper end of the input range.
+    pub s_max: f64,
+    /// Grid size K.
+    pub k: usize,
+    /// `unit` or `signed`.
+    pub operator_range: OperatorRange,
+    /// Initial uniform weight (m).
+    pub w0: f64,
+    /// Warm start from a saved model (MODEL.json), relative to the config file.
+    pub model: Option<PathBuf>,
+}
+
+impl Default for KpConfig {
+    fn default() -> Self {
+        let d = KpSettings::default();
+        KpConfig { s_min: d.s_min, s_max: d.s_max, k: d.k, operator_range: d.range, w0: d.w0, model: None }
+    }
+}
+
+/// `[[channel]]`: per-channel overrides of the controller parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct ChannelOverride {
+    /// Channel index.
+    pub index: usize,
+    /// alpha.
+    pub alpha: Option<f64>,
+    /// beta.
+    pub beta: Option<f64>,
+    /// alpha_m.
+    pub alpha_m: Option<f64>,
+    /// gamma.
+    pub gamma: Option<f64>,
+    /// i_max.
+    pub i_max: Option<f64>,
+}
+
+/// The whole configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Free-text name of the run (scenario name for built-ins).
+    pub name: String,
+    /// `[run]`.
+    pub run: RunConfig,
+    /// `[controller]`.
+    pub controller: ControllerConfig,
+    /// `[[channel]]`.
+    pub channel: Vec<ChannelOverride>,
+    /// `[reference]`.
+    pub reference: ReferenceConfig,
+    /// `[rig]`: the simulated rig.
+    pub rig: RigParams,
+    /// Directory relative paths resolve against (not part of the file).
+    #[serde(skip)]
+    pub base_dir: PathBuf,
+    /// Where the configuration came from (not part of the file).
+    #[serde(skip)]
+    pub source: String,
+}
+
+/// Upper bound on channels (the wire types' MAX_CHANNELS).
+pub const MAX_CHANNELS: usize = 64;
+
+fn err(file: &str, key: impl Into<String>, problem: impl Into<String>) -> ConfigError {
+    ConfigError { file: file.to_string(), key: key.into(), problem: problem.into() }
+}
+
+/// Find the first NaN or infinite float anywhere in a TOML tree.
+fn find_non_finite(v: &toml::Value, path: &mut String) -> Option<String> {
+    match v {
+        toml::Value::Float(f) if !f.is_finite() => Some(path.clone()),
+        toml::Value::Table(t) => {
+            for (k, v) in t {
+                let len = path.len();
+                if !path.is_empty() {
+                    path.push('.');
+                }
+                path.push_str(k);
+                if let Some(p) = find_non_finite(v, path) {
+                    return Some(p);
+                }
+                path.truncate(len);
+            }
+            None
+        }
+        toml::Value::Array(a) => {
+            for (i, v) in a.iter().enumerate() {
+                let len = path.len();
+                path.push_str(&format!("[{i}]"));
+                if let Some(p) = find_non_finite(v, path) {
+                    return Some(p);
+                }
+                path.truncate(len);
+            }
+            None
+        }
+        _ => None,
+    }
+}
+
+impl Config {
+    /// Read and validate a configuration file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| err(&file, "(file)", format!("cannot read: {e}")))?;
+        let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        Config::parse(&text, &file, &base)
+    }
+
+    /// Parse and validate configuration text; `file` names it in errors, `base_dir` resolves
+    /// relative paths.
+    pub fn parse(text: &str, file: &str, base_dir: &Path) -> Result<Config, ConfigError> {
+        let value: toml::Value = toml::from_str(text).map_err(|e| toml_error(file, text, &e))?;
+        if let Some(k) = find_non_finite(&value, &mut String::new()) {
+            return Err(err(file, k, "NaN or infinity is not a valid value"));
+        }
+        let mut cfg: Config = toml::from_str(text).map_err(|e| toml_error(file, text, &e))?;
+        cfg.base_dir = base_dir.to_path_buf();
+        cfg.source = file.to_string();
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Check every value; the error names the key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let f = self.source.as_str();
+        let r = &self.run;
+        if r.channels == 0 || r.channels > MAX_CHANNELS {
+            return Err(err(f, "run.channels", format!("must be between 1 and {MAX_CHANNELS} (got {})", r.channels)));
+        }
+        if !(r.rate_hz > 0.0) {
+            return Err(err(f, "run.rate_hz", format!("must be positive (got {})", r.rate_hz)));
+        }
+        if r.rate_hz > 50_000.0 {
+            return Err(err(f, "run.rate_hz", format!("at most 50 kHz is supported (got {})", r.rate_hz)));
+        }
+        if !(r.duration_s > 0.0) {
+            return Err(err(f, "run.duration_s", format!("must be positive (got {})", r.duration_s)));
+        }
+        if !(r.score_from_s >= 0.0 && r.score_from_s < r.duration_s) {
+            return Err(err(f, "run.score_from_s", "must be at least 0 and below run.duration_s"));
+        }
+        if 1.0 / r.rate_hz < self.rig.dt {
+            return Err(err(f, "run.rate_hz", format!("the control period must not be shorter than rig.dt = {} s", self.rig.dt)));
+        }
+        self.rig.validate().map_err(|m| {
+            let (k, p) = m.split_once(": ").unwrap_or(("", m.as_str()));
+            err(f, format!("rig.{k}"), p)
+        })?;
+        let c = &self.controller;
+        if c.kp.k < 2 || c.kp.k > sma_law::kp::K_MAX {
+            return Err(err(f, "controller.kp.k", format!("must be between 2 and {} (got {})", sma_law::kp::K_MAX, c.kp.k)));
+        }
+        if !(c.kp.s_min < c.kp.s_max) {
+            return Err(err(f, "controller.kp.s_min", "must be below controller.kp.s_max"));
+        }
+        if c.i_max > self.rig.supply.i_max {
+            return Err(err(
+                f,
+                "controller.i_max",
+                format!("{} A is above the supply's rating of {} A", c.i_max, self.rig.supply.i_max),
+            ));
+        }
+        for ch in 0..r.channels {
+            let p = self.law_params(ch);
+            p.validate().map_err(|e| {
+                let name = match e {
+                    sma_law::controller::LawBuildError::Param(n) => n,
+                    _ => "kp",
+                };
+                let key = match self.channel.iter().position(|o| o.index == ch) {
+                    Some(i) if override_sets(&self.channel[i], name) => format!("channel[{i}].{name}"),
+                    _ => format!("controller.{name}"),
+                };
+                err(f, key, format!("not a valid value for channel {ch}"))
+            })?;
+        }
+        for (i, o) in self.channel.iter().enumerate() {
+            if o.index >= r.channels {
+                return Err(err(f, format!("channel[{i}].index"), format!("channel {} does not exist (run.channels = {})", o.index, r.channels)));
+            }
+            if let Some(v) = o.i_max {
+                if v > self.rig.supply.i_max {
+                    return Err(err(f, format!("channel[{i}].i_max"), format!("{v} A is above the supply's rating")));
+                }
+            }
+        }
+        self.reference().map_err(|e| e)?;
+        Ok(())
+    }
+
+    /// The law parameters of channel `ch` (controller defaults plus overrides).
+    pub fn law_params(&self, ch: usize) -> LawParams {
+        let c = &self.controller;
+        let mut p = LawParams {
+            alpha: c.alpha,
+            beta: c.beta,
+            alpha_m: c.alpha_m,
+            gamma: c.gamma,
+            i_max: c.i_max,
+            theta_max: c.theta_max,
+            dt: 1.0 / self.run.rate_hz,
+            kp: KpSettings { s_min: c.kp.s_min, s_max: c.kp.s_max, k: c.kp.k, range: c.kp.operator_range, w0: c.kp.w0 },
+        };
+        for o in self.channel.iter().filter(|o| o.index == ch) {
+            p.alpha = o.alpha.unwrap_or(p.alpha);
+            p.beta = o.beta.unwrap_or(p.beta);
+            p.alpha_m = o.alpha_m.unwrap_or(p.alpha_m);
+            p.gamma = o.gamma.unwrap_or(p.gamma);
+            p.i_max = o.i_max.unwrap_or(p.i_max);
+        }
+        p
+    }
+
+    /// The reference in SI (reads a CSV file if the reference is one).
+    pub fn reference(&self) -> Result<Reference, ConfigError> {
+        let f = self.source.as_str();
+        let r = match &self.reference {
+            ReferenceConfig::Constant { value, units } => Reference::Constant { value: value * units.scale() },
+            ReferenceConfig::Steps { times_s, values, units } => Reference::Steps {
+                times: times_s.clone(),
+                values: values.iter().map(|v| v * units.scale()).collect(),
+            },
+            ReferenceConfig::Sine { offset, amplitude, freq_hz, phase_deg, units } => Reference::Sine {
+                offset: offset * units.scale(),
+                amplitude: amplitude * units.scale(),
+                freq_hz: *freq_hz,
+                phase_rad: phase_deg.to_radians(),
+            },
+            ReferenceConfig::Eq27 { freq_hz } => Reference::Eq27 { freq_hz: *freq_hz },
+            ReferenceConfig::Chirp { offset, amplitude, f0_hz, f1_hz, duration_s, units } => Reference::Chirp {
+                offset: offset * units.scale(),
+                amplitude: amplitude * units.scale(),
+                f0_hz: *f0_hz,
+                f1_hz: *f1_hz,
+                duration_s: *duration_s,
+            },
+            ReferenceConfig::Csv { path, units } => {
+                let full = self.base_dir.join(path);
+                let text = std::fs::read_to_string(&full)
+                    .map_err(|e| err(f, "reference.path", format!("cannot read {}: {e}", full.display())))?;
+                match Reference::table_from_csv(&text) {
+                    Ok(Reference::Table { t, r }) => Reference::Table { t, r: r.iter().map(|v| v * units.scale()).collect() },
+                    Ok(_) => unreachable!("table_from_csv returns a table"),
+                    Err(e) => return Err(err(f, "reference.path", format!("{}: {e}", full.display()))),
+                }
+            }
+            ReferenceConfig::Wave { offset, amplitude, freq_hz, phase_step_deg, units } => Reference::Wave {
+                offset: offset * units.scale(),
+                amplitude: amplitude * units.scale(),
+                freq_hz: *freq_hz,
+                phase_step_rad: phase_step_deg.to_radians(),
+            },
+        };
+        r.validate().map_err(|m| err(f, "reference", m))?;
+        Ok(r)
+    }
+
+    /// Serialise back to TOML (for `calibrate --write` and recordings).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("config serialises")
+    }
+}
+
+fn override_sets(o: &ChannelOverride, name: &str) -> bool {
+    match name {
+        "alpha" => o.alpha.is_some(),
+        "beta" => o.beta.is_some(),
+        "alpha_m" => o.alpha_m.is_some(),
+        "gamma" => o.gamma.is_some(),
+        "i_max" => o.i_max.is_some(),
+        _ => false,
+    }
+}
+
+/// Turn a TOML/serde error into one that names the key and line.
+fn toml_error(file: &str, text: &str, e: &toml::de::Error) -> ConfigError {
+    let msg = e.message().to_string();
+    let (line, key) = match e.span() {
+        Some(sp) => {
+            let line = text[..sp.start.min(text.len())].matches('\n').count() + 1;
+            let snippet = text[sp.clone()].trim();
+            (Some(line), key_at(text, sp.start, snippet))
+        }
+        None => (None, String::from("(document)")),
+    };
+    let problem = match line {
+        Some(l) => format!("{msg} (line {l})"),
+        None => msg,
+    };
+    err(file, key, problem)
+}
+
+/// Best-effort dotted key of the item at byte offset `at`: the enclosing [table] plus the
+/// key on that line.
+fn key_at(text: &str, at: usize, snippet: &str) -> String {
+    let before = &text[..at.min(text.len())];
+    let mut table = String::new();
+    for l in before.lines() {
+        let t = l.trim();
+        if t.starts_with('[') {
+            table = t.trim_matches(|c| c == '[' || c == ']').trim().to_string();
+        }
+    }
+    let line_start = before.rfind('\n').map(|i| i + 1).unwrap_or(0);
+    let line = text[line_start..].lines().next().unwrap_or("");
+    let key = line.split('=').next().unwrap_or("").trim();
+    let key = if key.starts_with('[') || key.is_empty() { snippet.split('=').next().unwrap_or("").trim() } else { key };
+    match (table.is_empty(), key.is_empty() || key.starts_with('[')) {
+        (true, _) => key.to_string(),
+        (false, true) => table,
+        (false, false) => format!("{table}.{key}"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(s: &str) -> Result<Config, ConfigError> {
+        Config::parse(s, "rig.toml", Path::new("."))
+    }
+
+    #[test]
+    fn empty_config_is_the_default_and_valid() {
+        let c = parse("").unwrap();
+        assert_eq!(c.run.channels, 1);
+        assert_eq!(c.controller.kp.k, 13);
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let e = parse("[controller]\nalpah = 3.0\n").unwrap_err();
+        assert_eq!(e.file, "rig.toml");
+        assert!(e.key.contains("controller"), "{e}");
+        assert!(e.problem.contains("alpah"), "{e}");
+        let e = parse("[rig.supply]\ntau = 1.0\n").unwrap_err();
+        assert!(e.problem.contains("tau") && e.key.contains("rig.supply"), "{e}");
+        let e = parse("[reference]\nkind = \"sine\"\noffset = 0.2\namplitude = 0.1\nfreq_hz = 1\nfreq = 2\n").unwrap_err();
+        assert!(e.problem.contains("freq"), "{e}");
+    }
+
+    #[test]
+    fn negative_rate_is_named() {
+        let e = parse("[run]\nrate_hz = -100.0\n").unwrap_err();
+        assert_eq!(e.key, "run.rate_hz");
+        assert!(e.to_string().starts_with("rig.toml: run.rate_hz: must be positive"), "{e}");
+    }
+
+    #[test]
+    fn i_max_above_the_supply_is_named() {
+        let e = parse("[controller]\ni_max = 35.0\n").unwrap_err();
+        assert_eq!(e.key, "controller.i_max");
+        assert!(e.problem.contains("30"), "{e}");
+        let e = parse("[run]\nchannels = 4\n[[channel]]\nindex = 2\ni_max = 31.0\n").unwrap_err();
+        assert_eq!(e.key, "channel[0].i_max");
+    }
+
+    #[test]
+    fn small_k_is_named() {
+        let e = parse("[controller.kp]\nk = 1\n").unwrap_err();
+        assert_eq!(e.key, "controller.kp.k");
+    }
+
+    #[test]
+    fn nan_anywhere_is_named() {
+        let e = parse("[controller]\nalpha = nan\n").unwrap_err();
+        assert_eq!(e.key, "controller.alpha");
+        let e = parse("[rig.wire]\nd = inf\n").unwrap_err();
+        assert_eq!(e.key, "rig.wire.d");
+        let e = parse("[reference]\nkind = \"steps\"\ntimes_s = [0.0, nan]\nvalues = [0.1, 0.2]\n").unwrap_err();
+        assert_eq!(e.key, "reference.times_s[1]");
+    }
+
+    #[test]
+    fn override_of_a_missing_channel_is_named() {
+        let e = parse("[run]\nchannels = 2\n[[channel]]\nindex = 5\nalpha = 1.0\n").unwrap_err();
+        assert_eq!(e.key, "channel[0].index");
+    }
+
+    #[test]
+    fn bad_channel_override_names_the_override() {
+        let e = parse("[run]\nchannels = 2\n[[channel]]\nindex = 1\nbeta = -1.0\n").unwrap_err();
+        assert_eq!(e.key, "channel[0].beta", "{e}");
+    }
+
+    #[test]
+    fn wrong_type_names_the_line() {
+        let e = parse("[run]\nchannels = \"four\"\n").unwrap_err();
+        assert!(e.problem.contains("line 2"), "{e}");
+    }
+
+    #[test]
+    fn missing_csv_names_the_path() {
+        let e = parse("[reference]\nkind = \"csv\"\npath = \"nope.csv\"\n").unwrap_err();
+        assert_eq!(e.key, "reference.path");
+        assert!(e.problem.contains("nope.csv"));
+    }
+
+    #[test]
+    fn round_trips_through_toml() {
+        let c = parse("[run]\nchannels = 3\n[reference]\nkind = \"wave\"\noffset = 0.2\namplitude = 0.05\nfreq_hz = 1.0\nphase_step_deg = 22.5\n").unwrap();
+        let again = parse(&c.to_toml()).unwrap();
+        assert_eq!(again.run, c.run);
+        assert_eq!(again.reference, c.reference);
+        assert_eq!(again.rig, c.rig);
+    }
+}

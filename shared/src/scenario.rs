@@ -1,0 +1,135 @@
+//! Built-in scenarios: the paper's experiments (design.md section 4's table) and a 64-channel
+//! fish body wave. Each is an ordinary [`Config`]; `smactl scenarios --show NAME` prints it
+//! as TOML, a starting point for a user's own file.
+
+use crate::config::{ClockMode, Config, ControllerConfig, ReferenceConfig, RunConfig, Units};
+use sma_plant::{Medium, RigParams, Spread, Variant};
+
+/// A built-in scenario.
+pub struct Scenario {
+    /// Name.
+    pub name: &'static str,
+    /// One line on what it is.
+    pub about: &'static str,
+    build: fn() -> Config,
+}
+
+impl Scenario {
+    /// The scenario's configuration.
+    pub fn config(&self) -> Config {
+        let mut c = (self.build)();
+        c.name = self.name.to_string();
+        c.source = format!("<built-in scenario {}>", self.name);
+        c
+    }
+}
+
+fn rig(medium: Medium) -> RigParams {
+    RigParams { medium, variant: Variant::Paper, ..RigParams::default() }
+}
+
+fn paper_controller(alpha: f64, beta: f64, alpha_m: f64) -> ControllerConfig {
+    ControllerConfig { alpha, beta, alpha_m, gamma: 20.0, ..ControllerConfig::default() }
+}
+
+fn fig8() -> Config {
+    Config {
+        run: RunConfig { channels: 1, rate_hz: 100.0, duration_s: 120.0, score_from_s: 0.0, clock: ClockMode::Lockstep },
+        controller: paper_controller(0.60, 3.00, 20.0),
+        reference: ReferenceConfig::Steps {
+            times_s: vec![0.0, 20.0, 40.0, 60.0, 80.0, 100.0],
+            values: vec![0.15, 0.30, 0.20, 0.35, 0.25, 0.15],
+            units: Units::In,
+        },
+        rig: rig(Medium::VortexAir),
+        ..Config::default()
+    }
+}
+
+fn fig9() -> Config {
+    Config {
+        run: RunConfig { channels: 1, rate_hz: 100.0, duration_s: 150.0, score_from_s: 20.0, clock: ClockMode::Lockstep },
+        controller: paper_controller(2.0, 2.0, 20.0),
+        reference: ReferenceConfig::Eq27 { freq_hz: 0.1 },
+        rig: rig(Medium::VortexAir),
+        ..Config::default()
+    }
+}
+
+fn fig10() -> Config {
+    Config {
+        // 4 s holds: from a clean start the first step needs about 2.2 s to settle in water
+        run: RunConfig { channels: 1, rate_hz: 100.0, duration_s: 24.0, score_from_s: 0.0, clock: ClockMode::Lockstep },
+        controller: paper_controller(30.76, 3.46, 40.0),
+        reference: ReferenceConfig::Steps {
+            times_s: vec![0.0, 4.0, 8.0, 12.0, 16.0, 20.0],
+            values: vec![0.15, 0.30, 0.20, 0.35, 0.25, 0.15],
+            units: Units::In,
+        },
+        rig: rig(Medium::Water0347),
+        ..Config::default()
+    }
+}
+
+fn fig11() -> Config {
+    Config {
+        run: RunConfig { channels: 1, rate_hz: 100.0, duration_s: 35.0, score_from_s: 25.0, clock: ClockMode::Lockstep },
+        controller: paper_controller(30.76, 3.46, 80.0),
+        reference: ReferenceConfig::Eq27 { freq_hz: 2.0 },
+        rig: rig(Medium::Water0415),
+        ..Config::default()
+    }
+}
+
+fn fish_wave() -> Config {
+    Config {
+        run: RunConfig { channels: 64, rate_hz: 1000.0, duration_s: 20.0, score_from_s: 10.0, clock: ClockMode::Lockstep },
+        controller: paper_controller(30.76, 3.46, 40.0),
+        reference: ReferenceConfig::Wave { offset: 0.25, amplitude: 0.1, freq_hz: 1.0, phase_step_deg: 360.0 / 32.0, units: Units::In },
+        rig: RigParams {
+            medium: Medium::Water0347,
+            variant: Variant::Physics,
+            spread: Spread { enabled: true, ..Spread::default() },
+            ..RigParams::default()
+        },
+        ..Config::default()
+    }
+}
+
+/// Every built-in scenario.
+pub const SCENARIOS: &[Scenario] = &[
+    Scenario { name: "fig8", about: "paper Fig. 8: steps in vortex-cooled air, alpha 0.60 beta 3.00, alpha_m 20", build: fig8 },
+    Scenario { name: "fig9", about: "paper Fig. 9: Eq. 27 at 0.1 Hz, vortex air, wrong alpha = beta = 2, 150 s", build: fig9 },
+    Scenario { name: "fig10", about: "paper Fig. 10: steps in water 0.347 m/s, alpha 30.76 beta 3.46, alpha_m 40", build: fig10 },
+    Scenario {
+        name: "fig11",
+        about: "paper Figs. 11-13: Eq. 27 at 2 Hz in water 0.415 m/s, 0.347 m/s calibration, alpha_m 80, 100 Hz, 35 s",
+        build: fig11,
+    },
+    Scenario {
+        name: "fish-wave",
+        about: "64 wires, 1 kHz, travelling body wave at 1 Hz, water 0.347 m/s physics preset with per-wire spread",
+        build: fish_wave,
+    },
+];
+
+/// Look a scenario up by name.
+pub fn find(name: &str) -> Option<&'static Scenario> {
+    SCENARIOS.iter().find(|s| s.name == name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_scenario_is_a_valid_config_and_round_trips() {
+        for s in SCENARIOS {
+            let c = s.config();
+            c.validate().unwrap_or_else(|e| panic!("{}: {e}", s.name));
+            let again = Config::parse(&c.to_toml(), s.name, std::path::Path::new(".")).unwrap();
+            assert_eq!(again.run, c.run, "{}", s.name);
+            assert_eq!(again.rig, c.rig, "{}", s.name);
+        }
+    }
+}

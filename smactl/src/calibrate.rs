@@ -1,0 +1,261 @@
+//! The paper's calibration procedure (section III.C), run on a rig through [`CalIo`] (the
+//! simulated rig now, real hardware through the same trait later).
+//!
+//! From martensite, raise u = i^2 slowly until y stops rising: that gives y_max, u_max and
+//! `alpha/beta = u_max/s_max`. Then cut the current and time the fall to 0.05 y_max:
+//! `alpha = -ln(0.05)/dt_fall`; beta follows.
+//!
+//! "Slowly" depends on the wire's own time constant, which is what is being measured, so the
+//! ramp runs twice. Pass 1 is a geometric staircase in u whose every level is held until y is
+//! steady (adaptive window), then a cut-and-fall that gives a first alpha. Pass 2 cools to
+//! rest, starts well below the onset seen in pass 1, holds at least two fall times per level
+//! and climbs in 2 % steps: a quasi-static heating branch. u_max is the first level whose
+//! settled displacement reaches 99 % of the plateau. The final cut-and-fall from u_max held
+//! to steady state gives alpha.
+
+use serde::Serialize;
+
+/// What calibration needs from a rig.
+pub trait CalIo {
+    /// Hold current `amps`, advance one control period, return the measured displacement (m).
+    fn tick(&mut self, amps: f64) -> f64;
+    /// Control period (s).
+    fn dt(&self) -> f64;
+}
+
+/// Calibration settings.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct CalSettings {
+    /// The KP model's s_max (normalised temperature of full austenite).
+    pub s_max: f64,
+    /// Current ceiling (A).
+    pub i_max: f64,
+    /// Displacement change below which y counts as steady (m).
+    pub tol_m: f64,
+    /// Shortest hold of a level (s).
+    pub min_hold_s: f64,
+    /// Longest hold of a level (s).
+    pub max_hold_s: f64,
+}
+
+impl Default for CalSettings {
+    fn default() -> Self {
+        CalSettings { s_max: 60.0, i_max: 30.0, tol_m: 60e-6, min_hold_s: 0.05, max_hold_s: 600.0 }
+    }
+}
+
+/// The outcome.
+#[derive(Debug, Clone, Serialize)]
+pub struct CalResult {
+    /// Displacement at rest before heating (m).
+    pub y_rest: f64,
+    /// Full stroke above rest (m).
+    pub y_max: f64,
+    /// Heating input at which y stops rising (A^2).
+    pub u_max: f64,
+    /// Time from the cut to 0.05 y_max (s).
+    pub dt_fall: f64,
+    /// alpha (1/s).
+    pub alpha: f64,
+    /// beta.
+    pub beta: f64,
+    /// Rig time the procedure took (s).
+    pub duration_s: f64,
+}
+
+/// Why calibration failed.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CalError {
+    /// y never moved up to i_max.
+    NoStroke,
+    /// y did not fall back to 0.05 y_max within the longest hold.
+    NoFall,
+}
+
+
+impl std::fmt::Display for CalError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CalError::NoStroke => write!(f, "the displacement never rose, up to i_max: check the wiring and the supply"),
+            CalError::NoFall => write!(f, "the displacement did not fall back after the current was cut"),
+        }
+    }
+}
+
+impl std::error::Error for CalError {}
+
+struct Run<'a, I: CalIo> {
+    io: &'a mut I,
+    s: CalSettings,
+    t: f64,
+}
+
+impl<I: CalIo> Run<'_, I> {
+    /// Hold `amps` until y is steady: the means of y over the last two windows of
+    /// max(min_hold, elapsed/4) differ by less than tol. Returns the settled y.
+    fn hold(&mut self, amps: f64, min_hold: f64) -> f64 {
+        let dt = self.io.dt();
+        let mut ys: Vec<f64> = Vec::new();
+        loop {
+            ys.push(self.io.tick(amps));
+            self.t += dt;
+            let elapsed = ys.len() as f64 * dt;
+            if elapsed < min_hold.max(self.s.min_hold_s) {
+                continue;
+            }
+            let w = ((self.s.min_hold_s.max(elapsed / 4.0)) / dt).round().max(1.0) as usize;
+            if ys.len() >= 2 * w {
+                let n = ys.len();
+                let m1: f64 = ys[n - w..].iter().sum::<f64>() / w as f64;
+                let m0: f64 = ys[n - 2 * w..n - w].iter().sum::<f64>() / w as f64;
+                if (m1 - m0).abs() < self.s.tol_m || elapsed >= self.s.max_hold_s {
+                    return m1;
+                }
+            }
+        }
+    }
+
+    /// Staircase from `u0` by `ratio` per level; returns (levels as (u, settled y), plateau y).
+    fn staircase(&mut self, u0: f64, ratio: f64, min_hold: f64, y_rest: f64) -> Result<(Vec<(f64, f64)>, f64), CalError> {
+        let u_top = self.s.i_max * self.s.i_max;
+        let mut u = u0;
+        let mut levels = Vec::new();
+        let mut flat = 0;
+        let tol = self.s.tol_m;
+        let moved = |y: f64| y - y_rest > 10.0 * tol;
+        loop {
+            let y = self.hold(u.sqrt(), min_hold);
+            if let Some(&(_, y_prev)) = levels.last() {
+                let rise = y - y_prev;
+                if moved(y) && rise < 0.003 * (y - y_rest) {
+                    flat += 1;
+                } else {
+                    flat = 0;
+                }
+            }
+            levels.push((u, y));
+            if flat >= 3 {
+                return Ok((levels, y));
+            }
+            if u >= u_top {
+                return if moved(y) { Ok((levels, y)) } else { Err(CalError::NoStroke) };
+            }
+            u = (u * ratio).min(u_top);
+        }
+    }
+
+    /// Staircase from `u0` by `ratio` per level (each held `min_hold` and until steady) up to
+    /// the first level whose settled displacement exceeds `y_moved`; returns that level's u.
+    fn first_move(&mut self, u0: f64, ratio: f64, min_hold: f64, y_moved: f64) -> Result<f64, CalError> {
+        let u_top = self.s.i_max * self.s.i_max;
+        let mut u = u0;
+        loop {
+            let y = self.hold(u.sqrt(), min_hold);
+            if y > y_moved {
+                return Ok(u);
+            }
+            if u >= u_top {
+                return Err(CalError::NoStroke);
+            }
+            u = (u * ratio).min(u_top);
+        }
+    }
+
+    /// Cut the current and time the fall to `target`.
+    fn fall_to(&mut self, target: f64) -> Result<f64, CalError> {
+        let dt = self.io.dt();
+        let mut t = 0.0;
+        while t < self.s.max_hold_s {
+            let y = self.io.tick(0.0);
+            self.t += dt;
+            t += dt;
+            if y <= target {
+                return Ok(t);
+            }
+        }
+        Err(CalError::NoFall)
+    }
+}
+
+/// Run the procedure.
+pub fn calibrate<I: CalIo>(io: &mut I, s: CalSettings) -> Result<CalResult, CalError> {
+    let mut run = Run { io, s, t: 0.0 };
+    let y_rest = run.hold(0.0, 0.5);
+    let moved_by = 10.0 * s.tol_m;
+    // pass 1: quick staircase up to the first movement only (the wire is still near A_s
+    // when the current is cut, so a fast march cannot overheat it), then time the fall back
+    // to rest: a first time scale.
+    let u1 = run.first_move(0.01, 1.05, 0.0, y_rest + moved_by)?;
+    let fall1 = run.fall_to(y_rest + 2.0 * s.tol_m)?;
+    let alpha1 = -(0.05f64).ln() / fall1;
+    let settle = 5.0 / alpha1;
+    let level_hold = 3.0 / alpha1;
+    run.hold(0.0, settle);
+    // pass 2a: coarse quasi-static staircase from far below to locate the onset
+    let u2 = run.first_move(u1 / 16.0, 1.1, level_hold, y_rest + moved_by)?;
+    run.hold(0.0, settle);
+    // pass 2b: fine quasi-static staircase from the last level that did not move
+    let u_start = u2 / 1.1;
+    run.hold(u_start.sqrt(), settle);
+    let (levels, plateau) = run.staircase(u_start, 1.02, level_hold, y_rest)?;
+    let y_max = plateau - y_rest;
+    let u_max = levels.iter().find(|(_, y)| y - y_rest >= 0.99 * y_max).map(|l| l.0).unwrap_or(levels[levels.len() - 1].0);
+    // from u_max held to steady state, cut and time the fall to 0.05 y_max
+    run.hold(u_max.sqrt(), settle);
+    let dt_fall = run.fall_to(y_rest + 0.05 * y_max)?;
+    let alpha = -(0.05f64).ln() / dt_fall;
+    let beta = alpha * s.s_max / u_max;
+    Ok(CalResult { y_rest, y_max, u_max, dt_fall, alpha, beta, duration_s: run.t })
+}
+
+/// The simulated rig as a calibration target.
+pub struct SimCal {
+    rig: sma_plant::Rig,
+    dt: f64,
+    buf: [sma_plant::Sample; 1],
+}
+
+impl SimCal {
+    /// One channel of the given rig at `rate_hz`.
+    pub fn new(p: &sma_plant::RigParams, rate_hz: f64) -> Result<Self, String> {
+        Ok(SimCal { rig: sma_plant::Rig::new(p, 1)?, dt: 1.0 / rate_hz, buf: [sma_plant::Sample::default()] })
+    }
+}
+
+impl CalIo for SimCal {
+    fn tick(&mut self, amps: f64) -> f64 {
+        self.rig.set_current(0, amps);
+        self.rig.advance(self.dt);
+        self.rig.sample(&mut self.buf);
+        self.buf[0].y
+    }
+    fn dt(&self) -> f64 {
+        self.dt
+    }
+}
+
+#[cfg(test)]
+mod debug_tests {
+    use super::*;
+    #[test]
+    #[ignore]
+    fn trace_still_air() {
+        struct Tr(SimCal, f64, f64);
+        impl CalIo for Tr {
+            fn tick(&mut self, a: f64) -> f64 {
+                let y = self.0.tick(a);
+                self.1 += self.0.dt;
+                if (self.1 / 5.0).fract() < self.0.dt * 0.99 || a != self.2 {
+                    eprintln!("t {:8.2} i {:6.3} y {:8.3} mm T {:7.2}", self.1, a, y * 1e3, self.0.rig.truth(0).t);
+                }
+                self.2 = a;
+                y
+            }
+            fn dt(&self) -> f64 { self.0.dt }
+        }
+        let p = sma_plant::RigParams { medium: sma_plant::Medium::StillAir, ..Default::default() };
+        let mut io = Tr(SimCal::new(&p, 100.0).unwrap(), 0.0, 0.0);
+        let r = calibrate(&mut io, CalSettings::default());
+        eprintln!("{r:?}");
+    }
+}
