@@ -260,6 +260,21 @@ impl ChannelController {
     }
 }
 
+impl ChannelController {
+    /// [`ChannelController::step`] with the inverse found by `iters` bisections of the input
+    /// interval instead of exactly: the baseline the benchmark compares the exact inverse
+    /// against. Not for control (its target temperature is only as good as `iters`).
+    pub fn step_bisection_baseline(&mut self, y: f64, r: f64, iters: u32) -> TickOutput {
+        let y_hat = self.y_hat;
+        let t_hat = self.t_hat;
+        let eps = if y.is_finite() { self.adapt(y) } else { 0.0 };
+        let t_r = self.kp.inverse_bisection(r, iters);
+        let (u, i_cmd) = self.thermal_law(t_r);
+        self.propagate(u);
+        TickOutput { r, y, y_hat, t_hat, t_r, u, i_cmd, eps }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

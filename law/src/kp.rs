@@ -124,6 +124,11 @@ pub struct KpModel {
     row: Vec<u8>,
     /// Column (rising-threshold index j) of each operator.
     col: Vec<u8>,
+    /// Falling threshold s1 of each operator.
+    s1: Vec<f64>,
+    /// Rising threshold s2 of each operator.
+    s2: Vec<f64>,
+    inv_a: f64,
     /// Last input applied through [`KpModel::update`].
     last_input: f64,
 }
@@ -168,11 +173,17 @@ impl KpModel {
                 col.push(j as u8);
             }
         }
+        let a = (s_max - s_min) / (k as f64 - 1.0);
+        let s1 = row.iter().map(|&i| s_min + a * i as f64).collect();
+        let s2 = col.iter().map(|&j| s_min + a * j as f64).collect();
         Ok(KpModel {
             s_min,
             s_max,
             k,
-            a: (s_max - s_min) / (k as f64 - 1.0),
+            a,
+            s1,
+            s2,
+            inv_a: 1.0 / a,
             range,
             bias,
             weights,
@@ -237,7 +248,7 @@ impl KpModel {
 
     #[inline]
     fn ramp(&self, x: f64) -> f64 {
-        (x / self.a).clamp(0.0, 1.0)
+        (x * self.inv_a).clamp(0.0, 1.0)
     }
 
     /// Apply input `t` (clamped to `[s_min, s_max]`), update the memory, return the output.
@@ -247,15 +258,14 @@ impl KpModel {
         let mut y = self.bias;
         let lo_phi = self.range.phi(0.0);
         let mut sum_w = 0.0;
-        for n in 0..self.p.len() {
-            let s1 = self.grid(self.row[n] as usize);
-            let s2 = self.grid(self.col[n] as usize);
-            let lo = self.ramp(t - s2);
-            let hi = self.ramp(t - s1);
-            let p = self.p[n].clamp(lo, hi);
-            self.p[n] = p;
-            y += self.weights[n] * p * span;
-            sum_w += self.weights[n];
+        let ia = self.inv_a;
+        for (((p, w), s1), s2) in self.p.iter_mut().zip(&self.weights).zip(&self.s1).zip(&self.s2) {
+            let lo = ((t - s2) * ia).clamp(0.0, 1.0);
+            let hi = ((t - s1) * ia).clamp(0.0, 1.0);
+            let q = p.clamp(lo, hi);
+            *p = q;
+            y += w * q * span;
+            sum_w += w;
         }
         self.last_input = t;
         y + lo_phi * sum_w
@@ -287,9 +297,7 @@ impl KpModel {
         let t = t.clamp(self.s_min, self.s_max);
         let mut y = self.bias;
         for n in 0..self.p.len() {
-            let s1 = self.grid(self.row[n] as usize);
-            let s2 = self.grid(self.col[n] as usize);
-            let p = self.p[n].clamp(self.ramp(t - s2), self.ramp(t - s1));
+            let p = self.p[n].clamp(self.ramp(t - self.s2[n]), self.ramp(t - self.s1[n]));
             y += self.weights[n] * self.range.phi(p);
         }
         y
@@ -341,26 +349,27 @@ impl KpModel {
         let mut nb = 0usize;
         let mut slope = 0.0;
         let inv_a = 1.0 / self.a;
-        for n in 0..self.p.len() {
+        // row `cell`: operators (cell, j), j >= cell, contiguous in Eq. 6 order
+        let row_start = self.index(cell, cell);
+        for n in row_start..row_start + (k - cell) {
             let w = self.weights[n];
-            if w == 0.0 {
-                continue;
-            }
             let ap = self.a * self.p[n];
-            if self.row[n] as usize == cell {
+            if w != 0.0 && ap > 0.0 {
                 // contributes slope w*span/a on [0, ap)
-                if ap > 0.0 {
-                    slope += w * span * inv_a;
-                    bp[nb] = (ap, -w * span * inv_a);
-                    nb += 1;
-                }
+                slope += w * span * inv_a;
+                bp[nb] = (ap, -w * span * inv_a);
+                nb += 1;
             }
-            if self.col[n] as usize == cell {
+        }
+        // column `cell`: operators (i, cell), i <= cell
+        for i in 0..=cell {
+            let n = self.index(i, cell);
+            let w = self.weights[n];
+            let ap = self.a * self.p[n];
+            if w != 0.0 && ap < self.a {
                 // contributes slope w*span/a on [ap, a)
-                if ap < self.a {
-                    bp[nb] = (ap, w * span * inv_a);
-                    nb += 1;
-                }
+                bp[nb] = (ap, w * span * inv_a);
+                nb += 1;
             }
         }
         // insertion sort by position (nb <= 2K)

@@ -142,9 +142,56 @@ mod tests {
     }
 
     #[test]
+    fn table_matches_the_correlation() {
+        let c = Convection { fluid: Fluid::Water, speed: 0.415, factor: 1.0, emissivity: 0.0 };
+        let t = HTable::new(c, 0.508e-3, 20.0);
+        for k in 0..400 {
+            let tw = 20.0 + k as f64 * 0.37;
+            let (a, b) = (t.at(tw), c.h(0.508e-3, tw, 20.0));
+            assert!((a - b).abs() < 1e-4 * b, "{tw}: {a} vs {b}");
+        }
+    }
+
+    #[test]
     fn forced_air_at_8_mps_is_vortex_cooling() {
         let c = Convection { fluid: Fluid::Air, speed: 8.0, factor: 1.0, emissivity: 0.0 };
         let h = c.h(0.508e-3, 40.0, 20.0);
         assert!((390.0..=450.0).contains(&h), "{h}");
+    }
+}
+
+/// A tabulated film coefficient h(T_wire) for one wire diameter and ambient temperature:
+/// the correlations cost a dozen `powf` calls, the sub-stepped rig needs h twice per step.
+/// Linear interpolation at 0.25 K spacing is far inside the correlations' own accuracy.
+#[derive(Debug, Clone)]
+pub struct HTable {
+    t0: f64,
+    inv_step: f64,
+    h: Vec<f64>,
+    model: Convection,
+    d: f64,
+    t_inf: f64,
+}
+
+impl HTable {
+    const STEP: f64 = 0.25;
+    /// Tabulate from `t_inf - 20` to `t_inf + 480` K.
+    pub fn new(model: Convection, d: f64, t_inf: f64) -> Self {
+        let t0 = t_inf - 20.0;
+        let n = (500.0 / Self::STEP) as usize + 1;
+        let h = (0..n).map(|k| model.h(d, t0 + k as f64 * Self::STEP, t_inf)).collect();
+        HTable { t0, inv_step: 1.0 / Self::STEP, h, model, d, t_inf }
+    }
+    /// h at wire temperature `t` (deg C); outside the table, the correlation itself.
+    #[inline]
+    pub fn at(&self, t: f64) -> f64 {
+        let x = (t - self.t0) * self.inv_step;
+        if x >= 0.0 && x < (self.h.len() - 1) as f64 {
+            let k = x as usize;
+            let w = x - k as f64;
+            self.h[k] + w * (self.h[k + 1] - self.h[k])
+        } else {
+            self.model.h(self.d, t, self.t_inf)
+        }
     }
 }

@@ -73,16 +73,23 @@ impl Medium {
         }
     }
 
-    /// The paper-matched film coefficient at the reference film (plant-model.md section 5,
-    /// d = 0.508 mm): `h = alpha_Table1 * rho c d / 4`. At 0.415 m/s the correction factor
-    /// of 0.347 m/s (1.06 x Churchill-Bernstein) is held, as the note prescribes.
-    fn paper_h(self) -> Option<f64> {
+    /// The paper-matched multiplier on the convection correlation: the factor for which the
+    /// paper's calibration procedure, run on this rig (`smactl calibrate`), returns Table 1's
+    /// alpha (plant-model.md's definition of the paper-matched presets). Derived by the
+    /// ignored test `derive_paper_factors` in smactl's calibrate module (secant search,
+    /// 1 kHz); at 0.415 m/s the 0.347 m/s factor is held, as the note prescribes outside the
+    /// paper's two speeds.
+    ///
+    /// These are lower than the note's first-principles values (h = alpha * rho c d / 4,
+    /// e.g. 1.06 x Churchill-Bernstein at 0.347 m/s) because the procedure's fall time also
+    /// contains the latent heat released on A -> M and, in water, the supply's 25 ms decay:
+    /// on a faithful wire it reads alpha 1.3x (water) to 1.9x (air) too high.
+    pub fn paper_factor(self) -> f64 {
         match self {
-            Medium::StillAir => Some(41.0),
-            Medium::VortexAir => Some(411.0),
-            Medium::Water0167 => Some(8_310.0),
-            Medium::Water0347 => Some(21_090.0),
-            Medium::Water0415 => None,
+            Medium::StillAir => 0.647,
+            Medium::VortexAir => 0.5145,
+            Medium::Water0167 => 0.3301,
+            Medium::Water0347 | Medium::Water0415 => 0.695,
         }
     }
 }
@@ -151,6 +158,8 @@ pub struct RigParams {
     pub spread: Spread,
     /// Seed of noise, line phase and spread.
     pub seed: u64,
+    /// Explicit multiplier on the convection correlation (overrides the variant's).
+    pub convection_factor: Option<f64>,
     /// Wire and load.
     pub wire: WireParams,
     /// Supply.
@@ -169,6 +178,7 @@ impl Default for RigParams {
             temperatures: Temperatures::LtA,
             spread: Spread::default(),
             seed: 1,
+            convection_factor: None,
             wire: WireParams::default(),
             supply: SupplyParams::default(),
             sensor: SensorParams::default(),
@@ -181,6 +191,11 @@ impl RigParams {
     pub fn validate(&self) -> Result<(), String> {
         if !(self.t_inf.is_finite() && (-5.0..=60.0).contains(&self.t_inf)) {
             return Err("t_inf: must be a temperature between -5 and 60 deg C".into());
+        }
+        if let Some(f) = self.convection_factor {
+            if !(f.is_finite() && f > 0.0) {
+                return Err("convection_factor: must be a positive number".into());
+            }
         }
         if !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= 1e-3) {
             return Err("dt: internal step must be in (0, 1 ms]".into());
@@ -206,28 +221,12 @@ impl RigParams {
         let (fluid, speed) = self.medium.flow();
         let emissivity = if fluid == Fluid::Air { 0.5 } else { 0.0 };
         let physics = Convection { fluid, speed, factor: 1.0, emissivity };
+        if let Some(f) = self.convection_factor {
+            return Convection { factor: f, ..physics };
+        }
         match self.variant {
             Variant::Physics => physics,
-            Variant::Paper => {
-                let d = self.wire.d;
-                // reference film: 310 K in water, a 40 K excess in air
-                let t_ref = match fluid {
-                    Fluid::Water => 2.0 * 310.0 - 273.15 - (self.t_inf + 273.15) + 0.0,
-                    Fluid::Air => self.t_inf + 40.0,
-                };
-                let (h_target, m) = match self.medium.paper_h() {
-                    Some(h) => (h, self.medium),
-                    None => {
-                        // hold the 0.347 m/s correction factor
-                        let at = RigParams { medium: Medium::Water0347, ..self.clone() }.convection();
-                        return Convection { factor: at.factor, ..physics };
-                    }
-                };
-                let _ = m;
-                let h_rad = Convection { factor: 0.0, ..physics }.h(d, t_ref, self.t_inf);
-                let h_conv = Convection { emissivity: 0.0, ..physics }.h(d, t_ref, self.t_inf);
-                Convection { factor: (h_target - h_rad) / h_conv, ..physics }
-            }
+            Variant::Paper => Convection { factor: self.medium.paper_factor(), ..physics },
         }
     }
 
@@ -422,15 +421,16 @@ mod tests {
     }
 
     #[test]
-    fn paper_matched_presets_reproduce_table1_alpha_outside_the_bands() {
+    fn paper_matched_cooling_is_slower_than_table1_alpha_suggests() {
+        // the lumped alpha = 4h/(rho c d) of a paper-matched preset is below Table 1's,
+        // because the calibration procedure that produced Table 1 over-reads alpha
         for m in [Medium::StillAir, Medium::VortexAir, Medium::Water0167, Medium::Water0347] {
             let p = RigParams { medium: m, ..RigParams::default() };
             let c = p.convection();
             let w = WireParams::default();
-            let t_ref = if c.fluid == Fluid::Water { 53.7 } else { 60.0 };
-            let alpha = 4.0 * c.h(w.d, t_ref, 20.0) / (w.rho * w.c * w.d);
+            let alpha = 4.0 * c.h(w.d, 55.0, 20.0) / (w.rho * w.c * w.d);
             let (a1, _) = m.table1().unwrap();
-            assert!((alpha / a1 - 1.0).abs() < 0.01, "{}: alpha {alpha} vs {a1}", m.name());
+            assert!(alpha < a1 && alpha > 0.3 * a1, "{}: alpha {alpha} vs {a1}", m.name());
         }
     }
 

@@ -80,22 +80,30 @@ pub struct Supply {
     pub i_out: f64,
     line_phase: f64,
     ripple_phase: f64,
+    cached_dt: f64,
+    decay_up: f64,
+    decay_down: f64,
 }
 
 impl Supply {
     /// A supply at 0 A.
     pub fn new(p: SupplyParams, line_phase: f64, ripple_phase: f64) -> Self {
-        Supply { p, v_prog: 0.0, i: 0.0, i_out: 0.0, line_phase, ripple_phase }
+        Supply { p, v_prog: 0.0, i: 0.0, i_out: 0.0, line_phase, ripple_phase, cached_dt: f64::NAN, decay_up: 0.0, decay_down: 0.0 }
     }
 
     /// Advance by `dt` at time `t` driving a load of `r_load` ohms; returns the output current.
     pub fn step(&mut self, t: f64, dt: f64, r_load: f64) -> f64 {
+        if dt != self.cached_dt {
+            self.cached_dt = dt;
+            self.decay_up = (-dt / self.p.tau_up).exp();
+            self.decay_down = (-dt / self.p.tau_down).exp();
+        }
         let p = &self.p;
         let v = self.v_prog + p.pickup_v * (2.0 * PI * 60.0 * t + self.line_phase).sin();
         let i_lim = p.i_max.min(p.v_max / r_load.max(1e-6));
         let i_set = (v / p.volts_per_amp).clamp(0.0, i_lim);
-        let tau = if i_set > self.i { p.tau_up } else { p.tau_down };
-        let target = i_set + (self.i - i_set) * (-dt / tau).exp();
+        let decay = if i_set > self.i { self.decay_up } else { self.decay_down };
+        let target = i_set + (self.i - i_set) * decay;
         let max_step = p.slew * dt;
         self.i = (self.i + (target - self.i).clamp(-max_step, max_step)).max(0.0);
         self.i_out = (self.i + p.ripple_a * (2.0 * PI * 120.0 * t + self.ripple_phase).sin()).max(0.0);

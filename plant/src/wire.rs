@@ -8,7 +8,7 @@
 //! `sigma(xi)` from the closed-form force balance. That keeps latent heat and the
 //! stress-temperature coupling energy-consistent at any step size.
 
-use crate::convection::Convection;
+use crate::convection::{Convection, HTable};
 use serde::{Deserialize, Serialize};
 
 /// Physical parameters of a wire and its load.
@@ -210,6 +210,7 @@ pub struct Wire {
     /// State.
     pub s: WireState,
     // cached constants
+    h_table: HTable,
     mass: f64,
     perimeter_len: f64,
 }
@@ -236,7 +237,7 @@ impl Wire {
             energy_in: 0.0,
             joule: 0.0,
         };
-        Wire { p, cooling, t_inf, s, mass: p.mass(), perimeter_len: std::f64::consts::PI * p.d * p.l_a }
+        Wire { p, cooling, t_inf, s, h_table: HTable::new(cooling, p.d, t_inf), mass: p.mass(), perimeter_len: std::f64::consts::PI * p.d * p.l_a }
     }
 
     /// Current resistance of the wire alone (ohm).
@@ -251,7 +252,7 @@ impl Wire {
 
     /// Film coefficient at the current state.
     pub fn h(&self) -> f64 {
-        self.cooling.h(self.p.d, self.s.t, self.t_inf)
+        self.h_table.at(self.s.t)
     }
 
     /// Heat loss (W) at the current state.
@@ -326,7 +327,7 @@ impl Wire {
                     x = 0.5 * (lo + hi);
                 }
                 let f = self.residual(x, xi_of(x));
-                if f.abs() < 1e-9 || hi - lo < 1e-12 {
+                if f.abs() < 1e-7 || hi - lo < 1e-11 {
                     break;
                 }
                 if f < 0.0 {

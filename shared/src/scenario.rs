@@ -48,7 +48,9 @@ fn fig8() -> Config {
 
 fn fig9() -> Config {
     Config {
-        run: RunConfig { channels: 1, rate_hz: 100.0, duration_s: 150.0, score_from_s: 20.0, clock: ClockMode::Lockstep },
+        // 200 s: six periods of Eq. 27's slow component (31.6 s); the error still falls from
+        // 5.1 % (20-100 s) to 4.2 % (after 100 s) as the weights adapt from a clean start
+        run: RunConfig { channels: 1, rate_hz: 100.0, duration_s: 200.0, score_from_s: 20.0, clock: ClockMode::Lockstep },
         controller: paper_controller(2.0, 2.0, 20.0),
         reference: ReferenceConfig::Eq27 { freq_hz: 0.1 },
         rig: rig(Medium::VortexAir),
@@ -99,7 +101,7 @@ fn fish_wave() -> Config {
 /// Every built-in scenario.
 pub const SCENARIOS: &[Scenario] = &[
     Scenario { name: "fig8", about: "paper Fig. 8: steps in vortex-cooled air, alpha 0.60 beta 3.00, alpha_m 20", build: fig8 },
-    Scenario { name: "fig9", about: "paper Fig. 9: Eq. 27 at 0.1 Hz, vortex air, wrong alpha = beta = 2, 150 s", build: fig9 },
+    Scenario { name: "fig9", about: "paper Fig. 9: Eq. 27 at 0.1 Hz, vortex air, wrong alpha = beta = 2, 200 s", build: fig9 },
     Scenario { name: "fig10", about: "paper Fig. 10: steps in water 0.347 m/s, alpha 30.76 beta 3.46, alpha_m 40", build: fig10 },
     Scenario {
         name: "fig11",

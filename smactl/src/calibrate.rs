@@ -95,19 +95,21 @@ impl<I: CalIo> Run<'_, I> {
     /// max(min_hold, elapsed/4) differ by less than tol. Returns the settled y.
     fn hold(&mut self, amps: f64, min_hold: f64) -> f64 {
         let dt = self.io.dt();
-        let mut ys: Vec<f64> = Vec::new();
+        // prefix sums of y: window means in O(1)
+        let mut cum: Vec<f64> = vec![0.0];
         loop {
-            ys.push(self.io.tick(amps));
+            let y = self.io.tick(amps);
+            cum.push(cum[cum.len() - 1] + y);
             self.t += dt;
-            let elapsed = ys.len() as f64 * dt;
+            let n = cum.len() - 1;
+            let elapsed = n as f64 * dt;
             if elapsed < min_hold.max(self.s.min_hold_s) {
                 continue;
             }
             let w = ((self.s.min_hold_s.max(elapsed / 4.0)) / dt).round().max(1.0) as usize;
-            if ys.len() >= 2 * w {
-                let n = ys.len();
-                let m1: f64 = ys[n - w..].iter().sum::<f64>() / w as f64;
-                let m0: f64 = ys[n - 2 * w..n - w].iter().sum::<f64>() / w as f64;
+            if n >= 2 * w {
+                let m1 = (cum[n] - cum[n - w]) / w as f64;
+                let m0 = (cum[n - w] - cum[n - 2 * w]) / w as f64;
                 if (m1 - m0).abs() < self.s.tol_m || elapsed >= self.s.max_hold_s {
                     return m1;
                 }
@@ -192,7 +194,7 @@ pub fn calibrate<I: CalIo>(io: &mut I, s: CalSettings) -> Result<CalResult, CalE
     let level_hold = 3.0 / alpha1;
     run.hold(0.0, settle);
     // pass 2a: coarse quasi-static staircase from far below to locate the onset
-    let u2 = run.first_move(u1 / 16.0, 1.1, level_hold, y_rest + moved_by)?;
+    let u2 = run.first_move(u1 / 4.0, 1.1, level_hold, y_rest + moved_by)?;
     run.hold(0.0, settle);
     // pass 2b: fine quasi-static staircase from the last level that did not move
     let u_start = u2 / 1.1;
@@ -235,27 +237,37 @@ impl CalIo for SimCal {
 }
 
 #[cfg(test)]
-mod debug_tests {
+mod tests {
     use super::*;
+    use sma_plant::{Medium, RigParams, Variant};
+
+    /// Prints the correlation multipliers that make the paper's procedure return Table 1's
+    /// alpha on each medium (the paper-matched presets' factors). Slow; run by hand:
+    /// `cargo test --release -p smactl derive_paper_factors -- --ignored --nocapture`.
     #[test]
     #[ignore]
-    fn trace_still_air() {
-        struct Tr(SimCal, f64, f64);
-        impl CalIo for Tr {
-            fn tick(&mut self, a: f64) -> f64 {
-                let y = self.0.tick(a);
-                self.1 += self.0.dt;
-                if (self.1 / 5.0).fract() < self.0.dt * 0.99 || a != self.2 {
-                    eprintln!("t {:8.2} i {:6.3} y {:8.3} mm T {:7.2}", self.1, a, y * 1e3, self.0.rig.truth(0).t);
+    fn derive_paper_factors() {
+        for m in [Medium::StillAir, Medium::VortexAir, Medium::Water0167, Medium::Water0347] {
+            let (a1, _) = m.table1().unwrap();
+            let alpha_at = |f: f64| {
+                let mut p = RigParams { medium: m, variant: Variant::Physics, ..RigParams::default() };
+                p.convection_factor = Some(f);
+                let mut io = SimCal::new(&p, 1000.0).unwrap();
+                calibrate(&mut io, CalSettings::default()).unwrap().alpha
+            };
+            let (mut f0, mut f1) = (0.5, 1.0);
+            let (mut g0, mut g1) = (alpha_at(f0).ln() - a1.ln(), alpha_at(f1).ln() - a1.ln());
+            for _ in 0..8 {
+                let f2 = (f1.ln() - g1 * (f1.ln() - f0.ln()) / (g1 - g0)).exp();
+                f0 = f1;
+                g0 = g1;
+                f1 = f2;
+                g1 = alpha_at(f1).ln() - a1.ln();
+                if g1.abs() < 0.002 {
+                    break;
                 }
-                self.2 = a;
-                y
             }
-            fn dt(&self) -> f64 { self.0.dt }
+            eprintln!("{}: factor {:.4} gives alpha {:.4} (Table 1 {a1})", m.name(), f1, (g1 + a1.ln()).exp());
         }
-        let p = sma_plant::RigParams { medium: sma_plant::Medium::StillAir, ..Default::default() };
-        let mut io = Tr(SimCal::new(&p, 100.0).unwrap(), 0.0, 0.0);
-        let r = calibrate(&mut io, CalSettings::default());
-        eprintln!("{r:?}");
     }
 }

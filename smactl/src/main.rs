@@ -59,12 +59,101 @@ enum Cmd {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// KP hysteresis model tools.
+    Kp {
+        #[command(subcommand)]
+        cmd: KpCmd,
+    },
     /// List the built-in scenarios, or print one as a TOML config.
     Scenarios {
         /// Print this scenario's configuration.
         #[arg(long)]
         show: Option<String>,
     },
+}
+
+#[derive(Subcommand)]
+enum KpCmd {
+    /// Evaluate a model on an input sequence (one value per line), from the memory of a wire
+    /// far below s_min; prints one output per line.
+    Eval {
+        /// MODEL.json.
+        #[arg(long)]
+        model: PathBuf,
+        /// Input file, one value per line.
+        #[arg(long)]
+        input: PathBuf,
+    },
+    /// Fit non-negative weights to a recorded trace (`smactl sim --trace`) or to two
+    /// one-value-per-line files, and write MODEL.json.
+    Fit {
+        /// Trace CSV from `smactl sim --trace`.
+        #[arg(long, conflicts_with_all = ["input", "output_values"])]
+        trace: Option<PathBuf>,
+        /// Channel to take from the trace.
+        #[arg(long, default_value_t = 0)]
+        channel: usize,
+        /// Trace column used as model input.
+        #[arg(long, default_value = "t_hat")]
+        input_column: String,
+        /// Trace column used as model output.
+        #[arg(long, default_value = "y_m")]
+        output_column: String,
+        /// Input values, one per line (instead of --trace).
+        #[arg(long, requires = "output_values")]
+        input: Option<PathBuf>,
+        /// Output values, one per line (instead of --trace).
+        #[arg(long = "outputs")]
+        output_values: Option<PathBuf>,
+        /// Grid size K.
+        #[arg(long, default_value_t = 13)]
+        k: usize,
+        /// Input range.
+        #[arg(long, default_value_t = -10.0, allow_hyphen_values = true)]
+        s_min: f64,
+        /// Input range.
+        #[arg(long, default_value_t = 60.0)]
+        s_max: f64,
+        /// Write the model here.
+        #[arg(long, short)]
+        out: PathBuf,
+    },
+}
+
+fn read(p: &std::path::Path) -> anyhow::Result<String> {
+    std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))
+}
+
+fn kp(cmd: KpCmd) -> anyhow::Result<()> {
+    use smactl::kptool;
+    match cmd {
+        KpCmd::Eval { model, input } => {
+            let mf: sma_law::model_file::ModelFile = serde_json::from_str(&read(&model)?)
+                .map_err(|e| anyhow::anyhow!("{}: not a KP model file: {e}", model.display()))?;
+            let xs = kptool::parse_column(&read(&input)?, &input.display().to_string()).map_err(anyhow::Error::msg)?;
+            let ys = kptool::eval(&mf, &xs).map_err(|e| anyhow::anyhow!("{}: {e}", model.display()))?;
+            let mut out = String::with_capacity(ys.len() * 24);
+            for y in ys {
+                out.push_str(&format!("{y:.17e}\n"));
+            }
+            print!("{out}");
+        }
+        KpCmd::Fit { trace, channel, input_column, output_column, input, output_values, k, s_min, s_max, out } => {
+            let (xs, ys) = match (trace, input, output_values) {
+                (Some(t), _, _) => kptool::columns_from_trace(&read(&t)?, channel, &input_column, &output_column)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", t.display()))?,
+                (None, Some(i), Some(o)) => (
+                    kptool::parse_column(&read(&i)?, &i.display().to_string()).map_err(anyhow::Error::msg)?,
+                    kptool::parse_column(&read(&o)?, &o.display().to_string()).map_err(anyhow::Error::msg)?,
+                ),
+                _ => anyhow::bail!("give --trace FILE, or --input FILE and --outputs FILE"),
+            };
+            let f = kptool::fit(&xs, &ys, kptool::FitSettings { k, s_min, s_max, ..Default::default() }).map_err(anyhow::Error::msg)?;
+            std::fs::write(&out, serde_json::to_string_pretty(&f.model)?).with_context(|| format!("cannot write {}", out.display()))?;
+            println!("fitted {} weights to {} samples: RMS residual {:.3e}; wrote {}", f.model.weights.len(), f.samples, f.rms_residual, out.display());
+        }
+    }
+    Ok(())
 }
 
 fn print_summary(res: &SimResult) {
@@ -117,23 +206,24 @@ fn run() -> anyhow::Result<()> {
                 cfg.run.rate_hz = r;
             }
             cfg.validate()?;
-            let res = match &trace {
+            let (res, lp) = match &trace {
                 Some(p) => {
                     let f = std::fs::File::create(p).with_context(|| format!("cannot create {}", p.display()))?;
                     let mut w = CsvTrace::new(std::io::BufWriter::new(f))?;
-                    let res = sim::run(&cfg, &mut w)?;
+                    let res = sim::run_keep(&cfg, &mut w)?;
                     w.finish().with_context(|| format!("writing {}", p.display()))?;
                     res
                 }
-                None => sim::run(&cfg, &mut |_: &TraceRow| {})?,
+                None => sim::run_keep(&cfg, &mut |_: &TraceRow| {})?,
             };
             print_summary(&res);
             if let Some(p) = json {
                 std::fs::write(&p, serde_json::to_string_pretty(&res)?).with_context(|| format!("cannot write {}", p.display()))?;
             }
             if let Some(p) = save_model {
-                let _ = p;
-                anyhow::bail!("--save-model needs the final controller state (see smactl kp)");
+                let mf = sma_law::model_file::ModelFile::from_model(lp.ctrls[0].model());
+                std::fs::write(&p, serde_json::to_string_pretty(&mf)?).with_context(|| format!("cannot write {}", p.display()))?;
+                println!("saved channel 0's adapted model to {}", p.display());
             }
         }
         Cmd::Calibrate { config, scenario, all_presets, write, json } => {
@@ -198,6 +288,7 @@ fn run() -> anyhow::Result<()> {
                 }
             }
         }
+        Cmd::Kp { cmd } => kp(cmd)?,
         Cmd::Scenarios { show } => match show {
             Some(n) => {
                 let s = scenario::find(&n).ok_or_else(|| anyhow::anyhow!("no built-in scenario `{n}`"))?;

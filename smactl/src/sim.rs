@@ -248,6 +248,11 @@ impl Scorer {
 
 /// Run a configuration in simulated time; `sink` sees every row (trace writers, recorders).
 pub fn run(cfg: &Config, sink: &mut dyn TickSink) -> anyhow::Result<SimResult> {
+    run_keep(cfg, sink).map(|(r, _)| r)
+}
+
+/// As [`run`], also returning the loop (final controller and rig state).
+pub fn run_keep(cfg: &Config, sink: &mut dyn TickSink) -> anyhow::Result<(SimResult, Loop)> {
     let mut lp = Loop::new(cfg)?;
     let n = cfg.run.channels;
     let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
@@ -304,7 +309,7 @@ pub fn run(cfg: &Config, sink: &mut dyn TickSink) -> anyhow::Result<SimResult> {
             }
         })
         .collect();
-    Ok(SimResult {
+    let res = SimResult {
         name: cfg.name.clone(),
         rate_hz: cfg.run.rate_hz,
         duration_s: n_ticks as f64 * dt,
@@ -312,7 +317,8 @@ pub fn run(cfg: &Config, sink: &mut dyn TickSink) -> anyhow::Result<SimResult> {
         score_from_s: cfg.run.score_from_s,
         sim_speed_x_realtime: n_ticks as f64 * dt / wall.max(1e-9),
         channels,
-    })
+    };
+    Ok((res, lp))
 }
 
 /// Settling of each step (after the first level) of a step reference.
