@@ -60,11 +60,13 @@ fn fig9() -> Config {
 
 fn fig10() -> Config {
     Config {
-        // 4 s holds: from a clean start the first step needs about 2.2 s to settle in water
-        run: RunConfig { channels: 1, rate_hz: 100.0, duration_s: 24.0, score_from_s: 0.0, clock: ClockMode::Lockstep },
+        // 10 s holds: from a clean start on the paper-matched rig the first steps limit-cycle
+        // by about +-3 mm for some 15 s while the weights adapt; with 10 s holds every step
+        // settles (the first in about 7 s, the later ones in 1-2 s)
+        run: RunConfig { channels: 1, rate_hz: 100.0, duration_s: 60.0, score_from_s: 0.0, clock: ClockMode::Lockstep },
         controller: paper_controller(30.76, 3.46, 40.0),
         reference: ReferenceConfig::Steps {
-            times_s: vec![0.0, 4.0, 8.0, 12.0, 16.0, 20.0],
+            times_s: vec![0.0, 10.0, 20.0, 30.0, 40.0, 50.0],
             values: vec![0.15, 0.30, 0.20, 0.35, 0.25, 0.15],
             units: Units::In,
         },
