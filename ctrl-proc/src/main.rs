@@ -1,1 +1,251 @@
-fn main() {}
+//! ctrl-proc: one instance owns a channel range. It blocks on the DAQ event (with a
+//! deadline, never spinning), runs each owned channel's controller step from the control
+//! library, and publishes `SupplyCmd` and `CtrlState` with the DAQ `seq` and `t_sample`.
+
+use clap::Parser;
+use serde::Serialize;
+use shared::config::ClockMode;
+use shared::ipc::{self, names, In, Out};
+use shared::proc::{CommonArgs, HealthPub, LoopStats};
+use shared::wire::{role, CtrlState, DaqFrame, SupplyCmd};
+use sma_law::score::StreamScore;
+use sma_law::ChannelController;
+use std::process::ExitCode;
+use std::time::Duration;
+
+#[global_allocator]
+static A: shared::alloc::Counting = shared::alloc::Counting;
+
+#[derive(Parser)]
+#[command(name = "ctrl-proc", about = "Per-channel adaptive controller process of the SMA pipeline")]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Which `pipeline.ctrl_instances` entry this process runs (0 when there is one).
+    #[arg(long, default_value_t = 0)]
+    instance: usize,
+    /// Save each owned channel's adapted KP model to DIR/model-<ch>.json when stopping.
+    #[arg(long)]
+    save_models: Option<std::path::PathBuf>,
+}
+
+#[derive(Serialize)]
+struct ChannelFigures {
+    channel: usize,
+    rms_error_pct_pp: f64,
+    phase_lag_deg: Option<f64>,
+    amplitude_ratio: Option<f64>,
+    max_current_a: f64,
+    scored_samples: u64,
+}
+
+#[derive(Serialize)]
+struct Summary {
+    role: &'static str,
+    instance: usize,
+    channels: [usize; 2],
+    stats: LoopStats,
+    compute_p50_ns: u64,
+    compute_max_ns: u64,
+    figures: Vec<ChannelFigures>,
+    rt: shared::rt::RtStatus,
+}
+
+fn run() -> Result<(), String> {
+    let args = Args::parse();
+    let cfg = args.common.load()?;
+    ipc::install_signal_handlers();
+    let ranges = cfg.ctrl_ranges();
+    let [b, e] = *ranges.get(args.instance).ok_or_else(|| {
+        format!("--instance {}: the config has {} controller instance(s) (pipeline.ctrl_instances)", args.instance, ranges.len())
+    })?;
+    let reference = cfg.reference().map_err(|e| e.to_string())?;
+    let warm = match &cfg.controller.kp.model {
+        Some(p) => {
+            let path = cfg.base_dir.join(p);
+            let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
+            let mf: sma_law::model_file::ModelFile = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+            Some(mf.to_model().map_err(|e| format!("{}: {e}", path.display()))?)
+        }
+        None => None,
+    };
+    let mut ctrls: Vec<ChannelController> = (b..e)
+        .map(|ch| {
+            let p = cfg.law_params(ch);
+            match &warm {
+                Some(m) => ChannelController::with_model(p, m.clone()),
+                None => ChannelController::new(p),
+            }
+            .map_err(|err| format!("{}: channel {ch}: {err}", cfg.source))
+        })
+        .collect::<Result<_, _>>()?;
+    let mut scores: Vec<StreamScore> = (b..e).map(|_| StreamScore::new(reference.fundamental())).collect();
+    let mut max_i = vec![0.0f64; e - b];
+
+    let name = format!("ctrl-proc-{}", args.instance);
+    let node = ipc::node(&cfg.ipc, &name).map_err(|e| e.to_string())?;
+    let n_inst = ranges.len();
+    let daq = In::<DaqFrame>::open(&node, &cfg.ipc.service(names::DAQ), 1).map_err(|e| e.to_string())?;
+    let cmd_out = Out::<SupplyCmd>::open(&node, &cfg.ipc.service(names::SUPPLY_CMD), n_inst).map_err(|e| e.to_string())?;
+    let state_out = Out::<CtrlState>::open(&node, &cfg.ipc.service(names::CTRL_STATE), n_inst).map_err(|e| e.to_string())?;
+    let rt = shared::rt::apply(&cfg.rt.ctrl, &name)?;
+    let mut health = HealthPub::open(&node, &cfg, &format!("ctrl{}", args.instance), role::CTRL, rt.fifo).map_err(|e| e.to_string())?;
+
+    // supply-proc (and the logger) must hear the commands before the first frame arrives
+    let want = 1 + cfg.pipeline.logger as usize;
+    if !shared::proc::wait_for(cfg.pipeline.peer_timeout_s, || cmd_out.subscribers() >= want) {
+        if ipc::stop_requested() {
+            return Ok(());
+        }
+        return Err(format!(
+            "missing peer: service `{}` has {} of {want} subscribers (supply-proc{}) after {} s",
+            cmd_out.name(),
+            cmd_out.subscribers(),
+            if cfg.pipeline.logger { ", logger-proc" } else { "" },
+            cfg.pipeline.peer_timeout_s
+        ));
+    }
+    cmd_out.update_connections();
+    state_out.update_connections();
+
+    let period_ns = (1e9 / cfg.run.rate_hz).round() as u64;
+    let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
+    let realtime = cfg.run.clock == ClockMode::Realtime;
+    let mut frame = DaqFrame::zeroed();
+    let mut cmd = SupplyCmd::zeroed();
+    cmd.instance = args.instance as u32;
+    cmd.ch_begin = b as u32;
+    cmd.ch_end = e as u32;
+    let mut st = CtrlState::zeroed();
+    st.instance = args.instance as u32;
+    st.ch_begin = b as u32;
+    st.ch_end = e as u32;
+    let mut stats = LoopStats::default();
+    let mut last_seq: Option<u64> = None;
+    let mut compute = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).map_err(|e| e.to_string())?;
+    let idle_limit = Duration::from_secs_f64(cfg.pipeline.peer_timeout_s);
+    let wait_step = Duration::from_millis(100);
+    let mut idle = Duration::ZERO;
+    let score_from = cfg.run.score_from_s;
+
+    let mut watch = shared::proc::AllocWatch::default();
+    'outer: while !ipc::stop_requested() {
+        if !daq.wait(wait_step) {
+            // no frame: fall through to a receive anyway (a lost wake-up must not stall us)
+            idle += wait_step;
+        }
+        while daq.take(&mut frame).map_err(|e| e.to_string())? {
+            idle = Duration::ZERO;
+            watch.tick(stats.ticks);
+            let t_recv = ipc::now_ns();
+            if let Some(l) = last_seq {
+                if frame.seq > l + 1 {
+                    stats.gaps += frame.seq - l - 1;
+                }
+            }
+            last_seq = Some(frame.seq);
+            for (i, c) in ctrls.iter_mut().enumerate() {
+                let ch = b + i;
+                let r = reference.value(frame.t_s, ch);
+                let o = c.step(frame.y_m[ch], r);
+                cmd.i_cmd_a[ch] = o.i_cmd;
+                st.r[ch] = o.r;
+                st.y[ch] = o.y;
+                st.y_hat[ch] = o.y_hat;
+                st.t_hat[ch] = o.t_hat;
+                st.t_r[ch] = o.t_r;
+                st.u[ch] = o.u;
+                st.i_cmd[ch] = o.i_cmd;
+                st.eps[ch] = o.eps;
+                if frame.t_s >= score_from - 1e-12 {
+                    scores[i].add(frame.t_s, o.r, o.y);
+                }
+                if o.i_cmd > max_i[i] {
+                    max_i[i] = o.i_cmd;
+                }
+            }
+            cmd.seq = frame.seq;
+            cmd.t_sample_ns = frame.t_sample_ns;
+            cmd.t_ctrl_recv_ns = t_recv;
+            cmd.t_ctrl_publish_ns = ipc::now_ns();
+            let c_ns = cmd.t_ctrl_publish_ns - t_recv;
+            cmd_out.send(&cmd).map_err(|e| e.to_string())?;
+            st.seq = frame.seq;
+            st.t_sample_ns = frame.t_sample_ns;
+            st.compute_ns = c_ns;
+            state_out.send(&st).map_err(|e| e.to_string())?;
+            compute.saturating_record(c_ns.max(1));
+            let done = ipc::now_ns();
+            stats.ticks += 1;
+            stats.worst_cycle_ns = stats.worst_cycle_ns.max(done - t_recv);
+            if realtime && done > frame.t_sample_ns + period_ns {
+                stats.deadline_misses += 1;
+            }
+            health.tick(done, &stats, watch.base(), 0);
+            if frame.seq + 1 >= n_ticks {
+                watch.freeze();
+                break 'outer;
+            }
+        }
+        if idle >= idle_limit && daq.publishers() == 0 {
+            break;
+        }
+    }
+    watch.finish(&mut stats);
+    health.publish(&stats, watch.base(), 0);
+
+    if let Some(dir) = &args.save_models {
+        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        for (i, c) in ctrls.iter().enumerate() {
+            let p = dir.join(format!("model-{}.json", b + i));
+            let mf = sma_law::model_file::ModelFile::from_model(c.model());
+            std::fs::write(&p, serde_json::to_string_pretty(&mf).map_err(|e| e.to_string())?).map_err(|e| format!("{}: {e}", p.display()))?;
+        }
+    }
+    let figures = scores
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let ap = s.amplitude_phase();
+            ChannelFigures {
+                channel: b + i,
+                rms_error_pct_pp: s.rms_error_pct_pp(),
+                phase_lag_deg: ap.map(|x| x.1),
+                amplitude_ratio: ap.map(|x| x.0),
+                max_current_a: max_i[i],
+                scored_samples: s.count(),
+            }
+        })
+        .collect();
+    let summary = Summary {
+        role: "ctrl",
+        instance: args.instance,
+        channels: [b, e],
+        stats,
+        compute_p50_ns: compute.value_at_quantile(0.5),
+        compute_max_ns: compute.max(),
+        figures,
+        rt,
+    };
+    shared::proc::write_summary(args.common.summary.as_deref(), &summary);
+    eprintln!(
+        "{name}: channels {b}..{e}, {} frames, {} gaps, {} deadline misses, compute p50 {:.1} us, {} allocations for {} publishes in the loop",
+        stats.ticks,
+        stats.gaps,
+        stats.deadline_misses,
+        compute.value_at_quantile(0.5) as f64 / 1e3,
+        stats.loop_allocs,
+        stats.loop_publishes
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("ctrl-proc: error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}

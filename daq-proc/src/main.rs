@@ -1,1 +1,209 @@
-fn main() {}
+//! daq-proc: owns time. Each tick it samples every channel (the simulated rig is the default
+//! ADC backend), stamps `seq` and `t_sample`, publishes a `DaqFrame` and notifies.
+//!
+//! - `realtime`: absolute deadlines (clock_nanosleep, CLOCK_MONOTONIC, TIMER_ABSTIME). At tick
+//!   k it applies the newest DAC values (supply-proc's answer to tick k-1; a late or missing
+//!   answer is a deadline miss and the previous output is held), advances the rig by one
+//!   period, samples, publishes.
+//! - `lockstep`: samples, publishes, then waits (blocking, with a timeout) for the DAC answer
+//!   to this very tick before advancing the rig: deterministic, as fast as the chain allows,
+//!   and bit for bit the in-process simulation.
+
+use clap::Parser;
+use serde::Serialize;
+use shared::config::ClockMode;
+use shared::ipc::{self, names, In, Out};
+use shared::proc::{CommonArgs, HealthPub, LoopStats};
+use shared::wire::{role, DaqFrame, SimDac};
+use sma_plant::{Rig, Sample};
+use std::process::ExitCode;
+use std::time::Duration;
+
+#[global_allocator]
+static A: shared::alloc::Counting = shared::alloc::Counting;
+
+#[derive(Parser)]
+#[command(name = "daq-proc", about = "DAQ sampling process of the SMA pipeline")]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+}
+
+#[derive(Serialize)]
+struct Summary {
+    role: &'static str,
+    clock: ClockMode,
+    stats: LoopStats,
+    late_commands: u64,
+    rt: shared::rt::RtStatus,
+    stopped_by_signal: bool,
+}
+
+fn run() -> Result<(), String> {
+    let args = Args::parse();
+    let cfg = args.common.load()?;
+    ipc::install_signal_handlers();
+    let n = cfg.run.channels;
+    let dt = 1.0 / cfg.run.rate_hz;
+    let period_ns = (1e9 / cfg.run.rate_hz).round() as u64;
+    let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
+    let mut rig = Rig::new(&cfg.rig, n).map_err(|e| format!("{}: rig.{e}", cfg.source))?;
+
+    let node = ipc::node(&cfg.ipc, "daq-proc").map_err(|e| e.to_string())?;
+    let n_inst = cfg.ctrl_ranges().len();
+    let daq = Out::<DaqFrame>::open(&node, &cfg.ipc.service(names::DAQ), 1).map_err(|e| e.to_string())?;
+    let dac = In::<SimDac>::open(&node, &cfg.ipc.service(names::SIM_DAC), 1).map_err(|e| e.to_string())?;
+    let realtime = cfg.run.clock == ClockMode::Realtime;
+    let rt = shared::rt::apply(&cfg.rt.daq, "daq-proc")?;
+    let mut health = HealthPub::open(&node, &cfg, "daq", role::DAQ, rt.fifo).map_err(|e| e.to_string())?;
+
+    // peers: every controller instance (and the logger) subscribed, supply-proc publishing
+    let want_subs = n_inst + cfg.pipeline.logger as usize;
+    let ok = shared::proc::wait_for(cfg.pipeline.peer_timeout_s, || daq.subscribers() >= want_subs && dac.publishers() >= 1);
+    if !ok {
+        if ipc::stop_requested() {
+            return Ok(());
+        }
+        return Err(format!(
+            "missing peer: service `{}` has {} of {} subscribers (ctrl-proc x{}{}) and service `{}` has {} publisher(s) (supply-proc) after {} s",
+            daq.name(),
+            daq.subscribers(),
+            want_subs,
+            n_inst,
+            if cfg.pipeline.logger { " + logger-proc" } else { "" },
+            dac.name(),
+            dac.publishers(),
+            cfg.pipeline.peer_timeout_s
+        ));
+    }
+    daq.update_connections();
+    std::thread::sleep(Duration::from_millis(20));
+
+    let mut samples = vec![Sample::default(); n];
+    let mut frame = DaqFrame::zeroed();
+    frame.n_channels = n as u32;
+    let mut d = SimDac::zeroed();
+    let mut stats = LoopStats::default();
+    let mut late = 0u64;
+    let lockstep_timeout = Duration::from_secs_f64(cfg.pipeline.lockstep_timeout_s);
+    let mut error: Option<String> = None;
+
+    let fill = |frame: &mut DaqFrame, samples: &[Sample], k: u64| {
+        frame.seq = k;
+        frame.t_s = k as f64 * dt;
+        for (ch, s) in samples.iter().enumerate() {
+            frame.y_m[ch] = s.y;
+            frame.i_meas_a[ch] = s.i;
+            frame.y_code[ch] = s.y_code;
+            frame.i_code[ch] = s.i_code;
+        }
+    };
+
+    let mut watch = shared::proc::AllocWatch::default();
+    let t0 = ipc::now_ns() + 5 * period_ns;
+    let mut last_dac_seq: Option<u64> = None;
+    for k in 0..n_ticks {
+        if ipc::stop_requested() {
+            break;
+        }
+        watch.tick(k);
+        if realtime {
+            let deadline = t0 + k * period_ns;
+            ipc::sleep_until_ns(deadline);
+            let wake = ipc::now_ns();
+            // newest DAC answer
+            while dac.take(&mut d).map_err(|e| e.to_string())? {
+                last_dac_seq = Some(d.seq);
+                for ch in 0..n {
+                    rig.set_program_volts(ch, d.v_prog[ch]);
+                }
+            }
+            dac.drain_events();
+            frame.flags = 0;
+            if k > 0 && last_dac_seq != Some(k - 1) {
+                late += 1;
+                frame.flags = 1;
+            }
+            if k > 0 {
+                rig.advance(dt);
+            }
+            frame.t_sample_ns = ipc::now_ns();
+            rig.sample(&mut samples);
+            fill(&mut frame, &samples, k);
+            frame.t_publish_ns = ipc::now_ns();
+            daq.send(&frame).map_err(|e| e.to_string())?;
+            let end = ipc::now_ns();
+            stats.worst_cycle_ns = stats.worst_cycle_ns.max(end - wake);
+            if wake > deadline + period_ns || end > deadline + period_ns {
+                stats.deadline_misses += 1;
+            }
+        } else {
+            frame.t_sample_ns = ipc::now_ns();
+            rig.sample(&mut samples);
+            fill(&mut frame, &samples, k);
+            frame.flags = 0;
+            frame.t_publish_ns = ipc::now_ns();
+            daq.send(&frame).map_err(|e| e.to_string())?;
+            // the answer to this tick, within the lockstep timeout
+            let mut got = false;
+            let give_up = frame.t_publish_ns + lockstep_timeout.as_nanos() as u64;
+            loop {
+                while dac.take(&mut d).map_err(|e| e.to_string())? {
+                    if d.seq == k {
+                        got = true;
+                    }
+                }
+                if got || ipc::stop_requested() {
+                    break;
+                }
+                let now = ipc::now_ns();
+                if now >= give_up {
+                    error = Some(format!(
+                        "lockstep: no answer to tick {k} on service `{}` within {} s (supply-proc or ctrl-proc stopped?)",
+                        dac.name(),
+                        cfg.pipeline.lockstep_timeout_s
+                    ));
+                    break;
+                }
+                dac.wait(Duration::from_nanos(give_up - now));
+            }
+            if !got {
+                break;
+            }
+            for ch in 0..n {
+                rig.set_program_volts(ch, d.v_prog[ch]);
+            }
+            rig.advance(dt);
+            stats.worst_cycle_ns = stats.worst_cycle_ns.max(ipc::now_ns() - frame.t_sample_ns);
+        }
+        stats.ticks += 1;
+        health.tick(frame.t_publish_ns, &stats, watch.base(), 0);
+    }
+    watch.finish(&mut stats);
+    health.publish(&stats, watch.base(), 0);
+    let summary = Summary { role: "daq", clock: cfg.run.clock, stats, late_commands: late, rt, stopped_by_signal: ipc::stop_requested() };
+    shared::proc::write_summary(args.common.summary.as_deref(), &summary);
+    eprintln!(
+        "daq-proc: {} ticks, {} deadline misses, {} late commands, worst cycle {:.1} us, {} allocations for {} publishes in the loop",
+        stats.ticks,
+        stats.deadline_misses,
+        late,
+        stats.worst_cycle_ns as f64 / 1e3,
+        stats.loop_allocs,
+        stats.loop_publishes
+    );
+    match error {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("daq-proc: error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}

@@ -235,6 +235,42 @@ pub struct ChannelOverride {
     pub i_max: Option<f64>,
 }
 
+/// `[pipeline]`: how the processes share the work.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PipelineConfig {
+    /// Channel ranges `[begin, end)` of each ctrl-proc instance; empty: one instance owns all.
+    pub ctrl_instances: Vec<[usize; 2]>,
+    /// Ticks without a complete command before supply-proc forces every output to 0 A.
+    pub watchdog_ticks: u32,
+    /// How long a process waits for its peers at start-up (s).
+    pub peer_timeout_s: f64,
+    /// Lockstep: how long daq-proc waits for the previous tick's command (s).
+    pub lockstep_timeout_s: f64,
+    /// Whether logger-proc is part of the run (daq-proc waits for it before the first tick).
+    pub logger: bool,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        PipelineConfig { ctrl_instances: Vec::new(), watchdog_ticks: 5, peer_timeout_s: 10.0, lockstep_timeout_s: 2.0, logger: true }
+    }
+}
+
+/// `[rt]`: real-time settings per process.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct RtSection {
+    /// daq-proc.
+    pub daq: crate::rt::RtConfig,
+    /// ctrl-proc (every instance).
+    pub ctrl: crate::rt::RtConfig,
+    /// supply-proc.
+    pub supply: crate::rt::RtConfig,
+    /// logger-proc (normally off: the logger must never compete with the loop).
+    pub logger: crate::rt::RtConfig,
+}
+
 /// The whole configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
@@ -251,6 +287,12 @@ pub struct Config {
     pub reference: ReferenceConfig,
     /// `[rig]`: the simulated rig.
     pub rig: RigParams,
+    /// `[pipeline]`.
+    pub pipeline: PipelineConfig,
+    /// `[ipc]`.
+    pub ipc: crate::ipc::IpcConfig,
+    /// `[rt]`.
+    pub rt: RtSection,
     /// Directory relative paths resolve against (not part of the file).
     #[serde(skip)]
     pub base_dir: PathBuf,
@@ -386,8 +428,48 @@ impl Config {
                 }
             }
         }
-        self.reference().map_err(|e| e)?;
+        self.reference()?;
+        let pl = &self.pipeline;
+        let inst = self.ctrl_ranges();
+        let mut owner: Vec<Option<usize>> = vec![None; r.channels];
+        for (i, [b, e]) in inst.iter().copied().enumerate() {
+            if b >= e || e > r.channels {
+                return Err(err(f, format!("pipeline.ctrl_instances[{i}]"), format!("[{b}, {e}) is not a channel range within 0..{}", r.channels)));
+            }
+            for (ch, o) in owner.iter_mut().enumerate().take(e).skip(b) {
+                if let Some(j) = *o {
+                    return Err(err(f, format!("pipeline.ctrl_instances[{i}]"), format!("channel {ch} is claimed by instances {j} and {i}")));
+                }
+                *o = Some(i);
+            }
+        }
+        if let Some(ch) = owner.iter().position(Option::is_none) {
+            return Err(err(f, "pipeline.ctrl_instances", format!("channel {ch} has no controller instance")));
+        }
+        if pl.watchdog_ticks == 0 {
+            return Err(err(f, "pipeline.watchdog_ticks", "must be at least 1"));
+        }
+        if !(pl.peer_timeout_s > 0.0) || !(pl.lockstep_timeout_s > 0.0) {
+            return Err(err(f, "pipeline.peer_timeout_s", "timeouts must be positive"));
+        }
+        for (n, rt) in [("daq", &self.rt.daq), ("ctrl", &self.rt.ctrl), ("supply", &self.rt.supply), ("logger", &self.rt.logger)] {
+            if rt.priority > 99 {
+                return Err(err(f, format!("rt.{n}.priority"), "SCHED_FIFO priorities are 1..99"));
+            }
+        }
+        if self.ipc.prefix.is_empty() || self.ipc.prefix.contains('/') {
+            return Err(err(f, "ipc.prefix", "must be a non-empty file-name prefix"));
+        }
         Ok(())
+    }
+
+    /// Channel ranges of the controller instances (one over all channels when none are given).
+    pub fn ctrl_ranges(&self) -> Vec<[usize; 2]> {
+        if self.pipeline.ctrl_instances.is_empty() {
+            vec![[0, self.run.channels]]
+        } else {
+            self.pipeline.ctrl_instances.clone()
+        }
     }
 
     /// The law parameters of channel `ch` (controller defaults plus overrides).
@@ -596,6 +678,15 @@ mod tests {
         let e = parse("[reference]\nkind = \"csv\"\npath = \"nope.csv\"\n").unwrap_err();
         assert_eq!(e.key, "reference.path");
         assert!(e.problem.contains("nope.csv"));
+    }
+
+    #[test]
+    fn two_controllers_claiming_one_channel_are_named() {
+        let e = parse("[run]\nchannels = 8\n[pipeline]\nctrl_instances = [[0, 5], [4, 8]]\n").unwrap_err();
+        assert_eq!(e.key, "pipeline.ctrl_instances[1]");
+        assert!(e.problem.contains("channel 4") && e.problem.contains("instances 0 and 1"), "{e}");
+        let e = parse("[run]\nchannels = 8\n[pipeline]\nctrl_instances = [[0, 4]]\n").unwrap_err();
+        assert!(e.problem.contains("channel 4 has no controller"), "{e}");
     }
 
     #[test]

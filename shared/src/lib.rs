@@ -3,7 +3,12 @@
 //! real-time setup.
 #![warn(missing_docs)]
 
+pub mod alloc;
 pub mod config;
+pub mod ipc;
+pub mod proc;
+pub mod rt;
 pub mod scenario;
+pub mod wire;
 
 pub use config::{Config, ConfigError};

@@ -1,1 +1,327 @@
-fn main() {}
+//! supply-proc: the only process that drives outputs. It merges the controller instances'
+//! commands per tick, validates them (finite, 0..i_max per channel, from the instance that
+//! owns the channel), writes the outputs (the simulated DAC by default), stamps `t_apply`,
+//! and publishes `SupplyState`. Its watchdog forces every output to 0 A when commands stop
+//! and latches the fault. On every way out (end of run, SIGINT/SIGTERM, error) it writes 0 A
+//! first.
+
+use clap::Parser;
+use hdrhistogram::Histogram;
+use serde::Serialize;
+use shared::config::ClockMode;
+use shared::ipc::{self, names, In, Out};
+use shared::proc::{CommonArgs, HealthPub, LoopStats};
+use shared::wire::{fault, role, SimDac, SupplyCmd, SupplyState, MAX_CHANNELS};
+use std::process::ExitCode;
+use std::time::Duration;
+
+#[global_allocator]
+static A: shared::alloc::Counting = shared::alloc::Counting;
+
+#[derive(Parser)]
+#[command(name = "supply-proc", about = "Power-supply command process of the SMA pipeline")]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Write every applied command (f64 little-endian, ticks x channels) here at the end.
+    #[arg(long)]
+    dump_commands: Option<std::path::PathBuf>,
+}
+
+#[derive(Serialize, Default)]
+struct Percentiles {
+    samples: u64,
+    p50_us: f64,
+    p99_us: f64,
+    p999_us: f64,
+    p9999_us: f64,
+    max_us: f64,
+}
+
+fn pct(h: &Histogram<u64>) -> Percentiles {
+    let us = |v: u64| v as f64 / 1e3;
+    Percentiles {
+        samples: h.len(),
+        p50_us: us(h.value_at_quantile(0.5)),
+        p99_us: us(h.value_at_quantile(0.99)),
+        p999_us: us(h.value_at_quantile(0.999)),
+        p9999_us: us(h.value_at_quantile(0.9999)),
+        max_us: us(h.max()),
+    }
+}
+
+#[derive(Serialize)]
+struct Summary {
+    role: &'static str,
+    stats: LoopStats,
+    applied_ticks: u64,
+    incomplete_ticks: u64,
+    rejected_nonfinite: u64,
+    clamped_negative: u64,
+    clamped_above_i_max: u64,
+    rejected_wrong_owner: u64,
+    watchdog_trips: u64,
+    fault: u32,
+    end_to_end: Percentiles,
+    hop_daq_to_ctrl: Percentiles,
+    hop_ctrl_compute: Percentiles,
+    hop_ctrl_to_supply: Percentiles,
+    hop_supply_apply: Percentiles,
+    rt: shared::rt::RtStatus,
+}
+
+/// `SimDac::seq` of a write that answers no tick (start-up, watchdog, shutdown).
+const NO_TICK: u64 = u64::MAX;
+
+struct Outputs {
+    dac: Out<SimDac>,
+    msg: SimDac,
+    volts_per_amp: f64,
+}
+
+impl Outputs {
+    /// Write currents (A) to the outputs; returns t_apply.
+    fn write(&mut self, seq: u64, amps: &[f64; MAX_CHANNELS], n: usize) -> Result<u64, String> {
+        self.msg.seq = seq;
+        for ch in 0..n {
+            self.msg.v_prog[ch] = amps[ch] * self.volts_per_amp;
+        }
+        let t = ipc::now_ns();
+        self.msg.t_apply_ns = t;
+        self.dac.send(&self.msg).map_err(|e| e.to_string())?;
+        Ok(t)
+    }
+    /// 0 A on every output as the answer to tick `seq`.
+    fn zero_answer(&mut self, seq: u64) {
+        let z = [0.0; MAX_CHANNELS];
+        let _ = self.write(seq, &z, MAX_CHANNELS);
+    }
+    /// 0 A on every output, answering no tick (seq = u64::MAX).
+    fn zero(&mut self) {
+        self.zero_answer(NO_TICK);
+    }
+}
+
+fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
+    let cfg = args.common.load()?;
+    ipc::install_signal_handlers();
+    let n = cfg.run.channels;
+    let ranges = cfg.ctrl_ranges();
+    let n_inst = ranges.len();
+    let i_max: Vec<f64> = (0..n).map(|ch| cfg.law_params(ch).i_max.min(cfg.rig.supply.i_max)).collect();
+    let node = ipc::node(&cfg.ipc, "supply-proc").map_err(|e| e.to_string())?;
+    let cmd_in = In::<SupplyCmd>::open(&node, &cfg.ipc.service(names::SUPPLY_CMD), n_inst).map_err(|e| e.to_string())?;
+    let state_out = Out::<SupplyState>::open(&node, &cfg.ipc.service(names::SUPPLY_STATE), 1).map_err(|e| e.to_string())?;
+    let dac = Out::<SimDac>::open(&node, &cfg.ipc.service(names::SIM_DAC), 1).map_err(|e| e.to_string())?;
+    *outputs_slot = Some(Outputs { dac, msg: SimDac::zeroed(), volts_per_amp: cfg.rig.supply.volts_per_amp });
+    let outputs = outputs_slot.as_mut().expect("just set");
+    outputs.zero();
+    let rt = shared::rt::apply(&cfg.rt.supply, "supply-proc")?;
+    let mut health = HealthPub::open(&node, &cfg, "supply", role::SUPPLY, rt.fifo).map_err(|e| e.to_string())?;
+
+    let period_ns = (1e9 / cfg.run.rate_hz).round() as u64;
+    let realtime = cfg.run.clock == ClockMode::Realtime;
+    let watchdog_ns = if realtime {
+        cfg.pipeline.watchdog_ticks as u64 * period_ns
+    } else {
+        (cfg.pipeline.lockstep_timeout_s * 1e9) as u64
+    };
+    let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
+    let mut dump: Vec<f64> = if args.dump_commands.is_some() { Vec::with_capacity(n_ticks as usize * n) } else { Vec::new() };
+
+    let hist = || Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds");
+    let (mut h_e2e, mut h_dc, mut h_cc, mut h_cs, mut h_sa) = (hist(), hist(), hist(), hist(), hist());
+    let mut stats = LoopStats::default();
+    let mut cmd = SupplyCmd::zeroed();
+    let mut merged = [0.0f64; MAX_CHANNELS];
+    let mut have = vec![false; n_inst];
+    let mut cur_seq: Option<u64> = None;
+    let mut cur_t_sample = 0u64;
+    let mut cur_recv;
+    let mut cur_ctrl_pub = 0u64;
+    let mut state = SupplyState::zeroed();
+    state.n_channels = n as u32;
+    let (mut nonfinite, mut negative, mut above, mut owner, mut incomplete, mut trips, mut applied) = (0u64, 0u64, 0u64, 0u64, 0u64, 0u64, 0u64);
+    let mut fault_bits = 0u32;
+    let mut last_apply_ns = ipc::now_ns();
+    let mut last_seq_per_inst: Vec<Option<u64>> = vec![None; n_inst];
+    let mut started = false;
+    let wait_step = Duration::from_nanos(period_ns.clamp(100_000, 10_000_000));
+
+    let mut watch = shared::proc::AllocWatch::default();
+    while !ipc::stop_requested() {
+        cmd_in.wait(wait_step);
+        while cmd_in.take(&mut cmd).map_err(|e| e.to_string())? {
+            watch.tick(stats.ticks);
+            let recv = ipc::now_ns();
+            let inst = cmd.instance as usize;
+            // owner check: the instance must exist and claim exactly its configured range
+            if inst >= n_inst || [cmd.ch_begin as usize, cmd.ch_end as usize] != ranges[inst] {
+                owner += 1;
+                if owner == 1 {
+                    eprintln!("supply-proc: rejected a command from instance {inst} claiming channels {}..{}: not its range", cmd.ch_begin, cmd.ch_end);
+                }
+                continue;
+            }
+            if let Some(l) = last_seq_per_inst[inst] {
+                if cmd.seq > l + 1 {
+                    stats.gaps += cmd.seq - l - 1;
+                }
+            }
+            last_seq_per_inst[inst] = Some(cmd.seq);
+            started = true;
+            match cur_seq {
+                Some(s) if cmd.seq == s => {}
+                Some(s) if cmd.seq < s => continue, // stale
+                _ => {
+                    if cur_seq.is_some() && have.iter().any(|h| !h) {
+                        incomplete += 1;
+                    }
+                    cur_seq = Some(cmd.seq);
+                    have.iter_mut().for_each(|h| *h = false);
+                    cur_t_sample = cmd.t_sample_ns;
+                    cur_ctrl_pub = 0;
+                }
+            }
+            let [b, e] = ranges[inst];
+            for ch in b..e {
+                let v = cmd.i_cmd_a[ch];
+                merged[ch] = if !v.is_finite() {
+                    nonfinite += 1;
+                    0.0
+                } else if v < 0.0 {
+                    negative += 1;
+                    0.0
+                } else if v > i_max[ch] {
+                    above += 1;
+                    i_max[ch]
+                } else {
+                    v
+                };
+            }
+            have[inst] = true;
+            cur_recv = recv;
+            cur_ctrl_pub = cur_ctrl_pub.max(cmd.t_ctrl_publish_ns);
+            if cmd.t_ctrl_recv_ns >= cmd.t_sample_ns {
+                h_dc.saturating_record((cmd.t_ctrl_recv_ns - cmd.t_sample_ns).max(1));
+                h_cc.saturating_record((cmd.t_ctrl_publish_ns - cmd.t_ctrl_recv_ns).max(1));
+            }
+            if have.iter().all(|h| *h) {
+                let seq = cur_seq.unwrap_or(0);
+                let t_apply = if fault_bits != 0 {
+                    outputs.zero_answer(seq);
+                    ipc::now_ns()
+                } else {
+                    outputs.write(seq, &merged, n)?
+                };
+                applied += 1;
+                last_apply_ns = t_apply;
+                h_cs.saturating_record(cur_recv.saturating_sub(cur_ctrl_pub).max(1));
+                h_sa.saturating_record(t_apply.saturating_sub(cur_recv).max(1));
+                h_e2e.saturating_record(t_apply.saturating_sub(cur_t_sample).max(1));
+                if realtime && t_apply > cur_t_sample + period_ns {
+                    stats.deadline_misses += 1;
+                }
+                if dump.len() + n <= dump.capacity() {
+                    for (ch, m) in merged.iter().enumerate().take(n) {
+                        dump.push(if fault_bits != 0 { 0.0 } else { *m });
+                        let _ = ch;
+                    }
+                }
+                state.seq = seq;
+                state.t_sample_ns = cur_t_sample;
+                state.t_supply_recv_ns = cur_recv;
+                state.t_apply_ns = t_apply;
+                state.fault = fault_bits;
+                state.rejected = nonfinite + negative + above + owner;
+                for ch in 0..n {
+                    let a = if fault_bits != 0 { 0.0 } else { merged[ch] };
+                    state.i_applied_a[ch] = a;
+                    state.v_prog[ch] = a * cfg.rig.supply.volts_per_amp;
+                }
+                state_out.send(&state).map_err(|e| e.to_string())?;
+                stats.ticks += 1;
+                stats.worst_cycle_ns = stats.worst_cycle_ns.max(ipc::now_ns() - recv);
+                cur_seq = Some(seq);
+                have.iter_mut().for_each(|h| *h = false);
+                if seq + 1 >= n_ticks {
+                    // the run is over: outputs to 0 A
+                    outputs.zero();
+                    watch.freeze();
+                }
+            }
+        }
+        let now = ipc::now_ns();
+        if started && fault_bits & fault::WATCHDOG == 0 && now > last_apply_ns + watchdog_ns {
+            let finished = cur_seq.map(|s| s + 1 >= n_ticks).unwrap_or(false);
+            if !finished {
+                fault_bits |= fault::WATCHDOG;
+                trips += 1;
+                outputs.zero();
+                eprintln!("supply-proc: watchdog: no complete command for {:.1} ms: every output at 0 A, fault latched", (now - last_apply_ns) as f64 / 1e6);
+            }
+        }
+        health.tick(now, &stats, watch.base(), fault_bits);
+    }
+    watch.finish(&mut stats);
+    outputs.zero();
+    health.publish(&stats, watch.base(), fault_bits);
+    if let Some(p) = &args.dump_commands {
+        let mut bytes = Vec::with_capacity(dump.len() * 8);
+        for v in &dump {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+        std::fs::write(p, bytes).map_err(|e| format!("{}: {e}", p.display()))?;
+    }
+    let summary = Summary {
+        role: "supply",
+        stats,
+        applied_ticks: applied,
+        incomplete_ticks: incomplete,
+        rejected_nonfinite: nonfinite,
+        clamped_negative: negative,
+        clamped_above_i_max: above,
+        rejected_wrong_owner: owner,
+        watchdog_trips: trips,
+        fault: fault_bits,
+        end_to_end: pct(&h_e2e),
+        hop_daq_to_ctrl: pct(&h_dc),
+        hop_ctrl_compute: pct(&h_cc),
+        hop_ctrl_to_supply: pct(&h_cs),
+        hop_supply_apply: pct(&h_sa),
+        rt,
+    };
+    shared::proc::write_summary(args.common.summary.as_deref(), &summary);
+    eprintln!(
+        "supply-proc: {applied} ticks applied, {} gaps, {} deadline misses, e2e p50 {:.1} us p99 {:.1} us, rejected/clamped {}, watchdog trips {trips}, {} allocations for {} publishes in the loop; outputs at 0 A",
+        stats.gaps,
+        stats.deadline_misses,
+        h_e2e.value_at_quantile(0.5) as f64 / 1e3,
+        h_e2e.value_at_quantile(0.99) as f64 / 1e3,
+        nonfinite + negative + above + owner,
+        stats.loop_allocs,
+        stats.loop_publishes
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let mut outputs = None;
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(&args, &mut outputs)));
+    // whatever happened: 0 A before anything else
+    if let Some(o) = outputs.as_mut() {
+        o.zero();
+    }
+    match r {
+        Ok(Ok(())) => ExitCode::SUCCESS,
+        Ok(Err(e)) => {
+            eprintln!("supply-proc: error: {e}; outputs at 0 A");
+            ExitCode::from(1)
+        }
+        Err(_) => {
+            eprintln!("supply-proc: panic; outputs at 0 A");
+            ExitCode::from(101)
+        }
+    }
+}

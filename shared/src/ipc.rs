@@ -1,0 +1,331 @@
+//! iceoryx2 plumbing shared by the processes: isolated configs, service names, ports that pair
+//! each publish-subscribe service with an event service of the same name, open errors that
+//! name the service and the cause, a blocking receive with a deadline, and signal handling.
+//!
+//! Nothing here allocates after the ports are built: sending copies into a loaned sample,
+//! receiving copies out of one, waiting blocks on the event listener with a timeout
+//! (`Listener::timed_wait`; the WaitSet is not used in the tick path because its
+//! `wait_and_process_once_with_timeout` builds a `Vec` of triggered descriptors on every call).
+
+use iceoryx2::config::Config as IoxConfig;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use std::fmt::Debug;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// The iceoryx2 service variant used everywhere.
+pub type Svc = ipc::Service;
+
+/// Where the processes of one rig meet: iceoryx2 file prefix and root path, plus the
+/// service-name root (e.g. `sma`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IpcConfig {
+    /// Prefix of every iceoryx2 file, in /dev/shm and under `root`.
+    pub prefix: String,
+    /// iceoryx2 root path (node and service files, event sockets).
+    pub root: String,
+    /// First component of every service name.
+    pub service_root: String,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        IpcConfig { prefix: "sma_".into(), root: "/tmp/sma-iox2/".into(), service_root: "sma".into() }
+    }
+}
+
+/// An error opening the IPC, naming the service and the cause.
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("service `{service}`: {cause}")]
+pub struct IpcError {
+    /// Service name.
+    pub service: String,
+    /// What went wrong.
+    pub cause: String,
+}
+
+fn ipc_err(service: &str, cause: impl Into<String>) -> IpcError {
+    IpcError { service: service.to_string(), cause: cause.into() }
+}
+
+impl IpcConfig {
+    /// The iceoryx2 config: defaults (no config file lookup) with this prefix and root.
+    pub fn iceoryx(&self) -> Result<IoxConfig, IpcError> {
+        let mut cfg = IoxConfig::default();
+        cfg.global.prefix =
+            FileName::new(self.prefix.as_bytes()).map_err(|e| ipc_err("(config)", format!("ipc.prefix `{}` is not a valid file name: {e:?}", self.prefix)))?;
+        let root = if self.root.ends_with('/') { self.root.clone() } else { format!("{}/", self.root) };
+        cfg.global.set_root_path(&Path::new(root.as_bytes()).map_err(|e| ipc_err("(config)", format!("ipc.root `{root}` is not a valid path: {e:?}")))?);
+        Ok(cfg)
+    }
+
+    /// Full service name for `leaf`, e.g. `sma/daq`.
+    pub fn service(&self, leaf: &str) -> String {
+        format!("{}/{}", self.service_root, leaf)
+    }
+
+    /// Remove every file of this prefix from /dev/shm and the root path (after a run; never
+    /// while a process of the run is alive).
+    pub fn remove_leftovers(&self) -> usize {
+        let mut n = 0;
+        if let Ok(rd) = std::fs::read_dir("/dev/shm") {
+            for e in rd.flatten() {
+                if e.file_name().to_string_lossy().starts_with(&self.prefix) && std::fs::remove_file(e.path()).is_ok() {
+                    n += 1;
+                }
+            }
+        }
+        if std::path::Path::new(&self.root).exists() && std::fs::remove_dir_all(&self.root).is_ok() {
+            n += 1;
+        }
+        n
+    }
+
+    /// Files of this prefix currently in /dev/shm.
+    pub fn shm_files(&self) -> Vec<String> {
+        std::fs::read_dir("/dev/shm")
+            .map(|rd| rd.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.starts_with(&self.prefix)).collect())
+            .unwrap_or_default()
+    }
+}
+
+/// Service names of the pipeline.
+pub mod names {
+    /// DAQ frames.
+    pub const DAQ: &str = "daq";
+    /// Supply commands.
+    pub const SUPPLY_CMD: &str = "supply/cmd";
+    /// Controller telemetry.
+    pub const CTRL_STATE: &str = "ctrl/state";
+    /// Applied outputs.
+    pub const SUPPLY_STATE: &str = "supply/state";
+    /// Simulated DAC (supply-proc -> the rig in daq-proc).
+    pub const SIM_DAC: &str = "sim/dac";
+    /// Health of one process: `health/<name>`.
+    pub const HEALTH: &str = "health";
+    /// Commands to supply-proc (fault reset).
+    pub const SUPPLY_CONTROL: &str = "supply/control";
+}
+
+/// Create a node for `name` with our own signal handling (see [`install_signal_handlers`]).
+pub fn node(cfg: &IpcConfig, name: &str) -> Result<Node<Svc>, IpcError> {
+    let ic = cfg.iceoryx()?;
+    let nn: NodeName = name.try_into().map_err(|e| ipc_err(name, format!("bad node name: {e:?}")))?;
+    NodeBuilder::new()
+        .name(&nn)
+        .config(&ic)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Svc>()
+        .map_err(|e| ipc_err(name, format!("cannot create the iceoryx2 node: {e:?}")))
+}
+
+/// Queue depth of every subscriber: the logger may lag this many samples before it loses
+/// any (and counts them as gaps).
+pub const BUFFER: usize = 256;
+
+fn explain_open<E: Debug>(e: E) -> String {
+    let s = format!("{e:?}");
+    if s.contains("IncompatibleTypes") {
+        "incompatible wire type: the peer was built with a different layout (e.g. another MAX_CHANNELS) or version; rebuild every process from one tree".into()
+    } else if s.contains("DoesNotSupportRequestedAmountOf") || s.contains("ExceedsMax") {
+        format!("too many ports on the service ({s}): is another instance of this process running with the same ipc.prefix?")
+    } else if s.contains("IncompatibleOverflowBehavior") {
+        format!("incompatible service settings ({s}): the peer was built from another version")
+    } else {
+        format!("cannot open: {s}")
+    }
+}
+
+/// A publisher with its event notifier.
+pub struct Out<T: ZeroCopySend + Debug + Copy + 'static> {
+    name: String,
+    factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>,
+    publisher: Publisher<Svc, T, ()>,
+    notifier: Notifier<Svc>,
+}
+
+/// A subscriber with its event listener.
+pub struct In<T: ZeroCopySend + Debug + Copy + 'static> {
+    name: String,
+    factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>,
+    subscriber: Subscriber<Svc, T, ()>,
+    listener: Listener<Svc>,
+}
+
+fn pubsub<T: ZeroCopySend + Debug + Copy + 'static>(
+    node: &Node<Svc>,
+    name: &str,
+    max_publishers: usize,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>, IpcError> {
+    let sn: ServiceName = name.try_into().map_err(|e| ipc_err(name, format!("bad service name: {e:?}")))?;
+    node.service_builder(&sn)
+        .publish_subscribe::<T>()
+        .max_publishers(max_publishers)
+        .max_subscribers(8)
+        .subscriber_max_buffer_size(BUFFER)
+        .subscriber_max_borrowed_samples(2)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| ipc_err(name, explain_open(e)))
+}
+
+fn event(node: &Node<Svc>, name: &str) -> Result<iceoryx2::service::port_factory::event::PortFactory<Svc>, IpcError> {
+    let sn: ServiceName = name.try_into().map_err(|e| ipc_err(name, format!("bad service name: {e:?}")))?;
+    node.service_builder(&sn)
+        .event()
+        .max_notifiers(8)
+        .max_listeners(8)
+        .open_or_create()
+        .map_err(|e| ipc_err(name, format!("event service: {}", explain_open(e))))
+}
+
+impl<T: ZeroCopySend + Debug + Copy + 'static> Out<T> {
+    /// Open (or create) service `name` and a publisher on it. `max_publishers` is the most
+    /// publishers the service will ever have (e.g. the number of controller instances).
+    pub fn open(node: &Node<Svc>, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
+        let ps = pubsub::<T>(node, name, max_publishers)?;
+        let publisher = ps.publisher_builder().max_loaned_samples(2).create().map_err(|e| ipc_err(name, explain_open(e)))?;
+        let notifier = event(node, name)?.notifier_builder().create().map_err(|e| ipc_err(name, explain_open(e)))?;
+        Ok(Out { name: name.to_string(), factory: ps, publisher, notifier })
+    }
+
+    /// Service name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Copy `value` into a loaned sample, send it, notify. Returns the subscribers reached.
+    pub fn send(&self, value: &T) -> Result<usize, IpcError> {
+        let sample = self.publisher.loan_uninit().map_err(|e| ipc_err(&self.name, format!("loan failed: {e:?}")))?;
+        let sample = sample.write_payload(*value);
+        let n = sample.send().map_err(|e| ipc_err(&self.name, format!("send failed: {e:?}")))?;
+        SENDS.fetch_add(1, Ordering::Relaxed);
+        self.notifier.notify().map_err(|e| ipc_err(&self.name, format!("notify failed: {e:?}")))?;
+        Ok(n)
+    }
+
+    /// Subscribers currently on the service.
+    pub fn subscribers(&self) -> usize {
+        self.factory.dynamic_config().number_of_subscribers()
+    }
+
+    /// Make new subscribers known to the publisher (call after peers appear).
+    pub fn update_connections(&self) {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        let _ = self.publisher.update_connections();
+    }
+}
+
+impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
+    /// Open (or create) service `name` and a subscriber on it.
+    pub fn open(node: &Node<Svc>, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
+        let ps = pubsub::<T>(node, name, max_publishers)?;
+        let subscriber = ps.subscriber_builder().buffer_size(BUFFER).create().map_err(|e| ipc_err(name, explain_open(e)))?;
+        let listener = event(node, name)?.listener_builder().create().map_err(|e| ipc_err(name, explain_open(e)))?;
+        Ok(In { name: name.to_string(), factory: ps, subscriber, listener })
+    }
+
+    /// Service name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Publishers currently on the service.
+    pub fn publishers(&self) -> usize {
+        self.factory.dynamic_config().number_of_publishers()
+    }
+
+    /// Take the next sample, copying it into `out`. Non-blocking.
+    pub fn take(&self, out: &mut T) -> Result<bool, IpcError> {
+        match self.subscriber.receive().map_err(|e| ipc_err(&self.name, format!("receive failed: {e:?}")))? {
+            Some(s) => {
+                *out = *s.payload();
+                Ok(true)
+            }
+            None => Ok(false),
+        }
+    }
+
+    /// Block until a notification arrives or `timeout` passes; consumes the notifications.
+    /// Returns false on timeout (or a signal).
+    pub fn wait(&self, timeout: Duration) -> bool {
+        let mut got = false;
+        match self.listener.timed_wait(|_| got = true, timeout) {
+            Ok(_) => got,
+            Err(_) => false,
+        }
+    }
+
+    /// Consume pending notifications without blocking.
+    pub fn drain_events(&self) {
+        let _ = self.listener.try_wait(|_| {});
+    }
+}
+
+static STOP: AtomicBool = AtomicBool::new(false);
+static SENDS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// Samples sent by this process so far (every [`Out::send`]).
+pub fn sends() -> u64 {
+    SENDS.load(Ordering::Relaxed)
+}
+
+extern "C" fn on_signal(_: i32) {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+/// Install SIGINT/SIGTERM handlers that set the stop flag (without SA_RESTART, so a blocked
+/// wait returns early).
+pub fn install_signal_handlers() {
+    use nix::sys::signal::{sigaction, SaFlags, SigAction, SigHandler, SigSet, Signal};
+    let sa = SigAction::new(SigHandler::Handler(on_signal), SaFlags::empty(), SigSet::empty());
+    for s in [Signal::SIGINT, Signal::SIGTERM] {
+        // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+        unsafe {
+            let _ = sigaction(s, &sa);
+        }
+    }
+}
+
+/// Whether a stop was requested.
+pub fn stop_requested() -> bool {
+    STOP.load(Ordering::Relaxed)
+}
+
+/// Request a stop (tests, internal fatal paths).
+pub fn request_stop() {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+/// CLOCK_MONOTONIC in nanoseconds.
+#[inline]
+pub fn now_ns() -> u64 {
+    let mut ts = libc_timespec();
+    // SAFETY: clock_gettime writes into the timespec we own.
+    unsafe {
+        nix::libc::clock_gettime(nix::libc::CLOCK_MONOTONIC, &mut ts);
+    }
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+fn libc_timespec() -> nix::libc::timespec {
+    nix::libc::timespec { tv_sec: 0, tv_nsec: 0 }
+}
+
+/// Sleep until the absolute CLOCK_MONOTONIC time `t_ns` (clock_nanosleep, TIMER_ABSTIME).
+pub fn sleep_until_ns(t_ns: u64) {
+    let ts = nix::libc::timespec { tv_sec: (t_ns / 1_000_000_000) as _, tv_nsec: (t_ns % 1_000_000_000) as _ };
+    loop {
+        // SAFETY: plain syscall with a timespec we own.
+        let r = unsafe { nix::libc::clock_nanosleep(nix::libc::CLOCK_MONOTONIC, nix::libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
+        if r != nix::libc::EINTR || stop_requested() {
+            break;
+        }
+    }
+}

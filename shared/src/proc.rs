@@ -1,0 +1,253 @@
+//! What every pipeline process shares: command-line arguments, config resolution, the
+//! health publisher, and the JSON summary each writes when it stops.
+
+use crate::config::{ClockMode, Config};
+use crate::ipc::{self, IpcError, Out, Svc};
+use crate::wire::Health;
+use serde::Serialize;
+use std::path::PathBuf;
+
+/// Arguments common to the four processes.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct CommonArgs {
+    /// Rig configuration (TOML).
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// Built-in scenario instead of a file (fig11 when neither is given).
+    #[arg(long, short)]
+    pub scenario: Option<String>,
+    /// Override ipc.prefix (isolates runs from each other).
+    #[arg(long)]
+    pub ipc_prefix: Option<String>,
+    /// Override ipc.root.
+    #[arg(long)]
+    pub ipc_root: Option<String>,
+    /// Override run.duration_s.
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Override run.clock (lockstep or realtime).
+    #[arg(long, value_parser = parse_clock)]
+    pub clock: Option<ClockMode>,
+    /// Disable real-time settings for this run.
+    #[arg(long)]
+    pub no_rt: bool,
+    /// Write a JSON summary here when the process stops.
+    #[arg(long)]
+    pub summary: Option<PathBuf>,
+}
+
+fn parse_clock(s: &str) -> Result<ClockMode, String> {
+    match s {
+        "lockstep" => Ok(ClockMode::Lockstep),
+        "realtime" => Ok(ClockMode::Realtime),
+        _ => Err(format!("`{s}`: expected lockstep or realtime")),
+    }
+}
+
+/// Resolve `--config FILE` or `--scenario NAME` (fig11 when neither) into a validated config.
+pub fn resolve_config(config: Option<&std::path::Path>, scenario_name: Option<&str>) -> Result<Config, String> {
+    use crate::scenario;
+    match (config, scenario_name) {
+        (Some(_), Some(_)) => Err("give either --config or --scenario, not both".into()),
+        (Some(p), None) => Config::load(p).map_err(|e| e.to_string()),
+        (None, Some(n)) => scenario::find(n).map(|s| s.config()).ok_or_else(|| {
+            let names: Vec<_> = scenario::SCENARIOS.iter().map(|s| s.name).collect();
+            format!("no built-in scenario `{n}` (there are: {})", names.join(", "))
+        }),
+        (None, None) => Ok(scenario::find("fig11").expect("fig11 is built in").config()),
+    }
+}
+
+impl CommonArgs {
+    /// The configuration with the command-line overrides applied and validated.
+    pub fn load(&self) -> Result<Config, String> {
+        let mut cfg = resolve_config(self.config.as_deref(), self.scenario.as_deref())?;
+        if let Some(p) = &self.ipc_prefix {
+            cfg.ipc.prefix = p.clone();
+        }
+        if let Some(r) = &self.ipc_root {
+            cfg.ipc.root = r.clone();
+        }
+        if let Some(d) = self.duration {
+            cfg.run.duration_s = d;
+            if cfg.run.score_from_s >= d {
+                cfg.run.score_from_s = (d - 10.0).max(0.0).min(d * 0.5);
+            }
+        }
+        if let Some(c) = self.clock {
+            cfg.run.clock = c;
+        }
+        if self.no_rt {
+            for r in [&mut cfg.rt.daq, &mut cfg.rt.ctrl, &mut cfg.rt.supply, &mut cfg.rt.logger] {
+                r.enabled = false;
+            }
+        }
+        cfg.validate().map_err(|e| e.to_string())?;
+        Ok(cfg)
+    }
+
+    /// The arguments as a command line (for `smactl up` to pass on).
+    pub fn to_args(&self) -> Vec<String> {
+        let mut v = Vec::new();
+        if let Some(c) = &self.config {
+            v.extend(["--config".to_string(), c.display().to_string()]);
+        }
+        if let Some(s) = &self.scenario {
+            v.extend(["--scenario".to_string(), s.clone()]);
+        }
+        if let Some(p) = &self.ipc_prefix {
+            v.extend(["--ipc-prefix".to_string(), p.clone()]);
+        }
+        if let Some(r) = &self.ipc_root {
+            v.extend(["--ipc-root".to_string(), r.clone()]);
+        }
+        if let Some(d) = self.duration {
+            v.extend(["--duration".to_string(), d.to_string()]);
+        }
+        if let Some(c) = self.clock {
+            v.extend(["--clock".to_string(), if c == ClockMode::Realtime { "realtime" } else { "lockstep" }.to_string()]);
+        }
+        if self.no_rt {
+            v.push("--no-rt".to_string());
+        }
+        v
+    }
+}
+
+/// Loop statistics every process keeps and reports.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct LoopStats {
+    /// Ticks (frames) handled.
+    pub ticks: u64,
+    /// Deadline misses.
+    pub deadline_misses: u64,
+    /// Worst cycle (ns).
+    pub worst_cycle_ns: u64,
+    /// Sequence gaps.
+    pub gaps: u64,
+    /// Allocations inside the loop after the warm-up ticks.
+    pub loop_allocs: u64,
+    /// Samples published inside the loop after the warm-up ticks (iceoryx2 0.10's
+    /// `loan_uninit` makes one small heap allocation, its per-sample `Rc`, for each; the
+    /// process's own code must add none, so `loop_allocs == loop_publishes`).
+    pub loop_publishes: u64,
+}
+
+/// Ticks after which a loop's allocation count starts: iceoryx2 sets up connections to new
+/// peers lazily on the first sends and receives.
+pub const WARMUP_TICKS: u64 = 10;
+
+/// Counts allocations and publishes from the end of the warm-up on.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct AllocWatch {
+    alloc_base: u64,
+    send_base: u64,
+    armed: bool,
+    frozen: Option<(u64, u64)>,
+}
+
+impl AllocWatch {
+    /// Call once per tick with the tick count; arms itself after [`WARMUP_TICKS`].
+    #[inline]
+    pub fn tick(&mut self, ticks: u64) {
+        if !self.armed && ticks >= WARMUP_TICKS {
+            self.armed = true;
+            self.alloc_base = crate::alloc::allocations();
+            self.send_base = ipc::sends();
+        }
+    }
+    /// Base for [`HealthPub`] (0 before arming).
+    pub fn base(&self) -> u64 {
+        if self.armed {
+            self.alloc_base
+        } else {
+            0
+        }
+    }
+    /// Stop counting (at the run's last tick: what follows is shutdown, e.g. iceoryx2
+    /// tearing down the connections of peers that exit).
+    pub fn freeze(&mut self) {
+        if self.armed && self.frozen.is_none() {
+            self.frozen = Some((crate::alloc::allocations() - self.alloc_base, ipc::sends() - self.send_base));
+        }
+    }
+    /// Write the counts into `s`.
+    pub fn finish(&self, s: &mut LoopStats) {
+        if let Some((a, p)) = self.frozen {
+            s.loop_allocs = a;
+            s.loop_publishes = p;
+        } else if self.armed {
+            s.loop_allocs = crate::alloc::allocations() - self.alloc_base;
+            s.loop_publishes = ipc::sends() - self.send_base;
+        }
+    }
+}
+
+/// Publishes [`Health`] at 1 Hz.
+pub struct HealthPub {
+    out: Out<Health>,
+    next_ns: u64,
+    h: Health,
+}
+
+impl HealthPub {
+    /// Open `health/<name>`.
+    pub fn open(node: &iceoryx2::prelude::Node<Svc>, cfg: &Config, name: &str, role: u32, realtime: bool) -> Result<Self, IpcError> {
+        let out = Out::<Health>::open(node, &cfg.ipc.service(&format!("{}/{name}", ipc::names::HEALTH)), 1)?;
+        let mut h = Health::zeroed();
+        h.pid = std::process::id();
+        h.role = role;
+        h.realtime = realtime as u32;
+        Ok(HealthPub { out, next_ns: 0, h })
+    }
+
+    /// Publish if a second has passed (no allocation).
+    #[inline]
+    pub fn tick(&mut self, now_ns: u64, s: &LoopStats, alloc_base: u64, fault: u32) {
+        if now_ns < self.next_ns {
+            return;
+        }
+        self.next_ns = now_ns + 1_000_000_000;
+        self.publish(s, alloc_base, fault);
+    }
+
+    /// Publish now.
+    pub fn publish(&mut self, s: &LoopStats, alloc_base: u64, fault: u32) {
+        self.h.ticks = s.ticks;
+        self.h.deadline_misses = s.deadline_misses;
+        self.h.worst_cycle_ns = s.worst_cycle_ns;
+        self.h.gaps = s.gaps;
+        self.h.loop_allocs = if alloc_base == 0 { 0 } else { crate::alloc::allocations().saturating_sub(alloc_base) };
+        self.h.fault = fault;
+        let _ = self.out.send(&self.h);
+    }
+}
+
+/// Write a process summary as JSON (after the loop; allocation is fine here).
+pub fn write_summary<T: Serialize>(path: Option<&std::path::Path>, value: &T) {
+    if let Some(p) = path {
+        match serde_json::to_string_pretty(value) {
+            Ok(s) => {
+                if let Err(e) = std::fs::write(p, s) {
+                    eprintln!("cannot write summary {}: {e}", p.display());
+                }
+            }
+            Err(e) => eprintln!("cannot encode summary: {e}"),
+        }
+    }
+}
+
+/// Wait (sleeping, never spinning) until `cond` holds or `timeout_s` passes.
+pub fn wait_for(timeout_s: f64, mut cond: impl FnMut() -> bool) -> bool {
+    let end = std::time::Instant::now() + std::time::Duration::from_secs_f64(timeout_s);
+    while std::time::Instant::now() < end {
+        if cond() {
+            return true;
+        }
+        if ipc::stop_requested() {
+            return false;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+    cond()
+}
