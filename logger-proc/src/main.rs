@@ -44,10 +44,10 @@ impl Account {
         }
         let idx = publisher.min(self.last.len() - 1);
         let slot = &mut self.last[idx];
-        if let Some(l) = *slot {
-            if seq > l + 1 {
-                self.gaps += seq - l - 1;
-            }
+        match *slot {
+            Some(l) if seq > l + 1 => self.gaps += seq - l - 1,
+            None => self.gaps += seq, // ticks 0..seq never arrived
+            _ => {}
         }
         *slot = Some(seq);
     }
@@ -68,7 +68,8 @@ fn run() -> Result<(), String> {
     let n_inst = cfg.ctrl_ranges().len();
     let s = |leaf: &str| cfg.ipc.service(leaf);
     let e = |e: shared::ipc::IpcError| e.to_string();
-    let daq = In::<DaqFrame>::open(&node, &s(names::DAQ), 1).map_err(e)?;
+    // daq last: daq-proc starts ticking when it sees this subscriber, so every other
+    // subscription must already exist by then
     let cmd = In::<SupplyCmd>::open(&node, &s(names::SUPPLY_CMD), n_inst).map_err(e)?;
     let st = In::<CtrlState>::open(&node, &s(names::CTRL_STATE), n_inst).map_err(e)?;
     let sup = In::<SupplyState>::open(&node, &s(names::SUPPLY_STATE), 1).map_err(e)?;
@@ -80,6 +81,7 @@ fn run() -> Result<(), String> {
         .map(|h| In::<Health>::open(&node, &s(&format!("{}/{h}", names::HEALTH)), 1))
         .collect::<Result<_, _>>()
         .map_err(e)?;
+    let daq = In::<DaqFrame>::open(&node, &s(names::DAQ), 1).map_err(e)?;
     let rt = shared::rt::apply(&cfg.rt.logger, "logger-proc")?;
     let mut health = HealthPub::open(&node, &cfg, "logger", role::LOGGER, rt.fifo).map_err(e)?;
 

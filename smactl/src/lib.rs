@@ -4,6 +4,7 @@
 pub mod calibrate;
 pub mod kptool;
 pub mod sim;
+pub mod up;
 
 use shared::scenario;
 use shared::Config;

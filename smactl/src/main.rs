@@ -39,6 +39,25 @@ enum Cmd {
         /// Save channel 0's adapted KP model (MODEL.json) at the end.
         #[arg(long)]
         save_model: Option<PathBuf>,
+        /// Write every commanded current (f64 little-endian, ticks x channels), to compare
+        /// with supply-proc's --dump-commands.
+        #[arg(long)]
+        dump_commands: Option<PathBuf>,
+    },
+    /// The main job: start the multi-process pipeline (simulated rig by default), wait, stop
+    /// it with SIGTERM, print one summary.
+    Up {
+        #[command(flatten)]
+        common: shared::proc::CommonArgs,
+        /// Write the combined summary as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Where the processes' logs and summaries go (default: a fresh temporary directory).
+        #[arg(long)]
+        workdir: Option<PathBuf>,
+        /// Have supply-proc write every applied command here (compare with `sim --dump-commands`).
+        #[arg(long)]
+        dump_commands: Option<PathBuf>,
     },
     /// Run the paper's calibration procedure on the simulated rig: print alpha and beta and
     /// optionally write them into a config.
@@ -194,7 +213,29 @@ fn print_summary(res: &SimResult) {
 fn run() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.cmd {
-        Cmd::Sim { config, scenario, duration, rate, json, trace, save_model } => {
+        Cmd::Up { common, json, workdir, dump_commands } => {
+            let cfg = common.load().map_err(anyhow::Error::msg)?;
+            let tmp;
+            let dir = match &workdir {
+                Some(d) => d.clone(),
+                None => {
+                    tmp = std::env::temp_dir().join(format!("smactl-up-{}", std::process::id()));
+                    tmp.clone()
+                }
+            };
+            let report = smactl::up::up(&common, &cfg, &dir, dump_commands.as_deref())?;
+            smactl::up::print(&report, &cfg);
+            if let Some(p) = json {
+                std::fs::write(&p, serde_json::to_string_pretty(&report)?).with_context(|| format!("cannot write {}", p.display()))?;
+            }
+            if workdir.is_none() {
+                let _ = std::fs::remove_dir_all(&dir);
+            }
+            if !report.failures.is_empty() {
+                anyhow::bail!("{} process(es) failed", report.failures.len());
+            }
+        }
+        Cmd::Sim { config, scenario, duration, rate, json, trace, save_model, dump_commands } => {
             let mut cfg = smactl::resolve_config(config.as_deref(), scenario.as_deref())?;
             if let Some(d) = duration {
                 cfg.run.duration_s = d;
@@ -206,16 +247,29 @@ fn run() -> anyhow::Result<()> {
                 cfg.run.rate_hz = r;
             }
             cfg.validate()?;
+            let mut dump: Vec<u8> = Vec::new();
+            let want_dump = dump_commands.is_some();
+            let mut record = |row: &TraceRow| {
+                if want_dump {
+                    dump.extend_from_slice(&row.out.i_cmd.to_le_bytes());
+                }
+            };
             let (res, lp) = match &trace {
                 Some(p) => {
                     let f = std::fs::File::create(p).with_context(|| format!("cannot create {}", p.display()))?;
                     let mut w = CsvTrace::new(std::io::BufWriter::new(f))?;
-                    let res = sim::run_keep(&cfg, &mut w)?;
+                    let res = sim::run_keep(&cfg, &mut |row: &TraceRow| {
+                        sim::TickSink::row(&mut w, row);
+                        record(row);
+                    })?;
                     w.finish().with_context(|| format!("writing {}", p.display()))?;
                     res
                 }
-                None => sim::run_keep(&cfg, &mut |_: &TraceRow| {})?,
+                None => sim::run_keep(&cfg, &mut record)?,
             };
+            if let Some(p) = &dump_commands {
+                std::fs::write(p, &dump).with_context(|| format!("cannot write {}", p.display()))?;
+            }
             print_summary(&res);
             if let Some(p) = json {
                 std::fs::write(&p, serde_json::to_string_pretty(&res)?).with_context(|| format!("cannot write {}", p.display()))?;

@@ -1,0 +1,294 @@
+//! `smactl up`: the main job. Starts the pipeline's processes (logger, supply, every
+//! controller instance, then daq, so that nothing can command before a safe output exists and
+//! no frame is published before its subscribers are up), waits for the run, stops them with
+//! SIGTERM in a safe order, and prints one summary.
+//!
+//! A child that dies early is reported with its exit status, and the others are stopped at
+//! once: daq first (no new frames), then the controllers, then supply-proc, which writes 0 A
+//! on every output as it exits; the logger last so it sees everything.
+
+use serde_json::Value;
+use shared::ipc;
+use shared::proc::CommonArgs;
+use shared::Config;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+/// One started process.
+struct Proc {
+    name: String,
+    child: Child,
+    summary: PathBuf,
+    log: PathBuf,
+    status: Option<ExitStatus>,
+}
+
+/// What `smactl up` found.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct UpReport {
+    /// Process summaries by name.
+    pub processes: serde_json::Map<String, Value>,
+    /// Processes that failed: (name, status, last lines of its log).
+    pub failures: Vec<(String, String, String)>,
+    /// Whether the run was stopped by a signal to smactl.
+    pub interrupted: bool,
+    /// Files of the run left in /dev/shm after cleanup.
+    pub shm_leftovers: Vec<String>,
+    /// Wall time of the run (s).
+    pub wall_s: f64,
+}
+
+/// Where the process binaries live: beside the running executable (cargo puts them there).
+pub fn bin_dir() -> PathBuf {
+    std::env::current_exe().ok().and_then(|p| p.parent().map(Path::to_path_buf)).unwrap_or_else(|| PathBuf::from("."))
+}
+
+fn describe(st: &ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (st.code(), st.signal()) {
+        (Some(c), _) => format!("exit status {c}"),
+        (None, Some(s)) => format!("killed by signal {s} ({})", nix::sys::signal::Signal::try_from(s).map(|x| x.as_str()).unwrap_or("?")),
+        _ => "unknown status".into(),
+    }
+}
+
+fn tail(p: &Path, lines: usize) -> String {
+    let t = std::fs::read_to_string(p).unwrap_or_default();
+    let v: Vec<&str> = t.lines().collect();
+    v[v.len().saturating_sub(lines)..].join("\n")
+}
+
+fn term(p: &Proc) {
+    if p.status.is_none() {
+        let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(p.child.id() as i32), nix::sys::signal::Signal::SIGTERM);
+    }
+}
+
+fn reap(p: &mut Proc, within: Duration) {
+    let end = Instant::now() + within;
+    while p.status.is_none() {
+        if let Ok(Some(st)) = p.child.try_wait() {
+            p.status = Some(st);
+            break;
+        }
+        if Instant::now() >= end {
+            let _ = p.child.kill();
+            p.status = p.child.wait().ok();
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+/// Stop every process in the safe order, each within `grace`.
+fn stop_all(procs: &mut [Proc], grace: Duration) {
+    // daq first, then controllers, then supply (0 A on exit), logger last
+    let rank = |n: &str| match n {
+        n if n.starts_with("daq") => 0,
+        n if n.starts_with("ctrl") => 1,
+        n if n.starts_with("supply") => 2,
+        _ => 3,
+    };
+    for r in 0..4 {
+        for p in procs.iter().filter(|p| rank(&p.name) == r) {
+            term(p);
+        }
+        for p in procs.iter_mut().filter(|p| rank(&p.name) == r) {
+            reap(p, grace);
+        }
+    }
+}
+
+/// Run the pipeline. `common` carries the config selection and overrides; the processes get
+/// the same arguments.
+pub fn up(common: &CommonArgs, cfg: &Config, workdir: &Path, dump_commands: Option<&Path>) -> anyhow::Result<UpReport> {
+    let bins = bin_dir();
+    for b in ["daq-proc", "ctrl-proc", "supply-proc", "logger-proc"] {
+        if !bins.join(b).exists() {
+            anyhow::bail!("{} not found beside smactl (build the workspace: cargo build --release)", bins.join(b).display());
+        }
+    }
+    ipc::install_signal_handlers();
+    std::fs::create_dir_all(workdir)?;
+    let base_args = common.to_args();
+    let mut procs: Vec<Proc> = Vec::new();
+    let start = Instant::now();
+    let spawn = |name: &str, bin: &str, extra: &[String]| -> anyhow::Result<Proc> {
+        let summary = workdir.join(format!("{name}.json"));
+        let log = workdir.join(format!("{name}.log"));
+        let _ = std::fs::remove_file(&summary);
+        let logf = std::fs::File::create(&log)?;
+        let child = Command::new(bins.join(bin))
+            .args(&base_args)
+            .args(extra)
+            .arg("--summary")
+            .arg(&summary)
+            .stdin(Stdio::null())
+            .stdout(logf.try_clone()?)
+            .stderr(logf)
+            .spawn()
+            .map_err(|e| anyhow::anyhow!("cannot start {bin}: {e}"))?;
+        Ok(Proc { name: name.to_string(), child, summary, log, status: None })
+    };
+    if cfg.pipeline.logger {
+        procs.push(spawn("logger", "logger-proc", &[])?);
+    }
+    let supply_extra: Vec<String> = match dump_commands {
+        Some(p) => vec!["--dump-commands".into(), p.display().to_string()],
+        None => vec![],
+    };
+    procs.push(spawn("supply", "supply-proc", &supply_extra)?);
+    for i in 0..cfg.ctrl_ranges().len() {
+        procs.push(spawn(&format!("ctrl{i}"), "ctrl-proc", &["--instance".into(), i.to_string()])?);
+    }
+    procs.push(spawn("daq", "daq-proc", &[])?);
+
+    let mut failures = Vec::new();
+    let mut interrupted = false;
+    loop {
+        std::thread::sleep(Duration::from_millis(5));
+        if ipc::stop_requested() {
+            interrupted = true;
+            break;
+        }
+        let mut daq_done = false;
+        let mut died = false;
+        for p in procs.iter_mut() {
+            if p.status.is_none() {
+                if let Ok(Some(st)) = p.child.try_wait() {
+                    p.status = Some(st);
+                    if !st.success() {
+                        failures.push((p.name.clone(), describe(&st), tail(&p.log, 5)));
+                        died = true;
+                    } else if p.name == "daq" {
+                        daq_done = true;
+                    }
+                }
+            }
+        }
+        if daq_done || died {
+            break;
+        }
+    }
+    // let the last tick's messages land before stopping the rest
+    if failures.is_empty() && !interrupted {
+        std::thread::sleep(Duration::from_millis(30));
+    }
+    stop_all(&mut procs, Duration::from_millis(800));
+    for p in &procs {
+        if let Some(st) = &p.status {
+            let by_us = !st.success() && st.code().is_none();
+            if !st.success() && !by_us && !failures.iter().any(|f| f.0 == p.name) {
+                failures.push((p.name.clone(), describe(st), tail(&p.log, 5)));
+            }
+        }
+    }
+    let removed = cfg.ipc.remove_leftovers();
+    let _ = removed;
+    let mut processes = serde_json::Map::new();
+    for p in &procs {
+        let v = std::fs::read_to_string(&p.summary).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or(Value::Null);
+        processes.insert(p.name.clone(), v);
+    }
+    Ok(UpReport { processes, failures, interrupted, shm_leftovers: cfg.ipc.shm_files(), wall_s: start.elapsed().as_secs_f64() })
+}
+
+fn f(v: &Value, path: &[&str]) -> Option<f64> {
+    let mut x = v;
+    for k in path {
+        x = x.get(k)?;
+    }
+    x.as_f64()
+}
+
+/// Print the one summary of a run.
+pub fn print(report: &UpReport, cfg: &Config) {
+    let p = &report.processes;
+    println!(
+        "{}: {} channel(s) at {:.0} Hz, {:?} clock, {:.1} s of rig time in {:.1} s{}",
+        if cfg.name.is_empty() { "run" } else { &cfg.name },
+        cfg.run.channels,
+        cfg.run.rate_hz,
+        cfg.run.clock,
+        cfg.run.duration_s,
+        report.wall_s,
+        if report.interrupted { " (interrupted)" } else { "" }
+    );
+    // tracking
+    println!("{:>3} {:>10} {:>9} {:>8} {:>8}", "ch", "rms %pp", "lag deg", "ratio", "max A");
+    let mut rows: Vec<&Value> = p.iter().filter(|(k, _)| k.starts_with("ctrl")).flat_map(|(_, v)| v["figures"].as_array().into_iter().flatten()).collect();
+    rows.sort_by_key(|r| r["channel"].as_u64().unwrap_or(0));
+    let show = |v: Option<f64>, d: usize| v.map(|x| format!("{x:.d$}")).unwrap_or_else(|| "-".into());
+    let many = rows.len() > 16;
+    for r in rows.iter().filter(|r| !many || r["channel"].as_u64().unwrap_or(0) % 8 == 0) {
+        println!(
+            "{:>3} {:>10} {:>9} {:>8} {:>8}",
+            r["channel"].as_u64().unwrap_or(0),
+            show(r["rms_error_pct_pp"].as_f64(), 2),
+            show(r["phase_lag_deg"].as_f64(), 1),
+            show(r["amplitude_ratio"].as_f64(), 3),
+            show(r["max_current_a"].as_f64(), 2)
+        );
+    }
+    if many {
+        let rms: Vec<f64> = rows.iter().filter_map(|r| r["rms_error_pct_pp"].as_f64()).collect();
+        let mean = rms.iter().sum::<f64>() / rms.len().max(1) as f64;
+        let worst = rms.iter().cloned().fold(f64::MIN, f64::max);
+        println!("    (every 8th channel shown; all {}: mean rms {mean:.2} %pp, worst {worst:.2} %pp)", rows.len());
+    }
+    // stages
+    println!("{:<8} {:>9} {:>9} {:>7} {:>11} {:>15}", "stage", "ticks", "misses", "gaps", "worst us", "allocs/publish");
+    for (name, v) in p.iter() {
+        let s = &v["stats"];
+        if s.is_null() {
+            println!("{name:<8} (no summary)");
+            continue;
+        }
+        let u = |k: &str| s[k].as_u64().unwrap_or(0);
+        println!(
+            "{:<8} {:>9} {:>9} {:>7} {:>11.1} {:>15}",
+            name,
+            u("ticks"),
+            u("deadline_misses"),
+            u("gaps"),
+            s["worst_cycle_ns"].as_f64().unwrap_or(0.0) / 1e3,
+            format!("{}/{}", s["loop_allocs"], s["loop_publishes"])
+        );
+    }
+    if let Some(sup) = p.get("supply") {
+        let e = &sup["end_to_end"];
+        println!(
+            "end-to-end latency (t_sample -> t_apply), {} samples: p50 {} us, p99 {} us, p99.9 {} us, max {} us",
+            e["samples"],
+            show(f(e, &["p50_us"]), 1),
+            show(f(e, &["p99_us"]), 1),
+            show(f(e, &["p999_us"]), 1),
+            show(f(e, &["max_us"]), 1)
+        );
+        println!(
+            "supply: {} ticks applied, {} rejected/clamped commands, {} watchdog trips, outputs at 0 A on exit",
+            sup["applied_ticks"],
+            sup["rejected_nonfinite"].as_u64().unwrap_or(0)
+                + sup["clamped_negative"].as_u64().unwrap_or(0)
+                + sup["clamped_above_i_max"].as_u64().unwrap_or(0)
+                + sup["rejected_wrong_owner"].as_u64().unwrap_or(0),
+            sup["watchdog_trips"]
+        );
+    }
+    if let Some(lg) = p.get("logger") {
+        if let Some(sv) = lg["services"].as_array() {
+            let parts: Vec<String> = sv.iter().take(5).map(|s| format!("{} {}/{}", s["service"].as_str().unwrap_or("?"), s["samples"], s["gaps"])).collect();
+            println!("logger (samples/gaps): {}", parts.join(", "));
+        }
+    }
+    for (n, st, log) in &report.failures {
+        println!("FAILED: {n}: {st}");
+        for l in log.lines() {
+            println!("    {l}");
+        }
+    }
+    if !report.shm_leftovers.is_empty() {
+        println!("warning: {} file(s) of the run left in /dev/shm", report.shm_leftovers.len());
+    }
+}
