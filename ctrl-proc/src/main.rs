@@ -124,7 +124,8 @@ fn run() -> Result<(), String> {
     let mut last_seq: Option<u64> = None;
     let mut compute = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).map_err(|e| e.to_string())?;
     let idle_limit = Duration::from_secs_f64(cfg.pipeline.peer_timeout_s);
-    let wait_step = Duration::from_millis(100);
+    // a lost wake-up (iceoryx2-notes pitfall 13) must cost at most one period in realtime
+    let wait_step = if realtime { Duration::from_nanos(period_ns.max(100_000)) } else { Duration::from_millis(100) };
     let mut idle = Duration::ZERO;
     let score_from = cfg.run.score_from_s;
 

@@ -1,4 +1,6 @@
-//! Which iceoryx2 calls allocate? (probe; the pipeline's own no-allocation test builds on it)
+//! Which iceoryx2 0.10 calls allocate. The pipeline's allocation accounting (allocations in
+//! a tick loop == samples published) rests on these facts; an iceoryx2 upgrade that changes
+//! them fails here first.
 
 use shared::ipc::{In, IpcConfig, Out};
 use shared::wire::DaqFrame;
@@ -27,7 +29,7 @@ fn count<R>(f: impl FnOnce() -> R) -> (R, usize) {
 }
 
 #[test]
-fn probe() {
+fn our_send_allocates_once_for_iceoryx2s_loan_and_wait_and_take_never() {
     let cfg = IpcConfig { prefix: format!("probe{}_", std::process::id()), root: format!("/tmp/sma-test-{}/", std::process::id()), service_root: "p".into() };
     {
         let node = shared::ipc::node(&cfg, "probe").unwrap();
@@ -46,12 +48,14 @@ fn probe() {
         let (_, a_now) = count(shared::ipc::now_ns);
         let (_, a_subs) = count(|| out.subscribers());
         eprintln!("allocations: send {a_send}, wait {a_wait}, take {a_take}, wait-empty {a_wait_empty}, now {a_now}, subscribers {a_subs}");
+        assert_eq!(a_send, 1, "Out::send: exactly iceoryx2's per-loan allocation");
+        assert_eq!((a_wait, a_take, a_wait_empty, a_now, a_subs), (0, 0, 0, 0, 0));
     }
     cfg.remove_leftovers();
 }
 
 #[test]
-fn probe_send_parts() {
+fn the_one_allocation_of_a_send_is_iceoryx2s_loan() {
     use iceoryx2::prelude::*;
     let cfg = IpcConfig { prefix: format!("probe2{}_", std::process::id()), root: format!("/tmp/sma-test2-{}/", std::process::id()), service_root: "p".into() };
     {
@@ -76,6 +80,34 @@ fn probe_send_parts() {
         let (_, a_copy) = count(|| publisher.send_copy(f).unwrap());
         let (_, a_notify_id) = count(|| notifier.notify_with_custom_event_id(EventId::new(0)).unwrap());
         eprintln!("allocations: loan {a_loan}, write {a_write}, send {a_send}, notify {a_notify}, send_copy {a_copy}, notify_with_id {a_notify_id}");
+        // iceoryx2 0.10: SampleMutUninit::new -> ChunkMutSharedState::new -> Rc::new
+        assert_eq!(a_loan, 1);
+        assert_eq!((a_write, a_send, a_notify, a_notify_id), (0, 0, 0, 0));
+        assert_eq!(a_copy, 1, "send_copy loans internally");
+    }
+    cfg.remove_leftovers();
+}
+
+#[test]
+fn a_peer_with_another_wire_layout_is_refused_naming_the_service() {
+    use iceoryx2::prelude::*;
+    // same type name as DaqFrame, different size: what a binary built with another
+    // MAX_CHANNELS would bring
+    #[repr(C)]
+    #[derive(Debug, Clone, Copy, ZeroCopySend)]
+    #[type_name("sma::DaqFrame<64>")]
+    struct Other {
+        seq: u64,
+        y: [f64; 32],
+    }
+    let cfg = IpcConfig { prefix: format!("wt{}_", std::process::id()), root: format!("/tmp/sma-test-wt-{}/", std::process::id()), service_root: "sma".into() };
+    {
+        let node = shared::ipc::node(&cfg, "a").unwrap();
+        let _ok = Out::<DaqFrame>::open(&node, "sma/daq", 1).unwrap();
+        let node2 = shared::ipc::node(&cfg, "b").unwrap();
+        let e = In::<Other>::open(&node2, "sma/daq", 1).err().expect("must refuse");
+        let msg = e.to_string();
+        assert!(msg.contains("sma/daq") && msg.contains("incompatible wire type"), "{msg}");
     }
     cfg.remove_leftovers();
 }

@@ -1,0 +1,209 @@
+//! The multi-process pipeline: bit-exactness against the in-process simulation, safe
+//! shutdown, clear failures, no allocation of our own in the tick loops, realtime gaps.
+
+use serde_json::Value;
+use sma_tests::{bin, Isolated};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn smactl(args: &[&str], iso: &Isolated) -> (std::process::Output, Value) {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("up.json");
+    let out = Command::new(bin("smactl"))
+        .args(args)
+        .args(iso.args())
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    let v = std::fs::read_to_string(&json).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or(Value::Null);
+    (out, v)
+}
+
+fn two_instance_fish_wave(dir: &std::path::Path) -> std::path::PathBuf {
+    let mut cfg = shared::scenario::find("fish-wave").unwrap().config();
+    cfg.pipeline.ctrl_instances = vec![[0, 32], [32, 64]];
+    cfg.run.duration_s = 3.0;
+    cfg.run.score_from_s = 1.0;
+    let p = dir.join("fish2.toml");
+    std::fs::write(&p, cfg.to_toml()).unwrap();
+    p
+}
+
+fn sim_commands(args: &[&str]) -> Vec<u8> {
+    let dir = tempfile::tempdir().unwrap();
+    let f = dir.path().join("sim.bin");
+    let out = Command::new(bin("smactl")).arg("sim").args(args).arg("--dump-commands").arg(&f).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    std::fs::read(&f).unwrap()
+}
+
+fn up_commands(args: &[&str], iso: &Isolated) -> (Vec<u8>, Value) {
+    let dir = tempfile::tempdir().unwrap();
+    let f = dir.path().join("up.bin");
+    let f_s = f.display().to_string();
+    let mut a = vec!["up"];
+    a.extend_from_slice(args);
+    a.extend_from_slice(&["--dump-commands", &f_s]);
+    let (out, v) = smactl(&a, iso);
+    assert!(out.status.success(), "smactl up failed:\n{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    (std::fs::read(&f).unwrap(), v)
+}
+
+#[test]
+fn lockstep_fig11_reproduces_the_in_process_simulation_bit_for_bit() {
+    let iso = Isolated::new("bx11");
+    let a = sim_commands(&["--scenario", "fig11"]);
+    let (b, v) = up_commands(&["--scenario", "fig11"], &iso);
+    assert_eq!(a.len(), 3500 * 8);
+    assert!(a == b, "supply commands differ between smactl sim and the pipeline");
+    // and every service accounted for
+    for s in v["processes"]["logger"]["services"].as_array().unwrap().iter().take(5) {
+        assert_eq!(s["gaps"].as_u64(), Some(0), "{s}");
+    }
+    assert!(iso.shm_files().is_empty(), "{:?}", iso.shm_files());
+}
+
+#[test]
+fn lockstep_fish_wave_with_two_controllers_reproduces_the_simulation_bit_for_bit() {
+    let iso = Isolated::new("bxfw");
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = two_instance_fish_wave(dir.path());
+    let c = cfg.display().to_string();
+    let a = sim_commands(&["--config", &c]);
+    let (b, v) = up_commands(&["--config", &c], &iso);
+    assert_eq!(a.len(), 3000 * 64 * 8);
+    assert!(a == b, "supply commands differ between smactl sim and the two-instance pipeline");
+    assert_eq!(v["processes"]["ctrl1"]["channels"], serde_json::json!([32, 64]));
+}
+
+#[test]
+fn tick_loops_allocate_nothing_beyond_iceoryx2s_own_per_sample_allocation() {
+    // iceoryx2 0.10's loan_uninit allocates its per-sample Rc; our code must add nothing:
+    // allocations inside each loop (after the warm-up) equal the samples published.
+    let iso = Isolated::new("alloc");
+    let (out, v) = smactl(&["up", "--scenario", "fig11"], &iso);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    for p in ["daq", "ctrl0", "supply", "logger"] {
+        let s = &v["processes"][p]["stats"];
+        let (a, n) = (s["loop_allocs"].as_u64().unwrap(), s["loop_publishes"].as_u64().unwrap());
+        println!("{p}: {a} allocations for {n} publishes");
+        assert_eq!(a, n, "{p}: {a} allocations in the tick loop for {n} publishes");
+    }
+}
+
+#[test]
+fn sigterm_to_up_stops_every_process_within_a_second_at_0_a_and_cleans_dev_shm() {
+    let iso = Isolated::new("term");
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("up.json");
+    let work = dir.path().join("work");
+    let mut child = Command::new(bin("smactl"))
+        .args(["up", "--scenario", "fig11", "--clock", "realtime", "--duration", "30", "--no-rt"])
+        .args(iso.args())
+        .arg("--json")
+        .arg(&json)
+        .arg("--workdir")
+        .arg(&work)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // running: files exist
+    let t = Instant::now();
+    while iso.shm_files().is_empty() && t.elapsed() < Duration::from_secs(10) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    assert!(!iso.shm_files().is_empty(), "the run never started");
+    let t0 = Instant::now();
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(child.id() as i32), nix::sys::signal::Signal::SIGTERM).unwrap();
+    let st = child.wait().unwrap();
+    let took = t0.elapsed();
+    println!("stopped in {took:?}");
+    assert!(took < Duration::from_secs(1), "smactl up took {took:?} to stop");
+    assert!(st.success(), "exit {st:?}");
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v["interrupted"], Value::Bool(true));
+    assert!(v["failures"].as_array().unwrap().is_empty(), "{}", v["failures"]);
+    // supply-proc wrote 0 A on its way out
+    let log = std::fs::read_to_string(work.join("supply.log")).unwrap();
+    assert!(log.contains("outputs at 0 A"), "{log}");
+    // no process of the run is left, nothing in /dev/shm
+    let ps = Command::new("pgrep").args(["-f", &iso.prefix]).output().unwrap();
+    assert!(String::from_utf8_lossy(&ps.stdout).trim().is_empty(), "processes left: {}", String::from_utf8_lossy(&ps.stdout));
+    assert!(iso.shm_files().is_empty(), "{:?}", iso.shm_files());
+}
+
+#[test]
+fn a_missing_peer_fails_with_a_message_naming_the_service() {
+    let iso = Isolated::new("peer");
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = shared::scenario::find("fig11").unwrap().config();
+    cfg.pipeline.peer_timeout_s = 0.5;
+    let p = dir.path().join("c.toml");
+    std::fs::write(&p, cfg.to_toml()).unwrap();
+    let out = Command::new(bin("daq-proc")).arg("--config").arg(&p).args(iso.args()).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("missing peer") && err.contains("sma/daq") && err.contains("ctrl-proc"), "{err}");
+}
+
+#[test]
+fn a_crashed_controller_is_reported_and_the_rest_stop_safely() {
+    let iso = Isolated::new("crash");
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("up.json");
+    let mut child = Command::new(bin("smactl"))
+        .args(["up", "--scenario", "fig11", "--clock", "realtime", "--duration", "30", "--no-rt"])
+        .args(iso.args())
+        .arg("--json")
+        .arg(&json)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(2000));
+    let pg = Command::new("pgrep").args(["-f", &format!("ctrl-proc.*{}", iso.prefix)]).output().unwrap();
+    let pid: i32 = String::from_utf8_lossy(&pg.stdout).lines().next().expect("ctrl-proc running").trim().parse().unwrap();
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid), nix::sys::signal::Signal::SIGKILL).unwrap();
+    let t0 = Instant::now();
+    let out = child.wait_with_output().unwrap();
+    assert!(t0.elapsed() < Duration::from_secs(3));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(!out.status.success());
+    assert!(text.contains("FAILED: ctrl0: killed by signal 9"), "{text}");
+    assert!(text.contains("outputs at 0 A on exit"), "{text}");
+    assert!(iso.shm_files().is_empty(), "{:?}", iso.shm_files());
+}
+
+#[test]
+fn realtime_64_channels_at_1_khz_runs_without_gaps() {
+    let iso = Isolated::new("rt64");
+    let (out, v) = smactl(&["up", "--scenario", "fish-wave", "--clock", "realtime", "--duration", "3", "--no-rt"], &iso);
+    assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    println!("{}", String::from_utf8_lossy(&out.stdout));
+    let sup = &v["processes"]["supply"];
+    assert_eq!(sup["stats"]["gaps"].as_u64(), Some(0));
+    assert!(sup["applied_ticks"].as_u64().unwrap() >= 2990);
+    for s in v["processes"]["logger"]["services"].as_array().unwrap().iter().take(5) {
+        assert_eq!(s["gaps"].as_u64(), Some(0), "{s}");
+    }
+    // deadline misses are counted and reported (a shared 2-core machine may miss some)
+    assert!(v["processes"]["daq"]["stats"]["deadline_misses"].is_u64());
+}
+
+#[test]
+fn overlapping_controller_ranges_are_refused_before_anything_starts() {
+    let iso = Isolated::new("ovl");
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = shared::scenario::find("fish-wave").unwrap().config();
+    cfg.pipeline.ctrl_instances = vec![[0, 40], [32, 64]];
+    let text = cfg.to_toml();
+    let p = dir.path().join("ovl.toml");
+    std::fs::write(&p, text).unwrap();
+    let out = Command::new(bin("smactl")).args(["up", "--config"]).arg(&p).args(iso.args()).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("pipeline.ctrl_instances[1]") && err.contains("channel 32 is claimed by instances 0 and 1"), "{err}");
+}
