@@ -130,14 +130,21 @@ fn run() -> Result<(), String> {
     let score_from = cfg.run.score_from_s;
 
     let mut watch = shared::proc::AllocWatch::default();
-    'outer: while !ipc::stop_requested() {
+    // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
+    shared::alloc::arm_pool();
+    while !ipc::stop_requested() {
         if !daq.wait(wait_step) {
             // no frame: fall through to a receive anyway (a lost wake-up must not stall us)
             idle += wait_step;
         }
         while daq.take(&mut frame).map_err(|e| e.to_string())? {
             idle = Duration::ZERO;
-            watch.tick(stats.ticks);
+            watch.tick(stats.ticks, &health);
+            if stats.ticks < shared::proc::WARMUP_TICKS {
+                health.connect();
+                cmd_out.update_connections();
+                state_out.update_connections();
+            }
             let t_recv = ipc::now_ns();
             if let Some(l) = last_seq {
                 if frame.seq > l + 1 {
@@ -184,15 +191,17 @@ fn run() -> Result<(), String> {
             }
             health.tick(done, &stats, watch.base(), 0);
             if frame.seq + 1 >= n_ticks {
-                watch.freeze();
-                break 'outer;
+                // the run's last frame: stop counting; stay up until stopped (leaving now
+                // would make supply-proc tear down our connection while it may still be
+                // waiting for another instance's last command)
+                watch.freeze(&health);
             }
         }
         if idle >= idle_limit && daq.publishers() == 0 {
             break;
         }
     }
-    watch.finish(&mut stats);
+    watch.finish(&mut stats, &health);
     health.publish(&stats, watch.base(), 0);
 
     if let Some(dir) = &args.save_models {
@@ -230,12 +239,13 @@ fn run() -> Result<(), String> {
     };
     shared::proc::write_summary(args.common.summary.as_deref(), &summary);
     eprintln!(
-        "{name}: channels {b}..{e}, {} frames, {} gaps, {} deadline misses, compute p50 {:.1} us, {} allocations for {} publishes in the loop",
+        "{name}: channels {b}..{e}, {} frames, {} gaps, {} deadline misses, compute p50 {:.1} us, {} heap allocations in the loop ({} pool blocks for {} publishes)",
         stats.ticks,
         stats.gaps,
         stats.deadline_misses,
         compute.value_at_quantile(0.5) as f64 / 1e3,
         stats.loop_allocs,
+        stats.loop_pool_allocs,
         stats.loop_publishes
     );
     Ok(())

@@ -100,13 +100,19 @@ fn run() -> Result<(), String> {
     };
 
     let mut watch = shared::proc::AllocWatch::default();
+    // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
+    shared::alloc::arm_pool();
     let t0 = ipc::now_ns() + 5 * period_ns;
     let mut last_dac_seq: Option<u64> = None;
     for k in 0..n_ticks {
         if ipc::stop_requested() {
             break;
         }
-        watch.tick(k);
+        watch.tick(k, &health);
+        if k < shared::proc::WARMUP_TICKS {
+            health.connect();
+            daq.update_connections();
+        }
         if realtime {
             let deadline = t0 + k * period_ns;
             ipc::sleep_until_ns(deadline);
@@ -179,17 +185,18 @@ fn run() -> Result<(), String> {
         stats.ticks += 1;
         health.tick(frame.t_publish_ns, &stats, watch.base(), 0);
     }
-    watch.finish(&mut stats);
+    watch.finish(&mut stats, &health);
     health.publish(&stats, watch.base(), 0);
     let summary = Summary { role: "daq", clock: cfg.run.clock, stats, late_commands: late, rt, stopped_by_signal: ipc::stop_requested() };
     shared::proc::write_summary(args.common.summary.as_deref(), &summary);
     eprintln!(
-        "daq-proc: {} ticks, {} deadline misses, {} late commands, worst cycle {:.1} us, {} allocations for {} publishes in the loop",
+        "daq-proc: {} ticks, {} deadline misses, {} late commands, worst cycle {:.1} us, {} heap allocations in the loop ({} pool blocks for {} publishes)",
         stats.ticks,
         stats.deadline_misses,
         late,
         stats.worst_cycle_ns as f64 / 1e3,
         stats.loop_allocs,
+        stats.loop_pool_allocs,
         stats.loop_publishes
     );
     match error {

@@ -122,9 +122,14 @@ fn run() -> Result<(), String> {
         Ok(got)
     };
     let mut watch = shared::proc::AllocWatch::default();
+    // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
+    shared::alloc::arm_pool();
     while !ipc::stop_requested() {
         daq.wait(Duration::from_millis(50));
-        watch.tick(stats.ticks);
+        watch.tick(stats.ticks, &health);
+        if stats.ticks < shared::proc::WARMUP_TICKS {
+            health.connect();
+        }
         stats.ticks += drain(&mut acc, &mut h_acc)?;
         stats.gaps = acc.iter().map(|a| a.gaps).sum();
         health.tick(ipc::now_ns(), &stats, watch.base(), 0);
@@ -132,7 +137,7 @@ fn run() -> Result<(), String> {
     // the last samples of the run
     std::thread::sleep(Duration::from_millis(50));
     stats.ticks += drain(&mut acc, &mut h_acc)?;
-    watch.finish(&mut stats);
+    watch.finish(&mut stats, &health);
     stats.gaps = acc.iter().map(|a| a.gaps).sum();
     for (n, c) in health_names.iter().zip(&h_acc) {
         acc.push(Account { service: s(&format!("{}/{n}", names::HEALTH)), samples: *c, gaps: 0, last: vec![] });
@@ -140,7 +145,7 @@ fn run() -> Result<(), String> {
     let summary = Summary { role: "logger", stats, services: acc.clone() };
     shared::proc::write_summary(args.common.summary.as_deref(), &summary);
     let line: Vec<String> = acc.iter().take(5).map(|a| format!("{} {} samples/{} gaps", a.service, a.samples, a.gaps)).collect();
-    eprintln!("logger-proc: {}; {} allocations for {} publishes in the loop", line.join(", "), stats.loop_allocs, stats.loop_publishes);
+    eprintln!("logger-proc: {}; {} heap allocations in the loop ({} pool blocks for {} publishes)", line.join(", "), stats.loop_allocs, stats.loop_pool_allocs, stats.loop_publishes);
     Ok(())
 }
 

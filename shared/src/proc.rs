@@ -125,12 +125,16 @@ pub struct LoopStats {
     pub worst_cycle_ns: u64,
     /// Sequence gaps.
     pub gaps: u64,
-    /// Allocations inside the loop after the warm-up ticks.
+    /// Calls into the system allocator inside the loop after the warm-up ticks (must be 0).
     pub loop_allocs: u64,
-    /// Samples published inside the loop after the warm-up ticks (iceoryx2 0.10's
-    /// `loan_uninit` makes one small heap allocation, its per-sample `Rc`, for each; the
-    /// process's own code must add none, so `loop_allocs == loop_publishes`).
+    /// Blocks the real-time pool handed out inside the loop (iceoryx2 0.10 takes one per
+    /// published sample for its per-sample `Rc`, and a few on receive; see [`crate::alloc`]).
+    pub loop_pool_allocs: u64,
+    /// Samples published inside the loop after the warm-up ticks.
     pub loop_publishes: u64,
+    /// Heap allocations of the 1 Hz health publish inside the loop (not part of
+    /// `loop_allocs`; iceoryx2 0.10 occasionally allocates there).
+    pub health_allocs: u64,
 }
 
 /// Ticks after which a loop's allocation count starts: iceoryx2 sets up connections to new
@@ -141,19 +145,23 @@ pub const WARMUP_TICKS: u64 = 10;
 #[derive(Debug, Clone, Copy, Default)]
 pub struct AllocWatch {
     alloc_base: u64,
+    pool_base: u64,
     send_base: u64,
+    health_base: u64,
     armed: bool,
-    frozen: Option<(u64, u64)>,
+    frozen: Option<(u64, u64, u64, u64)>,
 }
 
 impl AllocWatch {
     /// Call once per tick with the tick count; arms itself after [`WARMUP_TICKS`].
     #[inline]
-    pub fn tick(&mut self, ticks: u64) {
+    pub fn tick(&mut self, ticks: u64, health: &HealthPub) {
         if !self.armed && ticks >= WARMUP_TICKS {
             self.armed = true;
             self.alloc_base = crate::alloc::allocations();
+            self.pool_base = crate::alloc::pool_allocations();
             self.send_base = ipc::sends();
+            self.health_base = health.allocs();
         }
     }
     /// Base for [`HealthPub`] (0 before arming).
@@ -166,20 +174,32 @@ impl AllocWatch {
     }
     /// Stop counting (at the run's last tick: what follows is shutdown, e.g. iceoryx2
     /// tearing down the connections of peers that exit).
-    pub fn freeze(&mut self) {
+    pub fn freeze(&mut self, health: &HealthPub) {
         if self.armed && self.frozen.is_none() {
-            self.frozen = Some((crate::alloc::allocations() - self.alloc_base, ipc::sends() - self.send_base));
+            self.frozen = Some((
+                crate::alloc::allocations() - self.alloc_base,
+                crate::alloc::pool_allocations() - self.pool_base,
+                ipc::sends() - self.send_base,
+                health.allocs() - self.health_base,
+            ));
         }
     }
     /// Write the counts into `s`.
-    pub fn finish(&self, s: &mut LoopStats) {
-        if let Some((a, p)) = self.frozen {
-            s.loop_allocs = a;
-            s.loop_publishes = p;
-        } else if self.armed {
-            s.loop_allocs = crate::alloc::allocations() - self.alloc_base;
-            s.loop_publishes = ipc::sends() - self.send_base;
-        }
+    pub fn finish(&self, s: &mut LoopStats, health: &HealthPub) {
+        let (a, q, p, h) = match self.frozen {
+            Some(f) => f,
+            None if self.armed => (
+                crate::alloc::allocations() - self.alloc_base,
+                crate::alloc::pool_allocations() - self.pool_base,
+                ipc::sends() - self.send_base,
+                health.allocs() - self.health_base,
+            ),
+            None => return,
+        };
+        s.loop_allocs = a - h;
+        s.loop_pool_allocs = q;
+        s.loop_publishes = p;
+        s.health_allocs = h;
     }
 }
 
@@ -188,6 +208,7 @@ pub struct HealthPub {
     out: Out<Health>,
     next_ns: u64,
     h: Health,
+    allocs: u64,
 }
 
 impl HealthPub {
@@ -198,7 +219,13 @@ impl HealthPub {
         h.pid = std::process::id();
         h.role = role;
         h.realtime = realtime as u32;
-        Ok(HealthPub { out, next_ns: 0, h })
+        Ok(HealthPub { out, next_ns: 0, h, allocs: 0 })
+    }
+
+    /// Connect to subscribers that appeared since start-up (call during the warm-up ticks:
+    /// iceoryx2 sets up a new connection lazily on the next send, and that allocates).
+    pub fn connect(&self) {
+        self.out.update_connections();
     }
 
     /// Publish if a second has passed (no allocation).
@@ -211,8 +238,14 @@ impl HealthPub {
         self.publish(s, alloc_base, fault);
     }
 
+    /// Heap allocations its publishes made so far.
+    pub fn allocs(&self) -> u64 {
+        self.allocs
+    }
+
     /// Publish now.
     pub fn publish(&mut self, s: &LoopStats, alloc_base: u64, fault: u32) {
+        let a0 = crate::alloc::allocations();
         self.h.ticks = s.ticks;
         self.h.deadline_misses = s.deadline_misses;
         self.h.worst_cycle_ns = s.worst_cycle_ns;
@@ -220,6 +253,7 @@ impl HealthPub {
         self.h.loop_allocs = if alloc_base == 0 { 0 } else { crate::alloc::allocations().saturating_sub(alloc_base) };
         self.h.fault = fault;
         let _ = self.out.send(&self.h);
+        self.allocs += crate::alloc::allocations() - a0;
     }
 }
 

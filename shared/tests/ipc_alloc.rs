@@ -28,7 +28,6 @@ fn count<R>(f: impl FnOnce() -> R) -> (R, usize) {
     (r, N.load(Ordering::SeqCst) - a)
 }
 
-#[test]
 fn our_send_allocates_once_for_iceoryx2s_loan_and_wait_and_take_never() {
     let cfg = IpcConfig { prefix: format!("probe{}_", std::process::id()), root: format!("/tmp/sma-test-{}/", std::process::id()), service_root: "p".into() };
     {
@@ -54,7 +53,6 @@ fn our_send_allocates_once_for_iceoryx2s_loan_and_wait_and_take_never() {
     cfg.remove_leftovers();
 }
 
-#[test]
 fn the_one_allocation_of_a_send_is_iceoryx2s_loan() {
     use iceoryx2::prelude::*;
     let cfg = IpcConfig { prefix: format!("probe2{}_", std::process::id()), root: format!("/tmp/sma-test2-{}/", std::process::id()), service_root: "p".into() };
@@ -88,7 +86,6 @@ fn the_one_allocation_of_a_send_is_iceoryx2s_loan() {
     cfg.remove_leftovers();
 }
 
-#[test]
 fn a_peer_with_another_wire_layout_is_refused_naming_the_service() {
     use iceoryx2::prelude::*;
     // same type name as DaqFrame, different size: what a binary built with another
@@ -110,4 +107,13 @@ fn a_peer_with_another_wire_layout_is_refused_naming_the_service() {
         assert!(msg.contains("sma/daq") && msg.contains("incompatible wire type"), "{msg}");
     }
     cfg.remove_leftovers();
+}
+
+/// One test, run in sequence: the allocation counter is process-wide, so parallel test
+/// threads would count each other's allocations.
+#[test]
+fn iceoryx2_allocation_facts_and_wire_type_refusal() {
+    our_send_allocates_once_for_iceoryx2s_loan_and_wait_and_take_never();
+    the_one_allocation_of_a_send_is_iceoryx2s_loan();
+    a_peer_with_another_wire_layout_is_refused_naming_the_service();
 }

@@ -149,10 +149,17 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     let wait_step = Duration::from_nanos(period_ns.clamp(100_000, 10_000_000));
 
     let mut watch = shared::proc::AllocWatch::default();
+    // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
+    shared::alloc::arm_pool();
     while !ipc::stop_requested() {
         cmd_in.wait(wait_step);
         while cmd_in.take(&mut cmd).map_err(|e| e.to_string())? {
-            watch.tick(stats.ticks);
+            watch.tick(stats.ticks, &health);
+            if stats.ticks < shared::proc::WARMUP_TICKS {
+                health.connect();
+                state_out.update_connections();
+                outputs.dac.update_connections();
+            }
             let recv = ipc::now_ns();
             let inst = cmd.instance as usize;
             // owner check: the instance must exist and claim exactly its configured range
@@ -247,7 +254,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                 if seq + 1 >= n_ticks {
                     // the run is over: outputs to 0 A
                     outputs.zero();
-                    watch.freeze();
+                    watch.freeze(&health);
                 }
             }
         }
@@ -263,7 +270,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
         }
         health.tick(now, &stats, watch.base(), fault_bits);
     }
-    watch.finish(&mut stats);
+    watch.finish(&mut stats, &health);
     outputs.zero();
     health.publish(&stats, watch.base(), fault_bits);
     if let Some(p) = &args.dump_commands {
@@ -293,13 +300,14 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     };
     shared::proc::write_summary(args.common.summary.as_deref(), &summary);
     eprintln!(
-        "supply-proc: {applied} ticks applied, {} gaps, {} deadline misses, e2e p50 {:.1} us p99 {:.1} us, rejected/clamped {}, watchdog trips {trips}, {} allocations for {} publishes in the loop; outputs at 0 A",
+        "supply-proc: {applied} ticks applied, {} gaps, {} deadline misses, e2e p50 {:.1} us p99 {:.1} us, rejected/clamped {}, watchdog trips {trips}, {} heap allocations in the loop ({} pool blocks for {} publishes); outputs at 0 A",
         stats.gaps,
         stats.deadline_misses,
         h_e2e.value_at_quantile(0.5) as f64 / 1e3,
         h_e2e.value_at_quantile(0.99) as f64 / 1e3,
         nonfinite + negative + above + owner,
         stats.loop_allocs,
+        stats.loop_pool_allocs,
         stats.loop_publishes
     );
     Ok(())

@@ -77,19 +77,30 @@ fn lockstep_fish_wave_with_two_controllers_reproduces_the_simulation_bit_for_bit
     assert_eq!(v["processes"]["ctrl1"]["channels"], serde_json::json!([32, 64]));
 }
 
+fn assert_no_heap_allocation_in_loops(v: &Value, procs: &[&str]) {
+    for p in procs {
+        let s = &v["processes"][p]["stats"];
+        let (a, q, n) = (s["loop_allocs"].as_u64().unwrap(), s["loop_pool_allocs"].as_u64().unwrap(), s["loop_publishes"].as_u64().unwrap());
+        println!("{p}: {a} heap allocations, {q} pool blocks, {n} publishes");
+        assert_eq!(a, 0, "{p}: {a} calls into the heap allocator inside the tick loop");
+        // iceoryx2 0.10 takes one pool block per published sample (its Rc), our code none;
+        // a few more come from its receive path when several publishers feed one subscriber
+        assert!(q >= n && q <= n + n / 20 + 5, "{p}: {q} pool blocks for {n} publishes");
+    }
+}
+
 #[test]
-fn tick_loops_allocate_nothing_beyond_iceoryx2s_own_per_sample_allocation() {
-    // iceoryx2 0.10's loan_uninit allocates its per-sample Rc; our code must add nothing:
-    // allocations inside each loop (after the warm-up) equal the samples published.
+fn tick_loops_never_call_the_heap_allocator() {
     let iso = Isolated::new("alloc");
     let (out, v) = smactl(&["up", "--scenario", "fig11"], &iso);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    for p in ["daq", "ctrl0", "supply", "logger"] {
-        let s = &v["processes"][p]["stats"];
-        let (a, n) = (s["loop_allocs"].as_u64().unwrap(), s["loop_publishes"].as_u64().unwrap());
-        println!("{p}: {a} allocations for {n} publishes");
-        assert_eq!(a, n, "{p}: {a} allocations in the tick loop for {n} publishes");
-    }
+    assert_no_heap_allocation_in_loops(&v, &["daq", "ctrl0", "supply", "logger"]);
+    let iso = Isolated::new("alloc2");
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = two_instance_fish_wave(dir.path());
+    let (out, v) = smactl(&["up", "--config", &cfg.display().to_string()], &iso);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_no_heap_allocation_in_loops(&v, &["daq", "ctrl0", "ctrl1", "supply", "logger"]);
 }
 
 #[test]
