@@ -366,7 +366,8 @@ impl Rig {
         self.set_program_volts(ch, v);
     }
 
-    /// Advance by `dt` (s), sub-stepped at the internal step with the commands held.
+    /// Advance by `dt` (s), sub-stepped at the internal step with the commands held (one
+    /// step of `dt` when the control period is shorter than the internal step).
     pub fn advance(&mut self, dt: f64) {
         let n = (dt / self.params.dt).ceil().max(1.0) as usize;
         let h = dt / n as f64;

@@ -383,9 +383,6 @@ impl Config {
         if !(r.score_from_s >= 0.0 && r.score_from_s < r.duration_s) {
             return Err(err(f, "run.score_from_s", "must be at least 0 and below run.duration_s"));
         }
-        if 1.0 / r.rate_hz < self.rig.dt {
-            return Err(err(f, "run.rate_hz", format!("the control period must not be shorter than rig.dt = {} s", self.rig.dt)));
-        }
         self.rig.validate().map_err(|m| {
             let (k, p) = m.split_once(": ").unwrap_or(("", m.as_str()));
             err(f, format!("rig.{k}"), p)

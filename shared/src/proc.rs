@@ -25,6 +25,9 @@ pub struct CommonArgs {
     /// Override run.duration_s.
     #[arg(long)]
     pub duration: Option<f64>,
+    /// Override run.rate_hz.
+    #[arg(long)]
+    pub rate: Option<f64>,
     /// Override run.clock (lockstep or realtime).
     #[arg(long, value_parser = parse_clock)]
     pub clock: Option<ClockMode>,
@@ -77,6 +80,9 @@ impl CommonArgs {
         if let Some(c) = self.clock {
             cfg.run.clock = c;
         }
+        if let Some(r) = self.rate {
+            cfg.run.rate_hz = r;
+        }
         if self.no_rt {
             for r in [&mut cfg.rt.daq, &mut cfg.rt.ctrl, &mut cfg.rt.supply, &mut cfg.rt.logger] {
                 r.enabled = false;
@@ -103,6 +109,9 @@ impl CommonArgs {
         }
         if let Some(d) = self.duration {
             v.extend(["--duration".to_string(), d.to_string()]);
+        }
+        if let Some(r) = self.rate {
+            v.extend(["--rate".to_string(), r.to_string()]);
         }
         if let Some(c) = self.clock {
             v.extend(["--clock".to_string(), if c == ClockMode::Realtime { "realtime" } else { "lockstep" }.to_string()]);
