@@ -252,11 +252,5 @@ fn run() -> Result<(), String> {
 }
 
 fn main() -> ExitCode {
-    match run() {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("ctrl-proc: error: {e}");
-            ExitCode::from(1)
-        }
-    }
+    shared::proc::exit_with("ctrl-proc", run())
 }

@@ -206,11 +206,5 @@ fn run() -> Result<(), String> {
 }
 
 fn main() -> ExitCode {
-    match run() {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("daq-proc: error: {e}");
-            ExitCode::from(1)
-        }
-    }
+    shared::proc::exit_with("daq-proc", run())
 }

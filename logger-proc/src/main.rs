@@ -150,11 +150,5 @@ fn run() -> Result<(), String> {
 }
 
 fn main() -> ExitCode {
-    match run() {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("logger-proc: error: {e}");
-            ExitCode::from(1)
-        }
-    }
+    shared::proc::exit_with("logger-proc", run())
 }

@@ -187,8 +187,18 @@ pub struct ControllerConfig {
 }
 
 impl Default for ControllerConfig {
+    /// The law's own defaults (one place for the numbers: `sma_law::LawParams::default`).
     fn default() -> Self {
-        ControllerConfig { alpha: 30.76, beta: 3.46, alpha_m: 80.0, gamma: 20.0, i_max: 30.0, theta_max: 0.04, kp: KpConfig::default() }
+        let d = LawParams::default();
+        ControllerConfig {
+            alpha: d.alpha,
+            beta: d.beta,
+            alpha_m: d.alpha_m,
+            gamma: d.gamma,
+            i_max: d.i_max,
+            theta_max: d.theta_max,
+            kp: KpConfig::default(),
+        }
     }
 }
 

@@ -294,3 +294,14 @@ pub fn wait_for(timeout_s: f64, mut cond: impl FnMut() -> bool) -> bool {
     }
     cond()
 }
+
+/// The end of every process's `main`: report an error on one line and exit 1.
+pub fn exit_with(name: &str, r: Result<(), String>) -> std::process::ExitCode {
+    match r {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{name}: error: {e}");
+            std::process::ExitCode::from(1)
+        }
+    }
+}
