@@ -22,6 +22,14 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static A: Counting = Counting;
 
+/// Removes the test's iceoryx2 files even when an assertion fails.
+struct Cleanup(IpcConfig);
+impl Drop for Cleanup {
+    fn drop(&mut self) {
+        self.0.remove_leftovers();
+    }
+}
+
 fn count<R>(f: impl FnOnce() -> R) -> (R, usize) {
     let a = N.load(Ordering::SeqCst);
     let r = f();
@@ -30,6 +38,7 @@ fn count<R>(f: impl FnOnce() -> R) -> (R, usize) {
 
 fn our_send_allocates_once_for_iceoryx2s_loan_and_wait_and_take_never() {
     let cfg = IpcConfig { prefix: format!("probe{}_", std::process::id()), root: format!("/tmp/sma-test-{}/", std::process::id()), service_root: "p".into() };
+    let _cleanup = Cleanup(cfg.clone());
     {
         let node = shared::ipc::node(&cfg, "probe").unwrap();
         let out = Out::<DaqFrame>::open(&node, "p/daq", 1).unwrap();
@@ -50,12 +59,12 @@ fn our_send_allocates_once_for_iceoryx2s_loan_and_wait_and_take_never() {
         assert_eq!(a_send, 1, "Out::send: exactly iceoryx2's per-loan allocation");
         assert_eq!((a_wait, a_take, a_wait_empty, a_now, a_subs), (0, 0, 0, 0, 0));
     }
-    cfg.remove_leftovers();
 }
 
 fn the_one_allocation_of_a_send_is_iceoryx2s_loan() {
     use iceoryx2::prelude::*;
     let cfg = IpcConfig { prefix: format!("probe2{}_", std::process::id()), root: format!("/tmp/sma-test2-{}/", std::process::id()), service_root: "p".into() };
+    let _cleanup = Cleanup(cfg.clone());
     {
         let node = shared::ipc::node(&cfg, "probe2").unwrap();
         let sn: ServiceName = "p/x".try_into().unwrap();
@@ -83,7 +92,6 @@ fn the_one_allocation_of_a_send_is_iceoryx2s_loan() {
         assert_eq!((a_write, a_send, a_notify, a_notify_id), (0, 0, 0, 0));
         assert_eq!(a_copy, 1, "send_copy loans internally");
     }
-    cfg.remove_leftovers();
 }
 
 fn a_peer_with_another_wire_layout_is_refused_naming_the_service() {
@@ -98,6 +106,7 @@ fn a_peer_with_another_wire_layout_is_refused_naming_the_service() {
         y: [f64; 32],
     }
     let cfg = IpcConfig { prefix: format!("wt{}_", std::process::id()), root: format!("/tmp/sma-test-wt-{}/", std::process::id()), service_root: "sma".into() };
+    let _cleanup = Cleanup(cfg.clone());
     {
         let node = shared::ipc::node(&cfg, "a").unwrap();
         let _ok = Out::<DaqFrame>::open(&node, "sma/daq", 1).unwrap();
@@ -106,7 +115,6 @@ fn a_peer_with_another_wire_layout_is_refused_naming_the_service() {
         let msg = e.to_string();
         assert!(msg.contains("sma/daq") && msg.contains("incompatible wire type"), "{msg}");
     }
-    cfg.remove_leftovers();
 }
 
 /// One test, run in sequence: the allocation counter is process-wide, so parallel test
