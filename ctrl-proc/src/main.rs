@@ -107,6 +107,7 @@ fn run() -> Result<(), String> {
     }
     cmd_out.update_connections();
     state_out.update_connections();
+    shared::proc::notify_ready(&format!("{name}: channels {b}..{e}, supply-proc connected"));
 
     let period_ns = (1e9 / cfg.run.rate_hz).round() as u64;
     let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
@@ -201,6 +202,7 @@ fn run() -> Result<(), String> {
             break;
         }
     }
+    shared::proc::notify_stopping(&format!("{name}: stopping"));
     watch.finish(&mut stats, &health);
     health.publish(&stats, watch.base(), 0);
 

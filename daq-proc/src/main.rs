@@ -78,6 +78,7 @@ fn run() -> Result<(), String> {
     }
     daq.update_connections();
     std::thread::sleep(Duration::from_millis(20));
+    shared::proc::notify_ready(&format!("daq: {n} channels at {} Hz, {:?} clock, peers up", cfg.run.rate_hz, cfg.run.clock));
 
     let mut samples = vec![Sample::default(); n];
     let mut frame = DaqFrame::zeroed();
@@ -185,6 +186,7 @@ fn run() -> Result<(), String> {
         stats.ticks += 1;
         health.tick(frame.t_publish_ns, &stats, watch.base(), 0);
     }
+    shared::proc::notify_stopping("daq: stopping");
     watch.finish(&mut stats, &health);
     health.publish(&stats, watch.base(), 0);
     let summary = Summary { role: "daq", clock: cfg.run.clock, stats, late_commands: late, rt, stopped_by_signal: ipc::stop_requested() };

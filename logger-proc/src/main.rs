@@ -85,6 +85,7 @@ fn run() -> Result<(), String> {
     let rt = shared::rt::apply(&cfg.rt.logger, "logger-proc")?;
     let mut health = HealthPub::open(&node, &cfg, "logger", role::LOGGER, rt.fifo).map_err(e)?;
 
+    shared::proc::notify_ready("logger: subscribed to every service");
     let mut acc = vec![
         Account::new(daq.name(), 1),
         Account::new(cmd.name(), n_inst),
@@ -134,6 +135,7 @@ fn run() -> Result<(), String> {
         stats.gaps = acc.iter().map(|a| a.gaps).sum();
         health.tick(ipc::now_ns(), &stats, watch.base(), 0);
     }
+    shared::proc::notify_stopping("logger: stopping");
     // the last samples of the run
     std::thread::sleep(Duration::from_millis(50));
     stats.ticks += drain(&mut acc, &mut h_acc)?;

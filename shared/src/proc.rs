@@ -34,6 +34,9 @@ pub struct CommonArgs {
     /// Disable real-time settings for this run.
     #[arg(long)]
     pub no_rt: bool,
+    /// Run until stopped (SIGTERM), ignoring run.duration_s: how the systemd units run.
+    #[arg(long)]
+    pub until_stopped: bool,
     /// Write a JSON summary here when the process stops.
     #[arg(long)]
     pub summary: Option<PathBuf>,
@@ -83,6 +86,10 @@ impl CommonArgs {
         if let Some(r) = self.rate {
             cfg.run.rate_hz = r;
         }
+        if self.until_stopped {
+            // about 31 700 years at 1 kHz: the tick counter never reaches it
+            cfg.run.duration_s = 1e12;
+        }
         if self.no_rt {
             for r in [&mut cfg.rt.daq, &mut cfg.rt.ctrl, &mut cfg.rt.supply, &mut cfg.rt.logger] {
                 r.enabled = false;
@@ -118,6 +125,9 @@ impl CommonArgs {
         }
         if self.no_rt {
             v.push("--no-rt".to_string());
+        }
+        if self.until_stopped {
+            v.push("--until-stopped".to_string());
         }
         v
     }
@@ -218,6 +228,27 @@ pub struct HealthPub {
     next_ns: u64,
     h: Health,
     allocs: u64,
+    systemd: bool,
+    name: String,
+}
+
+/// Whether systemd is listening (NOTIFY_SOCKET is set).
+pub fn under_systemd() -> bool {
+    std::env::var_os("NOTIFY_SOCKET").is_some()
+}
+
+/// Tell systemd the process is ready (services up, peers seen), with a status line.
+pub fn notify_ready(status: &str) {
+    if under_systemd() {
+        let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Ready, sd_notify::NotifyState::Status(status)]);
+    }
+}
+
+/// Tell systemd the process is stopping.
+pub fn notify_stopping(status: &str) {
+    if under_systemd() {
+        let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Stopping, sd_notify::NotifyState::Status(status)]);
+    }
 }
 
 impl HealthPub {
@@ -228,7 +259,7 @@ impl HealthPub {
         h.pid = std::process::id();
         h.role = role;
         h.realtime = realtime as u32;
-        Ok(HealthPub { out, next_ns: 0, h, allocs: 0 })
+        Ok(HealthPub { out, next_ns: 0, h, allocs: 0, systemd: under_systemd(), name: name.to_string() })
     }
 
     /// Connect to subscribers that appeared since start-up (call during the warm-up ticks:
@@ -262,6 +293,19 @@ impl HealthPub {
         self.h.loop_allocs = if alloc_base == 0 { 0 } else { crate::alloc::allocations().saturating_sub(alloc_base) };
         self.h.fault = fault;
         let _ = self.out.send(&self.h);
+        if self.systemd {
+            // the watchdog ping comes from the loop itself, so a hung loop is restarted
+            let status = format!(
+                "{}: {} ticks, {} deadline misses, {} gaps, worst cycle {} us{}",
+                self.name,
+                s.ticks,
+                s.deadline_misses,
+                s.gaps,
+                s.worst_cycle_ns / 1000,
+                if fault != 0 { ", FAULT latched (outputs 0 A)" } else { "" }
+            );
+            let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Watchdog, sd_notify::NotifyState::Status(&status)]);
+        }
         self.allocs += crate::alloc::allocations() - a0;
     }
 }

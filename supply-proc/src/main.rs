@@ -118,6 +118,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     outputs.zero();
     let rt = shared::rt::apply(&cfg.rt.supply, "supply-proc")?;
     let mut health = HealthPub::open(&node, &cfg, "supply", role::SUPPLY, rt.fifo).map_err(|e| e.to_string())?;
+    shared::proc::notify_ready(&format!("supply: {n} outputs at 0 A, waiting for {n_inst} controller instance(s)"));
 
     let period_ns = (1e9 / cfg.run.rate_hz).round() as u64;
     let realtime = cfg.run.clock == ClockMode::Realtime;
@@ -270,8 +271,9 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
         }
         health.tick(now, &stats, watch.base(), fault_bits);
     }
-    watch.finish(&mut stats, &health);
     outputs.zero();
+    shared::proc::notify_stopping("supply: stopping, outputs at 0 A");
+    watch.finish(&mut stats, &health);
     health.publish(&stats, watch.base(), fault_bits);
     if let Some(p) = &args.dump_commands {
         let mut bytes = Vec::with_capacity(dump.len() * 8);
