@@ -20,6 +20,73 @@ static A: shared::alloc::Counting = shared::alloc::Counting;
 struct Args {
     #[command(flatten)]
     common: CommonArgs,
+    /// Write every sample of every service to this MCAP file.
+    #[arg(long)]
+    record: Option<std::path::PathBuf>,
+}
+
+/// One sample on its way to the writer thread (fixed size: the queue is preallocated).
+#[derive(Clone, Copy)]
+enum Rec {
+    Daq(DaqFrame),
+    Cmd(SupplyCmd),
+    State(CtrlState),
+    Sup(SupplyState),
+    Dac(SimDac),
+    Health(u8, Health),
+    Stop,
+}
+
+/// Samples the writer may lag behind before the logger drops (and counts) them.
+const QUEUE: usize = 8192;
+
+fn writer_thread(
+    path: std::path::PathBuf,
+    meta: std::collections::BTreeMap<String, String>,
+    health_topics: Vec<String>,
+    rx: std::sync::mpsc::Receiver<Rec>,
+) -> Result<(sma_recorder::Recorder, u64), String> {
+    use sma_recorder::Recorder;
+    // the receive loop must win the CPU against compression: lag here lands in the queue
+    // (and, past QUEUE samples, in counted drops), never in lost samples upstream
+    // SAFETY: setpriority on our own thread id; no memory is involved.
+    unsafe {
+        let tid = nix::libc::syscall(nix::libc::SYS_gettid) as nix::libc::id_t;
+        nix::libc::setpriority(nix::libc::PRIO_PROCESS, tid, 10);
+    }
+    let mut r = Recorder::create(&path, meta).map_err(|e| e.to_string())?;
+    let e = |x: sma_recorder::RecordError| x.to_string();
+    let c_daq = r.channel::<DaqFrame>("/daq").map_err(e)?;
+    let c_cmd = r.channel::<SupplyCmd>("/supply/cmd").map_err(e)?;
+    let c_st = r.channel::<CtrlState>("/ctrl/state").map_err(e)?;
+    let c_sup = r.channel::<SupplyState>("/supply/state").map_err(e)?;
+    let c_dac = r.channel::<SimDac>("/sim/dac").map_err(e)?;
+    let c_h: Vec<u16> = health_topics.iter().map(|t| r.channel::<Health>(t)).collect::<Result<_, _>>().map_err(e)?;
+    let mut written = 0u64;
+    loop {
+        let m = match rx.recv_timeout(Duration::from_millis(200)) {
+            Ok(m) => m,
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                r.maybe_sync().map_err(e)?;
+                continue;
+            }
+            Err(_) => break,
+        };
+        let seq32 = |s: u64| s as u32;
+        match m {
+            Rec::Daq(f) => r.write(c_daq, seq32(f.seq), f.t_sample_ns, &f),
+            Rec::Cmd(f) => r.write(c_cmd, seq32(f.seq), f.t_sample_ns, &f),
+            Rec::State(f) => r.write(c_st, seq32(f.seq), f.t_sample_ns, &f),
+            Rec::Sup(f) => r.write(c_sup, seq32(f.seq), f.t_sample_ns, &f),
+            Rec::Dac(f) => r.write(c_dac, seq32(f.seq), f.t_apply_ns, &f),
+            Rec::Health(i, f) => r.write(c_h[i as usize], f.ticks as u32, ipc::now_ns(), &f),
+            Rec::Stop => break,
+        }
+        .map_err(e)?;
+        written += 1;
+        r.maybe_sync().map_err(e)?;
+    }
+    Ok((r, written))
 }
 
 /// Sample and gap counts of one service, per publishing instance.
@@ -58,6 +125,9 @@ struct Summary {
     role: &'static str,
     stats: LoopStats,
     services: Vec<Account>,
+    record: Option<String>,
+    recorded_messages: u64,
+    backlog_drops: u64,
 }
 
 fn run() -> Result<(), String> {
@@ -85,6 +155,30 @@ fn run() -> Result<(), String> {
     let rt = shared::rt::apply(&cfg.rt.logger, "logger-proc")?;
     let mut health = HealthPub::open(&node, &cfg, "logger", role::LOGGER, rt.fifo).map_err(e)?;
 
+    let health_topics: Vec<String> = health_names.iter().map(|h| format!("/health/{h}")).collect();
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Rec>(QUEUE);
+    let writer = match &args.record {
+        Some(p) => {
+            let mut meta = std::collections::BTreeMap::new();
+            meta.insert("config_toml".to_string(), cfg.to_toml());
+            meta.insert("config_source".to_string(), cfg.source.clone());
+            meta.insert("software".to_string(), format!("sma-control {}", env!("CARGO_PKG_VERSION")));
+            meta.insert("host".to_string(), nix::unistd::gethostname().map(|h| h.to_string_lossy().into_owned()).unwrap_or_default());
+            meta.insert("channels".to_string(), cfg.run.channels.to_string());
+            meta.insert("rate_hz".to_string(), cfg.run.rate_hz.to_string());
+            meta.insert("clock".to_string(), format!("{:?}", cfg.run.clock).to_lowercase());
+            let (p, ht) = (p.clone(), health_topics.clone());
+            Some(std::thread::Builder::new().name("mcap-writer".into()).spawn(move || writer_thread(p, meta, ht, rx)).map_err(|e| e.to_string())?)
+        }
+        None => None,
+    };
+    let recording = writer.is_some();
+    let mut drops = 0u64;
+    let mut push = |m: Rec| {
+        if recording && tx.try_send(m).is_err() {
+            drops += 1;
+        }
+    };
     shared::proc::notify_ready("logger: subscribed to every service");
     let mut acc = vec![
         Account::new(daq.name(), 1),
@@ -101,23 +195,29 @@ fn run() -> Result<(), String> {
         let mut got = 0;
         while daq.take(&mut f_daq).map_err(e)? {
             acc[0].see(0, f_daq.seq);
+            push(Rec::Daq(f_daq));
             got += 1;
         }
         while cmd.take(&mut f_cmd).map_err(e)? {
             acc[1].see(f_cmd.instance as usize, f_cmd.seq);
+            push(Rec::Cmd(f_cmd));
         }
         while st.take(&mut f_st).map_err(e)? {
             acc[2].see(f_st.instance as usize, f_st.seq);
+            push(Rec::State(f_st));
         }
         while sup.take(&mut f_sup).map_err(e)? {
             acc[3].see(0, f_sup.seq);
+            push(Rec::Sup(f_sup));
         }
         while dac.take(&mut f_dac).map_err(e)? {
             acc[4].see(0, f_dac.seq);
+            push(Rec::Dac(f_dac));
         }
         for (i, h) in healths.iter().enumerate() {
             while h.take(&mut f_h).map_err(e)? {
                 h_acc[i] += 1;
+                push(Rec::Health(i as u8, f_h));
             }
         }
         Ok(got)
@@ -144,7 +244,30 @@ fn run() -> Result<(), String> {
     for (n, c) in health_names.iter().zip(&h_acc) {
         acc.push(Account { service: s(&format!("{}/{n}", names::HEALTH)), samples: *c, gaps: 0, last: vec![] });
     }
-    let summary = Summary { role: "logger", stats, services: acc.clone() };
+    drop(drain);
+    let mut recorded = 0;
+    if let Some(w) = writer {
+        let _ = tx.send(Rec::Stop);
+        let (mut rec, n) = w.join().map_err(|_| "the MCAP writer thread panicked".to_string())??;
+        recorded = n;
+        // the logger's accounting goes into the file too
+        let mut m = std::collections::BTreeMap::new();
+        for a in &acc {
+            m.insert(format!("{} samples", a.service), a.samples.to_string());
+            m.insert(format!("{} gaps", a.service), a.gaps.to_string());
+        }
+        m.insert("backlog drops".to_string(), drops.to_string());
+        rec.metadata("logger_accounts", m).map_err(|e| e.to_string())?;
+        rec.finish().map_err(|e| e.to_string())?;
+    }
+    let summary = Summary {
+        role: "logger",
+        stats,
+        services: acc.clone(),
+        record: args.record.as_ref().map(|p| p.display().to_string()),
+        recorded_messages: recorded,
+        backlog_drops: drops,
+    };
     shared::proc::write_summary(args.common.summary.as_deref(), &summary);
     let line: Vec<String> = acc.iter().take(5).map(|a| format!("{} {} samples/{} gaps", a.service, a.samples, a.gaps)).collect();
     eprintln!("logger-proc: {}; {} heap allocations in the loop ({} pool blocks for {} publishes)", line.join(", "), stats.loop_allocs, stats.loop_pool_allocs, stats.loop_publishes);

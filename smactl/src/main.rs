@@ -58,6 +58,9 @@ enum Cmd {
         /// Have supply-proc write every applied command here (compare with `sim --dump-commands`).
         #[arg(long)]
         dump_commands: Option<PathBuf>,
+        /// Record every sample of every service to this MCAP file (logger-proc).
+        #[arg(long)]
+        record: Option<PathBuf>,
     },
     /// Run the paper's calibration procedure on the simulated rig: print alpha and beta and
     /// optionally write them into a config.
@@ -213,7 +216,7 @@ fn print_summary(res: &SimResult) {
 fn run() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.cmd {
-        Cmd::Up { common, json, workdir, dump_commands } => {
+        Cmd::Up { common, json, workdir, dump_commands, record } => {
             let cfg = common.load().map_err(anyhow::Error::msg)?;
             let tmp;
             let dir = match &workdir {
@@ -223,7 +226,8 @@ fn run() -> anyhow::Result<()> {
                     tmp.clone()
                 }
             };
-            let report = smactl::up::up(&common, &cfg, &dir, dump_commands.as_deref())?;
+            let record = record.map(|p| if p.is_absolute() { p } else { std::env::current_dir().unwrap_or_default().join(p) });
+            let report = smactl::up::up(&common, &cfg, &dir, dump_commands.as_deref(), record.as_deref())?;
             smactl::up::print(&report, &cfg);
             if let Some(p) = json {
                 std::fs::write(&p, serde_json::to_string_pretty(&report)?).with_context(|| format!("cannot write {}", p.display()))?;

@@ -102,7 +102,7 @@ fn stop_all(procs: &mut [Proc], grace: Duration) {
 
 /// Run the pipeline. `common` carries the config selection and overrides; the processes get
 /// the same arguments.
-pub fn up(common: &CommonArgs, cfg: &Config, workdir: &Path, dump_commands: Option<&Path>) -> anyhow::Result<UpReport> {
+pub fn up(common: &CommonArgs, cfg: &Config, workdir: &Path, dump_commands: Option<&Path>, record: Option<&Path>) -> anyhow::Result<UpReport> {
     let bins = bin_dir();
     for b in ["daq-proc", "ctrl-proc", "supply-proc", "logger-proc"] {
         if !bins.join(b).exists() {
@@ -131,8 +131,15 @@ pub fn up(common: &CommonArgs, cfg: &Config, workdir: &Path, dump_commands: Opti
             .map_err(|e| anyhow::anyhow!("cannot start {bin}: {e}"))?;
         Ok(Proc { name: name.to_string(), child, summary, log, status: None })
     };
+    if record.is_some() && !cfg.pipeline.logger {
+        anyhow::bail!("--record needs logger-proc, but pipeline.logger = false in {}", cfg.source);
+    }
     if cfg.pipeline.logger {
-        procs.push(spawn("logger", "logger-proc", &[])?);
+        let extra: Vec<String> = match record {
+            Some(p) => vec!["--record".into(), p.display().to_string()],
+            None => vec![],
+        };
+        procs.push(spawn("logger", "logger-proc", &extra)?);
     }
     let supply_extra: Vec<String> = match dump_commands {
         Some(p) => vec!["--dump-commands".into(), p.display().to_string()],
@@ -281,6 +288,9 @@ pub fn print(report: &UpReport, cfg: &Config) {
         if let Some(sv) = lg["services"].as_array() {
             let parts: Vec<String> = sv.iter().take(5).map(|s| format!("{} {}/{}", s["service"].as_str().unwrap_or("?"), s["samples"], s["gaps"])).collect();
             println!("logger (samples/gaps): {}", parts.join(", "));
+        }
+        if let Some(r) = lg["record"].as_str() {
+            println!("recorded {} messages to {r} ({} dropped for backlog)", lg["recorded_messages"], lg["backlog_drops"]);
         }
     }
     for (n, st, log) in &report.failures {

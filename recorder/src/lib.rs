@@ -1,0 +1,261 @@
+//! The MCAP recorder: one library for logger-proc and `smactl`.
+//!
+//! Every wire type is a padding-free little-endian `#[repr(C)]` struct of scalars and fixed
+//! arrays, which is byte for byte a ROS 1 message; so each is declared with a `ros1msg`
+//! schema (below) and its shared-memory bytes are copied straight into the file. Foxglove,
+//! the Python `mcap-ros1-support` decoder and the JS decoders all read and plot it, e.g.
+//! `/daq.y_m[3]` or `/ctrl/state.t_hat[0]`.
+//!
+//! Writer settings follow mcap-notes.md: zstd at the default level on the writer's own
+//! thread (`compression_threads(0)`), 4 MiB chunks, message indexes and CRCs on, a 1 MiB
+//! buffered file, a flush (closing the current chunk) and `sync_data` about once a second so
+//! a crash or power loss costs at most the last second, and `finish()` on the way out.
+
+use mcap::records::{MessageHeader, Metadata};
+use mcap::{Compression, WriteOptions, Writer};
+use shared::wire::{CtrlState, DaqFrame, Health, SimDac, SupplyCmd, SupplyState, MAX_CHANNELS};
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// A wire type's schema: its name and its ROS 1 message definition.
+pub trait Schema: Copy {
+    /// Schema name, e.g. `sma/DaqFrame`.
+    const NAME: &'static str;
+    /// The ROS 1 `.msg` text, field for field in the struct's order.
+    fn definition() -> String;
+}
+
+fn arr(t: &str, name: &str) -> String {
+    format!("{t}[{MAX_CHANNELS}] {name}\n")
+}
+
+impl Schema for DaqFrame {
+    const NAME: &'static str = "sma/DaqFrame";
+    fn definition() -> String {
+        let mut s = String::from("uint64 seq\nuint64 t_sample_ns\nuint64 t_publish_ns\nfloat64 t_s\nuint32 n_channels\nuint32 flags\n");
+        s += &arr("float64", "y_m");
+        s += &arr("float64", "i_meas_a");
+        s += &arr("uint16", "y_code");
+        s += &arr("uint16", "i_code");
+        s
+    }
+}
+
+impl Schema for SupplyCmd {
+    const NAME: &'static str = "sma/SupplyCmd";
+    fn definition() -> String {
+        let mut s = String::from(
+            "uint64 seq\nuint64 t_sample_ns\nuint64 t_ctrl_recv_ns\nuint64 t_ctrl_publish_ns\nuint32 instance\nuint32 ch_begin\nuint32 ch_end\nuint32 pad\n",
+        );
+        s += &arr("float64", "i_cmd_a");
+        s
+    }
+}
+
+impl Schema for CtrlState {
+    const NAME: &'static str = "sma/CtrlState";
+    fn definition() -> String {
+        let mut s = String::from("uint64 seq\nuint64 t_sample_ns\nuint64 compute_ns\nuint32 instance\nuint32 ch_begin\nuint32 ch_end\nuint32 pad\n");
+        for f in ["r", "y", "y_hat", "t_hat", "t_r", "u", "i_cmd", "eps"] {
+            s += &arr("float64", f);
+        }
+        s
+    }
+}
+
+impl Schema for SupplyState {
+    const NAME: &'static str = "sma/SupplyState";
+    fn definition() -> String {
+        let mut s = String::from("uint64 seq\nuint64 t_sample_ns\nuint64 t_supply_recv_ns\nuint64 t_apply_ns\nuint32 n_channels\nuint32 fault\nuint64 rejected\n");
+        s += &arr("float64", "i_applied_a");
+        s += &arr("float64", "v_prog");
+        s
+    }
+}
+
+impl Schema for SimDac {
+    const NAME: &'static str = "sma/SimDac";
+    fn definition() -> String {
+        let mut s = String::from("uint64 seq\nuint64 t_apply_ns\n");
+        s += &arr("float64", "v_prog");
+        s
+    }
+}
+
+impl Schema for Health {
+    const NAME: &'static str = "sma/Health";
+    fn definition() -> String {
+        "uint32 pid\nuint32 role\nuint64 ticks\nuint64 deadline_misses\nuint64 worst_cycle_ns\nuint64 gaps\nuint64 loop_allocs\nuint32 fault\nuint32 realtime\n".into()
+    }
+}
+
+/// The bytes of a wire value.
+pub fn as_bytes<T: Schema>(v: &T) -> &[u8] {
+    // SAFETY: every `Schema` type is a padding-free `#[repr(C)]` struct of integers and
+    // floats (checked by the size tests in shared::wire and below), so all its bytes are
+    // initialised; the slice lives as long as `v`.
+    unsafe { std::slice::from_raw_parts(v as *const T as *const u8, std::mem::size_of::<T>()) }
+}
+
+/// Recorder errors.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// Creating or writing the file.
+    #[error("{path}: {source}")]
+    Io {
+        /// File.
+        path: PathBuf,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// The MCAP writer refused.
+    #[error("{path}: mcap: {source}")]
+    Mcap {
+        /// File.
+        path: PathBuf,
+        /// Cause.
+        source: mcap::McapError,
+    },
+}
+
+/// An open recording.
+pub struct Recorder {
+    path: PathBuf,
+    w: Writer<BufWriter<File>>,
+    sync_handle: File,
+    last_sync: Instant,
+    sync_every: Duration,
+    /// Messages written.
+    pub messages: u64,
+}
+
+impl Recorder {
+    /// Create `path` and write `metadata` (e.g. the rig config, version, host) as a metadata
+    /// record named `recording`.
+    pub fn create(path: &Path, metadata: BTreeMap<String, String>) -> Result<Self, RecordError> {
+        let io = |source| RecordError::Io { path: path.to_path_buf(), source };
+        let mc = |source| RecordError::Mcap { path: path.to_path_buf(), source };
+        let file = File::create(path).map_err(io)?;
+        let sync_handle = file.try_clone().map_err(io)?;
+        let mut w = WriteOptions::new()
+            .compression(Some(Compression::Zstd))
+            .compression_threads(0)
+            .chunk_size(Some(4 << 20))
+            .create(BufWriter::with_capacity(1 << 20, file))
+            .map_err(mc)?;
+        w.write_metadata(&Metadata { name: "recording".into(), metadata }).map_err(mc)?;
+        Ok(Recorder { path: path.to_path_buf(), w, sync_handle, last_sync: Instant::now(), sync_every: Duration::from_secs(1), messages: 0 })
+    }
+
+    /// Add a topic carrying `T`.
+    pub fn channel<T: Schema>(&mut self, topic: &str) -> Result<u16, RecordError> {
+        let mc = |source| RecordError::Mcap { path: self.path.clone(), source };
+        let sid = self.w.add_schema(T::NAME, "ros1msg", T::definition().as_bytes()).map_err(mc)?;
+        let mc = |source| RecordError::Mcap { path: self.path.clone(), source };
+        self.w.add_channel(sid, topic, "ros1", &BTreeMap::new()).map_err(mc)
+    }
+
+    /// Write one message.
+    pub fn write<T: Schema>(&mut self, channel: u16, sequence: u32, log_time_ns: u64, v: &T) -> Result<(), RecordError> {
+        self.w
+            .write_to_known_channel(&MessageHeader { channel_id: channel, sequence, log_time: log_time_ns, publish_time: log_time_ns }, as_bytes(v))
+            .map_err(|source| RecordError::Mcap { path: self.path.clone(), source })?;
+        self.messages += 1;
+        Ok(())
+    }
+
+    /// Once a second: close the current chunk, flush and fsync (a crash then loses at most
+    /// about a second).
+    pub fn maybe_sync(&mut self) -> Result<(), RecordError> {
+        if self.last_sync.elapsed() >= self.sync_every {
+            self.sync()?;
+        }
+        Ok(())
+    }
+
+    /// Flush and fsync now.
+    pub fn sync(&mut self) -> Result<(), RecordError> {
+        self.last_sync = Instant::now();
+        self.w.flush().map_err(|source| RecordError::Mcap { path: self.path.clone(), source })?;
+        self.sync_handle.sync_data().map_err(|source| RecordError::Io { path: self.path.clone(), source })
+    }
+
+    /// Write a metadata record (closes the current chunk).
+    pub fn metadata(&mut self, name: &str, m: BTreeMap<String, String>) -> Result<(), RecordError> {
+        self.w.write_metadata(&Metadata { name: name.into(), metadata: m }).map_err(|source| RecordError::Mcap { path: self.path.clone(), source })
+    }
+
+    /// Write the summary and footer.
+    pub fn finish(mut self) -> Result<(), RecordError> {
+        self.w.finish().map_err(|source| RecordError::Mcap { path: self.path.clone(), source })?;
+        self.sync_handle.sync_data().map_err(|source| RecordError::Io { path: self.path.clone(), source })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Bytes a ROS 1 definition of scalars and fixed arrays occupies.
+    fn ros1_size(def: &str) -> usize {
+        def.lines()
+            .map(|l| {
+                let ty = l.split_whitespace().next().unwrap();
+                let (base, n) = match ty.split_once('[') {
+                    Some((b, rest)) => (b, rest.trim_end_matches(']').parse::<usize>().unwrap()),
+                    None => (ty, 1),
+                };
+                let sz = match base {
+                    "uint64" | "int64" | "float64" => 8,
+                    "uint32" | "int32" | "float32" => 4,
+                    "uint16" | "int16" => 2,
+                    "uint8" | "int8" | "bool" => 1,
+                    other => panic!("unexpected type {other}"),
+                };
+                sz * n
+            })
+            .sum()
+    }
+
+    #[test]
+    fn every_schema_describes_exactly_the_structs_bytes() {
+        use std::mem::size_of;
+        assert_eq!(ros1_size(&DaqFrame::definition()), size_of::<DaqFrame>());
+        assert_eq!(ros1_size(&SupplyCmd::definition()), size_of::<SupplyCmd>());
+        assert_eq!(ros1_size(&CtrlState::definition()), size_of::<CtrlState>());
+        assert_eq!(ros1_size(&SupplyState::definition()), size_of::<SupplyState>());
+        assert_eq!(ros1_size(&SimDac::definition()), size_of::<SimDac>());
+        assert_eq!(ros1_size(&Health::definition()), size_of::<Health>());
+    }
+
+    #[test]
+    fn a_recording_reads_back_with_its_messages_and_metadata() {
+        let dir = std::env::temp_dir().join(format!("rec-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("t.mcap");
+        let mut r = Recorder::create(&p, BTreeMap::from([("rig".into(), "test".into())])).unwrap();
+        let ch = r.channel::<DaqFrame>("/daq").unwrap();
+        let mut f = DaqFrame::zeroed();
+        for k in 0..100u64 {
+            f.seq = k;
+            f.y_m[3] = k as f64 * 0.5;
+            r.write(ch, k as u32, 1000 + k, &f).unwrap();
+        }
+        r.finish().unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        let mut n = 0;
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            assert_eq!(m.channel.topic, "/daq");
+            assert_eq!(m.data.len(), std::mem::size_of::<DaqFrame>());
+            let seq = u64::from_le_bytes(m.data[0..8].try_into().unwrap());
+            assert_eq!(seq, n);
+            n += 1;
+        }
+        assert_eq!(n, 100);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
