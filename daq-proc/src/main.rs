@@ -14,7 +14,7 @@ use serde::Serialize;
 use shared::config::ClockMode;
 use shared::ipc::{self, names, In, Out};
 use shared::proc::{CommonArgs, HealthPub, LoopStats};
-use shared::wire::{role, DaqFrame, SimDac};
+use shared::wire::{role, DaqFrame, LoggerProgress, SimDac};
 use sma_plant::{Rig, Sample};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -54,6 +54,12 @@ fn run() -> Result<(), String> {
     let daq = Out::<DaqFrame>::open(&node, &cfg.ipc.service(names::DAQ), 1).map_err(|e| e.to_string())?;
     let dac = In::<SimDac>::open(&node, &cfg.ipc.service(names::SIM_DAC), 1).map_err(|e| e.to_string())?;
     let realtime = cfg.run.clock == ClockMode::Realtime;
+    // lockstep flow control: wait while the logger lags (realtime never waits for it)
+    let progress = if cfg.pipeline.logger && !realtime {
+        Some(In::<LoggerProgress>::open(&node, &cfg.ipc.service(names::LOGGER_PROGRESS), 1).map_err(|e| e.to_string())?)
+    } else {
+        None
+    };
     let rt = shared::rt::apply(&cfg.rt.daq, "daq-proc")?;
     let mut health = HealthPub::open(&node, &cfg, "daq", role::DAQ, rt.fifo).map_err(|e| e.to_string())?;
 
@@ -105,6 +111,8 @@ fn run() -> Result<(), String> {
     shared::alloc::arm_pool();
     let t0 = ipc::now_ns() + 5 * period_ns;
     let mut last_dac_seq: Option<u64> = None;
+    let mut prog = LoggerProgress::zeroed();
+    let mut logger_seq = 0u64;
     for k in 0..n_ticks {
         if ipc::stop_requested() {
             break;
@@ -145,6 +153,21 @@ fn run() -> Result<(), String> {
                 stats.deadline_misses += 1;
             }
         } else {
+            if let Some(p) = &progress {
+                // at most LAG frames ahead of the logger (its queues hold BUFFER)
+                const LAG: u64 = 64;
+                let give_up = ipc::now_ns() + lockstep_timeout.as_nanos() as u64;
+                while k > logger_seq + LAG {
+                    while p.take(&mut prog).map_err(|e| e.to_string())? {
+                        logger_seq = logger_seq.max(prog.daq_seq);
+                    }
+                    let now = ipc::now_ns();
+                    if k <= logger_seq + LAG || now >= give_up || ipc::stop_requested() || p.publishers() == 0 {
+                        break; // a logger that stopped answering costs the recording, not the run
+                    }
+                    p.wait(Duration::from_nanos((give_up - now).min(10_000_000)));
+                }
+            }
             frame.t_sample_ns = ipc::now_ns();
             rig.sample(&mut samples);
             fill(&mut frame, &samples, k);

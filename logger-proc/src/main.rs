@@ -8,7 +8,7 @@ use clap::Parser;
 use serde::Serialize;
 use shared::ipc::{self, names, In};
 use shared::proc::{CommonArgs, HealthPub, LoopStats};
-use shared::wire::{role, CtrlState, DaqFrame, Health, SimDac, SupplyCmd, SupplyState};
+use shared::wire::{role, CtrlState, DaqFrame, Health, LoggerProgress, SimDac, SupplyCmd, SupplyState};
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -151,6 +151,7 @@ fn run() -> Result<(), String> {
         .map(|h| In::<Health>::open(&node, &s(&format!("{}/{h}", names::HEALTH)), 1))
         .collect::<Result<_, _>>()
         .map_err(e)?;
+    let progress_out = shared::ipc::Out::<LoggerProgress>::open(&node, &s(names::LOGGER_PROGRESS), 1).map_err(e)?;
     let daq = In::<DaqFrame>::open(&node, &s(names::DAQ), 1).map_err(e)?;
     let rt = shared::rt::apply(&cfg.rt.logger, "logger-proc")?;
     let mut health = HealthPub::open(&node, &cfg, "logger", role::LOGGER, rt.fifo).map_err(e)?;
@@ -167,18 +168,31 @@ fn run() -> Result<(), String> {
             meta.insert("channels".to_string(), cfg.run.channels.to_string());
             meta.insert("rate_hz".to_string(), cfg.run.rate_hz.to_string());
             meta.insert("clock".to_string(), format!("{:?}", cfg.run.clock).to_lowercase());
+            // both clocks at once: log times are CLOCK_MONOTONIC; recovery relates them to the file's mtime
+            meta.insert("monotonic_ns_at_start".to_string(), ipc::now_ns().to_string());
+            meta.insert(
+                "unix_ns_at_start".to_string(),
+                std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0).to_string(),
+            );
             let (p, ht) = (p.clone(), health_topics.clone());
             Some(std::thread::Builder::new().name("mcap-writer".into()).spawn(move || writer_thread(p, meta, ht, rx)).map_err(|e| e.to_string())?)
         }
         None => None,
     };
     let recording = writer.is_some();
+    // lockstep has no deadline to protect: the hand-off to the writer may wait
+    let lockstep = cfg.run.clock == shared::config::ClockMode::Lockstep;
     let mut drops = 0u64;
     let mut push = |m: Rec| {
-        if recording && tx.try_send(m).is_err() {
-            drops += 1;
+        if recording {
+            if lockstep {
+                let _ = tx.send(m);
+            } else if tx.try_send(m).is_err() {
+                drops += 1;
+            }
         }
     };
+    let mut progress = LoggerProgress::zeroed();
     shared::proc::notify_ready("logger: subscribed to every service");
     let mut acc = vec![
         Account::new(daq.name(), 1),
@@ -197,6 +211,10 @@ fn run() -> Result<(), String> {
             acc[0].see(0, f_daq.seq);
             push(Rec::Daq(f_daq));
             got += 1;
+        }
+        if got > 0 {
+            progress.daq_seq = f_daq.seq;
+            let _ = progress_out.send(&progress);
         }
         while cmd.take(&mut f_cmd).map_err(e)? {
             acc[1].see(f_cmd.instance as usize, f_cmd.seq);

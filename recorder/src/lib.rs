@@ -259,3 +259,66 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
+
+/// Reading a recording back (replay, report, tests).
+pub mod read {
+    use super::Schema;
+    use shared::wire::{DaqFrame, SupplyCmd, SupplyState};
+    use std::collections::BTreeMap;
+    use std::path::Path;
+
+    /// The parts of a recording that replay and review need.
+    #[derive(Default)]
+    pub struct Recording {
+        /// Metadata records by name.
+        pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+        /// DAQ frames in file order.
+        pub daq: Vec<DaqFrame>,
+        /// Supply commands in file order.
+        pub cmd: Vec<SupplyCmd>,
+        /// Supply states in file order.
+        pub supply: Vec<SupplyState>,
+        /// Messages per topic.
+        pub counts: BTreeMap<String, u64>,
+    }
+
+    fn decode<T: Schema>(data: &[u8], topic: &str) -> Result<T, String> {
+        if data.len() != std::mem::size_of::<T>() {
+            return Err(format!("topic {topic}: a {}-byte message where {} takes {} bytes (recorded by another build?)", data.len(), T::NAME, std::mem::size_of::<T>()));
+        }
+        // SAFETY: T is a padding-free repr(C) struct of integers and floats, for which every
+        // bit pattern is valid; the length was checked; read_unaligned copes with any offset.
+        Ok(unsafe { std::ptr::read_unaligned(data.as_ptr() as *const T) })
+    }
+
+    impl Recording {
+        /// Read `path` (a complete recording; `smactl recover` repairs a damaged one first).
+        pub fn open(path: &Path) -> Result<Recording, String> {
+            let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+            let mut r = Recording::default();
+            let stream = mcap::MessageStream::new(&bytes).map_err(|e| format!("{}: not an MCAP file: {e}", path.display()))?;
+            for m in stream {
+                let m = m.map_err(|e| format!("{}: {e} (a damaged file? try smactl recover)", path.display()))?;
+                let topic = m.channel.topic.as_str();
+                *r.counts.entry(topic.to_string()).or_default() += 1;
+                match topic {
+                    "/daq" => r.daq.push(decode(&m.data, topic)?),
+                    "/supply/cmd" => r.cmd.push(decode(&m.data, topic)?),
+                    "/supply/state" => r.supply.push(decode(&m.data, topic)?),
+                    _ => {}
+                }
+            }
+            for rec in mcap::read::LinearReader::new(&bytes).map_err(|e| format!("{}: {e}", path.display()))? {
+                if let Ok(mcap::records::Record::Metadata(md)) = rec {
+                    r.metadata.insert(md.name.clone(), md.metadata.clone());
+                }
+            }
+            Ok(r)
+        }
+
+        /// The rig configuration the recording was made with (TOML text).
+        pub fn config_toml(&self) -> Option<&str> {
+            self.metadata.get("recording").and_then(|m| m.get("config_toml")).map(String::as_str)
+        }
+    }
+}

@@ -110,6 +110,8 @@ pub mod names {
     pub const HEALTH: &str = "health";
     /// Commands to supply-proc (fault reset).
     pub const SUPPLY_CONTROL: &str = "supply/control";
+    /// logger-proc's progress (lockstep flow control).
+    pub const LOGGER_PROGRESS: &str = "logger/progress";
 }
 
 /// Create a node for `name` with our own signal handling (see [`install_signal_handlers`]).

@@ -174,6 +174,16 @@ pub struct Health {
     pub realtime: u32,
 }
 
+/// logger-proc's progress: the newest DAQ frame it has taken. In lockstep daq-proc waits
+/// while the logger lags (there is no deadline to protect); in realtime nothing waits for it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sma::LoggerProgress")]
+pub struct LoggerProgress {
+    /// Newest DAQ seq taken.
+    pub daq_seq: u64,
+}
+
 /// Roles in [`Health::role`].
 pub mod role {
     /// daq-proc.
@@ -203,6 +213,7 @@ zeroed!(CtrlState);
 zeroed!(SupplyState);
 zeroed!(SimDac);
 zeroed!(Health);
+zeroed!(LoggerProgress);
 
 #[cfg(test)]
 mod tests {

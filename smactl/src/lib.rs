@@ -3,6 +3,8 @@
 
 pub mod calibrate;
 pub mod kptool;
+pub mod recover;
+pub mod replay;
 pub mod sim;
 pub mod up;
 

@@ -81,6 +81,30 @@ enum Cmd {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Feed a recording's DAQ frames through the control law and check that it reproduces the
+    /// recorded supply commands bit for bit (exit status 1 if not); with --config, replay
+    /// through a changed controller and report the difference.
+    Replay {
+        /// The recording (MCAP).
+        file: PathBuf,
+        /// Replay through this configuration instead of the recorded one.
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+        /// Write the report as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Salvage every complete chunk (and the metadata) of a recording whose writer was
+    /// killed, into a new indexed file; says how much was lost.
+    Recover {
+        /// The damaged recording.
+        damaged: PathBuf,
+        /// Where to write the recovered one.
+        fixed: PathBuf,
+        /// Write the report as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// KP hysteresis model tools.
     Kp {
         #[command(subcommand)]
@@ -344,6 +368,59 @@ fn run() -> anyhow::Result<()> {
                     std::fs::write(&p, out.to_toml()).with_context(|| format!("cannot write {}", p.display()))?;
                     println!("wrote {} with controller.alpha and controller.beta", p.display());
                 }
+            }
+        }
+        Cmd::Replay { file, config, json } => {
+            let rec = sma_recorder::read::Recording::open(&file).map_err(anyhow::Error::msg)?;
+            let cfg = match &config {
+                Some(p) => shared::Config::load(p)?,
+                None => {
+                    let text = rec.config_toml().ok_or_else(|| anyhow::anyhow!("{}: no recorded configuration (metadata `recording.config_toml`); give --config", file.display()))?;
+                    shared::Config::parse(text, &format!("{} (recorded config)", file.display()), std::path::Path::new("."))?
+                }
+            };
+            let r = smactl::replay::replay(&rec, &cfg)?;
+            if r.differing == 0 {
+                println!("replayed {} ticks x {} channels: all {} commands identical to the recording, bit for bit", r.ticks, r.channels, r.compared);
+            } else {
+                println!(
+                    "replayed {} ticks x {} channels: {} of {} commands differ; max |difference| {:.6} A, RMS {:.6} A",
+                    r.ticks, r.channels, r.differing, r.compared, r.max_abs_diff_a, r.rms_diff_a
+                );
+                if let Some((t, ch, a, b)) = r.first_difference {
+                    println!("first difference at tick {t}, channel {ch}: recorded {a} A, replayed {b} A");
+                }
+            }
+            if r.ticks_without_command > 0 {
+                println!("{} tick(s) had no complete recorded command (not compared)", r.ticks_without_command);
+            }
+            if let Some(p) = json {
+                std::fs::write(&p, serde_json::to_string_pretty(&r)?)?;
+            }
+            if r.differing > 0 && config.is_none() {
+                anyhow::bail!("the recorded configuration does not reproduce the recorded commands");
+            }
+        }
+        Cmd::Recover { damaged, fixed, json } => {
+            let r = smactl::recover::recover(&damaged, &fixed)?;
+            let span = (r.last_log_time_ns.saturating_sub(r.first_log_time_ns)) as f64 / 1e9;
+            if r.was_complete {
+                println!("{} was complete: copied {} messages ({span:.3} s) and {} metadata records to {}", damaged.display(), r.messages, r.metadata_records, fixed.display());
+            } else {
+                println!(
+                    "recovered {} messages covering {span:.3} s and {} metadata records into {}; lost: {} (the unfinished last chunk){}",
+                    r.messages,
+                    r.metadata_records,
+                    fixed.display(),
+                    "whatever came after the last complete chunk, at most the recorder's 1 s flush interval".to_string(),
+                    r.stopped_by.as_ref().map(|s| format!(", reading stopped at: {s}")).unwrap_or_default()
+                );
+            }
+            for (t, n) in &r.per_topic {
+                println!("  {t}: {n}");
+            }
+            if let Some(p) = json {
+                std::fs::write(&p, serde_json::to_string_pretty(&r)?)?;
             }
         }
         Cmd::Kp { cmd } => kp(cmd)?,

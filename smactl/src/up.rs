@@ -167,7 +167,8 @@ pub fn up(common: &CommonArgs, cfg: &Config, workdir: &Path, dump_commands: Opti
                     p.status = Some(st);
                     if !st.success() {
                         failures.push((p.name.clone(), describe(&st), tail(&p.log, 5)));
-                        died = true;
+                        // the logger is not part of the loop: losing it costs the recording, not the run
+                        died |= p.name != "logger";
                     } else if p.name == "daq" {
                         daq_done = true;
                     }

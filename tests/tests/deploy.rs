@@ -69,12 +69,14 @@ fn every_process_notifies_ready_then_watchdog_and_status_then_stopping() {
     let dir = tempfile::tempdir().unwrap();
     let common: Vec<String> = ["--scenario", "fig11", "--clock", "realtime", "--duration", "2.5", "--no-rt"].iter().map(|s| s.to_string()).chain(iso.args()).collect();
     let roles = [("logger-proc", vec![]), ("supply-proc", vec![]), ("ctrl-proc", vec![]), ("daq-proc", vec![])];
+    // build (if needed) before any listener starts its idle clock
+    let paths: Vec<_> = roles.iter().map(|(b, _)| bin(b)).collect();
     let mut listeners = Vec::new();
     let mut children = Vec::new();
-    for (b, extra) in roles.iter() {
+    for ((b, extra), path) in roles.iter().zip(&paths) {
         let sock = dir.path().join(format!("{b}.sock"));
         listeners.push((b.to_string(), listen(&sock)));
-        let child = Command::new(bin(b))
+        let child = Command::new(path)
             .args(&common)
             .args(extra.iter().map(|s: &&str| s.to_string()))
             .env("NOTIFY_SOCKET", &sock)
