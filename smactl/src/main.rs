@@ -43,6 +43,9 @@ enum Cmd {
         /// with supply-proc's --dump-commands.
         #[arg(long)]
         dump_commands: Option<PathBuf>,
+        /// Record the run to MCAP, in the pipeline's recording format.
+        #[arg(long)]
+        record: Option<PathBuf>,
     },
     /// The main job: start the multi-process pipeline (simulated rig by default), wait, stop
     /// it with SIGTERM, print one summary.
@@ -263,7 +266,7 @@ fn run() -> anyhow::Result<()> {
                 anyhow::bail!("{} process(es) failed", report.failures.len());
             }
         }
-        Cmd::Sim { config, scenario, duration, rate, json, trace, save_model, dump_commands } => {
+        Cmd::Sim { config, scenario, duration, rate, json, trace, save_model, dump_commands, record: rec_path } => {
             let mut cfg = smactl::resolve_config(config.as_deref(), scenario.as_deref())?;
             if let Some(d) = duration {
                 cfg.run.duration_s = d;
@@ -286,14 +289,18 @@ fn run() -> anyhow::Result<()> {
                 Some(p) => {
                     let f = std::fs::File::create(p).with_context(|| format!("cannot create {}", p.display()))?;
                     let mut w = CsvTrace::new(std::io::BufWriter::new(f))?;
-                    let res = sim::run_keep(&cfg, &mut |row: &TraceRow| {
-                        sim::TickSink::row(&mut w, row);
-                        record(row);
-                    })?;
+                    let res = sim::run_recorded(
+                        &cfg,
+                        &mut |row: &TraceRow| {
+                            sim::TickSink::row(&mut w, row);
+                            record(row);
+                        },
+                        rec_path.as_deref(),
+                    )?;
                     w.finish().with_context(|| format!("writing {}", p.display()))?;
                     res
                 }
-                None => sim::run_keep(&cfg, &mut record)?,
+                None => sim::run_recorded(&cfg, &mut record, rec_path.as_deref())?,
             };
             if let Some(p) = &dump_commands {
                 std::fs::write(p, &dump).with_context(|| format!("cannot write {}", p.display()))?;

@@ -129,6 +129,94 @@ impl<W: Write> TickSink for CsvTrace<W> {
     }
 }
 
+/// Writes the in-process run in the pipeline's recording format (the same topics and wire
+/// types as logger-proc, time stamps in simulated nanoseconds), so `smactl replay` and the
+/// review tools treat both alike.
+pub struct SimRecorder {
+    rec: sma_recorder::Recorder,
+    ch: [u16; 5],
+    daq: shared::wire::DaqFrame,
+    cmd: shared::wire::SupplyCmd,
+    st: shared::wire::CtrlState,
+    sup: shared::wire::SupplyState,
+    dac: shared::wire::SimDac,
+}
+
+impl SimRecorder {
+    /// Create `path` with the run's configuration as metadata.
+    pub fn create(path: &std::path::Path, cfg: &Config) -> anyhow::Result<Self> {
+        use shared::wire::*;
+        let mut meta = std::collections::BTreeMap::new();
+        meta.insert("config_toml".to_string(), cfg.to_toml());
+        meta.insert("config_source".to_string(), cfg.source.clone());
+        meta.insert("software".to_string(), format!("sma-control {} (smactl sim)", env!("CARGO_PKG_VERSION")));
+        meta.insert("host".to_string(), nix::unistd::gethostname().map(|h| h.to_string_lossy().into_owned()).unwrap_or_default());
+        meta.insert("clock".to_string(), "simulated".to_string());
+        let mut rec = sma_recorder::Recorder::create(path, meta)?;
+        let ch = [
+            rec.channel::<DaqFrame>("/daq")?,
+            rec.channel::<SupplyCmd>("/supply/cmd")?,
+            rec.channel::<CtrlState>("/ctrl/state")?,
+            rec.channel::<SupplyState>("/supply/state")?,
+            rec.channel::<SimDac>("/sim/dac")?,
+        ];
+        let n = cfg.run.channels as u32;
+        let mut s = SimRecorder { rec, ch, daq: DaqFrame::zeroed(), cmd: SupplyCmd::zeroed(), st: CtrlState::zeroed(), sup: SupplyState::zeroed(), dac: SimDac::zeroed() };
+        s.daq.n_channels = n;
+        s.cmd.ch_end = n;
+        s.st.ch_end = n;
+        s.sup.n_channels = n;
+        Ok(s)
+    }
+
+    fn tick(&mut self, k: u64, t: f64, samples: &[Sample], outs: &[TickOutput], volts_per_amp: f64) -> anyhow::Result<()> {
+        let ns = (t * 1e9).round() as u64;
+        let seq = k as u32;
+        self.daq.seq = k;
+        self.daq.t_s = t;
+        self.daq.t_sample_ns = ns;
+        self.daq.t_publish_ns = ns;
+        for (c, s) in samples.iter().enumerate() {
+            self.daq.y_m[c] = s.y;
+            self.daq.i_meas_a[c] = s.i;
+            self.daq.y_code[c] = s.y_code;
+            self.daq.i_code[c] = s.i_code;
+        }
+        self.cmd.seq = k;
+        self.cmd.t_sample_ns = ns;
+        self.st.seq = k;
+        self.st.t_sample_ns = ns;
+        self.sup.seq = k;
+        self.sup.t_sample_ns = ns;
+        self.dac.seq = k;
+        for (c, o) in outs.iter().enumerate() {
+            self.cmd.i_cmd_a[c] = o.i_cmd;
+            self.st.r[c] = o.r;
+            self.st.y[c] = o.y;
+            self.st.y_hat[c] = o.y_hat;
+            self.st.t_hat[c] = o.t_hat;
+            self.st.t_r[c] = o.t_r;
+            self.st.u[c] = o.u;
+            self.st.i_cmd[c] = o.i_cmd;
+            self.st.eps[c] = o.eps;
+            self.sup.i_applied_a[c] = o.i_cmd;
+            self.sup.v_prog[c] = o.i_cmd * volts_per_amp;
+            self.dac.v_prog[c] = o.i_cmd * volts_per_amp;
+        }
+        self.rec.write(self.ch[0], seq, ns, &self.daq)?;
+        self.rec.write(self.ch[1], seq, ns, &self.cmd)?;
+        self.rec.write(self.ch[2], seq, ns, &self.st)?;
+        self.rec.write(self.ch[3], seq, ns, &self.sup)?;
+        self.rec.write(self.ch[4], seq, ns, &self.dac)?;
+        Ok(())
+    }
+
+    /// Write the summary and close the file.
+    pub fn finish(self) -> anyhow::Result<()> {
+        Ok(self.rec.finish()?)
+    }
+}
+
 /// Everything a run needs, built (and validated) from a config.
 pub struct Loop {
     /// Config.
@@ -142,6 +230,8 @@ pub struct Loop {
     samples: Vec<Sample>,
     outs: Vec<TickOutput>,
     k: u64,
+    /// Optional recording of every tick.
+    pub recorder: Option<SimRecorder>,
 }
 
 impl Loop {
@@ -173,6 +263,7 @@ impl Loop {
             samples: vec![Sample::default(); n],
             outs: vec![TickOutput::default(); n],
             k: 0,
+            recorder: None,
         })
     }
 
@@ -196,6 +287,12 @@ impl Loop {
             let out = c.step(self.samples[ch].y, r);
             self.outs[ch] = out;
             self.rig.set_current(ch, out.i_cmd);
+        }
+        if let Some(r) = self.recorder.as_mut() {
+            if let Err(e) = r.tick(self.k, t, &self.samples, &self.outs, self.cfg.rig.supply.volts_per_amp) {
+                eprintln!("recording stopped: {e:#}");
+                self.recorder = None;
+            }
         }
         self.rig.advance(dt);
         for ch in 0..self.ctrls.len() {
@@ -253,7 +350,15 @@ pub fn run(cfg: &Config, sink: &mut dyn TickSink) -> anyhow::Result<SimResult> {
 
 /// As [`run`], also returning the loop (final controller and rig state).
 pub fn run_keep(cfg: &Config, sink: &mut dyn TickSink) -> anyhow::Result<(SimResult, Loop)> {
+    run_recorded(cfg, sink, None)
+}
+
+/// As [`run_keep`], recording every tick to `record` (MCAP) when given.
+pub fn run_recorded(cfg: &Config, sink: &mut dyn TickSink, record: Option<&std::path::Path>) -> anyhow::Result<(SimResult, Loop)> {
     let mut lp = Loop::new(cfg)?;
+    if let Some(p) = record {
+        lp.recorder = Some(SimRecorder::create(p, cfg)?);
+    }
     let n = cfg.run.channels;
     let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
     let steps = matches!(lp.reference, Reference::Steps { .. });
@@ -282,6 +387,9 @@ pub fn run_keep(cfg: &Config, sink: &mut dyn TickSink) -> anyhow::Result<(SimRes
         }
     }
     let wall = start.elapsed().as_secs_f64();
+    if let Some(r) = lp.recorder.take() {
+        r.finish()?;
+    }
     let fund = lp.reference.fundamental();
     let dt = lp.dt();
     let channels = (0..n)

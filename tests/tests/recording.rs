@@ -139,3 +139,18 @@ fn kill_9_of_the_logger_costs_the_loop_nothing_and_recover_keeps_all_but_the_las
     assert_eq!(daq["first_seq"].as_u64(), Some(0));
     assert_eq!(daq["distinct_seqs"].as_u64().unwrap(), daq["last_seq"].as_u64().unwrap() + 1);
 }
+
+#[test]
+fn sim_records_the_same_format_and_replays_bit_for_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("sim.mcap");
+    let out = Command::new(bin("smactl")).args(["sim", "--scenario", "fig11", "--record"]).arg(&file).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v = check(&file);
+    for topic in ["/daq", "/supply/cmd", "/ctrl/state", "/supply/state", "/sim/dac"] {
+        assert_eq!(v["topics"][topic]["distinct_seqs"].as_u64(), Some(3500), "{topic}");
+    }
+    let out = Command::new(bin("smactl")).arg("replay").arg(&file).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stdout));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("all 3500 commands identical"));
+}
