@@ -165,7 +165,7 @@ fn a_crashed_controller_is_reported_and_the_rest_stop_safely() {
     let iso = Isolated::new("crash");
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("up.json");
-    let mut child = Command::new(bin("smactl"))
+    let child = Command::new(bin("smactl"))
         .args(["up", "--scenario", "fig11", "--clock", "realtime", "--duration", "30", "--no-rt"])
         .args(iso.args())
         .arg("--json")
