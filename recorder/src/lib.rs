@@ -260,6 +260,63 @@ mod tests {
     }
 }
 
+/// The longest prefix of an MCAP file that is safe to hand to the `mcap` reader.
+///
+/// The reader trusts a chunk header's `uncompressed_size` and reserves that much memory
+/// before decompressing, so one flipped bit in a damaged file can ask for terabytes and
+/// abort the process (found by this crate's fuzz test). This walks the top-level records
+/// and cuts the file at the first record that runs past the end or at the first chunk that
+/// does not check out: uncompressed size above 256 MiB (far beyond the 4 MiB chunks written
+/// here), an uncompressed chunk whose two sizes disagree, or a zstd chunk that does not
+/// decompress to exactly its declared size under that cap. What follows the cut is treated
+/// as damage, as after a crash.
+pub fn safe_prefix(bytes: &[u8]) -> &[u8] {
+    const MAGIC: usize = 8;
+    const MAX_UNCOMPRESSED: u64 = 256 << 20;
+    if bytes.len() < MAGIC {
+        return bytes;
+    }
+    let u64_at = |i: usize| bytes.get(i..i + 8).map(|b| u64::from_le_bytes(b.try_into().unwrap()));
+    let u32_at = |i: usize| bytes.get(i..i + 4).map(|b| u32::from_le_bytes(b.try_into().unwrap()));
+    let mut pos = MAGIC;
+    while pos < bytes.len() {
+        if bytes.len() - pos == MAGIC && bytes[pos..] == bytes[..MAGIC] {
+            return bytes; // the end magic after the footer
+        }
+        let (Some(&op), Some(len)) = (bytes.get(pos), u64_at(pos + 1)) else { return &bytes[..pos] };
+        let body = pos + 9;
+        let Some(end) = (body as u64).checked_add(len).filter(|e| *e <= bytes.len() as u64) else {
+            return &bytes[..pos];
+        };
+        if op == 0x06 {
+            // chunk: start u64, end u64, uncompressed_size u64, crc u32, compression str, records u64 + bytes
+            let ok = (|| {
+                let usize_ = u64_at(body + 16)?;
+                let clen = u32_at(body + 28)? as usize;
+                let comp = bytes.get(body + 32..body + 32 + clen)?;
+                let rlen = u64_at(body + 32 + clen)?;
+                let start = body + 40 + clen;
+                let records = bytes.get(start..start.checked_add(usize::try_from(rlen).ok()?)?)?;
+                if usize_ > MAX_UNCOMPRESSED {
+                    return Some(false);
+                }
+                Some(match comp {
+                    b"" => rlen == usize_,
+                    // a corrupted zstd stream can make the reader's decompressor ask for
+                    // absurd memory: decompress once here with a hard cap instead
+                    b"zstd" => zstd::bulk::decompress(records, usize_ as usize).map(|d| d.len() as u64 == usize_).unwrap_or(false),
+                    _ => false, // this recorder writes only zstd or uncompressed chunks
+                })
+            })();
+            if ok != Some(true) {
+                return &bytes[..pos];
+            }
+        }
+        pos = end as usize;
+    }
+    bytes
+}
+
 /// Reading a recording back (replay, report, tests).
 pub mod read {
     use super::Schema;
@@ -294,9 +351,18 @@ pub mod read {
     impl Recording {
         /// Read `path` (a complete recording; `smactl recover` repairs a damaged one first).
         pub fn open(path: &Path) -> Result<Recording, String> {
-            let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+            let all = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+            Self::from_bytes(&all, path)
+        }
+
+        /// Read a recording held in memory (`path` names it in errors).
+        pub fn from_bytes(all: &[u8], path: &Path) -> Result<Recording, String> {
+            let bytes = super::safe_prefix(all);
+            if bytes.len() < all.len() {
+                return Err(format!("{}: damaged after byte {} of {} (try smactl recover)", path.display(), bytes.len(), all.len()));
+            }
             let mut r = Recording::default();
-            let stream = mcap::MessageStream::new(&bytes).map_err(|e| format!("{}: not an MCAP file: {e}", path.display()))?;
+            let stream = mcap::MessageStream::new(bytes).map_err(|e| format!("{}: not an MCAP file: {e}", path.display()))?;
             for m in stream {
                 let m = m.map_err(|e| format!("{}: {e} (a damaged file? try smactl recover)", path.display()))?;
                 let topic = m.channel.topic.as_str();
@@ -308,7 +374,7 @@ pub mod read {
                     _ => {}
                 }
             }
-            for rec in mcap::read::LinearReader::new(&bytes).map_err(|e| format!("{}: {e}", path.display()))? {
+            for rec in mcap::read::LinearReader::new(bytes).map_err(|e| format!("{}: {e}", path.display()))? {
                 if let Ok(mcap::records::Record::Metadata(md)) = rec {
                     r.metadata.insert(md.name.clone(), md.metadata.clone());
                 }

@@ -32,7 +32,9 @@ pub struct RecoverReport {
 /// Recover `input` into `output`.
 pub fn recover(input: &Path, output: &Path) -> anyhow::Result<RecoverReport> {
     use mcap::read::Options;
-    let bytes = std::fs::read(input).map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
+    let all = std::fs::read(input).map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
+    // never hand the mcap reader a chunk header that would make it reserve absurd memory
+    let bytes = sma_recorder::safe_prefix(&all).to_vec();
     let was_complete = mcap::MessageStream::new(&bytes).map(|s| s.into_iter().all(|m| m.is_ok())).unwrap_or(false)
         && mcap::Summary::read(&bytes).ok().flatten().is_some();
     let mut out = mcap::WriteOptions::new()

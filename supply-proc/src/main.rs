@@ -137,6 +137,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     let mut merged = [0.0f64; MAX_CHANNELS];
     let mut have = vec![false; n_inst];
     let mut cur_seq: Option<u64> = None;
+    let mut cur_done = false;
     let mut cur_t_sample = 0u64;
     let mut cur_recv;
     let mut cur_ctrl_pub = 0u64;
@@ -182,9 +183,10 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                 Some(s) if cmd.seq == s => {}
                 Some(s) if cmd.seq < s => continue, // stale
                 _ => {
-                    if cur_seq.is_some() && have.iter().any(|h| !h) {
+                    if cur_seq.is_some() && !cur_done {
                         incomplete += 1;
                     }
+                    cur_done = false;
                     cur_seq = Some(cmd.seq);
                     have.iter_mut().for_each(|h| *h = false);
                     cur_t_sample = cmd.t_sample_ns;
@@ -251,6 +253,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                 stats.ticks += 1;
                 stats.worst_cycle_ns = stats.worst_cycle_ns.max(ipc::now_ns() - recv);
                 cur_seq = Some(seq);
+                cur_done = true;
                 have.iter_mut().for_each(|h| *h = false);
                 if seq + 1 >= n_ticks {
                     // the run is over: outputs to 0 A

@@ -1,0 +1,94 @@
+//! Safety of the command path: whatever a controller (or an impostor) publishes, supply-proc
+//! never lets a bad command reach an output.
+
+use shared::ipc::{self, names, In, Out};
+use shared::wire::{SimDac, SupplyCmd};
+use sma_tests::{bin, Isolated};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+#[test]
+fn a_rogue_publisher_never_reaches_the_outputs() {
+    let iso = Isolated::new("rogue");
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = shared::scenario::find("fig11").unwrap().config();
+    cfg.run.channels = 4;
+    cfg.pipeline.ctrl_instances = vec![[0, 2], [2, 4]];
+    cfg.pipeline.logger = false;
+    cfg.controller.i_max = 20.0;
+    cfg.run.clock = shared::config::ClockMode::Realtime;
+    cfg.ipc = iso.ipc();
+    let p = dir.path().join("rogue.toml");
+    std::fs::write(&p, cfg.to_toml()).unwrap();
+    let summary = dir.path().join("supply.json");
+    let mut supply = Command::new(bin("supply-proc"))
+        .arg("--config")
+        .arg(&p)
+        .arg("--summary")
+        .arg(&summary)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // act as both controller instances, and as an impostor
+    let node = ipc::node(&cfg.ipc, "rogue").unwrap();
+    let out = Out::<SupplyCmd>::open(&node, &cfg.ipc.service(names::SUPPLY_CMD), 2).unwrap();
+    let dac = In::<SimDac>::open(&node, &cfg.ipc.service(names::SIM_DAC), 1).unwrap();
+    let t = Instant::now();
+    while out.subscribers() < 1 && t.elapsed() < Duration::from_secs(10) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    out.update_connections();
+    std::thread::sleep(Duration::from_millis(50));
+    let bad = [f64::NAN, -5.0, 1e9, f64::INFINITY, 12.0, f64::NEG_INFINITY, 25.0, -0.0];
+    let mut seen_max = 0.0f64;
+    let mut dacs = 0;
+    let mut d = SimDac::zeroed();
+    for k in 0..200u64 {
+        for inst in 0..2u32 {
+            let mut c = SupplyCmd::zeroed();
+            c.seq = k;
+            c.instance = inst;
+            c.ch_begin = 2 * inst;
+            c.ch_end = 2 * inst + 2;
+            for ch in 0..4 {
+                c.i_cmd_a[ch] = bad[(k as usize + ch) % bad.len()];
+            }
+            out.send(&c).unwrap();
+        }
+        // an impostor claiming every channel as instance 0
+        let mut c = SupplyCmd::zeroed();
+        c.seq = k;
+        c.instance = 0;
+        c.ch_end = 4;
+        c.i_cmd_a = [29.0; 64];
+        out.send(&c).unwrap();
+        // and one claiming an instance that does not exist
+        c.instance = 7;
+        out.send(&c).unwrap();
+        std::thread::sleep(Duration::from_micros(500));
+        while dac.take(&mut d).unwrap() {
+            dacs += 1;
+            for ch in 0..4 {
+                let amps = d.v_prog[ch] / cfg.rig.supply.volts_per_amp;
+                assert!(amps.is_finite() && (0.0..=20.0 + 1e-9).contains(&amps), "tick {k} channel {ch}: {amps} A reached the output");
+                seen_max = seen_max.max(amps);
+            }
+        }
+    }
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(supply.id() as i32), nix::sys::signal::Signal::SIGTERM).unwrap();
+    let st = supply.wait().unwrap();
+    assert!(st.success());
+    let mut log = String::new();
+    std::io::Read::read_to_string(supply.stderr.as_mut().unwrap(), &mut log).unwrap();
+    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    println!("{dacs} outputs written, max {seen_max} A; {s}");
+    assert!(dacs >= 150, "supply-proc wrote {dacs} outputs");
+    assert!(seen_max > 0.0 && seen_max <= 20.0, "valid commands pass, clamped: {seen_max}");
+    assert!(s["rejected_nonfinite"].as_u64().unwrap() > 0);
+    assert!(s["clamped_negative"].as_u64().unwrap() > 0);
+    assert!(s["clamped_above_i_max"].as_u64().unwrap() > 0);
+    assert!(s["rejected_wrong_owner"].as_u64().unwrap() >= 200, "impostors counted: {}", s["rejected_wrong_owner"]);
+    assert!(log.contains("rejected a command from instance"), "logged: {log}");
+    assert_eq!(s["incomplete_ticks"].as_u64(), Some(0), "every tick had both instances' commands");
+}
