@@ -211,7 +211,8 @@ fn run() -> Result<(), String> {
         for (i, c) in ctrls.iter().enumerate() {
             let p = dir.join(format!("model-{}.json", b + i));
             let mf = sma_law::model_file::ModelFile::from_model(c.model());
-            std::fs::write(&p, serde_json::to_string_pretty(&mf).map_err(|e| e.to_string())?).map_err(|e| format!("{}: {e}", p.display()))?;
+            std::fs::write(&p, serde_json::to_string_pretty(&mf).map_err(|e| e.to_string())?)
+                .map_err(|e| format!("{}: {e}", p.display()))?;
         }
     }
     let figures = scores

@@ -187,17 +187,7 @@ impl ChannelController {
         kp.reset_memory();
         let ad = (-p.alpha * p.dt).exp();
         let bd = p.beta / p.alpha * (1.0 - ad);
-        let mut c = ChannelController {
-            p,
-            kp,
-            f: vec![0.0; n],
-            ff: 0.0,
-            y_hat: 0.0,
-            t_hat: 0.0,
-            ad,
-            bd,
-            u_max: p.i_max * p.i_max,
-        };
+        let mut c = ChannelController { p, kp, f: vec![0.0; n], ff: 0.0, y_hat: 0.0, t_hat: 0.0, ad, bd, u_max: p.i_max * p.i_max };
         c.y_hat = c.kp.update(c.t_hat);
         c.ff = c.kp.regressor(&mut c.f);
         Ok(c)

@@ -481,7 +481,7 @@ mod tests {
         assert_eq!(m.update(5.0), 0.0); // below s2: not yet rising
         assert!((m.update(15.0) - 0.5).abs() < 1e-15); // half way up the rising ridge
         assert!((m.update(20.0) - 1.0).abs() < 1e-15); // saturated
-        // falling: stays at 1 until T < s1 + a = 10, then follows ramp(T - 0)
+                                                       // falling: stays at 1 until T < s1 + a = 10, then follows ramp(T - 0)
         assert!((m.update(12.0) - 1.0).abs() < 1e-15);
         assert!((m.update(10.0) - 1.0).abs() < 1e-15);
         assert!((m.update(4.0) - 0.4).abs() < 1e-15);
@@ -510,7 +510,7 @@ mod tests {
         m.update(35.0); // minor loop up
         let y_b = m.update(28.0); // nested reversal B
         m.update(32.0); // nested minor loop up
-        // back down to B's input: the nested loop closes at B
+                        // back down to B's input: the nested loop closes at B
         let y_b2 = m.update(28.0);
         assert!((y_b2 - y_b).abs() < 1e-12, "{y_b} vs {y_b2}");
         // and down to A's input: the outer minor loop closes at A

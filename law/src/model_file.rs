@@ -33,13 +33,6 @@ impl ModelFile {
 
     /// Capture a model's parameters (not its memory).
     pub fn from_model(m: &KpModel) -> Self {
-        ModelFile {
-            s_min: m.s_min(),
-            s_max: m.s_max(),
-            k: m.k(),
-            operator_range: m.range(),
-            bias: m.bias(),
-            weights: m.weights().to_vec(),
-        }
+        ModelFile { s_min: m.s_min(), s_max: m.s_max(), k: m.k(), operator_range: m.range(), bias: m.bias(), weights: m.weights().to_vec() }
     }
 }

@@ -40,13 +40,10 @@ impl Reference {
                 let k = times.partition_point(|&x| x <= t);
                 values[k.saturating_sub(1).min(values.len() - 1)]
             }
-            Reference::Sine { offset, amplitude, freq_hz, phase_rad } => {
-                offset + amplitude * (2.0 * PI * freq_hz * t + phase_rad).sin()
-            }
+            Reference::Sine { offset, amplitude, freq_hz, phase_rad } => offset + amplitude * (2.0 * PI * freq_hz * t + phase_rad).sin(),
             Reference::Eq27 { freq_hz } => {
                 let f = *freq_hz;
-                INCH * (0.25
-                    + 0.15 * ((2.0 * PI * (f / 10f64.sqrt()) * t - PI / 2.0).sin() + (2.0 * PI * f * t - PI).cos()) / 2.0)
+                INCH * (0.25 + 0.15 * ((2.0 * PI * (f / 10f64.sqrt()) * t - PI / 2.0).sin() + (2.0 * PI * f * t - PI).cos()) / 2.0)
             }
             Reference::Chirp { offset, amplitude, f0_hz, f1_hz, duration_s } => {
                 let phase = if t <= *duration_s {

@@ -199,16 +199,13 @@ mod tests {
         assert!((rms_error_pct_pp(&r, &y) - s.rms_error_pct_pp()).abs() < 1e-9);
     }
 
-
     #[test]
     fn recovers_a_known_lag_and_ratio_with_a_second_component() {
         let t: Vec<f64> = (0..20_000).map(|k| k as f64 * 1e-3).collect();
         let (f, g) = (2.0, 2.0 / 10f64.sqrt());
         let r: Vec<f64> = t.iter().map(|&t| (2.0 * PI * f * t).sin() + 0.7 * (2.0 * PI * g * t).cos()).collect();
-        let y: Vec<f64> = t
-            .iter()
-            .map(|&t| 0.5 + 1.3 * (2.0 * PI * f * t - 20f64.to_radians()).sin() + 0.2 * (2.0 * PI * g * t).sin())
-            .collect();
+        let y: Vec<f64> =
+            t.iter().map(|&t| 0.5 + 1.3 * (2.0 * PI * f * t - 20f64.to_radians()).sin() + 0.2 * (2.0 * PI * g * t).sin()).collect();
         let (ratio, lag) = amplitude_phase(&t, &r, &y, f, Some(g));
         assert!((ratio - 1.3).abs() < 1e-6, "{ratio}");
         assert!((lag - 20.0).abs() < 1e-6, "{lag}");

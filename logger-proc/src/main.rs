@@ -175,7 +175,12 @@ fn run() -> Result<(), String> {
                 std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0).to_string(),
             );
             let (p, ht) = (p.clone(), health_topics.clone());
-            Some(std::thread::Builder::new().name("mcap-writer".into()).spawn(move || writer_thread(p, meta, ht, rx)).map_err(|e| e.to_string())?)
+            Some(
+                std::thread::Builder::new()
+                    .name("mcap-writer".into())
+                    .spawn(move || writer_thread(p, meta, ht, rx))
+                    .map_err(|e| e.to_string())?,
+            )
         }
         None => None,
     };
@@ -288,7 +293,13 @@ fn run() -> Result<(), String> {
     };
     shared::proc::write_summary(args.common.summary.as_deref(), &summary);
     let line: Vec<String> = acc.iter().take(5).map(|a| format!("{} {} samples/{} gaps", a.service, a.samples, a.gaps)).collect();
-    eprintln!("logger-proc: {}; {} heap allocations in the loop ({} pool blocks for {} publishes)", line.join(", "), stats.loop_allocs, stats.loop_pool_allocs, stats.loop_publishes);
+    eprintln!(
+        "logger-proc: {}; {} heap allocations in the loop ({} pool blocks for {} publishes)",
+        line.join(", "),
+        stats.loop_allocs,
+        stats.loop_pool_allocs,
+        stats.loop_publishes
+    );
     Ok(())
 }
 

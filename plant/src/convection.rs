@@ -69,8 +69,7 @@ impl Fluid {
 
 /// Churchill-Bernstein Nusselt number for cross-flow over a cylinder (Re Pr > 0.2).
 pub fn nu_churchill_bernstein(re: f64, pr: f64) -> f64 {
-    0.3 + 0.62 * re.sqrt() * pr.cbrt() / (1.0 + (0.4 / pr).powf(2.0 / 3.0)).powf(0.25)
-        * (1.0 + (re / 282_000.0).powf(5.0 / 8.0)).powf(0.8)
+    0.3 + 0.62 * re.sqrt() * pr.cbrt() / (1.0 + (0.4 / pr).powf(2.0 / 3.0)).powf(0.25) * (1.0 + (re / 282_000.0).powf(5.0 / 8.0)).powf(0.8)
 }
 
 /// Churchill-Chu Nusselt number for free convection from a horizontal cylinder.

@@ -136,11 +136,7 @@ impl Sensor {
         self.drift = self.drift * a + p.drift_v * (1.0 - a * a).sqrt() * n;
         let y_q = p.pot_step * (y_pot / p.pot_step).round();
         let n1: f64 = rng.sample(StandardNormal);
-        let v = p.k_pot * y_q
-            + p.v_offset
-            + p.noise_v * n1
-            + self.drift
-            + p.pickup_v * (2.0 * PI * 60.0 * t + self.line_phase).sin();
+        let v = p.k_pot * y_q + p.v_offset + p.noise_v * n1 + self.drift + p.pickup_v * (2.0 * PI * 60.0 * t + self.line_phase).sin();
         let n2: f64 = rng.sample(StandardNormal);
         let vi = p.shunt * i + p.noise_v * n2;
         (p.adc.code(v), p.adc_current.code(vi))

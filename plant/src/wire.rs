@@ -237,7 +237,15 @@ impl Wire {
             energy_in: 0.0,
             joule: 0.0,
         };
-        Wire { p, cooling, t_inf, s, h_table: HTable::new(cooling, p.d, t_inf), mass: p.mass(), perimeter_len: std::f64::consts::PI * p.d * p.l_a }
+        Wire {
+            p,
+            cooling,
+            t_inf,
+            s,
+            h_table: HTable::new(cooling, p.d, t_inf),
+            mass: p.mass(),
+            perimeter_len: std::f64::consts::PI * p.d * p.l_a,
+        }
     }
 
     /// Current resistance of the wire alone (ohm).
@@ -390,7 +398,15 @@ mod tests {
         let e0 = w.mass * (w.p.c * w.s.t - w.p.latent * w.s.xi);
         let dt = 2e-4;
         for k in 0..20_000 {
-            let i = if k < 5_000 { 28.0 } else if k < 10_000 { 0.0 } else if k < 12_000 { 25.0 } else { 3.0 };
+            let i = if k < 5_000 {
+                28.0
+            } else if k < 10_000 {
+                0.0
+            } else if k < 12_000 {
+                25.0
+            } else {
+                3.0
+            };
             w.step(i, dt);
             // state consistent with the integrated enthalpy at every step
             let e_state = w.p.c * w.s.t - w.p.latent * w.s.xi;

@@ -58,7 +58,9 @@ impl Schema for SupplyCmd {
 impl Schema for CtrlState {
     const NAME: &'static str = "sma/CtrlState";
     fn definition() -> String {
-        let mut s = String::from("uint64 seq\nuint64 t_sample_ns\nuint64 compute_ns\nuint32 instance\nuint32 ch_begin\nuint32 ch_end\nuint32 pad\n");
+        let mut s = String::from(
+            "uint64 seq\nuint64 t_sample_ns\nuint64 compute_ns\nuint32 instance\nuint32 ch_begin\nuint32 ch_end\nuint32 pad\n",
+        );
         for f in ["r", "y", "y_hat", "t_hat", "t_r", "u", "i_cmd", "eps"] {
             s += &arr("float64", f);
         }
@@ -147,7 +149,14 @@ impl Recorder {
             .create(BufWriter::with_capacity(1 << 20, file))
             .map_err(mc)?;
         w.write_metadata(&Metadata { name: "recording".into(), metadata }).map_err(mc)?;
-        Ok(Recorder { path: path.to_path_buf(), w, sync_handle, last_sync: Instant::now(), sync_every: Duration::from_secs(1), messages: 0 })
+        Ok(Recorder {
+            path: path.to_path_buf(),
+            w,
+            sync_handle,
+            last_sync: Instant::now(),
+            sync_every: Duration::from_secs(1),
+            messages: 0,
+        })
     }
 
     /// Add a topic carrying `T`.
@@ -161,7 +170,10 @@ impl Recorder {
     /// Write one message.
     pub fn write<T: Schema>(&mut self, channel: u16, sequence: u32, log_time_ns: u64, v: &T) -> Result<(), RecordError> {
         self.w
-            .write_to_known_channel(&MessageHeader { channel_id: channel, sequence, log_time: log_time_ns, publish_time: log_time_ns }, as_bytes(v))
+            .write_to_known_channel(
+                &MessageHeader { channel_id: channel, sequence, log_time: log_time_ns, publish_time: log_time_ns },
+                as_bytes(v),
+            )
             .map_err(|source| RecordError::Mcap { path: self.path.clone(), source })?;
         self.messages += 1;
         Ok(())
@@ -185,7 +197,9 @@ impl Recorder {
 
     /// Write a metadata record (closes the current chunk).
     pub fn metadata(&mut self, name: &str, m: BTreeMap<String, String>) -> Result<(), RecordError> {
-        self.w.write_metadata(&Metadata { name: name.into(), metadata: m }).map_err(|source| RecordError::Mcap { path: self.path.clone(), source })
+        self.w
+            .write_metadata(&Metadata { name: name.into(), metadata: m })
+            .map_err(|source| RecordError::Mcap { path: self.path.clone(), source })
     }
 
     /// Write the summary and footer.
@@ -341,7 +355,12 @@ pub mod read {
 
     fn decode<T: Schema>(data: &[u8], topic: &str) -> Result<T, String> {
         if data.len() != std::mem::size_of::<T>() {
-            return Err(format!("topic {topic}: a {}-byte message where {} takes {} bytes (recorded by another build?)", data.len(), T::NAME, std::mem::size_of::<T>()));
+            return Err(format!(
+                "topic {topic}: a {}-byte message where {} takes {} bytes (recorded by another build?)",
+                data.len(),
+                T::NAME,
+                std::mem::size_of::<T>()
+            ));
         }
         // SAFETY: T is a padding-free repr(C) struct of integers and floats, for which every
         // bit pattern is valid; the length was checked; read_unaligned copes with any offset.

@@ -405,11 +405,7 @@ impl Config {
             return Err(err(f, "controller.kp.s_min", "must be below controller.kp.s_max"));
         }
         if c.i_max > self.rig.supply.i_max {
-            return Err(err(
-                f,
-                "controller.i_max",
-                format!("{} A is above the supply's rating of {} A", c.i_max, self.rig.supply.i_max),
-            ));
+            return Err(err(f, "controller.i_max", format!("{} A is above the supply's rating of {} A", c.i_max, self.rig.supply.i_max)));
         }
         for ch in 0..r.channels {
             let p = self.law_params(ch);
@@ -427,7 +423,11 @@ impl Config {
         }
         for (i, o) in self.channel.iter().enumerate() {
             if o.index >= r.channels {
-                return Err(err(f, format!("channel[{i}].index"), format!("channel {} does not exist (run.channels = {})", o.index, r.channels)));
+                return Err(err(
+                    f,
+                    format!("channel[{i}].index"),
+                    format!("channel {} does not exist (run.channels = {})", o.index, r.channels),
+                ));
             }
             if let Some(v) = o.i_max {
                 if v > self.rig.supply.i_max {
@@ -441,11 +441,19 @@ impl Config {
         let mut owner: Vec<Option<usize>> = vec![None; r.channels];
         for (i, [b, e]) in inst.iter().copied().enumerate() {
             if b >= e || e > r.channels {
-                return Err(err(f, format!("pipeline.ctrl_instances[{i}]"), format!("[{b}, {e}) is not a channel range within 0..{}", r.channels)));
+                return Err(err(
+                    f,
+                    format!("pipeline.ctrl_instances[{i}]"),
+                    format!("[{b}, {e}) is not a channel range within 0..{}", r.channels),
+                ));
             }
             for (ch, o) in owner.iter_mut().enumerate().take(e).skip(b) {
                 if let Some(j) = *o {
-                    return Err(err(f, format!("pipeline.ctrl_instances[{i}]"), format!("channel {ch} is claimed by instances {j} and {i}")));
+                    return Err(err(
+                        f,
+                        format!("pipeline.ctrl_instances[{i}]"),
+                        format!("channel {ch} is claimed by instances {j} and {i}"),
+                    ));
                 }
                 *o = Some(i);
             }
@@ -507,10 +515,9 @@ impl Config {
         let f = self.source.as_str();
         let r = match &self.reference {
             ReferenceConfig::Constant { value, units } => Reference::Constant { value: value * units.scale() },
-            ReferenceConfig::Steps { times_s, values, units } => Reference::Steps {
-                times: times_s.clone(),
-                values: values.iter().map(|v| v * units.scale()).collect(),
-            },
+            ReferenceConfig::Steps { times_s, values, units } => {
+                Reference::Steps { times: times_s.clone(), values: values.iter().map(|v| v * units.scale()).collect() }
+            }
             ReferenceConfig::Sine { offset, amplitude, freq_hz, phase_deg, units } => Reference::Sine {
                 offset: offset * units.scale(),
                 amplitude: amplitude * units.scale(),
@@ -527,8 +534,8 @@ impl Config {
             },
             ReferenceConfig::Csv { path, units } => {
                 let full = self.base_dir.join(path);
-                let text = std::fs::read_to_string(&full)
-                    .map_err(|e| err(f, "reference.path", format!("cannot read {}: {e}", full.display())))?;
+                let text =
+                    std::fs::read_to_string(&full).map_err(|e| err(f, "reference.path", format!("cannot read {}: {e}", full.display())))?;
                 match Reference::table_from_csv(&text) {
                     Ok(Reference::Table { t, r }) => Reference::Table { t, r: r.iter().map(|v| v * units.scale()).collect() },
                     Ok(_) => unreachable!("table_from_csv returns a table"),
@@ -698,7 +705,10 @@ mod tests {
 
     #[test]
     fn round_trips_through_toml() {
-        let c = parse("[run]\nchannels = 3\n[reference]\nkind = \"wave\"\noffset = 0.2\namplitude = 0.05\nfreq_hz = 1.0\nphase_step_deg = 22.5\n").unwrap();
+        let c = parse(
+            "[run]\nchannels = 3\n[reference]\nkind = \"wave\"\noffset = 0.2\namplitude = 0.05\nfreq_hz = 1.0\nphase_step_deg = 22.5\n",
+        )
+        .unwrap();
         let again = parse(&c.to_toml()).unwrap();
         assert_eq!(again.run, c.run);
         assert_eq!(again.reference, c.reference);

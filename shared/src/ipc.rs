@@ -57,10 +57,12 @@ impl IpcConfig {
     /// The iceoryx2 config: defaults (no config file lookup) with this prefix and root.
     pub fn iceoryx(&self) -> Result<IoxConfig, IpcError> {
         let mut cfg = IoxConfig::default();
-        cfg.global.prefix =
-            FileName::new(self.prefix.as_bytes()).map_err(|e| ipc_err("(config)", format!("ipc.prefix `{}` is not a valid file name: {e:?}", self.prefix)))?;
+        cfg.global.prefix = FileName::new(self.prefix.as_bytes())
+            .map_err(|e| ipc_err("(config)", format!("ipc.prefix `{}` is not a valid file name: {e:?}", self.prefix)))?;
         let root = if self.root.ends_with('/') { self.root.clone() } else { format!("{}/", self.root) };
-        cfg.global.set_root_path(&Path::new(root.as_bytes()).map_err(|e| ipc_err("(config)", format!("ipc.root `{root}` is not a valid path: {e:?}")))?);
+        cfg.global.set_root_path(
+            &Path::new(root.as_bytes()).map_err(|e| ipc_err("(config)", format!("ipc.root `{root}` is not a valid path: {e:?}")))?,
+        );
         Ok(cfg)
     }
 

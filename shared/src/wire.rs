@@ -230,7 +230,14 @@ mod tests {
         assert_eq!(size_of::<SupplyState>(), 8 * 4 + 4 * 2 + 8 + 8 * M * 2);
         assert_eq!(size_of::<SimDac>(), 8 * 2 + 8 * M);
         assert_eq!(size_of::<Health>(), 4 * 2 + 8 * 5 + 4 * 2);
-        for a in [align_of::<DaqFrame>(), align_of::<SupplyCmd>(), align_of::<CtrlState>(), align_of::<SupplyState>(), align_of::<SimDac>(), align_of::<Health>()] {
+        for a in [
+            align_of::<DaqFrame>(),
+            align_of::<SupplyCmd>(),
+            align_of::<CtrlState>(),
+            align_of::<SupplyState>(),
+            align_of::<SimDac>(),
+            align_of::<Health>(),
+        ] {
             assert_eq!(a, 8);
         }
     }

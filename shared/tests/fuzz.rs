@@ -40,7 +40,8 @@ pub fn mutate(rng: &mut Xoshiro256PlusPlus, base: &[u8], tokens: &[&[u8]]) -> Ve
 #[test]
 fn config_parser_survives_100k_mutated_configs() {
     let base = shared::scenario::find("fish-wave").unwrap().config().to_toml();
-    let tokens: &[&[u8]] = &[b"nan", b"inf", b"-1", b"1e308", b"[[channel]]\nindex = 99\n", b"\"", b"[", b"=", b"\n[rig]\n", b"0", b"k = 1", b"-9e9"];
+    let tokens: &[&[u8]] =
+        &[b"nan", b"inf", b"-1", b"1e308", b"[[channel]]\nindex = 99\n", b"\"", b"[", b"=", b"\n[rig]\n", b"0", b"k = 1", b"-9e9"];
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(7);
     let (mut ok, mut err) = (0, 0);
     for _ in 0..100_000 {

@@ -37,7 +37,11 @@ fn count<R>(f: impl FnOnce() -> R) -> (R, usize) {
 }
 
 fn our_send_allocates_once_for_iceoryx2s_loan_and_wait_and_take_never() {
-    let cfg = IpcConfig { prefix: format!("probe{}_", std::process::id()), root: format!("/tmp/sma-test-{}/", std::process::id()), service_root: "p".into() };
+    let cfg = IpcConfig {
+        prefix: format!("probe{}_", std::process::id()),
+        root: format!("/tmp/sma-test-{}/", std::process::id()),
+        service_root: "p".into(),
+    };
     let _cleanup = Cleanup(cfg.clone());
     {
         let node = shared::ipc::node(&cfg, "probe").unwrap();
@@ -63,7 +67,11 @@ fn our_send_allocates_once_for_iceoryx2s_loan_and_wait_and_take_never() {
 
 fn the_one_allocation_of_a_send_is_iceoryx2s_loan() {
     use iceoryx2::prelude::*;
-    let cfg = IpcConfig { prefix: format!("probe2{}_", std::process::id()), root: format!("/tmp/sma-test2-{}/", std::process::id()), service_root: "p".into() };
+    let cfg = IpcConfig {
+        prefix: format!("probe2{}_", std::process::id()),
+        root: format!("/tmp/sma-test2-{}/", std::process::id()),
+        service_root: "p".into(),
+    };
     let _cleanup = Cleanup(cfg.clone());
     {
         let node = shared::ipc::node(&cfg, "probe2").unwrap();
@@ -78,7 +86,9 @@ fn the_one_allocation_of_a_send_is_iceoryx2s_loan() {
         for _ in 0..3 {
             publisher.loan_uninit().unwrap().write_payload(f).send().unwrap();
             notifier.notify().unwrap();
-            while let Some(s) = sub.receive().unwrap() { drop(s); }
+            while let Some(s) = sub.receive().unwrap() {
+                drop(s);
+            }
         }
         let (s, a_loan) = count(|| publisher.loan_uninit().unwrap());
         let (s, a_write) = count(|| s.write_payload(f));
@@ -105,7 +115,11 @@ fn a_peer_with_another_wire_layout_is_refused_naming_the_service() {
         seq: u64,
         y: [f64; 32],
     }
-    let cfg = IpcConfig { prefix: format!("wt{}_", std::process::id()), root: format!("/tmp/sma-test-wt-{}/", std::process::id()), service_root: "sma".into() };
+    let cfg = IpcConfig {
+        prefix: format!("wt{}_", std::process::id()),
+        root: format!("/tmp/sma-test-wt-{}/", std::process::id()),
+        service_root: "sma".into(),
+    };
     let _cleanup = Cleanup(cfg.clone());
     {
         let node = shared::ipc::node(&cfg, "a").unwrap();

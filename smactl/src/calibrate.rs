@@ -72,7 +72,6 @@ pub enum CalError {
     NoFall,
 }
 
-
 impl std::fmt::Display for CalError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {

@@ -131,7 +131,9 @@ pub fn columns_from_trace(text: &str, channel: usize, input: &str, output: &str)
     let mut lines = text.lines();
     let header = lines.next().ok_or("empty trace")?;
     let cols: Vec<&str> = header.split(',').map(str::trim).collect();
-    let find = |name: &str| cols.iter().position(|c| *c == name).ok_or_else(|| format!("the trace has no column `{name}` (it has {})", cols.join(", ")));
+    let find = |name: &str| {
+        cols.iter().position(|c| *c == name).ok_or_else(|| format!("the trace has no column `{name}` (it has {})", cols.join(", ")))
+    };
     let (ci, co) = (find(input)?, find(output)?);
     let cc = find("ch")?;
     let (mut a, mut b) = (Vec::new(), Vec::new());
@@ -180,7 +182,14 @@ mod tests {
 
     #[test]
     fn eval_starts_far_below_s_min() {
-        let mf = ModelFile { s_min: 0.0, s_max: 20.0, k: 3, operator_range: OperatorRange::Unit, bias: 0.0, weights: vec![0.0, 1.0, 0.0, 0.0, 0.0, 0.0] };
+        let mf = ModelFile {
+            s_min: 0.0,
+            s_max: 20.0,
+            k: 3,
+            operator_range: OperatorRange::Unit,
+            bias: 0.0,
+            weights: vec![0.0, 1.0, 0.0, 0.0, 0.0, 0.0],
+        };
         let out = eval(&mf, &[5.0, 15.0, 20.0, 12.0, 4.0]).unwrap();
         assert_eq!(out, vec![0.0, 0.5, 1.0, 1.0, 0.4]);
     }

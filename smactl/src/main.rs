@@ -177,8 +177,8 @@ fn kp(cmd: KpCmd) -> anyhow::Result<()> {
     use smactl::kptool;
     match cmd {
         KpCmd::Eval { model, input } => {
-            let mf: sma_law::model_file::ModelFile = serde_json::from_str(&read(&model)?)
-                .map_err(|e| anyhow::anyhow!("{}: not a KP model file: {e}", model.display()))?;
+            let mf: sma_law::model_file::ModelFile =
+                serde_json::from_str(&read(&model)?).map_err(|e| anyhow::anyhow!("{}: not a KP model file: {e}", model.display()))?;
             let xs = kptool::parse_column(&read(&input)?, &input.display().to_string()).map_err(anyhow::Error::msg)?;
             let ys = kptool::eval(&mf, &xs).map_err(|e| anyhow::anyhow!("{}: {e}", model.display()))?;
             let mut out = String::with_capacity(ys.len() * 24);
@@ -199,7 +199,13 @@ fn kp(cmd: KpCmd) -> anyhow::Result<()> {
             };
             let f = kptool::fit(&xs, &ys, kptool::FitSettings { k, s_min, s_max, ..Default::default() }).map_err(anyhow::Error::msg)?;
             std::fs::write(&out, serde_json::to_string_pretty(&f.model)?).with_context(|| format!("cannot write {}", out.display()))?;
-            println!("fitted {} weights to {} samples: RMS residual {:.3e}; wrote {}", f.model.weights.len(), f.samples, f.rms_residual, out.display());
+            println!(
+                "fitted {} weights to {} samples: RMS residual {:.3e}; wrote {}",
+                f.model.weights.len(),
+                f.samples,
+                f.rms_residual,
+                out.display()
+            );
         }
     }
     Ok(())
@@ -316,13 +322,16 @@ fn run() -> anyhow::Result<()> {
             }
         }
         Cmd::Calibrate { config, scenario, all_presets, write, json } => {
-            use smactl::calibrate::{calibrate, CalSettings, SimCal};
             use sma_plant::{Medium, RigParams, Variant};
+            use smactl::calibrate::{calibrate, CalSettings, SimCal};
             let cfg = smactl::resolve_config(config.as_deref(), scenario.as_deref())?;
             let settings = CalSettings { s_max: cfg.controller.kp.s_max, i_max: cfg.controller.i_max, ..CalSettings::default() };
             let rate = cfg.run.rate_hz.max(1000.0);
             if all_presets {
-                println!("{:<12} {:<8} {:>9} {:>7} {:>9} {:>7} {:>8} {:>8} {:>8}", "medium", "variant", "alpha", "beta", "T1 alpha", "T1 beta", "d alpha", "d beta", "u_max");
+                println!(
+                    "{:<12} {:<8} {:>9} {:>7} {:>9} {:>7} {:>8} {:>8} {:>8}",
+                    "medium", "variant", "alpha", "beta", "T1 alpha", "T1 beta", "d alpha", "d beta", "u_max"
+                );
                 let mut rows = Vec::new();
                 for m in Medium::ALL {
                     for v in [Variant::Paper, Variant::Physics] {
@@ -330,7 +339,8 @@ fn run() -> anyhow::Result<()> {
                         let mut io = SimCal::new(&p, rate).map_err(|e| anyhow::anyhow!("rig.{e}"))?;
                         let r = calibrate(&mut io, settings)?;
                         let t1 = m.table1();
-                        let pct = |a: f64, b: Option<f64>| b.map(|b| format!("{:+.0}%", 100.0 * (a / b - 1.0))).unwrap_or_else(|| "-".into());
+                        let pct =
+                            |a: f64, b: Option<f64>| b.map(|b| format!("{:+.0}%", 100.0 * (a / b - 1.0))).unwrap_or_else(|| "-".into());
                         let num = |b: Option<f64>| b.map(|b| format!("{b:.2}")).unwrap_or_else(|| "-".into());
                         println!(
                             "{:<12} {:<8} {:>9.3} {:>7.3} {:>9} {:>7} {:>8} {:>8} {:>8.1}",
@@ -344,7 +354,9 @@ fn run() -> anyhow::Result<()> {
                             pct(r.beta, t1.map(|t| t.1)),
                             r.u_max
                         );
-                        rows.push(serde_json::json!({"medium": m.name(), "variant": format!("{v:?}").to_lowercase(), "result": r, "table1": t1}));
+                        rows.push(
+                            serde_json::json!({"medium": m.name(), "variant": format!("{v:?}").to_lowercase(), "result": r, "table1": t1}),
+                        );
                     }
                 }
                 if let Some(p) = json {
@@ -382,13 +394,18 @@ fn run() -> anyhow::Result<()> {
             let cfg = match &config {
                 Some(p) => shared::Config::load(p)?,
                 None => {
-                    let text = rec.config_toml().ok_or_else(|| anyhow::anyhow!("{}: no recorded configuration (metadata `recording.config_toml`); give --config", file.display()))?;
+                    let text = rec.config_toml().ok_or_else(|| {
+                        anyhow::anyhow!("{}: no recorded configuration (metadata `recording.config_toml`); give --config", file.display())
+                    })?;
                     shared::Config::parse(text, &format!("{} (recorded config)", file.display()), std::path::Path::new("."))?
                 }
             };
             let r = smactl::replay::replay(&rec, &cfg)?;
             if r.differing == 0 {
-                println!("replayed {} ticks x {} channels: all {} commands identical to the recording, bit for bit", r.ticks, r.channels, r.compared);
+                println!(
+                    "replayed {} ticks x {} channels: all {} commands identical to the recording, bit for bit",
+                    r.ticks, r.channels, r.compared
+                );
             } else {
                 println!(
                     "replayed {} ticks x {} channels: {} of {} commands differ; max |difference| {:.6} A, RMS {:.6} A",
@@ -412,7 +429,13 @@ fn run() -> anyhow::Result<()> {
             let r = smactl::recover::recover(&damaged, &fixed)?;
             let span = (r.last_log_time_ns.saturating_sub(r.first_log_time_ns)) as f64 / 1e9;
             if r.was_complete {
-                println!("{} was complete: copied {} messages ({span:.3} s) and {} metadata records to {}", damaged.display(), r.messages, r.metadata_records, fixed.display());
+                println!(
+                    "{} was complete: copied {} messages ({span:.3} s) and {} metadata records to {}",
+                    damaged.display(),
+                    r.messages,
+                    r.metadata_records,
+                    fixed.display()
+                );
             } else {
                 println!(
                     "recovered {} messages covering {span:.3} s and {} metadata records into {}; lost: {} (the unfinished last chunk){}",

@@ -161,7 +161,15 @@ impl SimRecorder {
             rec.channel::<SimDac>("/sim/dac")?,
         ];
         let n = cfg.run.channels as u32;
-        let mut s = SimRecorder { rec, ch, daq: DaqFrame::zeroed(), cmd: SupplyCmd::zeroed(), st: CtrlState::zeroed(), sup: SupplyState::zeroed(), dac: SimDac::zeroed() };
+        let mut s = SimRecorder {
+            rec,
+            ch,
+            daq: DaqFrame::zeroed(),
+            cmd: SupplyCmd::zeroed(),
+            st: CtrlState::zeroed(),
+            sup: SupplyState::zeroed(),
+            dac: SimDac::zeroed(),
+        };
         s.daq.n_channels = n;
         s.cmd.ch_end = n;
         s.st.ch_end = n;

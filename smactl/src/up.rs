@@ -102,7 +102,13 @@ fn stop_all(procs: &mut [Proc], grace: Duration) {
 
 /// Run the pipeline. `common` carries the config selection and overrides; the processes get
 /// the same arguments.
-pub fn up(common: &CommonArgs, cfg: &Config, workdir: &Path, dump_commands: Option<&Path>, record: Option<&Path>) -> anyhow::Result<UpReport> {
+pub fn up(
+    common: &CommonArgs,
+    cfg: &Config,
+    workdir: &Path,
+    dump_commands: Option<&Path>,
+    record: Option<&Path>,
+) -> anyhow::Result<UpReport> {
     let bins = bin_dir();
     for b in ["daq-proc", "ctrl-proc", "supply-proc", "logger-proc"] {
         if !bins.join(b).exists() {
@@ -225,7 +231,8 @@ pub fn print(report: &UpReport, cfg: &Config) {
     );
     // tracking
     println!("{:>3} {:>10} {:>9} {:>8} {:>8}", "ch", "rms %pp", "lag deg", "ratio", "max A");
-    let mut rows: Vec<&Value> = p.iter().filter(|(k, _)| k.starts_with("ctrl")).flat_map(|(_, v)| v["figures"].as_array().into_iter().flatten()).collect();
+    let mut rows: Vec<&Value> =
+        p.iter().filter(|(k, _)| k.starts_with("ctrl")).flat_map(|(_, v)| v["figures"].as_array().into_iter().flatten()).collect();
     rows.sort_by_key(|r| r["channel"].as_u64().unwrap_or(0));
     let show = |v: Option<f64>, d: usize| v.map(|x| format!("{x:.d$}")).unwrap_or_else(|| "-".into());
     let many = rows.len() > 16;
@@ -287,7 +294,8 @@ pub fn print(report: &UpReport, cfg: &Config) {
     }
     if let Some(lg) = p.get("logger") {
         if let Some(sv) = lg["services"].as_array() {
-            let parts: Vec<String> = sv.iter().take(5).map(|s| format!("{} {}/{}", s["service"].as_str().unwrap_or("?"), s["samples"], s["gaps"])).collect();
+            let parts: Vec<String> =
+                sv.iter().take(5).map(|s| format!("{} {}/{}", s["service"].as_str().unwrap_or("?"), s["samples"], s["gaps"])).collect();
             println!("logger (samples/gaps): {}", parts.join(", "));
         }
         if let Some(r) = lg["record"].as_str() {

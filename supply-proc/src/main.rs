@@ -122,11 +122,8 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
 
     let period_ns = (1e9 / cfg.run.rate_hz).round() as u64;
     let realtime = cfg.run.clock == ClockMode::Realtime;
-    let watchdog_ns = if realtime {
-        cfg.pipeline.watchdog_ticks as u64 * period_ns
-    } else {
-        (cfg.pipeline.lockstep_timeout_s * 1e9) as u64
-    };
+    let watchdog_ns =
+        if realtime { cfg.pipeline.watchdog_ticks as u64 * period_ns } else { (cfg.pipeline.lockstep_timeout_s * 1e9) as u64 };
     let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
     let mut dump: Vec<f64> = if args.dump_commands.is_some() { Vec::with_capacity(n_ticks as usize * n) } else { Vec::new() };
 
@@ -143,7 +140,8 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     let mut cur_ctrl_pub = 0u64;
     let mut state = SupplyState::zeroed();
     state.n_channels = n as u32;
-    let (mut nonfinite, mut negative, mut above, mut owner, mut incomplete, mut trips, mut applied) = (0u64, 0u64, 0u64, 0u64, 0u64, 0u64, 0u64);
+    let (mut nonfinite, mut negative, mut above, mut owner, mut incomplete, mut trips, mut applied) =
+        (0u64, 0u64, 0u64, 0u64, 0u64, 0u64, 0u64);
     let mut fault_bits = 0u32;
     let mut last_apply_ns = ipc::now_ns();
     let mut last_seq_per_inst: Vec<Option<u64>> = vec![None; n_inst];
@@ -168,7 +166,10 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
             if inst >= n_inst || [cmd.ch_begin as usize, cmd.ch_end as usize] != ranges[inst] {
                 owner += 1;
                 if owner == 1 {
-                    eprintln!("supply-proc: rejected a command from instance {inst} claiming channels {}..{}: not its range", cmd.ch_begin, cmd.ch_end);
+                    eprintln!(
+                        "supply-proc: rejected a command from instance {inst} claiming channels {}..{}: not its range",
+                        cmd.ch_begin, cmd.ch_end
+                    );
                 }
                 continue;
             }
@@ -269,7 +270,10 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                 fault_bits |= fault::WATCHDOG;
                 trips += 1;
                 outputs.zero();
-                eprintln!("supply-proc: watchdog: no complete command for {:.1} ms: every output at 0 A, fault latched", (now - last_apply_ns) as f64 / 1e6);
+                eprintln!(
+                    "supply-proc: watchdog: no complete command for {:.1} ms: every output at 0 A, fault latched",
+                    (now - last_apply_ns) as f64 / 1e6
+                );
             }
         }
         health.tick(now, &stats, watch.base(), fault_bits);

@@ -31,7 +31,12 @@ fn every_unit_passes_systemd_analyze_verify() {
     }
     names.sort();
     assert_eq!(names, ["sma-ctrl@0.service", "sma-daq.service", "sma-logger.service", "sma-supply.service", "sma.target"]);
-    let out = Command::new("systemd-analyze").arg("verify").args(&names).current_dir(dir.path()).output().expect("systemd-analyze (Debian's systemd package)");
+    let out = Command::new("systemd-analyze")
+        .arg("verify")
+        .args(&names)
+        .current_dir(dir.path())
+        .output()
+        .expect("systemd-analyze (Debian's systemd package)");
     let err = String::from_utf8_lossy(&out.stderr);
     let ours: Vec<&str> = err.lines().filter(|l| l.contains("sma")).collect();
     assert!(out.status.success() && ours.is_empty(), "systemd-analyze verify: {}\n{err}", out.status);
@@ -67,7 +72,11 @@ fn listen(path: &std::path::Path) -> std::thread::JoinHandle<Vec<String>> {
 fn every_process_notifies_ready_then_watchdog_and_status_then_stopping() {
     let iso = Isolated::new("notify");
     let dir = tempfile::tempdir().unwrap();
-    let common: Vec<String> = ["--scenario", "fig11", "--clock", "realtime", "--duration", "2.5", "--no-rt"].iter().map(|s| s.to_string()).chain(iso.args()).collect();
+    let common: Vec<String> = ["--scenario", "fig11", "--clock", "realtime", "--duration", "2.5", "--no-rt"]
+        .iter()
+        .map(|s| s.to_string())
+        .chain(iso.args())
+        .collect();
     let roles = [("logger-proc", vec![]), ("supply-proc", vec![]), ("ctrl-proc", vec![]), ("daq-proc", vec![])];
     // build (if needed) before any listener starts its idle clock
     let paths: Vec<_> = roles.iter().map(|(b, _)| bin(b)).collect();

@@ -9,13 +9,7 @@ use std::time::{Duration, Instant};
 fn smactl(args: &[&str], iso: &Isolated) -> (std::process::Output, Value) {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("up.json");
-    let out = Command::new(bin("smactl"))
-        .args(args)
-        .args(iso.args())
-        .arg("--json")
-        .arg(&json)
-        .output()
-        .unwrap();
+    let out = Command::new(bin("smactl")).args(args).args(iso.args()).arg("--json").arg(&json).output().unwrap();
     let v = std::fs::read_to_string(&json).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or(Value::Null);
     (out, v)
 }
@@ -80,7 +74,8 @@ fn lockstep_fish_wave_with_two_controllers_reproduces_the_simulation_bit_for_bit
 fn assert_no_heap_allocation_in_loops(v: &Value, procs: &[&str]) {
     for p in procs {
         let s = &v["processes"][p]["stats"];
-        let (a, q, n) = (s["loop_allocs"].as_u64().unwrap(), s["loop_pool_allocs"].as_u64().unwrap(), s["loop_publishes"].as_u64().unwrap());
+        let (a, q, n) =
+            (s["loop_allocs"].as_u64().unwrap(), s["loop_pool_allocs"].as_u64().unwrap(), s["loop_publishes"].as_u64().unwrap());
         println!("{p}: {a} heap allocations, {q} pool blocks, {n} publishes");
         assert_eq!(a, 0, "{p}: {a} calls into the heap allocator inside the tick loop");
         // iceoryx2 0.10 takes one pool block per published sample (its Rc), our code none;

@@ -8,7 +8,8 @@ use std::process::Command;
 fn ensure_reader() {
     let ok = Command::new("python3").args(["-c", "import mcap, mcap_ros1"]).status().map(|s| s.success()).unwrap_or(false);
     if !ok {
-        let st = Command::new("python3").args(["-m", "pip", "install", "-q", "mcap", "mcap-ros1-support"]).status().expect("python3 -m pip");
+        let st =
+            Command::new("python3").args(["-m", "pip", "install", "-q", "mcap", "mcap-ros1-support"]).status().expect("python3 -m pip");
         assert!(st.success(), "could not install the independent MCAP reader (pip install mcap mcap-ros1-support)");
     }
 }
@@ -43,9 +44,13 @@ fn every_topic_of_a_recording_decodes_with_one_message_per_tick_and_no_gaps() {
     let ticks = 3500u64;
     let v = check(&file);
     println!("{v}");
-    for (topic, schema) in
-        [("/daq", "sma/DaqFrame"), ("/supply/cmd", "sma/SupplyCmd"), ("/ctrl/state", "sma/CtrlState"), ("/supply/state", "sma/SupplyState"), ("/sim/dac", "sma/SimDac")]
-    {
+    for (topic, schema) in [
+        ("/daq", "sma/DaqFrame"),
+        ("/supply/cmd", "sma/SupplyCmd"),
+        ("/ctrl/state", "sma/CtrlState"),
+        ("/supply/state", "sma/SupplyState"),
+        ("/sim/dac", "sma/SimDac"),
+    ] {
         let t = &v["topics"][topic];
         assert_eq!(t["schema"], schema, "{topic}");
         assert_eq!(t["distinct_seqs"].as_u64(), Some(ticks), "{topic}: {t}");
