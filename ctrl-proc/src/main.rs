@@ -158,14 +158,7 @@ fn run() -> Result<(), String> {
                 let r = reference.value(frame.t_s, ch);
                 let o = c.step(frame.y_m[ch], r);
                 cmd.i_cmd_a[ch] = o.i_cmd;
-                st.r[ch] = o.r;
-                st.y[ch] = o.y;
-                st.y_hat[ch] = o.y_hat;
-                st.t_hat[ch] = o.t_hat;
-                st.t_r[ch] = o.t_r;
-                st.u[ch] = o.u;
-                st.i_cmd[ch] = o.i_cmd;
-                st.eps[ch] = o.eps;
+                st.set_channel(ch, &o);
                 if frame.t_s >= score_from - 1e-12 {
                     scores[i].add(frame.t_s, o.r, o.y);
                 }

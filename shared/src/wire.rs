@@ -196,6 +196,21 @@ pub mod role {
     pub const LOGGER: u32 = 4;
 }
 
+impl CtrlState {
+    /// Store one channel's tick telemetry (the one mapping from the law's output to the wire).
+    #[inline]
+    pub fn set_channel(&mut self, ch: usize, o: &sma_law::TickOutput) {
+        self.r[ch] = o.r;
+        self.y[ch] = o.y;
+        self.y_hat[ch] = o.y_hat;
+        self.t_hat[ch] = o.t_hat;
+        self.t_r[ch] = o.t_r;
+        self.u[ch] = o.u;
+        self.i_cmd[ch] = o.i_cmd;
+        self.eps[ch] = o.eps;
+    }
+}
+
 macro_rules! zeroed {
     ($t:ty) => {
         impl $t {

@@ -199,14 +199,7 @@ impl SimRecorder {
         self.dac.seq = k;
         for (c, o) in outs.iter().enumerate() {
             self.cmd.i_cmd_a[c] = o.i_cmd;
-            self.st.r[c] = o.r;
-            self.st.y[c] = o.y;
-            self.st.y_hat[c] = o.y_hat;
-            self.st.t_hat[c] = o.t_hat;
-            self.st.t_r[c] = o.t_r;
-            self.st.u[c] = o.u;
-            self.st.i_cmd[c] = o.i_cmd;
-            self.st.eps[c] = o.eps;
+            self.st.set_channel(c, o);
             self.sup.i_applied_a[c] = o.i_cmd;
             self.sup.v_prog[c] = o.i_cmd * volts_per_amp;
             self.dac.v_prog[c] = o.i_cmd * volts_per_amp;
