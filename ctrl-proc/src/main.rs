@@ -60,25 +60,7 @@ fn run() -> Result<(), String> {
         format!("--instance {}: the config has {} controller instance(s) (pipeline.ctrl_instances)", args.instance, ranges.len())
     })?;
     let reference = cfg.reference().map_err(|e| e.to_string())?;
-    let warm = match &cfg.controller.kp.model {
-        Some(p) => {
-            let path = cfg.base_dir.join(p);
-            let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
-            let mf: sma_law::model_file::ModelFile = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-            Some(mf.to_model().map_err(|e| format!("{}: {e}", path.display()))?)
-        }
-        None => None,
-    };
-    let mut ctrls: Vec<ChannelController> = (b..e)
-        .map(|ch| {
-            let p = cfg.law_params(ch);
-            match &warm {
-                Some(m) => ChannelController::with_model(p, m.clone()),
-                None => ChannelController::new(p),
-            }
-            .map_err(|err| format!("{}: channel {ch}: {err}", cfg.source))
-        })
-        .collect::<Result<_, _>>()?;
+    let mut ctrls: Vec<ChannelController> = cfg.controllers(b..e).map_err(|e| e.to_string())?;
     let mut scores: Vec<StreamScore> = (b..e).map(|_| StreamScore::new(reference.fundamental())).collect();
     let mut max_i = vec![0.0f64; e - b];
 

@@ -510,6 +510,27 @@ impl Config {
         p
     }
 
+    /// The controllers of channels `range` (one per channel, in order): a clean start, or a
+    /// warm start from `controller.kp.model` when the config names a saved model. The one
+    /// place the pipeline, the in-process simulation and replay build them.
+    pub fn controllers(&self, range: std::ops::Range<usize>) -> Result<Vec<sma_law::ChannelController>, ConfigError> {
+        let f = self.source.as_str();
+        let warm = match &self.controller.kp.model {
+            Some(p) => Some(load_model(&self.base_dir.join(p)).map_err(|m| err(f, "controller.kp.model", m))?),
+            None => None,
+        };
+        range
+            .map(|ch| {
+                let p = self.law_params(ch);
+                match &warm {
+                    Some(m) => sma_law::ChannelController::with_model(p, m.clone()),
+                    None => sma_law::ChannelController::new(p),
+                }
+                .map_err(|e| err(f, "controller", format!("channel {ch}: {e}")))
+            })
+            .collect()
+    }
+
     /// The reference in SI (reads a CSV file if the reference is one).
     pub fn reference(&self) -> Result<Reference, ConfigError> {
         let f = self.source.as_str();
@@ -557,6 +578,14 @@ impl Config {
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("config serialises")
     }
+}
+
+/// Read a saved KP model (MODEL.json); the error names the file.
+pub fn load_model(path: &Path) -> Result<sma_law::KpModel, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
+    let mf: sma_law::model_file::ModelFile =
+        serde_json::from_str(&text).map_err(|e| format!("{}: not a KP model file: {e}", path.display()))?;
+    mf.to_model().map_err(|e| format!("{}: {e}", path.display()))
 }
 
 fn override_sets(o: &ChannelOverride, name: &str) -> bool {

@@ -45,7 +45,6 @@ pub fn recover(input: &Path, output: &Path) -> anyhow::Result<RecoverReport> {
     // metadata first (the recording's config, version, host)
     let mut metadata_records = 0;
     let mut stopped_by = None;
-    let mut consumed = 0u64;
     if let Ok(reader) = mcap::read::LinearReader::new_with_options(&bytes, Options::IgnoreEndMagic.into()) {
         for rec in reader {
             match rec {
@@ -72,7 +71,6 @@ pub fn recover(input: &Path, output: &Path) -> anyhow::Result<RecoverReport> {
                 first = first.min(m.log_time);
                 last = last.max(m.log_time);
                 *per_topic.entry(m.channel.topic.clone()).or_insert(0u64) += 1;
-                consumed += m.data.len() as u64;
             }
             Err(e) => {
                 if stopped_by.is_none() {
@@ -83,7 +81,6 @@ pub fn recover(input: &Path, output: &Path) -> anyhow::Result<RecoverReport> {
         }
     }
     out.finish()?;
-    let _ = consumed;
     let clock_stamps = clock_stamps(&bytes);
     Ok(RecoverReport {
         was_complete,

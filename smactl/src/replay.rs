@@ -33,9 +33,7 @@ pub struct ReplayReport {
 pub fn replay(rec: &Recording, cfg: &Config) -> anyhow::Result<ReplayReport> {
     let n = cfg.run.channels;
     let reference = cfg.reference()?;
-    let mut ctrls: Vec<ChannelController> = (0..n)
-        .map(|ch| ChannelController::new(cfg.law_params(ch)).map_err(|e| anyhow::anyhow!("{}: channel {ch}: {e}", cfg.source)))
-        .collect::<anyhow::Result<_>>()?;
+    let mut ctrls: Vec<ChannelController> = cfg.controllers(0..n)?;
     let ranges = cfg.ctrl_ranges();
     // recorded commands by tick, merged over the controller instances
     let max_seq = rec.daq.iter().map(|f| f.seq).max().unwrap_or(0) as usize;

@@ -242,20 +242,7 @@ impl Loop {
         let reference = cfg.reference()?;
         let n = cfg.run.channels;
         let rig = Rig::new(&cfg.rig, n).map_err(|e| anyhow::anyhow!("{}: rig.{e}", cfg.source))?;
-        let warm = match &cfg.controller.kp.model {
-            Some(p) => Some(load_model(&cfg.base_dir.join(p))?),
-            None => None,
-        };
-        let ctrls = (0..n)
-            .map(|ch| {
-                let p = cfg.law_params(ch);
-                match &warm {
-                    Some(m) => ChannelController::with_model(p, m.clone()),
-                    None => ChannelController::new(p),
-                }
-                .map_err(|e| anyhow::anyhow!("{}: channel {ch}: {e}", cfg.source))
-            })
-            .collect::<anyhow::Result<Vec<_>>>()?;
+        let ctrls = cfg.controllers(0..n)?;
         Ok(Loop {
             cfg: cfg.clone(),
             reference,
@@ -460,8 +447,5 @@ pub fn step_settling(times: &[f64], values: &[f64], r: &[f64], y: &[f64], dt: f6
 
 /// Load a MODEL.json file.
 pub fn load_model(path: &std::path::Path) -> anyhow::Result<KpModel> {
-    let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", path.display()))?;
-    let mf: sma_law::model_file::ModelFile =
-        serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: not a KP model file: {e}", path.display()))?;
-    mf.to_model().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+    shared::config::load_model(path).map_err(anyhow::Error::msg)
 }

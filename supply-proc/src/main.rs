@@ -234,9 +234,8 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                     stats.deadline_misses += 1;
                 }
                 if dump.len() + n <= dump.capacity() {
-                    for (ch, m) in merged.iter().enumerate().take(n) {
+                    for m in merged.iter().take(n) {
                         dump.push(if fault_bits != 0 { 0.0 } else { *m });
-                        let _ = ch;
                     }
                 }
                 state.seq = seq;
