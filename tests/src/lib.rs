@@ -34,6 +34,14 @@ pub fn bin(name: &str) -> PathBuf {
     bin_dir().join(name)
 }
 
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Hold for the length of a test that runs the pipeline's processes: on a 2-core machine,
+/// several pipelines at once add CPU contention that is not what these tests measure.
+pub fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// A unique iceoryx2 prefix and root for one test; removes its files when dropped.
 pub struct Isolated {
     /// Prefix (`--ipc-prefix`).

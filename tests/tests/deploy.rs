@@ -11,6 +11,7 @@ fn units_dir() -> std::path::PathBuf {
 
 #[test]
 fn every_unit_passes_systemd_analyze_verify() {
+    let _serial = sma_tests::serial();
     let _ = bin("daq-proc"); // make sure the binaries exist: verify checks ExecStart
     let dir = tempfile::tempdir().unwrap();
     let mut names = Vec::new();
@@ -70,6 +71,7 @@ fn listen(path: &std::path::Path) -> std::thread::JoinHandle<Vec<String>> {
 
 #[test]
 fn every_process_notifies_ready_then_watchdog_and_status_then_stopping() {
+    let _serial = sma_tests::serial();
     let iso = Isolated::new("notify");
     let dir = tempfile::tempdir().unwrap();
     let common: Vec<String> = ["--scenario", "fig11", "--clock", "realtime", "--duration", "2.5", "--no-rt"]

@@ -46,6 +46,7 @@ fn up_commands(args: &[&str], iso: &Isolated) -> (Vec<u8>, Value) {
 
 #[test]
 fn lockstep_fig11_reproduces_the_in_process_simulation_bit_for_bit() {
+    let _serial = sma_tests::serial();
     let iso = Isolated::new("bx11");
     let a = sim_commands(&["--scenario", "fig11"]);
     let (b, v) = up_commands(&["--scenario", "fig11"], &iso);
@@ -60,6 +61,7 @@ fn lockstep_fig11_reproduces_the_in_process_simulation_bit_for_bit() {
 
 #[test]
 fn lockstep_fish_wave_with_two_controllers_reproduces_the_simulation_bit_for_bit() {
+    let _serial = sma_tests::serial();
     let iso = Isolated::new("bxfw");
     let dir = tempfile::tempdir().unwrap();
     let cfg = two_instance_fish_wave(dir.path());
@@ -86,6 +88,7 @@ fn assert_no_heap_allocation_in_loops(v: &Value, procs: &[&str]) {
 
 #[test]
 fn tick_loops_never_call_the_heap_allocator() {
+    let _serial = sma_tests::serial();
     let iso = Isolated::new("alloc");
     let (out, v) = smactl(&["up", "--scenario", "fig11"], &iso);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -100,6 +103,7 @@ fn tick_loops_never_call_the_heap_allocator() {
 
 #[test]
 fn sigterm_to_up_stops_every_process_within_a_second_at_0_a_and_cleans_dev_shm() {
+    let _serial = sma_tests::serial();
     let iso = Isolated::new("term");
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("up.json");
@@ -143,6 +147,7 @@ fn sigterm_to_up_stops_every_process_within_a_second_at_0_a_and_cleans_dev_shm()
 
 #[test]
 fn a_missing_peer_fails_with_a_message_naming_the_service() {
+    let _serial = sma_tests::serial();
     let iso = Isolated::new("peer");
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = shared::scenario::find("fig11").unwrap().config();
@@ -157,6 +162,7 @@ fn a_missing_peer_fails_with_a_message_naming_the_service() {
 
 #[test]
 fn a_crashed_controller_is_reported_and_the_rest_stop_safely() {
+    let _serial = sma_tests::serial();
     let iso = Isolated::new("crash");
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("up.json");
@@ -185,6 +191,7 @@ fn a_crashed_controller_is_reported_and_the_rest_stop_safely() {
 
 #[test]
 fn realtime_64_channels_at_1_khz_runs_without_gaps() {
+    let _serial = sma_tests::serial();
     let iso = Isolated::new("rt64");
     let (out, v) = smactl(&["up", "--scenario", "fish-wave", "--clock", "realtime", "--duration", "3", "--no-rt"], &iso);
     assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
@@ -201,6 +208,7 @@ fn realtime_64_channels_at_1_khz_runs_without_gaps() {
 
 #[test]
 fn overlapping_controller_ranges_are_refused_before_anything_starts() {
+    let _serial = sma_tests::serial();
     let iso = Isolated::new("ovl");
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = shared::scenario::find("fish-wave").unwrap().config();

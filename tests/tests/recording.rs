@@ -28,6 +28,7 @@ fn check(path: &std::path::Path) -> Value {
 
 #[test]
 fn every_topic_of_a_recording_decodes_with_one_message_per_tick_and_no_gaps() {
+    let _serial = sma_tests::serial();
     let iso = Isolated::new("rec");
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("fig11.mcap");
@@ -72,6 +73,7 @@ fn every_topic_of_a_recording_decodes_with_one_message_per_tick_and_no_gaps() {
 
 #[test]
 fn replay_reproduces_a_fig11_recording_exactly_and_reports_a_changed_gamma() {
+    let _serial = sma_tests::serial();
     let iso = Isolated::new("replay");
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("fig11.mcap");
@@ -98,6 +100,7 @@ fn replay_reproduces_a_fig11_recording_exactly_and_reports_a_changed_gamma() {
 
 #[test]
 fn kill_9_of_the_logger_costs_the_loop_nothing_and_recover_keeps_all_but_the_last_second() {
+    let _serial = sma_tests::serial();
     let iso = Isolated::new("kill9");
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("run.mcap");
@@ -147,6 +150,7 @@ fn kill_9_of_the_logger_costs_the_loop_nothing_and_recover_keeps_all_but_the_las
 
 #[test]
 fn sim_records_the_same_format_and_replays_bit_for_bit() {
+    let _serial = sma_tests::serial();
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("sim.mcap");
     let out = Command::new(bin("smactl")).args(["sim", "--scenario", "fig11", "--record"]).arg(&file).output().unwrap();

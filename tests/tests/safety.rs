@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 
 #[test]
 fn a_rogue_publisher_never_reaches_the_outputs() {
+    let _serial = sma_tests::serial();
     let iso = Isolated::new("rogue");
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = shared::scenario::find("fig11").unwrap().config();
