@@ -7,9 +7,8 @@ use serde::Serialize;
 use shared::config::ClockMode;
 use shared::ipc::{self, names, In, Out};
 use shared::proc::{CommonArgs, HealthPub, LoopStats};
+use shared::tick::{ChannelFigures, CtrlTick};
 use shared::wire::{role, CtrlState, DaqFrame, SupplyCmd};
-use sma_law::score::StreamScore;
-use sma_law::ChannelController;
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -27,16 +26,6 @@ struct Args {
     /// Save each owned channel's adapted KP model to DIR/model-<ch>.json when stopping.
     #[arg(long)]
     save_models: Option<std::path::PathBuf>,
-}
-
-#[derive(Serialize)]
-struct ChannelFigures {
-    channel: usize,
-    rms_error_pct_pp: f64,
-    phase_lag_deg: Option<f64>,
-    amplitude_ratio: Option<f64>,
-    max_current_a: f64,
-    scored_samples: u64,
 }
 
 #[derive(Serialize)]
@@ -59,10 +48,7 @@ fn run() -> Result<(), String> {
     let [b, e] = *ranges.get(args.instance).ok_or_else(|| {
         format!("--instance {}: the config has {} controller instance(s) (pipeline.ctrl_instances)", args.instance, ranges.len())
     })?;
-    let reference = cfg.reference().map_err(|e| e.to_string())?;
-    let mut ctrls: Vec<ChannelController> = cfg.controllers(b..e).map_err(|e| e.to_string())?;
-    let mut scores: Vec<StreamScore> = (b..e).map(|_| StreamScore::new(reference.fundamental())).collect();
-    let mut max_i = vec![0.0f64; e - b];
+    let mut work = CtrlTick::new(&cfg, b..e)?;
 
     let name = format!("ctrl-proc-{}", args.instance);
     let node = ipc::node(&cfg.ipc, &name).map_err(|e| e.to_string())?;
@@ -110,7 +96,6 @@ fn run() -> Result<(), String> {
     // a lost wake-up (iceoryx2-notes pitfall 13) must cost at most one period in realtime
     let wait_step = if realtime { Duration::from_nanos(period_ns.max(100_000)) } else { Duration::from_millis(100) };
     let mut idle = Duration::ZERO;
-    let score_from = cfg.run.score_from_s;
 
     let mut watch = shared::proc::AllocWatch::default();
     // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
@@ -135,27 +120,11 @@ fn run() -> Result<(), String> {
                 }
             }
             last_seq = Some(frame.seq);
-            for (i, c) in ctrls.iter_mut().enumerate() {
-                let ch = b + i;
-                let r = reference.value(frame.t_s, ch);
-                let o = c.step(frame.y_m[ch], r);
-                cmd.i_cmd_a[ch] = o.i_cmd;
-                st.set_channel(ch, &o);
-                if frame.t_s >= score_from - 1e-12 {
-                    scores[i].add(frame.t_s, o.r, o.y);
-                }
-                if o.i_cmd > max_i[i] {
-                    max_i[i] = o.i_cmd;
-                }
-            }
-            cmd.seq = frame.seq;
-            cmd.t_sample_ns = frame.t_sample_ns;
+            work.step(&frame, &mut cmd, &mut st);
             cmd.t_ctrl_recv_ns = t_recv;
             cmd.t_ctrl_publish_ns = ipc::now_ns();
             let c_ns = cmd.t_ctrl_publish_ns - t_recv;
             cmd_out.send(&cmd).map_err(|e| e.to_string())?;
-            st.seq = frame.seq;
-            st.t_sample_ns = frame.t_sample_ns;
             st.compute_ns = c_ns;
             state_out.send(&st).map_err(|e| e.to_string())?;
             compute.saturating_record(c_ns.max(1));
@@ -183,28 +152,14 @@ fn run() -> Result<(), String> {
 
     if let Some(dir) = &args.save_models {
         std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-        for (i, c) in ctrls.iter().enumerate() {
+        for (i, c) in work.controllers().iter().enumerate() {
             let p = dir.join(format!("model-{}.json", b + i));
             let mf = sma_law::model_file::ModelFile::from_model(c.model());
             std::fs::write(&p, serde_json::to_string_pretty(&mf).map_err(|e| e.to_string())?)
                 .map_err(|e| format!("{}: {e}", p.display()))?;
         }
     }
-    let figures = scores
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            let ap = s.amplitude_phase();
-            ChannelFigures {
-                channel: b + i,
-                rms_error_pct_pp: s.rms_error_pct_pp(),
-                phase_lag_deg: ap.map(|x| x.1),
-                amplitude_ratio: ap.map(|x| x.0),
-                max_current_a: max_i[i],
-                scored_samples: s.count(),
-            }
-        })
-        .collect();
+    let figures = work.figures();
     let summary = Summary {
         role: "ctrl",
         instance: args.instance,

@@ -1,6 +1,9 @@
 //! daq-proc: owns time. Each tick it samples every channel (the simulated rig is the default
 //! ADC backend), stamps `seq` and `t_sample`, publishes a `DaqFrame` and notifies.
 //!
+//! The ADC backend is the simulated rig (`hw.backend = "sim"`, the default) or a comedi
+//! board (`hw.backend = "comedi"`, real time only): the same loop, the same frames.
+//!
 //! - `realtime`: absolute deadlines (clock_nanosleep, CLOCK_MONOTONIC, TIMER_ABSTIME). At tick
 //!   k it applies the newest DAC values (supply-proc's answer to tick k-1; a late or missing
 //!   answer is a deadline miss and the previous output is held), advances the rig by one
@@ -18,6 +21,65 @@ use shared::wire::{role, DaqFrame, LoggerProgress, SimDac};
 use sma_plant::{Rig, Sample};
 use std::process::ExitCode;
 use std::time::Duration;
+
+/// Where the samples come from.
+enum Source {
+    /// The simulated rig, driven by supply-proc's DAC values.
+    Sim { rig: Rig, samples: Vec<Sample> },
+    /// A comedi board (the supply is driven by supply-proc directly).
+    Hw { board: sma_hw::Board, y: Vec<f64>, i: Vec<f64>, yc: Vec<u32>, ic: Vec<u32> },
+}
+
+impl Source {
+    fn open(cfg: &shared::Config, n: usize) -> Result<Source, String> {
+        match cfg.hw.backend {
+            sma_hw::Backend::Sim => {
+                let rig = Rig::new(&cfg.rig, n).map_err(|e| format!("{}: rig.{e}", cfg.source))?;
+                Ok(Source::Sim { rig, samples: vec![Sample::default(); n] })
+            }
+            sma_hw::Backend::Comedi => {
+                let board = sma_hw::Board::open(&cfg.hw, |p| sma_hw::open_comedi(p, cfg.hw.calibration_file.as_deref()))
+                    .map_err(|e| format!("{}: {e}", cfg.source))?;
+                Ok(Source::Hw { board, y: vec![0.0; n], i: vec![0.0; n], yc: vec![0; n], ic: vec![0; n] })
+            }
+        }
+    }
+    /// The supply's programming voltages answered by supply-proc (simulated rig only).
+    fn set_dac(&mut self, d: &SimDac, n: usize) {
+        if let Source::Sim { rig, .. } = self {
+            for ch in 0..n {
+                rig.set_program_volts(ch, d.v_prog[ch]);
+            }
+        }
+    }
+    /// Let the simulated rig's time pass (the real rig's passes by itself).
+    fn advance(&mut self, dt: f64) {
+        if let Source::Sim { rig, .. } = self {
+            rig.advance(dt);
+        }
+    }
+    /// Sample every channel into the frame.
+    fn sample(&mut self, frame: &mut DaqFrame, k: u64, t_s: f64) -> Result<(), String> {
+        match self {
+            Source::Sim { rig, samples } => {
+                rig.sample(samples);
+                shared::tick::fill_frame(frame, samples, k, t_s);
+            }
+            Source::Hw { board, y, i, yc, ic } => {
+                board.read_all(y, i, yc, ic).map_err(|e| e.to_string())?;
+                frame.seq = k;
+                frame.t_s = t_s;
+                for ch in 0..y.len() {
+                    frame.y_m[ch] = y[ch];
+                    frame.i_meas_a[ch] = i[ch];
+                    frame.y_code[ch] = yc[ch].min(u16::MAX as u32) as u16;
+                    frame.i_code[ch] = ic[ch].min(u16::MAX as u32) as u16;
+                }
+            }
+        }
+        Ok(())
+    }
+}
 
 #[global_allocator]
 static A: shared::alloc::Counting = shared::alloc::Counting;
@@ -47,7 +109,7 @@ fn run() -> Result<(), String> {
     let dt = 1.0 / cfg.run.rate_hz;
     let period_ns = (1e9 / cfg.run.rate_hz).round() as u64;
     let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
-    let mut rig = Rig::new(&cfg.rig, n).map_err(|e| format!("{}: rig.{e}", cfg.source))?;
+    let mut src = Source::open(&cfg, n)?;
 
     let node = ipc::node(&cfg.ipc, "daq-proc").map_err(|e| e.to_string())?;
     let n_inst = cfg.ctrl_ranges().len();
@@ -86,7 +148,6 @@ fn run() -> Result<(), String> {
     std::thread::sleep(Duration::from_millis(20));
     shared::proc::notify_ready(&format!("daq: {n} channels at {} Hz, {:?} clock, peers up", cfg.run.rate_hz, cfg.run.clock));
 
-    let mut samples = vec![Sample::default(); n];
     let mut frame = DaqFrame::zeroed();
     frame.n_channels = n as u32;
     let mut d = SimDac::zeroed();
@@ -94,17 +155,6 @@ fn run() -> Result<(), String> {
     let mut late = 0u64;
     let lockstep_timeout = Duration::from_secs_f64(cfg.pipeline.lockstep_timeout_s);
     let mut error: Option<String> = None;
-
-    let fill = |frame: &mut DaqFrame, samples: &[Sample], k: u64| {
-        frame.seq = k;
-        frame.t_s = k as f64 * dt;
-        for (ch, s) in samples.iter().enumerate() {
-            frame.y_m[ch] = s.y;
-            frame.i_meas_a[ch] = s.i;
-            frame.y_code[ch] = s.y_code;
-            frame.i_code[ch] = s.i_code;
-        }
-    };
 
     let mut watch = shared::proc::AllocWatch::default();
     // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
@@ -129,9 +179,7 @@ fn run() -> Result<(), String> {
             // newest DAC answer
             while dac.take(&mut d).map_err(|e| e.to_string())? {
                 last_dac_seq = Some(d.seq);
-                for ch in 0..n {
-                    rig.set_program_volts(ch, d.v_prog[ch]);
-                }
+                src.set_dac(&d, n);
             }
             dac.drain_events();
             frame.flags = 0;
@@ -140,11 +188,14 @@ fn run() -> Result<(), String> {
                 frame.flags = 1;
             }
             if k > 0 {
-                rig.advance(dt);
+                src.advance(dt);
             }
             frame.t_sample_ns = ipc::now_ns();
-            rig.sample(&mut samples);
-            fill(&mut frame, &samples, k);
+            if let Err(e) = src.sample(&mut frame, k, k as f64 * dt) {
+                // no frame: supply-proc's watchdog takes every output to 0 A
+                error = Some(format!("tick {k}: {e}"));
+                break;
+            }
             frame.t_publish_ns = ipc::now_ns();
             daq.send(&frame).map_err(|e| e.to_string())?;
             let end = ipc::now_ns();
@@ -169,8 +220,7 @@ fn run() -> Result<(), String> {
                 }
             }
             frame.t_sample_ns = ipc::now_ns();
-            rig.sample(&mut samples);
-            fill(&mut frame, &samples, k);
+            src.sample(&mut frame, k, k as f64 * dt)?;
             frame.flags = 0;
             frame.t_publish_ns = ipc::now_ns();
             daq.send(&frame).map_err(|e| e.to_string())?;
@@ -200,10 +250,8 @@ fn run() -> Result<(), String> {
             if !got {
                 break;
             }
-            for ch in 0..n {
-                rig.set_program_volts(ch, d.v_prog[ch]);
-            }
-            rig.advance(dt);
+            src.set_dac(&d, n);
+            src.advance(dt);
             stats.worst_cycle_ns = stats.worst_cycle_ns.max(ipc::now_ns() - frame.t_sample_ns);
         }
         stats.ticks += 1;

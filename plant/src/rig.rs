@@ -308,7 +308,6 @@ pub struct Rig {
     params: RigParams,
     channels: Vec<RigChannel>,
     t: f64,
-    last_sample_t: f64,
     water: bool,
 }
 
@@ -334,8 +333,12 @@ impl Rig {
                     t_peak: params.t_inf,
                 }
             })
-            .collect();
-        Ok(Rig { params: params.clone(), channels, t: 0.0, last_sample_t: 0.0, water: base.fluid == Fluid::Water })
+            .collect::<Vec<RigChannel>>();
+        let mut channels = channels;
+        for c in &mut channels {
+            c.sensor.prepare(&mut c.rng, 0.0, 0.0);
+        }
+        Ok(Rig { params: params.clone(), channels, t: 0.0, water: base.fluid == Fluid::Water })
     }
 
     /// Parameters.
@@ -392,16 +395,18 @@ impl Rig {
             }
         }
         self.t += dt;
+        let t = self.t;
+        for c in &mut self.channels {
+            c.sensor.prepare(&mut c.rng, t, dt);
+        }
     }
 
-    /// Sample every channel now into `out` (length >= channels).
+    /// Sample every channel now into `out` (length >= channels): quantisation and conversion
+    /// only (the sensor noise of this instant was drawn by [`Rig::advance`]).
     pub fn sample(&mut self, out: &mut [Sample]) {
-        let dt = (self.t - self.last_sample_t).max(1e-9);
-        self.last_sample_t = self.t;
-        let t = self.t;
-        for (c, o) in self.channels.iter_mut().zip(out.iter_mut()) {
+        for (c, o) in self.channels.iter().zip(out.iter_mut()) {
             let y = c.wire.displacement();
-            let (yc, ic) = c.sensor.sample(&mut c.rng, t, dt, y, c.supply.i_out);
+            let (yc, ic) = c.sensor.read(y, c.supply.i_out);
             *o = Sample { y_code: yc, i_code: ic, y: c.sensor.p.displacement(yc), i: c.sensor.p.current(ic) };
         }
     }

@@ -113,32 +113,54 @@ impl SensorParams {
     }
 }
 
-/// Sensor state (drift) for one channel.
+/// One channel's measurement chain with its slow state (the drift) and the noise of the next
+/// reading.
+///
+/// The noise, drift and pickup of a reading do not depend on the wire, so they are drawn when
+/// the rig advances to the sample instant ([`Sensor::prepare`]), and a reading itself
+/// ([`Sensor::read`]) is only quantisation and conversion: like a real ADC, whose conversion
+/// result is ready at the sample instant, daq-proc's sampling then costs what a board read
+/// would, not the simulator's random-number draws.
 #[derive(Debug, Clone)]
 pub struct Sensor {
     /// Parameters.
     pub p: SensorParams,
     drift: f64,
     line_phase: f64,
+    /// Additive disturbance of the next position reading (V): white noise + drift + pickup.
+    next_v: f64,
+    /// Additive noise of the next current reading (V).
+    next_vi: f64,
 }
 
 impl Sensor {
-    /// A sensor with zero drift.
+    /// A chain at zero drift; `line_phase` is the 60 Hz pickup's phase (rad). Call
+    /// [`Sensor::prepare`] before the first reading.
     pub fn new(p: SensorParams, line_phase: f64) -> Self {
-        Sensor { p, drift: 0.0, line_phase }
+        Sensor { p, drift: 0.0, line_phase, next_v: 0.0, next_vi: 0.0 }
     }
 
-    /// Sample at time `t` (the previous sample was `dt` ago): pot and current codes.
-    pub fn sample<R: Rng>(&mut self, rng: &mut R, t: f64, dt: f64, y_pot: f64, i: f64) -> (u16, u16) {
+    /// Advance the drift (an exact Ornstein-Uhlenbeck step of `dt` s) and draw the white noise
+    /// of the reading at time `t` (s).
+    pub fn prepare<R: Rng>(&mut self, rng: &mut R, t: f64, dt: f64) {
         let p = &self.p;
         let a = (-dt / p.drift_tau).exp();
         let n: f64 = rng.sample(StandardNormal);
-        self.drift = self.drift * a + p.drift_v * (1.0 - a * a).sqrt() * n;
-        let y_q = p.pot_step * (y_pot / p.pot_step).round();
+        self.drift = self.drift * a + p.drift_v * (1.0 - a * a).max(0.0).sqrt() * n;
         let n1: f64 = rng.sample(StandardNormal);
-        let v = p.k_pot * y_q + p.v_offset + p.noise_v * n1 + self.drift + p.pickup_v * (2.0 * PI * 60.0 * t + self.line_phase).sin();
+        self.next_v = p.noise_v * n1 + self.drift + p.pickup_v * (2.0 * PI * 60.0 * t + self.line_phase).sin();
         let n2: f64 = rng.sample(StandardNormal);
-        let vi = p.shunt * i + p.noise_v * n2;
+        self.next_vi = p.noise_v * n2;
+    }
+
+    /// ADC codes (position, current) for the true pot displacement `y_pot` (m) and wire
+    /// current `i` (A), with the disturbance drawn by the last [`Sensor::prepare`].
+    #[inline]
+    pub fn read(&self, y_pot: f64, i: f64) -> (u16, u16) {
+        let p = &self.p;
+        let y_q = p.pot_step * (y_pot / p.pot_step).round();
+        let v = p.k_pot * y_q + p.v_offset + self.next_v;
+        let vi = p.shunt * i + self.next_vi;
         (p.adc.code(v), p.adc_current.code(vi))
     }
 }
@@ -162,7 +184,8 @@ mod tests {
         let p = SensorParams { noise_v: 0.0, drift_v: 0.0, pickup_v: 0.0, ..SensorParams::default() };
         let mut s = Sensor::new(p, 0.0);
         let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(1);
-        let (cy, ci) = s.sample(&mut rng, 0.0, 1e-3, 0.01, 12.0);
+        s.prepare(&mut rng, 0.0, 1e-3);
+        let (cy, ci) = s.read(0.01, 12.0);
         let y = p.displacement(cy);
         // error = pot quantisation (<= half a 20 um step) + ADC (<= half an LSB)
         assert!((y - 0.01).abs() <= p.pot_step / 2.0 + p.adc.lsb() / p.k_pot, "{y}");

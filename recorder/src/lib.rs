@@ -48,7 +48,7 @@ impl Schema for SupplyCmd {
     const NAME: &'static str = "sma/SupplyCmd";
     fn definition() -> String {
         let mut s = String::from(
-            "uint64 seq\nuint64 t_sample_ns\nuint64 t_ctrl_recv_ns\nuint64 t_ctrl_publish_ns\nuint32 instance\nuint32 ch_begin\nuint32 ch_end\nuint32 pad\n",
+            "uint64 seq\nuint64 t_sample_ns\nuint64 t_daq_publish_ns\nuint64 t_ctrl_recv_ns\nuint64 t_ctrl_publish_ns\nuint32 instance\nuint32 ch_begin\nuint32 ch_end\nuint32 pad\n",
         );
         s += &arr("float64", "i_cmd_a");
         s

@@ -268,7 +268,14 @@ impl Default for PipelineConfig {
 }
 
 /// `[rt]`: real-time settings per process.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+///
+/// The default priorities rise along the chain: daq 78 < ctrl 79 < supply 80. On a shared
+/// core, a SCHED_FIFO task that wakes a higher-priority one is preempted at once, so each
+/// stage's publish hands the CPU straight to the next stage, and the producer's bookkeeping
+/// after its publish waits until the tick's output is written. With the opposite order the
+/// woken stage waits for the producer to block; on the 2-vCPU development VM that order cost
+/// 175 us end-to-end p50 against 127 us with the rising order (1 kHz x 64 channels, 10 s).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RtSection {
     /// daq-proc.
@@ -279,6 +286,13 @@ pub struct RtSection {
     pub supply: crate::rt::RtConfig,
     /// logger-proc (normally off: the logger must never compete with the loop).
     pub logger: crate::rt::RtConfig,
+}
+
+impl Default for RtSection {
+    fn default() -> Self {
+        let at = |priority| crate::rt::RtConfig { priority, ..crate::rt::RtConfig::default() };
+        RtSection { daq: at(78), ctrl: at(79), supply: at(80), logger: crate::rt::RtConfig::default() }
+    }
 }
 
 /// The whole configuration.
@@ -303,6 +317,8 @@ pub struct Config {
     pub ipc: crate::ipc::IpcConfig,
     /// `[rt]`.
     pub rt: RtSection,
+    /// `[hw]`: the hardware backend (`backend = "sim"` by default: the simulated rig).
+    pub hw: sma_hw::HwConfig,
     /// Directory relative paths resolve against (not part of the file).
     #[serde(skip)]
     pub base_dir: PathBuf,
@@ -470,6 +486,16 @@ impl Config {
         for (n, rt) in [("daq", &self.rt.daq), ("ctrl", &self.rt.ctrl), ("supply", &self.rt.supply), ("logger", &self.rt.logger)] {
             if rt.priority > 99 {
                 return Err(err(f, format!("rt.{n}.priority"), "SCHED_FIFO priorities are 1..99"));
+            }
+            if rt.cpu_dma_latency_us < -1 {
+                return Err(err(f, format!("rt.{n}.cpu_dma_latency_us"), "must be -1 (leave alone) or a latency in us >= 0"));
+            }
+        }
+        if self.hw.backend != sma_hw::Backend::Sim {
+            let i_max = (0..self.run.channels).map(|ch| self.law_params(ch).i_max).fold(0.0, f64::max);
+            self.hw.validate(self.run.channels, i_max).map_err(|(k, m)| err(f, k, m))?;
+            if self.run.clock != ClockMode::Realtime {
+                return Err(err(f, "run.clock", "a hardware backend runs in real time: set clock = \"realtime\""));
             }
         }
         if self.ipc.prefix.is_empty() || self.ipc.prefix.contains('/') {

@@ -183,6 +183,11 @@ fn event(node: &Node<Svc>, name: &str) -> Result<iceoryx2::service::port_factory
     let sn: ServiceName = name.try_into().map_err(|e| ipc_err(name, format!("bad service name: {e:?}")))?;
     node.service_builder(&sn)
         .event()
+        // Every notification uses event id 0. A listener's wake-up resets every counter of
+        // the id range (one atomic swap per id in shared memory): iceoryx2's default range
+        // of 256 ids cost about 4 us per hop on the development VM, a range of one costs
+        // nothing measurable.
+        .event_id_max_value(0)
         .max_notifiers(8)
         .max_listeners(8)
         .open_or_create()

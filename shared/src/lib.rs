@@ -9,6 +9,7 @@ pub mod ipc;
 pub mod proc;
 pub mod rt;
 pub mod scenario;
+pub mod tick;
 pub mod wire;
 
 pub use config::{Config, ConfigError};

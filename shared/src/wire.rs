@@ -50,6 +50,8 @@ pub struct SupplyCmd {
     pub seq: u64,
     /// The DAQ frame's sample time (ns).
     pub t_sample_ns: u64,
+    /// The DAQ frame's publish time (ns).
+    pub t_daq_publish_ns: u64,
     /// CLOCK_MONOTONIC when the controller took the frame (ns).
     pub t_ctrl_recv_ns: u64,
     /// CLOCK_MONOTONIC just before publishing (ns).
@@ -240,7 +242,7 @@ mod tests {
     #[test]
     fn sizes_equal_the_sum_of_fields_so_there_is_no_padding() {
         assert_eq!(size_of::<DaqFrame>(), 8 * 3 + 8 + 4 * 2 + 8 * M * 2 + 2 * M * 2);
-        assert_eq!(size_of::<SupplyCmd>(), 8 * 4 + 4 * 4 + 8 * M);
+        assert_eq!(size_of::<SupplyCmd>(), 8 * 5 + 4 * 4 + 8 * M);
         assert_eq!(size_of::<CtrlState>(), 8 * 3 + 4 * 4 + 8 * M * 8);
         assert_eq!(size_of::<SupplyState>(), 8 * 4 + 4 * 2 + 8 + 8 * M * 2);
         assert_eq!(size_of::<SimDac>(), 8 * 2 + 8 * M);

@@ -1,8 +1,11 @@
 //! The front door's library: in-process simulation, calibration, KP model tools.
 //! `smactl` (src/main.rs) is a thin command-line layer over these.
 
+pub mod bench;
 pub mod calibrate;
+pub mod checkhw;
 pub mod kptool;
+pub mod plot;
 pub mod recover;
 pub mod replay;
 pub mod sim;

@@ -65,6 +65,69 @@ enum Cmd {
         #[arg(long)]
         record: Option<PathBuf>,
     },
+    /// Latency benchmark: the realtime pipeline on the simulated rig against the timer floor
+    /// (and cyclictest), the same chain over Unix domain sockets, and real-time settings off;
+    /// optionally a rate sweep. Needs root (or CAP_SYS_NICE + CAP_IPC_LOCK) for SCHED_FIFO.
+    Bench {
+        /// Base configuration (default: the built-in fish-wave scenario).
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+        /// Channels.
+        #[arg(long, default_value_t = 64)]
+        channels: usize,
+        /// Control rate (Hz).
+        #[arg(long, default_value_t = 1000.0)]
+        rate: f64,
+        /// Length of each measured path (s).
+        #[arg(long, default_value_t = 60.0)]
+        duration: f64,
+        /// CPUs for daq, ctrl and supply (comma-separated; default: the last CPU).
+        #[arg(long, value_delimiter = ',')]
+        cpus: Option<Vec<usize>>,
+        /// Also sweep the rate (iceoryx2 path, real-time on).
+        #[arg(long)]
+        sweep: bool,
+        /// Rates of the sweep (Hz, comma-separated).
+        #[arg(long, value_delimiter = ',', default_value = "100,1000,5000,10000,20000")]
+        sweep_rates: Vec<f64>,
+        /// Length of each sweep point (s).
+        #[arg(long, default_value_t = 10.0)]
+        sweep_duration: f64,
+        /// Leave out the real-time-off run.
+        #[arg(long)]
+        no_nort: bool,
+        /// Leave out the Unix-socket chain.
+        #[arg(long)]
+        no_uds: bool,
+        /// Write the report as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Write a PNG of the latency distributions (CCDF).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// Keep logs and summaries here (default: a temporary directory, removed after).
+        #[arg(long)]
+        workdir: Option<PathBuf>,
+    },
+    /// Dry run of the hardware backend: open the configured comedi devices, print what they
+    /// are (board, channels, ranges, maxdata) and read each configured input once, without
+    /// writing any output.
+    CheckHw {
+        /// Configuration with hw.backend = "comedi".
+        #[arg(long, short)]
+        config: PathBuf,
+    },
+    /// One stage of `smactl bench` (internal).
+    #[command(hide = true)]
+    BenchStage {
+        role: String,
+        #[arg(long)]
+        config: PathBuf,
+        #[arg(long)]
+        dir: PathBuf,
+        #[arg(long)]
+        summary: PathBuf,
+    },
     /// Run the paper's calibration procedure on the simulated rig: print alpha and beta and
     /// optionally write them into a config.
     Calibrate {
@@ -249,6 +312,39 @@ fn print_summary(res: &SimResult) {
 fn run() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.cmd {
+        Cmd::Bench { config, channels, rate, duration, cpus, sweep, sweep_rates, sweep_duration, no_nort, no_uds, json, plot, workdir } => {
+            let dir = workdir.clone().unwrap_or_else(|| std::env::temp_dir().join(format!("smactl-bench-{}", std::process::id())));
+            let args = smactl::bench::BenchArgs {
+                config,
+                channels,
+                rate_hz: rate,
+                duration_s: duration,
+                cpus,
+                sweep: if sweep { sweep_rates } else { Vec::new() },
+                sweep_duration_s: sweep_duration,
+                skip_nort: no_nort,
+                skip_uds: no_uds,
+                workdir: dir.clone(),
+            };
+            let res = smactl::bench::run(&args);
+            if workdir.is_none() {
+                let _ = std::fs::remove_dir_all(&dir);
+            }
+            let report = res?;
+            smactl::bench::print(&report);
+            if let Some(p) = json {
+                std::fs::write(&p, serde_json::to_string_pretty(&report)?).with_context(|| format!("cannot write {}", p.display()))?;
+            }
+            if let Some(p) = plot {
+                smactl::bench::plot(&report, &p)?;
+                println!("wrote {}", p.display());
+            }
+        }
+        Cmd::CheckHw { config } => {
+            let cfg = shared::Config::load(&config).map_err(|e| anyhow::anyhow!("{e}"))?;
+            print!("{}", smactl::checkhw::check(&cfg)?);
+        }
+        Cmd::BenchStage { role, config, dir, summary } => smactl::bench::stage(&role, &config, &dir, &summary)?,
         Cmd::Up { common, json, workdir, dump_commands, record } => {
             let cfg = common.load().map_err(anyhow::Error::msg)?;
             let tmp;

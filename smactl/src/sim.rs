@@ -180,18 +180,12 @@ impl SimRecorder {
     fn tick(&mut self, k: u64, t: f64, samples: &[Sample], outs: &[TickOutput], volts_per_amp: f64) -> anyhow::Result<()> {
         let ns = (t * 1e9).round() as u64;
         let seq = k as u32;
-        self.daq.seq = k;
-        self.daq.t_s = t;
+        shared::tick::fill_frame(&mut self.daq, samples, k, t);
         self.daq.t_sample_ns = ns;
         self.daq.t_publish_ns = ns;
-        for (c, s) in samples.iter().enumerate() {
-            self.daq.y_m[c] = s.y;
-            self.daq.i_meas_a[c] = s.i;
-            self.daq.y_code[c] = s.y_code;
-            self.daq.i_code[c] = s.i_code;
-        }
         self.cmd.seq = k;
         self.cmd.t_sample_ns = ns;
+        self.cmd.t_daq_publish_ns = ns;
         self.st.seq = k;
         self.st.t_sample_ns = ns;
         self.sup.seq = k;

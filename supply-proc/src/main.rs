@@ -6,11 +6,11 @@
 //! first.
 
 use clap::Parser;
-use hdrhistogram::Histogram;
 use serde::Serialize;
 use shared::config::ClockMode;
 use shared::ipc::{self, names, In, Out};
 use shared::proc::{CommonArgs, HealthPub, LoopStats};
+use shared::tick::{latency_histogram, Percentiles, Rejections};
 use shared::wire::{fault, role, SimDac, SupplyCmd, SupplyState, MAX_CHANNELS};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -28,28 +28,6 @@ struct Args {
     dump_commands: Option<std::path::PathBuf>,
 }
 
-#[derive(Serialize, Default)]
-struct Percentiles {
-    samples: u64,
-    p50_us: f64,
-    p99_us: f64,
-    p999_us: f64,
-    p9999_us: f64,
-    max_us: f64,
-}
-
-fn pct(h: &Histogram<u64>) -> Percentiles {
-    let us = |v: u64| v as f64 / 1e3;
-    Percentiles {
-        samples: h.len(),
-        p50_us: us(h.value_at_quantile(0.5)),
-        p99_us: us(h.value_at_quantile(0.99)),
-        p999_us: us(h.value_at_quantile(0.999)),
-        p9999_us: us(h.value_at_quantile(0.9999)),
-        max_us: us(h.max()),
-    }
-}
-
 #[derive(Serialize)]
 struct Summary {
     role: &'static str,
@@ -63,10 +41,18 @@ struct Summary {
     watchdog_trips: u64,
     fault: u32,
     end_to_end: Percentiles,
-    hop_daq_to_ctrl: Percentiles,
+    /// (latency us, fraction of ticks above) for plots
+    end_to_end_ccdf: Vec<(f64, f64)>,
+    /// t_sample -> the DAQ frame's publish (sampling and copy into shared memory)
+    hop_daq_publish: Percentiles,
+    /// DAQ publish -> the controller has the frame (a cross-process wake-up)
+    hop_ctrl_receive: Percentiles,
+    /// controller has the frame -> it publishes the command (the control law of one tick)
     hop_ctrl_compute: Percentiles,
-    hop_ctrl_to_supply: Percentiles,
-    hop_supply_apply: Percentiles,
+    /// controller publish -> supply-proc has every instance's command (a wake-up)
+    hop_supply_receive: Percentiles,
+    /// supply-proc has the commands -> output written (validation, merge, write)
+    hop_apply: Percentiles,
     rt: shared::rt::RtStatus,
 }
 
@@ -77,6 +63,9 @@ struct Outputs {
     dac: Out<SimDac>,
     msg: SimDac,
     volts_per_amp: f64,
+    /// The board's analog outputs (`hw.backend = "comedi"`); the SimDac message is still
+    /// published as the record of what was written.
+    hw: Option<sma_hw::Outputs>,
 }
 
 impl Outputs {
@@ -86,6 +75,9 @@ impl Outputs {
         for ch in 0..n {
             self.msg.v_prog[ch] = amps[ch] * self.volts_per_amp;
         }
+        if let Some(hw) = self.hw.as_mut() {
+            hw.write(&amps[..n]).map_err(|e| e.to_string())?;
+        }
         let t = ipc::now_ns();
         self.msg.t_apply_ns = t;
         self.dac.send(&self.msg).map_err(|e| e.to_string())?;
@@ -93,6 +85,11 @@ impl Outputs {
     }
     /// 0 A on every output as the answer to tick `seq`.
     fn zero_answer(&mut self, seq: u64) {
+        if let Some(hw) = self.hw.as_mut() {
+            if let Err(e) = hw.zero() {
+                eprintln!("supply-proc: writing 0 A to the board failed: {e}");
+            }
+        }
         let z = [0.0; MAX_CHANNELS];
         let _ = self.write(seq, &z, MAX_CHANNELS);
     }
@@ -104,6 +101,15 @@ impl Outputs {
 
 fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     let cfg = args.common.load()?;
+    // hardware first: 0 A on every output before anything else exists
+    let hw = match cfg.hw.backend {
+        sma_hw::Backend::Sim => None,
+        sma_hw::Backend::Comedi => {
+            let board = sma_hw::Board::open(&cfg.hw, |p| sma_hw::open_comedi(p, cfg.hw.calibration_file.as_deref()))
+                .map_err(|e| format!("{}: {e}", cfg.source))?;
+            Some(sma_hw::Outputs::new(board).map_err(|e| format!("writing 0 A at start: {e}"))?)
+        }
+    };
     ipc::install_signal_handlers();
     let n = cfg.run.channels;
     let ranges = cfg.ctrl_ranges();
@@ -113,7 +119,8 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     let cmd_in = In::<SupplyCmd>::open(&node, &cfg.ipc.service(names::SUPPLY_CMD), n_inst).map_err(|e| e.to_string())?;
     let state_out = Out::<SupplyState>::open(&node, &cfg.ipc.service(names::SUPPLY_STATE), 1).map_err(|e| e.to_string())?;
     let dac = Out::<SimDac>::open(&node, &cfg.ipc.service(names::SIM_DAC), 1).map_err(|e| e.to_string())?;
-    *outputs_slot = Some(Outputs { dac, msg: SimDac::zeroed(), volts_per_amp: cfg.rig.supply.volts_per_amp });
+    let volts_per_amp = if hw.is_some() { cfg.hw.volts_per_amp } else { cfg.rig.supply.volts_per_amp };
+    *outputs_slot = Some(Outputs { dac, msg: SimDac::zeroed(), volts_per_amp, hw });
     let outputs = outputs_slot.as_mut().expect("just set");
     outputs.zero();
     let rt = shared::rt::apply(&cfg.rt.supply, "supply-proc")?;
@@ -127,8 +134,8 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
     let mut dump: Vec<f64> = if args.dump_commands.is_some() { Vec::with_capacity(n_ticks as usize * n) } else { Vec::new() };
 
-    let hist = || Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds");
-    let (mut h_e2e, mut h_dc, mut h_cc, mut h_cs, mut h_sa) = (hist(), hist(), hist(), hist(), hist());
+    let hist = latency_histogram;
+    let (mut h_e2e, mut h_dp, mut h_cr, mut h_cc, mut h_cs, mut h_sa) = (hist(), hist(), hist(), hist(), hist(), hist());
     let mut stats = LoopStats::default();
     let mut cmd = SupplyCmd::zeroed();
     let mut merged = [0.0f64; MAX_CHANNELS];
@@ -140,19 +147,29 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     let mut cur_ctrl_pub = 0u64;
     let mut state = SupplyState::zeroed();
     state.n_channels = n as u32;
-    let (mut nonfinite, mut negative, mut above, mut owner, mut incomplete, mut trips, mut applied) =
-        (0u64, 0u64, 0u64, 0u64, 0u64, 0u64, 0u64);
+    let mut rej = Rejections::default();
+    let (mut owner, mut incomplete, mut trips, mut applied) = (0u64, 0u64, 0u64, 0u64);
     let mut fault_bits = 0u32;
     let mut last_apply_ns = ipc::now_ns();
     let mut last_seq_per_inst: Vec<Option<u64>> = vec![None; n_inst];
     let mut started = false;
+    // The watchdog trips on time without a complete command AND on this many of our own
+    // wake-ups in a row that found none. Time alone is not enough on a loaded machine: after
+    // the whole CPU stalls (a VM losing its vCPU for 10 ms, an SMI), supply-proc has the
+    // highest priority and wakes first, before daq-proc and ctrl-proc have had a chance to
+    // deliver the overdue tick. A controller that hangs or dies keeps us waking every period
+    // without commands, so it still trips after `watchdog_ticks` periods.
+    let watchdog_waits: u32 = if realtime { cfg.pipeline.watchdog_ticks.max(1) } else { 1 };
+    let mut silent_waits: u32 = 0;
     let wait_step = Duration::from_nanos(period_ns.clamp(100_000, 10_000_000));
 
     let mut watch = shared::proc::AllocWatch::default();
     // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
     shared::alloc::arm_pool();
     while !ipc::stop_requested() {
-        cmd_in.wait(wait_step);
+        if !cmd_in.wait(wait_step) {
+            silent_waits = silent_waits.saturating_add(1);
+        }
         while cmd_in.take(&mut cmd).map_err(|e| e.to_string())? {
             watch.tick(stats.ticks, &health);
             if stats.ticks < shared::proc::WARMUP_TICKS {
@@ -195,26 +212,13 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                 }
             }
             let [b, e] = ranges[inst];
-            for ch in b..e {
-                let v = cmd.i_cmd_a[ch];
-                merged[ch] = if !v.is_finite() {
-                    nonfinite += 1;
-                    0.0
-                } else if v < 0.0 {
-                    negative += 1;
-                    0.0
-                } else if v > i_max[ch] {
-                    above += 1;
-                    i_max[ch]
-                } else {
-                    v
-                };
-            }
+            rej.merge(&cmd, b..e, &i_max, &mut merged);
             have[inst] = true;
             cur_recv = recv;
             cur_ctrl_pub = cur_ctrl_pub.max(cmd.t_ctrl_publish_ns);
-            if cmd.t_ctrl_recv_ns >= cmd.t_sample_ns {
-                h_dc.saturating_record((cmd.t_ctrl_recv_ns - cmd.t_sample_ns).max(1));
+            if cmd.t_ctrl_recv_ns >= cmd.t_daq_publish_ns && cmd.t_daq_publish_ns >= cmd.t_sample_ns {
+                h_dp.saturating_record((cmd.t_daq_publish_ns - cmd.t_sample_ns).max(1));
+                h_cr.saturating_record((cmd.t_ctrl_recv_ns - cmd.t_daq_publish_ns).max(1));
                 h_cc.saturating_record((cmd.t_ctrl_publish_ns - cmd.t_ctrl_recv_ns).max(1));
             }
             if have.iter().all(|h| *h) {
@@ -227,6 +231,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                 };
                 applied += 1;
                 last_apply_ns = t_apply;
+                silent_waits = 0;
                 h_cs.saturating_record(cur_recv.saturating_sub(cur_ctrl_pub).max(1));
                 h_sa.saturating_record(t_apply.saturating_sub(cur_recv).max(1));
                 h_e2e.saturating_record(t_apply.saturating_sub(cur_t_sample).max(1));
@@ -243,7 +248,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                 state.t_supply_recv_ns = cur_recv;
                 state.t_apply_ns = t_apply;
                 state.fault = fault_bits;
-                state.rejected = nonfinite + negative + above + owner;
+                state.rejected = rej.total() + owner;
                 for ch in 0..n {
                     let a = if fault_bits != 0 { 0.0 } else { merged[ch] };
                     state.i_applied_a[ch] = a;
@@ -263,7 +268,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
             }
         }
         let now = ipc::now_ns();
-        if started && fault_bits & fault::WATCHDOG == 0 && now > last_apply_ns + watchdog_ns {
+        if started && fault_bits & fault::WATCHDOG == 0 && now > last_apply_ns + watchdog_ns && silent_waits >= watchdog_waits {
             let finished = cur_seq.map(|s| s + 1 >= n_ticks).unwrap_or(false);
             if !finished {
                 fault_bits |= fault::WATCHDOG;
@@ -293,17 +298,19 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
         stats,
         applied_ticks: applied,
         incomplete_ticks: incomplete,
-        rejected_nonfinite: nonfinite,
-        clamped_negative: negative,
-        clamped_above_i_max: above,
+        rejected_nonfinite: rej.nonfinite,
+        clamped_negative: rej.negative,
+        clamped_above_i_max: rej.above_i_max,
         rejected_wrong_owner: owner,
         watchdog_trips: trips,
         fault: fault_bits,
-        end_to_end: pct(&h_e2e),
-        hop_daq_to_ctrl: pct(&h_dc),
-        hop_ctrl_compute: pct(&h_cc),
-        hop_ctrl_to_supply: pct(&h_cs),
-        hop_supply_apply: pct(&h_sa),
+        end_to_end: Percentiles::of(&h_e2e),
+        end_to_end_ccdf: shared::tick::ccdf(&h_e2e),
+        hop_daq_publish: Percentiles::of(&h_dp),
+        hop_ctrl_receive: Percentiles::of(&h_cr),
+        hop_ctrl_compute: Percentiles::of(&h_cc),
+        hop_supply_receive: Percentiles::of(&h_cs),
+        hop_apply: Percentiles::of(&h_sa),
         rt,
     };
     shared::proc::write_summary(args.common.summary.as_deref(), &summary);
@@ -313,7 +320,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
         stats.deadline_misses,
         h_e2e.value_at_quantile(0.5) as f64 / 1e3,
         h_e2e.value_at_quantile(0.99) as f64 / 1e3,
-        nonfinite + negative + above + owner,
+        rej.total() + owner,
         stats.loop_allocs,
         stats.loop_pool_allocs,
         stats.loop_publishes

@@ -1,0 +1,890 @@
+//! `smactl bench`: the pipeline's timing against the floor and the usual alternative, all
+//! measured in one run on the same cores with the same priorities.
+//!
+//! Paths, run one after the other so that they do not disturb each other:
+//! - `floor`: the scheduler's own wake-up latency for an absolute-deadline timer at the run's
+//!   rate, priority and CPU (the cyclictest method), by a child process; beside it, when
+//!   Debian's rt-tests is installed, `cyclictest` itself with the same settings.
+//! - `iceoryx2`: the real pipeline (`smactl up` on the simulated rig, real-time clock).
+//! - `iceoryx2_nort`: the same with every real-time setting off (default scheduler, no
+//!   pinning, no mlockall).
+//! - `uds`: the same three stages, with the same payloads (the wire structs' bytes), the same
+//!   per-tick work (the same rig, the same [`shared::tick::CtrlTick`], the same validation)
+//!   and the same priorities and CPUs, over Unix datagram sockets: a blocking receive with a
+//!   timeout of one period wakes each stage, as iceoryx2's listener does.
+//!
+//! Latency is t_sample -> t_apply (CLOCK_MONOTONIC across processes). A deadline miss is
+//! counted per stage that missed: the DAQ waking more than one period late, or a tick's
+//! output written more than one period after its sample (or never).
+
+use crate::up;
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+use shared::config::{ClockMode, Config};
+use shared::ipc;
+use shared::proc::CommonArgs;
+use shared::tick::{ccdf, fill_frame, latency_histogram, CtrlTick, Percentiles, Rejections};
+use shared::wire::{DaqFrame, SimDac, SupplyCmd, MAX_CHANNELS};
+use std::collections::BTreeMap;
+use std::os::fd::AsRawFd;
+use std::os::unix::net::UnixDatagram;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// What `smactl bench` was asked to do.
+#[derive(Debug, Clone)]
+pub struct BenchArgs {
+    /// Config file (default: the built-in fish-wave scenario).
+    pub config: Option<PathBuf>,
+    /// Channels.
+    pub channels: usize,
+    /// Control rate (Hz).
+    pub rate_hz: f64,
+    /// Length of each measured path (s).
+    pub duration_s: f64,
+    /// CPUs for the loop processes (default: the last CPU).
+    pub cpus: Option<Vec<usize>>,
+    /// Rates of the sweep (empty: no sweep).
+    pub sweep: Vec<f64>,
+    /// Length of each sweep point (s).
+    pub sweep_duration_s: f64,
+    /// Leave out the real-time-off run.
+    pub skip_nort: bool,
+    /// Leave out the Unix-socket chain.
+    pub skip_uds: bool,
+    /// Where logs, summaries and sockets go.
+    pub workdir: PathBuf,
+}
+
+/// Figures of one measured path.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct PathFigures {
+    /// Median (µs).
+    pub p50_us: f64,
+    /// 99th percentile (µs).
+    pub p99_us: f64,
+    /// 99.9th percentile (µs).
+    pub p999_us: f64,
+    /// 99.99th percentile (µs).
+    pub p9999_us: f64,
+    /// Largest (µs).
+    pub max_us: f64,
+    /// Latency samples.
+    pub samples: u64,
+    /// Deadline misses (per stage that missed).
+    pub deadline_misses: u64,
+    /// Sequence gaps (samples lost between stages).
+    pub gaps: u64,
+    /// Deadline misses by stage.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub stage_misses: BTreeMap<String, u64>,
+    /// Per-hop percentiles (pipeline paths).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub hops: BTreeMap<String, Percentiles>,
+    /// Complementary distribution for plots: (latency µs, fraction above).
+    #[serde(default)]
+    pub ccdf: Vec<(f64, f64)>,
+}
+
+impl PathFigures {
+    fn from_percentiles(p: &Percentiles) -> PathFigures {
+        PathFigures {
+            p50_us: p.p50_us,
+            p99_us: p.p99_us,
+            p999_us: p.p999_us,
+            p9999_us: p.p9999_us,
+            max_us: p.max_us,
+            samples: p.samples,
+            ..PathFigures::default()
+        }
+    }
+}
+
+/// One point of the rate sweep.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SweepRow {
+    /// Rate (Hz).
+    pub rate_hz: f64,
+    /// Deadline misses as % of ticks.
+    pub deadline_miss_pct: f64,
+    /// Sequence gaps.
+    pub gaps: u64,
+    /// End-to-end p99 (µs).
+    pub p99_us: f64,
+    /// End-to-end p50 (µs).
+    pub p50_us: f64,
+}
+
+/// The verdicts the benchmark states about itself.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Checks {
+    /// iceoryx2 end-to-end p99 below the Unix-socket chain's.
+    pub iceoryx2_p99_below_uds: Option<bool>,
+    /// uds p99 / iceoryx2 p99.
+    pub uds_over_iceoryx2_p99: Option<f64>,
+    /// 2 x floor p50 + compute p50 + 10 µs: what two cross-process wake-ups and the control
+    /// work of one tick cost.
+    pub p50_budget_us: f64,
+    /// iceoryx2 end-to-end p50 within that budget.
+    pub iceoryx2_p50_within_budget: bool,
+}
+
+/// The whole report (the `--json` file).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct BenchReport {
+    /// Control rate (Hz).
+    pub rate_hz: f64,
+    /// Channels.
+    pub channels: usize,
+    /// Length of each path (s).
+    pub duration_s: f64,
+    /// The machine it ran on.
+    pub machine: String,
+    /// CPUs the loop processes were pinned to.
+    pub cpus: Vec<usize>,
+    /// Timer wake-up latency (the floor).
+    pub floor: PathFigures,
+    /// cyclictest with the same settings, when installed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cyclictest: Option<PathFigures>,
+    /// The iceoryx2 pipeline, real-time settings on.
+    pub iceoryx2: PathFigures,
+    /// The iceoryx2 pipeline, real-time settings off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub iceoryx2_nort: Option<PathFigures>,
+    /// The same chain over Unix domain sockets.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uds: Option<PathFigures>,
+    /// The control work of one tick (all channels of one instance), in the iceoryx2 run.
+    pub compute: Percentiles,
+    /// Verdicts.
+    pub checks: Checks,
+    /// Rate sweep (with --sweep).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sweep: Vec<SweepRow>,
+}
+
+/// The configuration every path runs: the realtime pipeline on the simulated rig.
+pub fn bench_config(a: &BenchArgs) -> anyhow::Result<Config> {
+    let mut cfg = shared::proc::resolve_config(a.config.as_deref(), if a.config.is_none() { Some("fish-wave") } else { None })
+        .map_err(anyhow::Error::msg)?;
+    if a.channels == 0 || a.channels > MAX_CHANNELS {
+        anyhow::bail!("--channels {}: must be 1..{MAX_CHANNELS}", a.channels);
+    }
+    if !(a.rate_hz.is_finite() && a.rate_hz > 0.0) || !(a.duration_s.is_finite() && a.duration_s > 0.0) {
+        anyhow::bail!("--rate and --duration must be positive");
+    }
+    cfg.run.channels = a.channels;
+    cfg.channel.retain(|c| c.index < a.channels);
+    cfg.run.rate_hz = a.rate_hz;
+    cfg.run.duration_s = a.duration_s;
+    cfg.run.score_from_s = a.duration_s * 0.5;
+    cfg.run.clock = ClockMode::Realtime;
+    cfg.pipeline.logger = false;
+    cfg.pipeline.ctrl_instances.clear();
+    let n_cpu = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let cpus = a.cpus.clone().unwrap_or_else(|| vec![n_cpu - 1]);
+    for r in [&mut cfg.rt.daq, &mut cfg.rt.ctrl, &mut cfg.rt.supply] {
+        r.enabled = true;
+        r.cpus = cpus.clone();
+        r.mlockall = true;
+    }
+    cfg.ipc.prefix = format!("smabench{}_", std::process::id());
+    cfg.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(cfg)
+}
+
+fn machine() -> String {
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let model = cpuinfo.lines().find_map(|l| l.strip_prefix("model name").map(|r| r.trim_start_matches([' ', '\t', ':']).to_string()));
+    let n = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").map(|s| s.trim().to_string()).unwrap_or_default();
+    let virt = Command::new("systemd-detect-virt")
+        .output()
+        .ok()
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .filter(|s| !s.is_empty() && s != "none");
+    let preempt = std::fs::read_to_string("/sys/kernel/realtime").map(|s| s.trim() == "1").unwrap_or(false);
+    format!(
+        "{} ({n} CPUs), Linux {kernel}{}{}",
+        model.unwrap_or_else(|| "unknown CPU".into()),
+        if preempt { " PREEMPT_RT" } else { "" },
+        virt.map(|v| format!(", virtualised ({v})")).unwrap_or_default()
+    )
+}
+
+fn self_exe() -> anyhow::Result<PathBuf> {
+    std::env::current_exe().context("cannot find smactl's own executable")
+}
+
+fn spawn_stage(role: &str, cfg_path: &Path, dir: &Path) -> anyhow::Result<(Child, PathBuf)> {
+    let summary = dir.join(format!("{role}.json"));
+    let _ = std::fs::remove_file(&summary);
+    let log = std::fs::File::create(dir.join(format!("{role}.log")))?;
+    let child = Command::new(self_exe()?)
+        .args(["bench-stage", role, "--config"])
+        .arg(cfg_path)
+        .arg("--dir")
+        .arg(dir)
+        .arg("--summary")
+        .arg(&summary)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .spawn()
+        .with_context(|| format!("cannot start bench stage {role}"))?;
+    Ok((child, summary))
+}
+
+fn wait_child(c: &mut Child, within: Duration) -> Option<std::process::ExitStatus> {
+    let end = Instant::now() + within;
+    loop {
+        if let Ok(Some(st)) = c.try_wait() {
+            return Some(st);
+        }
+        if Instant::now() >= end {
+            let _ = c.kill();
+            return c.wait().ok();
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn sigterm(c: &Child) {
+    let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(c.id() as i32), nix::sys::signal::Signal::SIGTERM);
+}
+
+fn read_json(p: &Path) -> anyhow::Result<Value> {
+    let t = std::fs::read_to_string(p).with_context(|| format!("no summary at {}", p.display()))?;
+    Ok(serde_json::from_str(&t)?)
+}
+
+fn stage_log_tail(dir: &Path, role: &str) -> String {
+    std::fs::read_to_string(dir.join(format!("{role}.log"))).unwrap_or_default().lines().rev().take(3).collect::<Vec<_>>().join(" | ")
+}
+
+/// The floor: a child at the DAQ's priority and CPU sleeping to absolute deadlines.
+fn run_floor(cfg_path: &Path, cfg: &Config, dir: &Path) -> anyhow::Result<PathFigures> {
+    let (mut c, summary) = spawn_stage("floor", cfg_path, dir)?;
+    let st = wait_child(&mut c, Duration::from_secs_f64(cfg.run.duration_s + 30.0));
+    if !st.is_some_and(|s| s.success()) {
+        anyhow::bail!("floor measurement failed: {}", stage_log_tail(dir, "floor"));
+    }
+    Ok(serde_json::from_value(read_json(&summary)?)?)
+}
+
+/// cyclictest with the same rate, priority and CPU, when it is installed.
+fn run_cyclictest(cfg: &Config) -> Option<PathFigures> {
+    let period_us = (1e6 / cfg.run.rate_hz).round().max(1.0) as u64;
+    let loops = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
+    let cpu = cfg.rt.daq.cpus.first().copied().unwrap_or(0);
+    let out = Command::new("cyclictest")
+        .args(["-m", "-q", "-p", &cfg.rt.daq.priority.to_string(), "-a", &cpu.to_string(), "-i", &period_us.to_string()])
+        .args(["-l", &loops.to_string(), "-h", "20000"])
+        .stdin(Stdio::null())
+        .output()
+        .ok()?;
+    if !out.status.success() {
+        return None;
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let mut h = latency_histogram();
+    let mut max_us = 0.0f64;
+    let mut overflows = 0u64;
+    for l in text.lines() {
+        if let Some(v) = l.strip_prefix("# Max Latencies:") {
+            max_us = v.trim().split_whitespace().next().and_then(|x| x.parse().ok()).unwrap_or(0.0);
+        } else if let Some(v) = l.strip_prefix("# Histogram Overflows:") {
+            overflows = v.trim().split_whitespace().next().and_then(|x| x.parse().ok()).unwrap_or(0);
+        } else if !l.starts_with('#') {
+            let mut it = l.split_whitespace();
+            if let (Some(a), Some(b)) = (it.next(), it.next()) {
+                if let (Ok(us), Ok(n)) = (a.parse::<u64>(), b.parse::<u64>()) {
+                    if n > 0 {
+                        let _ = h.record_n((us * 1000).max(1), n);
+                    }
+                }
+            }
+        }
+    }
+    if overflows > 0 {
+        let _ = h.record_n(20_000_000, overflows);
+    }
+    let mut f = PathFigures::from_percentiles(&Percentiles::of(&h));
+    f.max_us = max_us.max(f.max_us.min(max_us.max(f.max_us)));
+    f.deadline_misses = h.count_between(period_us * 1000 + 1, u64::MAX);
+    f.ccdf = ccdf(&h);
+    Some(f)
+}
+
+fn u(v: &Value, path: &[&str]) -> u64 {
+    let mut x = v;
+    for k in path {
+        x = &x[*k];
+    }
+    x.as_u64().unwrap_or(0)
+}
+
+/// The iceoryx2 pipeline through `smactl up`.
+fn run_iceoryx2(
+    cfg_path: &Path,
+    cfg: &Config,
+    dir: &Path,
+    no_rt: bool,
+    rate: Option<f64>,
+    duration: Option<f64>,
+) -> anyhow::Result<(PathFigures, Percentiles)> {
+    let common = CommonArgs {
+        config: Some(cfg_path.to_path_buf()),
+        no_rt,
+        rate,
+        duration,
+        ipc_prefix: Some(cfg.ipc.prefix.clone()),
+        ..CommonArgs::default()
+    };
+    let run_cfg = common.load().map_err(anyhow::Error::msg)?;
+    let report = up::up(&common, &run_cfg, dir, None, None)?;
+    if !report.failures.is_empty() {
+        let f: Vec<String> = report.failures.iter().map(|(n, s, l)| format!("{n}: {s}: {l}")).collect();
+        anyhow::bail!("pipeline run failed: {}", f.join("; "));
+    }
+    let p = &report.processes;
+    let sup = p.get("supply").ok_or_else(|| anyhow::anyhow!("no supply-proc summary"))?;
+    let e2e: Percentiles = serde_json::from_value(sup["end_to_end"].clone())?;
+    let mut f = PathFigures::from_percentiles(&e2e);
+    let n_ticks = (run_cfg.run.duration_s * run_cfg.run.rate_hz).round() as u64;
+    let applied = u(sup, &["applied_ticks"]);
+    for (name, v) in p.iter() {
+        let m = u(v, &["stats", "deadline_misses"]);
+        f.gaps += u(v, &["stats", "gaps"]);
+        f.stage_misses.insert(name.clone(), m);
+        // a controller's miss is a late command, which supply-proc's count already holds
+        if !name.starts_with("ctrl") {
+            f.deadline_misses += m;
+        }
+    }
+    f.deadline_misses += n_ticks.saturating_sub(applied);
+    for k in ["hop_daq_publish", "hop_ctrl_receive", "hop_ctrl_compute", "hop_supply_receive", "hop_apply"] {
+        if let Ok(h) = serde_json::from_value::<Percentiles>(sup[k].clone()) {
+            f.hops.insert(k.trim_start_matches("hop_").to_string(), h);
+        }
+    }
+    f.ccdf = serde_json::from_value(sup["end_to_end_ccdf"].clone()).unwrap_or_default();
+    let compute = f.hops.get("ctrl_compute").cloned().unwrap_or_default();
+    Ok((f, compute))
+}
+
+/// The Unix-socket chain: supply, ctrl, daq stages as child processes.
+fn run_uds(cfg_path: &Path, cfg: &Config, dir: &Path) -> anyhow::Result<PathFigures> {
+    for s in ["uds-daq.sock", "uds-ctrl.sock", "uds-supply.sock"] {
+        let _ = std::fs::remove_file(dir.join(s));
+    }
+    let (mut sup, sup_sum) = spawn_stage("uds-supply", cfg_path, dir)?;
+    let (mut ctl, ctl_sum) = spawn_stage("uds-ctrl", cfg_path, dir)?;
+    let (mut daq, daq_sum) = spawn_stage("uds-daq", cfg_path, dir)?;
+    let st = wait_child(&mut daq, Duration::from_secs_f64(cfg.run.duration_s + cfg.pipeline.peer_timeout_s + 30.0));
+    std::thread::sleep(Duration::from_millis(30));
+    sigterm(&ctl);
+    sigterm(&sup);
+    let st_c = wait_child(&mut ctl, Duration::from_secs(5));
+    let st_s = wait_child(&mut sup, Duration::from_secs(5));
+    for s in ["uds-daq.sock", "uds-ctrl.sock", "uds-supply.sock"] {
+        let _ = std::fs::remove_file(dir.join(s));
+    }
+    for (role, st) in [("uds-daq", st), ("uds-ctrl", st_c), ("uds-supply", st_s)] {
+        if !st.is_some_and(|s| s.success()) {
+            anyhow::bail!("Unix-socket chain: {role} failed: {}", stage_log_tail(dir, role));
+        }
+    }
+    let s = read_json(&sup_sum)?;
+    let c = read_json(&ctl_sum)?;
+    let d = read_json(&daq_sum)?;
+    let e2e: Percentiles = serde_json::from_value(s["end_to_end"].clone())?;
+    let mut f = PathFigures::from_percentiles(&e2e);
+    let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
+    f.gaps = u(&s, &["gaps"]) + u(&c, &["gaps"]);
+    for (name, v) in [("daq", &d), ("ctrl0", &c), ("supply", &s)] {
+        let m = u(v, &["deadline_misses"]);
+        f.stage_misses.insert(name.into(), m);
+        if name != "ctrl0" {
+            f.deadline_misses += m;
+        }
+    }
+    f.deadline_misses += n_ticks.saturating_sub(u(&s, &["applied"]));
+    for k in ["daq_publish", "ctrl_receive", "ctrl_compute", "supply_receive", "apply"] {
+        if let Ok(h) = serde_json::from_value::<Percentiles>(s["hops"][k].clone()) {
+            f.hops.insert(k.to_string(), h);
+        }
+    }
+    f.ccdf = serde_json::from_value(s["ccdf"].clone()).unwrap_or_default();
+    Ok(f)
+}
+
+/// Run the benchmark.
+pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
+    let cfg = bench_config(a)?;
+    std::fs::create_dir_all(&a.workdir)?;
+    let cfg_path = a.workdir.join("bench.toml");
+    std::fs::write(&cfg_path, cfg.to_toml())?;
+    ipc::install_signal_handlers();
+    let step = |s: &str| eprintln!("bench: {s} ({} channels, {} Hz, {} s)", cfg.run.channels, cfg.run.rate_hz, cfg.run.duration_s);
+
+    step("floor: timer wake-up latency");
+    let floor = run_floor(&cfg_path, &cfg, &a.workdir)?;
+    let cyclictest = if which("cyclictest") {
+        step("cyclictest");
+        run_cyclictest(&cfg)
+    } else {
+        eprintln!("bench: cyclictest not installed (Debian: apt-get install rt-tests): floor from smactl's own timer loop only");
+        None
+    };
+    step("iceoryx2 pipeline, real-time on");
+    let (iox, compute) = run_iceoryx2(&cfg_path, &cfg, &a.workdir.join("iceoryx2"), false, None, None)?;
+    let nort = if a.skip_nort || ipc::stop_requested() {
+        None
+    } else {
+        step("iceoryx2 pipeline, real-time off");
+        Some(run_iceoryx2(&cfg_path, &cfg, &a.workdir.join("iceoryx2_nort"), true, None, None)?.0)
+    };
+    let uds = if a.skip_uds || ipc::stop_requested() {
+        None
+    } else {
+        step("Unix-domain-socket chain, real-time on");
+        let d = a.workdir.join("uds");
+        std::fs::create_dir_all(&d)?;
+        Some(run_uds(&cfg_path, &cfg, &d)?)
+    };
+    let mut sweep = Vec::new();
+    for &r in &a.sweep {
+        if ipc::stop_requested() {
+            break;
+        }
+        eprintln!("bench: sweep {r} Hz, {} s", a.sweep_duration_s);
+        let dir = a.workdir.join(format!("sweep-{r}"));
+        let (f, _) = run_iceoryx2(&cfg_path, &cfg, &dir, false, Some(r), Some(a.sweep_duration_s))?;
+        let ticks = (a.sweep_duration_s * r).round().max(1.0);
+        sweep.push(SweepRow {
+            rate_hz: r,
+            deadline_miss_pct: 100.0 * f.deadline_misses as f64 / ticks,
+            gaps: f.gaps,
+            p99_us: f.p99_us,
+            p50_us: f.p50_us,
+        });
+    }
+    let budget = 2.0 * floor.p50_us + compute.p50_us + 10.0;
+    let checks = Checks {
+        iceoryx2_p99_below_uds: uds.as_ref().map(|u| iox.p99_us < u.p99_us),
+        uds_over_iceoryx2_p99: uds.as_ref().map(|u| u.p99_us / iox.p99_us),
+        p50_budget_us: budget,
+        iceoryx2_p50_within_budget: iox.p50_us <= budget,
+    };
+    let leftovers = cfg.ipc.shm_files();
+    if !leftovers.is_empty() {
+        eprintln!("bench: warning: {} file(s) left in /dev/shm: {}", leftovers.len(), leftovers.join(", "));
+    }
+    Ok(BenchReport {
+        rate_hz: cfg.run.rate_hz,
+        channels: cfg.run.channels,
+        duration_s: cfg.run.duration_s,
+        machine: machine(),
+        cpus: cfg.rt.daq.cpus.clone(),
+        floor,
+        cyclictest,
+        iceoryx2: iox,
+        iceoryx2_nort: nort,
+        uds,
+        compute,
+        checks,
+        sweep,
+    })
+}
+
+fn which(prog: &str) -> bool {
+    std::env::var_os("PATH").is_some_and(|p| std::env::split_paths(&p).any(|d| d.join(prog).is_file()))
+}
+
+/// Print the report as a table.
+pub fn print(r: &BenchReport) {
+    println!("smactl bench: {} channels at {} Hz, {} s per path, CPUs {:?}", r.channels, r.rate_hz, r.duration_s, r.cpus);
+    println!("machine: {}", r.machine);
+    println!(
+        "{:<16} {:>8} {:>9} {:>9} {:>9} {:>10} {:>9} {:>8} {:>6}",
+        "path", "samples", "p50 us", "p99 us", "p99.9 us", "p99.99 us", "max us", "misses", "gaps"
+    );
+    let row = |name: &str, f: &PathFigures| {
+        println!(
+            "{:<16} {:>8} {:>9.1} {:>9.1} {:>9.1} {:>10.1} {:>9.1} {:>8} {:>6}",
+            name, f.samples, f.p50_us, f.p99_us, f.p999_us, f.p9999_us, f.max_us, f.deadline_misses, f.gaps
+        )
+    };
+    row("floor", &r.floor);
+    if let Some(c) = &r.cyclictest {
+        row("cyclictest", c);
+    }
+    row("iceoryx2", &r.iceoryx2);
+    if let Some(n) = &r.iceoryx2_nort {
+        row("iceoryx2_nort", n);
+    }
+    if let Some(u) = &r.uds {
+        row("uds", u);
+    }
+    let c = &r.compute;
+    println!(
+        "{:<16} {:>8} {:>9.1} {:>9.1} {:>9.1} {:>10.1} {:>9.1}",
+        "compute", c.samples, c.p50_us, c.p99_us, c.p999_us, c.p9999_us, c.max_us
+    );
+    for (name, f) in [("iceoryx2", Some(&r.iceoryx2)), ("uds", r.uds.as_ref())] {
+        if let Some(f) = f {
+            let parts: Vec<String> = ["daq_publish", "ctrl_receive", "ctrl_compute", "supply_receive", "apply"]
+                .iter()
+                .filter_map(|k| f.hops.get(*k).map(|h| format!("{k} {:.1}/{:.1}", h.p50_us, h.p99_us)))
+                .collect();
+            println!("hops {name} (p50/p99 us): {}", parts.join(", "));
+            let m: Vec<String> = f.stage_misses.iter().map(|(k, v)| format!("{k} {v}")).collect();
+            println!("misses {name} by stage: {}", m.join(", "));
+        }
+    }
+    if let (Some(b), Some(x)) = (r.checks.iceoryx2_p99_below_uds, r.checks.uds_over_iceoryx2_p99) {
+        println!(
+            "check: iceoryx2 p99 {:.1} us {} uds p99 {:.1} us (uds/iceoryx2 = {x:.2})",
+            r.iceoryx2.p99_us,
+            if b { "<" } else { ">=" },
+            r.uds.as_ref().map(|u| u.p99_us).unwrap_or(0.0)
+        );
+    }
+    println!(
+        "check: iceoryx2 p50 {:.1} us {} 2 x floor p50 {:.1} + compute p50 {:.1} + 10 = {:.1} us",
+        r.iceoryx2.p50_us,
+        if r.checks.iceoryx2_p50_within_budget { "<=" } else { ">" },
+        r.floor.p50_us,
+        r.compute.p50_us,
+        r.checks.p50_budget_us
+    );
+    if !r.sweep.is_empty() {
+        println!("{:>9} {:>10} {:>6} {:>9} {:>9}", "rate Hz", "misses %", "gaps", "p50 us", "p99 us");
+        for s in &r.sweep {
+            println!("{:>9} {:>10.3} {:>6} {:>9.1} {:>9.1}", s.rate_hz, s.deadline_miss_pct, s.gaps, s.p50_us, s.p99_us);
+        }
+        match r
+            .sweep
+            .iter()
+            .filter(|s| s.deadline_miss_pct < 0.1 && s.gaps == 0)
+            .map(|s| s.rate_hz)
+            .fold(None, |a: Option<f64>, x| Some(a.map_or(x, |a| a.max(x))))
+        {
+            Some(x) => println!("highest rate with under 0.1% deadline misses and no gaps: {x} Hz"),
+            None => println!("no rate of the sweep ran with under 0.1% deadline misses and no gaps"),
+        }
+    }
+}
+
+/// The latency distributions as a CCDF plot (log-log), floor, iceoryx2 and sockets together.
+pub fn plot(r: &BenchReport, path: &Path) -> anyhow::Result<()> {
+    use crate::plot::{line_chart, Axes, Line};
+    let mut lines =
+        vec![Line { label: "floor (timer wake-up)", points: &r.floor.ccdf }, Line { label: "iceoryx2", points: &r.iceoryx2.ccdf }];
+    if let Some(u) = &r.uds {
+        lines.push(Line { label: "Unix domain sockets", points: &u.ccdf });
+    }
+    if let Some(n) = &r.iceoryx2_nort {
+        lines.push(Line { label: "iceoryx2, real-time off", points: &n.ccdf });
+    }
+    if let Some(c) = &r.cyclictest {
+        lines.push(Line { label: "cyclictest", points: &c.ccdf });
+    }
+    let max_x = lines.iter().flat_map(|l| l.points.iter().map(|p| p.0)).fold(10.0f64, f64::max) * 1.5;
+    let min_y = lines.iter().flat_map(|l| l.points.iter().map(|p| p.1)).filter(|y| *y > 0.0).fold(1.0f64, f64::min).max(1e-7) * 0.5;
+    // a CCDF ends at 0, which a log axis cannot show: keep the points above the floor of the axis
+    let clipped: Vec<Vec<(f64, f64)>> = lines.iter().map(|l| l.points.iter().map(|&(x, y)| (x, y.max(min_y))).collect()).collect();
+    let lines: Vec<Line> = lines.iter().zip(&clipped).map(|(l, c)| Line { label: l.label, points: c }).collect();
+    let title = format!("latency CCDF: {} channels at {} Hz, {} s per path", r.channels, r.rate_hz, r.duration_s);
+    line_chart(
+        path,
+        1000,
+        640,
+        &Axes {
+            title: &title,
+            x_label: "latency (us): t_sample -> t_apply; floor: wake-up - deadline",
+            y_label: "fraction of ticks above",
+            x: (1.0, max_x),
+            y: (min_y, 1.0),
+            log_x: true,
+            log_y: true,
+        },
+        &lines,
+    )
+}
+
+// ---------------------------------------------------------------------------------------
+// The stages (hidden subcommand `smactl bench-stage ROLE`).
+
+/// Wire structs sent as raw bytes over the sockets.
+///
+/// # Safety
+/// Implementors are `#[repr(C)]`, `Copy`, without padding bytes, and every bit pattern is a
+/// valid value (only integers and floats): the same properties iceoryx2's zero-copy transport
+/// and the ros1msg recording schemas rely on.
+unsafe trait Bytes: Copy {
+    fn as_bytes(&self) -> &[u8] {
+        // SAFETY: Self is padding-free plain data (trait contract), so all size_of bytes are initialised.
+        unsafe { std::slice::from_raw_parts(self as *const Self as *const u8, std::mem::size_of::<Self>()) }
+    }
+    /// Overwrite `self` from exactly `size_of::<Self>()` bytes; false on a size mismatch.
+    fn set_from(&mut self, b: &[u8]) -> bool {
+        if b.len() != std::mem::size_of::<Self>() {
+            return false;
+        }
+        // SAFETY: sizes match, and any bit pattern is a valid Self (trait contract).
+        unsafe { std::ptr::copy_nonoverlapping(b.as_ptr(), self as *mut Self as *mut u8, b.len()) };
+        true
+    }
+}
+// SAFETY: repr(C) plain-data wire types (see shared::wire), no padding, no invalid bit patterns.
+unsafe impl Bytes for DaqFrame {}
+// SAFETY: as above.
+unsafe impl Bytes for SupplyCmd {}
+// SAFETY: as above.
+unsafe impl Bytes for SimDac {}
+
+/// A bound datagram socket for receiving and a connected one for sending.
+struct Link {
+    rx: UnixDatagram,
+    tx: UnixDatagram,
+    drops: u64,
+}
+
+impl Link {
+    fn open(dir: &Path, me: &str, peer: &str, wait: Duration, timeout_s: f64) -> Result<Link, String> {
+        let mine = dir.join(me);
+        let _ = std::fs::remove_file(&mine);
+        let rx = UnixDatagram::bind(&mine).map_err(|e| format!("{}: {e}", mine.display()))?;
+        rx.set_read_timeout(Some(wait)).map_err(|e| e.to_string())?;
+        let theirs = dir.join(peer);
+        if !shared::proc::wait_for(timeout_s, || theirs.exists()) {
+            return Err(format!("peer socket {} did not appear within {timeout_s} s", theirs.display()));
+        }
+        let tx = UnixDatagram::unbound().map_err(|e| e.to_string())?;
+        tx.connect(&theirs).map_err(|e| format!("{}: {e}", theirs.display()))?;
+        Ok(Link { rx, tx, drops: 0 })
+    }
+    /// Send without blocking: a full receiver queue drops the sample (counted), as
+    /// iceoryx2's safe overflow would.
+    fn send<T: Bytes>(&mut self, v: &T) {
+        use nix::sys::socket::{send, MsgFlags};
+        if send(self.tx.as_raw_fd(), v.as_bytes(), MsgFlags::MSG_DONTWAIT).is_err() {
+            self.drops += 1;
+        }
+    }
+    /// Block up to the read timeout for one datagram.
+    fn recv_wait<T: Bytes>(&self, buf: &mut [u8], out: &mut T) -> bool {
+        match self.rx.recv(buf) {
+            Ok(n) => out.set_from(&buf[..n]),
+            Err(_) => false,
+        }
+    }
+    /// One datagram if there is one, without blocking.
+    fn recv_now<T: Bytes>(&self, buf: &mut [u8], out: &mut T) -> bool {
+        use nix::sys::socket::{recv, MsgFlags};
+        match recv(self.rx.as_raw_fd(), buf, MsgFlags::MSG_DONTWAIT) {
+            Ok(n) => out.set_from(&buf[..n]),
+            Err(_) => false,
+        }
+    }
+}
+
+#[derive(Serialize, Deserialize, Default)]
+struct StageSummary {
+    role: String,
+    ticks: u64,
+    deadline_misses: u64,
+    gaps: u64,
+    send_drops: u64,
+    applied: u64,
+    late_commands: u64,
+    end_to_end: Percentiles,
+    hops: BTreeMap<String, Percentiles>,
+    ccdf: Vec<(f64, f64)>,
+    rt: shared::rt::RtStatus,
+}
+
+/// Run one benchmark stage (a child of `smactl bench`).
+pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path) -> anyhow::Result<()> {
+    let cfg = Config::load(cfg_path).map_err(|e| anyhow::anyhow!("{e}"))?;
+    ipc::install_signal_handlers();
+    let period_ns = (1e9 / cfg.run.rate_hz).round() as u64;
+    let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
+    let wait = Duration::from_nanos(period_ns.max(100_000));
+    let timeout = cfg.pipeline.peer_timeout_s;
+    let mut out = StageSummary { role: role.to_string(), ..StageSummary::default() };
+    let mut buf = vec![0u8; 64 * 1024];
+    match role {
+        "floor" => {
+            out.rt = shared::rt::apply(&cfg.rt.daq, "bench floor").map_err(anyhow::Error::msg)?;
+            let mut h = latency_histogram();
+            let t0 = ipc::now_ns() + 10 * period_ns;
+            for k in 0..n_ticks {
+                if ipc::stop_requested() {
+                    break;
+                }
+                let deadline = t0 + k * period_ns;
+                ipc::sleep_until_ns(deadline);
+                let lat = ipc::now_ns().saturating_sub(deadline);
+                h.saturating_record(lat.max(1));
+                if lat > period_ns {
+                    out.deadline_misses += 1;
+                }
+                out.ticks += 1;
+            }
+            let p = Percentiles::of(&h);
+            let mut f = PathFigures::from_percentiles(&p);
+            f.deadline_misses = out.deadline_misses;
+            f.ccdf = ccdf(&h);
+            std::fs::write(summary, serde_json::to_string_pretty(&f)?)?;
+            return Ok(());
+        }
+        "uds-daq" => {
+            let n = cfg.run.channels;
+            let dt = 1.0 / cfg.run.rate_hz;
+            let mut rig = sma_plant::Rig::new(&cfg.rig, n).map_err(|e| anyhow::anyhow!("rig.{e}"))?;
+            let mut link = Link::open(dir, "uds-daq.sock", "uds-ctrl.sock", wait, timeout).map_err(anyhow::Error::msg)?;
+            out.rt = shared::rt::apply(&cfg.rt.daq, "bench uds-daq").map_err(anyhow::Error::msg)?;
+            // supply-proc's stage connects to us once our socket exists
+            std::thread::sleep(Duration::from_millis(100));
+            let mut samples = vec![sma_plant::Sample::default(); n];
+            let mut frame = DaqFrame::zeroed();
+            frame.n_channels = n as u32;
+            let mut d = SimDac::zeroed();
+            let mut last_dac: Option<u64> = None;
+            let t0 = ipc::now_ns() + 5 * period_ns;
+            for k in 0..n_ticks {
+                if ipc::stop_requested() {
+                    break;
+                }
+                let deadline = t0 + k * period_ns;
+                ipc::sleep_until_ns(deadline);
+                let wake = ipc::now_ns();
+                while link.recv_now(&mut buf, &mut d) {
+                    last_dac = Some(d.seq);
+                    for ch in 0..n {
+                        rig.set_program_volts(ch, d.v_prog[ch]);
+                    }
+                }
+                frame.flags = 0;
+                if k > 0 && last_dac != Some(k - 1) {
+                    out.late_commands += 1;
+                    frame.flags = 1;
+                }
+                if k > 0 {
+                    rig.advance(dt);
+                }
+                frame.t_sample_ns = ipc::now_ns();
+                rig.sample(&mut samples);
+                fill_frame(&mut frame, &samples, k, k as f64 * dt);
+                frame.t_publish_ns = ipc::now_ns();
+                link.send(&frame);
+                let end = ipc::now_ns();
+                if wake > deadline + period_ns || end > deadline + period_ns {
+                    out.deadline_misses += 1;
+                }
+                out.ticks += 1;
+            }
+            out.send_drops = link.drops;
+        }
+        "uds-ctrl" => {
+            let n = cfg.run.channels;
+            let mut work = CtrlTick::new(&cfg, 0..n).map_err(anyhow::Error::msg)?;
+            let mut link = Link::open(dir, "uds-ctrl.sock", "uds-supply.sock", wait, timeout).map_err(anyhow::Error::msg)?;
+            out.rt = shared::rt::apply(&cfg.rt.ctrl, "bench uds-ctrl").map_err(anyhow::Error::msg)?;
+            let mut frame = DaqFrame::zeroed();
+            let mut cmd = SupplyCmd::zeroed();
+            cmd.ch_end = n as u32;
+            let mut st = shared::wire::CtrlState::zeroed();
+            st.ch_end = n as u32;
+            let mut last: Option<u64> = None;
+            while !ipc::stop_requested() {
+                if !link.recv_wait(&mut buf, &mut frame) {
+                    continue;
+                }
+                let t_recv = ipc::now_ns();
+                if let Some(l) = last {
+                    if frame.seq > l + 1 {
+                        out.gaps += frame.seq - l - 1;
+                    }
+                }
+                last = Some(frame.seq);
+                work.step(&frame, &mut cmd, &mut st);
+                cmd.t_ctrl_recv_ns = t_recv;
+                cmd.t_ctrl_publish_ns = ipc::now_ns();
+                link.send(&cmd);
+                if ipc::now_ns() > frame.t_sample_ns + period_ns {
+                    out.deadline_misses += 1;
+                }
+                out.ticks += 1;
+            }
+            out.send_drops = link.drops;
+        }
+        "uds-supply" => {
+            let n = cfg.run.channels;
+            let i_max: Vec<f64> = (0..n).map(|ch| cfg.law_params(ch).i_max.min(cfg.rig.supply.i_max)).collect();
+            let mut link = Link::open(dir, "uds-supply.sock", "uds-daq.sock", wait, timeout).map_err(anyhow::Error::msg)?;
+            out.rt = shared::rt::apply(&cfg.rt.supply, "bench uds-supply").map_err(anyhow::Error::msg)?;
+            let mut cmd = SupplyCmd::zeroed();
+            let mut dac = SimDac::zeroed();
+            let mut merged = [0.0f64; MAX_CHANNELS];
+            let mut rej = Rejections::default();
+            let (mut h_e2e, mut h_dp, mut h_cr, mut h_cc, mut h_cs, mut h_ap) = (
+                latency_histogram(),
+                latency_histogram(),
+                latency_histogram(),
+                latency_histogram(),
+                latency_histogram(),
+                latency_histogram(),
+            );
+            let mut last: Option<u64> = None;
+            while !ipc::stop_requested() {
+                if !link.recv_wait(&mut buf, &mut cmd) {
+                    continue;
+                }
+                let recv = ipc::now_ns();
+                if let Some(l) = last {
+                    if cmd.seq > l + 1 {
+                        out.gaps += cmd.seq - l - 1;
+                    }
+                }
+                last = Some(cmd.seq);
+                rej.merge(&cmd, 0..n, &i_max, &mut merged);
+                dac.seq = cmd.seq;
+                for ch in 0..n {
+                    dac.v_prog[ch] = merged[ch] * cfg.rig.supply.volts_per_amp;
+                }
+                let t_apply = ipc::now_ns();
+                dac.t_apply_ns = t_apply;
+                link.send(&dac);
+                out.applied += 1;
+                h_e2e.saturating_record(t_apply.saturating_sub(cmd.t_sample_ns).max(1));
+                h_dp.saturating_record(cmd.t_daq_publish_ns.saturating_sub(cmd.t_sample_ns).max(1));
+                h_cr.saturating_record(cmd.t_ctrl_recv_ns.saturating_sub(cmd.t_daq_publish_ns).max(1));
+                h_cc.saturating_record(cmd.t_ctrl_publish_ns.saturating_sub(cmd.t_ctrl_recv_ns).max(1));
+                h_cs.saturating_record(recv.saturating_sub(cmd.t_ctrl_publish_ns).max(1));
+                h_ap.saturating_record(t_apply.saturating_sub(recv).max(1));
+                if t_apply > cmd.t_sample_ns + period_ns {
+                    out.deadline_misses += 1;
+                }
+                out.ticks += 1;
+            }
+            out.send_drops = link.drops;
+            out.end_to_end = Percentiles::of(&h_e2e);
+            out.ccdf = ccdf(&h_e2e);
+            for (k, h) in
+                [("daq_publish", &h_dp), ("ctrl_receive", &h_cr), ("ctrl_compute", &h_cc), ("supply_receive", &h_cs), ("apply", &h_ap)]
+            {
+                out.hops.insert(k.to_string(), Percentiles::of(h));
+            }
+        }
+        other => anyhow::bail!("unknown bench stage `{other}` (floor, uds-daq, uds-ctrl, uds-supply)"),
+    }
+    std::fs::write(summary, serde_json::to_string_pretty(&out)?)?;
+    Ok(())
+}

@@ -1,0 +1,74 @@
+//! `smactl bench`, short: every path is measured, the JSON has the documented shape, the plot
+//! is written, and nothing is left in /dev/shm.
+
+use sma_tests::{bin, serial};
+use std::process::Command;
+
+#[test]
+fn bench_measures_every_path_and_leaves_nothing_behind() {
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("bench.json");
+    let png = dir.path().join("bench.png");
+    let out = Command::new(bin("smactl"))
+        .args([
+            "bench",
+            "--channels",
+            "8",
+            "--rate",
+            "1000",
+            "--duration",
+            "2",
+            "--sweep",
+            "--sweep-rates",
+            "200,500",
+            "--sweep-duration",
+            "1",
+        ])
+        .arg("--json")
+        .arg(&json)
+        .arg("--plot")
+        .arg(&png)
+        .output()
+        .unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{text}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    for path in ["floor", "iceoryx2", "iceoryx2_nort", "uds"] {
+        let p = &v[path];
+        for k in ["p50_us", "p99_us", "p999_us", "p9999_us", "max_us", "samples", "deadline_misses", "gaps"] {
+            assert!(p[k].is_number(), "{path}.{k} missing: {text}");
+        }
+        // 2 s at 1 kHz: every tick measured (the floor and both chains)
+        assert_eq!(p["samples"].as_u64(), Some(2000), "{path}: {text}");
+        assert!(p["p50_us"].as_f64().unwrap() > 0.0 && p["p50_us"].as_f64() <= p["max_us"].as_f64(), "{path}: {text}");
+    }
+    for path in ["iceoryx2", "uds"] {
+        assert_eq!(v[path]["gaps"].as_u64(), Some(0), "{path} lost samples: {text}");
+        for hop in ["daq_publish", "ctrl_receive", "ctrl_compute", "supply_receive", "apply"] {
+            assert!(v[path]["hops"][hop]["p50_us"].is_number(), "{path} hop {hop}: {text}");
+        }
+    }
+    assert!(v["compute"]["p50_us"].as_f64().unwrap() > 0.0);
+    assert_eq!(v["rate_hz"].as_f64(), Some(1000.0));
+    assert_eq!(v["channels"].as_u64(), Some(8));
+    assert_eq!(v["duration_s"].as_f64(), Some(2.0));
+    assert!(v["machine"].as_str().unwrap().contains("CPUs"));
+    let sweep = v["sweep"].as_array().unwrap();
+    assert_eq!(sweep.len(), 2);
+    for (row, rate) in sweep.iter().zip([200.0, 500.0]) {
+        assert_eq!(row["rate_hz"].as_f64(), Some(rate));
+        for k in ["deadline_miss_pct", "gaps", "p99_us"] {
+            assert!(row[k].is_number(), "sweep {rate}: {k}");
+        }
+    }
+    let png_len = std::fs::metadata(&png).map(|m| m.len()).unwrap_or(0);
+    assert!(png_len > 10_000, "plot written ({png_len} bytes)");
+    let left: Vec<String> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("smabench"))
+        .collect();
+    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+}
