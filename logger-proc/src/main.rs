@@ -40,13 +40,60 @@ enum Rec {
 /// Samples the writer may lag behind before the logger drops (and counts) them.
 const QUEUE: usize = 8192;
 
+/// How the writer thread splits and decimates.
+struct WriterSettings {
+    channels: usize,
+    rate_hz: f64,
+    overview_hz: f64,
+    rotate_bytes: u64,
+    rotate_s: f64,
+}
+
+/// The topics of one file (segment): the same ids in every segment.
+struct Topics {
+    daq: u16,
+    cmd: u16,
+    st: u16,
+    sup: u16,
+    dac: u16,
+    health: Vec<u16>,
+    overview: sma_recorder::OverviewTopics,
+}
+
+fn open_segment(
+    path: &std::path::Path,
+    k: u32,
+    meta: &std::collections::BTreeMap<String, String>,
+    health_topics: &[String],
+    ws: &WriterSettings,
+) -> Result<(sma_recorder::Recorder, Topics), String> {
+    let p = sma_recorder::segment_path(path, k);
+    let mut m = meta.clone();
+    m.insert("segment".into(), k.to_string());
+    if k > 0 {
+        m.insert("previous_segment".into(), sma_recorder::segment_path(path, k - 1).display().to_string());
+    }
+    let mut r = sma_recorder::Recorder::create(&p, m).map_err(|e| e.to_string())?;
+    let e = |x: sma_recorder::RecordError| x.to_string();
+    let t = Topics {
+        daq: r.channel::<DaqFrame>("/daq").map_err(e)?,
+        cmd: r.channel::<SupplyCmd>("/supply/cmd").map_err(e)?,
+        st: r.channel::<CtrlState>("/ctrl/state").map_err(e)?,
+        sup: r.channel::<SupplyState>("/supply/state").map_err(e)?,
+        dac: r.channel::<SimDac>("/sim/dac").map_err(e)?,
+        health: health_topics.iter().map(|t| r.channel::<Health>(t)).collect::<Result<_, _>>().map_err(e)?,
+        overview: sma_recorder::OverviewTopics::new(&mut r, ws.channels, ws.rate_hz, ws.overview_hz).map_err(e)?,
+    };
+    Ok((r, t))
+}
+
 fn writer_thread(
     path: std::path::PathBuf,
     meta: std::collections::BTreeMap<String, String>,
     health_topics: Vec<String>,
+    ws: WriterSettings,
     rx: std::sync::mpsc::Receiver<Rec>,
-) -> Result<(sma_recorder::Recorder, u64), String> {
-    use sma_recorder::Recorder;
+) -> Result<(sma_recorder::Recorder, u64, u32), String> {
     // the receive loop must win the CPU against compression: lag here lands in the queue
     // (and, past QUEUE samples, in counted drops), never in lost samples upstream
     // SAFETY: setpriority on our own thread id; no memory is involved.
@@ -54,39 +101,50 @@ fn writer_thread(
         let tid = nix::libc::syscall(nix::libc::SYS_gettid) as nix::libc::id_t;
         nix::libc::setpriority(nix::libc::PRIO_PROCESS, tid, 10);
     }
-    let mut r = Recorder::create(&path, meta).map_err(|e| e.to_string())?;
+    let mut segment = 0u32;
+    let (mut r, mut t) = open_segment(&path, segment, &meta, &health_topics, &ws)?;
+    let mut opened = std::time::Instant::now();
     let e = |x: sma_recorder::RecordError| x.to_string();
-    let c_daq = r.channel::<DaqFrame>("/daq").map_err(e)?;
-    let c_cmd = r.channel::<SupplyCmd>("/supply/cmd").map_err(e)?;
-    let c_st = r.channel::<CtrlState>("/ctrl/state").map_err(e)?;
-    let c_sup = r.channel::<SupplyState>("/supply/state").map_err(e)?;
-    let c_dac = r.channel::<SimDac>("/sim/dac").map_err(e)?;
-    let c_h: Vec<u16> = health_topics.iter().map(|t| r.channel::<Health>(t)).collect::<Result<_, _>>().map_err(e)?;
     let mut written = 0u64;
     loop {
         let m = match rx.recv_timeout(Duration::from_millis(200)) {
-            Ok(m) => m,
-            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
-                r.maybe_sync().map_err(e)?;
-                continue;
-            }
+            Ok(m) => Some(m),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
             Err(_) => break,
         };
         let seq32 = |s: u64| s as u32;
         match m {
-            Rec::Daq(f) => r.write(c_daq, seq32(f.seq), f.t_sample_ns, &f),
-            Rec::Cmd(f) => r.write(c_cmd, seq32(f.seq), f.t_sample_ns, &f),
-            Rec::State(f) => r.write(c_st, seq32(f.seq), f.t_sample_ns, &f),
-            Rec::Sup(f) => r.write(c_sup, seq32(f.seq), f.t_sample_ns, &f),
-            Rec::Dac(f) => r.write(c_dac, seq32(f.seq), f.t_apply_ns, &f),
-            Rec::Health(i, f) => r.write(c_h[i as usize], f.ticks as u32, ipc::now_ns(), &f),
-            Rec::Stop => break,
+            None => {}
+            Some(Rec::Daq(f)) => r.write(t.daq, seq32(f.seq), f.t_sample_ns, &f).map_err(e)?,
+            Some(Rec::Cmd(f)) => r.write(t.cmd, seq32(f.seq), f.t_sample_ns, &f).map_err(e)?,
+            Some(Rec::State(f)) => {
+                r.write(t.st, seq32(f.seq), f.t_sample_ns, &f).map_err(e)?;
+                t.overview.write(&mut r, &f).map_err(e)?;
+            }
+            Some(Rec::Sup(f)) => r.write(t.sup, seq32(f.seq), f.t_sample_ns, &f).map_err(e)?,
+            Some(Rec::Dac(f)) => r.write(t.dac, seq32(f.seq), f.t_apply_ns, &f).map_err(e)?,
+            Some(Rec::Health(i, f)) => r.write(t.health[i as usize], f.ticks as u32, ipc::now_ns(), &f).map_err(e)?,
+            Some(Rec::Stop) => break,
         }
-        .map_err(e)?;
-        written += 1;
+        if m.is_some() {
+            written += 1;
+        }
         r.maybe_sync().map_err(e)?;
+        // rotation: by message data written (before compression), or by time
+        let by_size = ws.rotate_bytes > 0 && r.message_bytes >= ws.rotate_bytes;
+        let by_time = ws.rotate_s > 0.0 && opened.elapsed().as_secs_f64() >= ws.rotate_s;
+        if by_size || by_time {
+            segment += 1;
+            let (nr, nt) = open_segment(&path, segment, &meta, &health_topics, &ws)?;
+            let old = std::mem::replace(&mut r, nr);
+            t = nt;
+            opened = std::time::Instant::now();
+            let old_path = old.path().to_path_buf();
+            old.finish().map_err(e)?;
+            eprintln!("logger-proc: recording continues in {} ({} finished)", r.path().display(), old_path.display());
+        }
     }
-    Ok((r, written))
+    Ok((r, written, segment + 1))
 }
 
 /// Sample and gap counts of one service, per publishing instance.
@@ -126,6 +184,8 @@ struct Summary {
     stats: LoopStats,
     services: Vec<Account>,
     record: Option<String>,
+    /// Files written (more than one with logger.rotate_mb / rotate_s).
+    segments: u32,
     recorded_messages: u64,
     backlog_drops: u64,
 }
@@ -158,7 +218,19 @@ fn run() -> Result<(), String> {
 
     let health_topics: Vec<String> = health_names.iter().map(|h| format!("/health/{h}")).collect();
     let (tx, rx) = std::sync::mpsc::sync_channel::<Rec>(QUEUE);
-    let writer = match &args.record {
+    // a restarted logger never overwrites the recording of the run before: it starts a new
+    // file beside it (the old one stays readable; `smactl recover` mends it if it was cut)
+    let record_path = args.record.as_ref().map(|p| {
+        if !p.exists() {
+            return p.clone();
+        }
+        let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let ext = p.extension().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "mcap".into());
+        let fresh = (1..).map(|n| p.with_file_name(format!("{stem}-r{n}.{ext}"))).find(|c| !c.exists()).expect("a free name");
+        eprintln!("logger-proc: {} exists: recording to {}", p.display(), fresh.display());
+        fresh
+    });
+    let writer = match &record_path {
         Some(p) => {
             let mut meta = std::collections::BTreeMap::new();
             meta.insert("config_toml".to_string(), cfg.to_toml());
@@ -175,10 +247,17 @@ fn run() -> Result<(), String> {
                 std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0).to_string(),
             );
             let (p, ht) = (p.clone(), health_topics.clone());
+            let ws = WriterSettings {
+                channels: cfg.run.channels,
+                rate_hz: cfg.run.rate_hz,
+                overview_hz: cfg.logger.overview_hz,
+                rotate_bytes: (cfg.logger.rotate_mb * 1e6) as u64,
+                rotate_s: cfg.logger.rotate_s,
+            };
             Some(
                 std::thread::Builder::new()
                     .name("mcap-writer".into())
-                    .spawn(move || writer_thread(p, meta, ht, rx))
+                    .spawn(move || writer_thread(p, meta, ht, ws, rx))
                     .map_err(|e| e.to_string())?,
             )
         }
@@ -269,10 +348,12 @@ fn run() -> Result<(), String> {
     }
     drop(drain);
     let mut recorded = 0;
+    let mut segments = 0u32;
     if let Some(w) = writer {
         let _ = tx.send(Rec::Stop);
-        let (mut rec, n) = w.join().map_err(|_| "the MCAP writer thread panicked".to_string())??;
+        let (mut rec, n, segs) = w.join().map_err(|_| "the MCAP writer thread panicked".to_string())??;
         recorded = n;
+        segments = segs;
         // the logger's accounting goes into the file too
         let mut m = std::collections::BTreeMap::new();
         for a in &acc {
@@ -287,7 +368,8 @@ fn run() -> Result<(), String> {
         role: "logger",
         stats,
         services: acc.clone(),
-        record: args.record.as_ref().map(|p| p.display().to_string()),
+        record: record_path.as_ref().map(|p| p.display().to_string()),
+        segments,
         recorded_messages: recorded,
         backlog_drops: drops,
     };

@@ -123,6 +123,100 @@ pub enum RecordError {
     },
 }
 
+/// One channel's decimated view (topic `/overview/chNN`): what a reviewer plots over a long
+/// run without loading every tick.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Overview {
+    /// DAQ tick.
+    pub seq: u64,
+    /// DAQ sample time (ns).
+    pub t_sample_ns: u64,
+    /// Time (s) of the tick.
+    pub t_s: f64,
+    /// Reference (m).
+    pub r: f64,
+    /// Measured displacement (m).
+    pub y: f64,
+    /// Model prediction (m).
+    pub y_hat: f64,
+    /// Temperature estimate.
+    pub t_hat: f64,
+    /// Target temperature.
+    pub t_r: f64,
+    /// Commanded current (A).
+    pub i_cmd: f64,
+}
+
+impl Schema for Overview {
+    const NAME: &'static str = "sma/Overview";
+    fn definition() -> String {
+        let mut s = String::from("uint64 seq\nuint64 t_sample_ns\n");
+        for f in ["t_s", "r", "y", "y_hat", "t_hat", "t_r", "i_cmd"] {
+            s += &format!("float64 {f}\n");
+        }
+        s
+    }
+}
+
+/// The decimated overview topics of a recording, one per channel.
+pub struct OverviewTopics {
+    channels: Vec<u16>,
+    every: u64,
+    dt: f64,
+}
+
+impl OverviewTopics {
+    /// Add `/overview/ch00`.. for `n` channels, one message per channel every
+    /// `rate_hz / overview_hz` ticks (none when `overview_hz` is 0).
+    pub fn new(r: &mut Recorder, n: usize, rate_hz: f64, overview_hz: f64) -> Result<OverviewTopics, RecordError> {
+        if !(overview_hz > 0.0) {
+            return Ok(OverviewTopics { channels: Vec::new(), every: u64::MAX, dt: 1.0 / rate_hz });
+        }
+        let every = (rate_hz / overview_hz).round().max(1.0) as u64;
+        let channels = (0..n).map(|c| r.channel::<Overview>(&format!("/overview/ch{c:02}"))).collect::<Result<_, _>>()?;
+        Ok(OverviewTopics { channels, every, dt: 1.0 / rate_hz })
+    }
+
+    /// Ticks between two overview messages.
+    pub fn every(&self) -> u64 {
+        self.every
+    }
+
+    /// Write the overview of the channels `st` carries, on every `every`-th tick.
+    pub fn write(&self, r: &mut Recorder, st: &CtrlState) -> Result<(), RecordError> {
+        if self.channels.is_empty() || st.seq % self.every != 0 {
+            return Ok(());
+        }
+        for ch in st.ch_begin as usize..(st.ch_end as usize).min(self.channels.len()) {
+            let o = Overview {
+                seq: st.seq,
+                t_sample_ns: st.t_sample_ns,
+                t_s: st.seq as f64 * self.dt,
+                r: st.r[ch],
+                y: st.y[ch],
+                y_hat: st.y_hat[ch],
+                t_hat: st.t_hat[ch],
+                t_r: st.t_r[ch],
+                i_cmd: st.i_cmd[ch],
+            };
+            r.write(self.channels[ch], st.seq as u32, st.t_sample_ns, &o)?;
+        }
+        Ok(())
+    }
+}
+
+/// The file of segment `k` of a rotated recording: `path` itself for segment 0, then
+/// `<stem>-001.mcap`, `<stem>-002.mcap`, ... beside it.
+pub fn segment_path(path: &Path, k: u32) -> PathBuf {
+    if k == 0 {
+        return path.to_path_buf();
+    }
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "recording".into());
+    let ext = path.extension().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "mcap".into());
+    path.with_file_name(format!("{stem}-{k:03}.{ext}"))
+}
+
 /// An open recording.
 pub struct Recorder {
     path: PathBuf,
@@ -132,6 +226,8 @@ pub struct Recorder {
     sync_every: Duration,
     /// Messages written.
     pub messages: u64,
+    /// Message bytes written (before compression).
+    pub message_bytes: u64,
 }
 
 impl Recorder {
@@ -156,6 +252,7 @@ impl Recorder {
             last_sync: Instant::now(),
             sync_every: Duration::from_secs(1),
             messages: 0,
+            message_bytes: 0,
         })
     }
 
@@ -176,6 +273,7 @@ impl Recorder {
             )
             .map_err(|source| RecordError::Mcap { path: self.path.clone(), source })?;
         self.messages += 1;
+        self.message_bytes += std::mem::size_of::<T>() as u64;
         Ok(())
     }
 
@@ -200,6 +298,16 @@ impl Recorder {
         self.w
             .write_metadata(&Metadata { name: name.into(), metadata: m })
             .map_err(|source| RecordError::Mcap { path: self.path.clone(), source })
+    }
+
+    /// Bytes in the file as of the last flush.
+    pub fn file_len(&self) -> u64 {
+        self.sync_handle.metadata().map(|m| m.len()).unwrap_or(0)
+    }
+
+    /// The file being written.
+    pub fn path(&self) -> &Path {
+        &self.path
     }
 
     /// Write the summary and footer.
@@ -243,6 +351,7 @@ mod tests {
         assert_eq!(ros1_size(&SupplyState::definition()), size_of::<SupplyState>());
         assert_eq!(ros1_size(&SimDac::definition()), size_of::<SimDac>());
         assert_eq!(ros1_size(&Health::definition()), size_of::<Health>());
+        assert_eq!(ros1_size(&Overview::definition()), size_of::<Overview>());
     }
 
     #[test]

@@ -245,6 +245,25 @@ pub struct ChannelOverride {
     pub i_max: Option<f64>,
 }
 
+/// `[logger]`: how logger-proc records.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoggerConfig {
+    /// Start a new file after this much message data (MB before compression; the file is
+    /// smaller by zstd's ratio, typically 3-10x; 0: never).
+    pub rotate_mb: f64,
+    /// Start a new file after this long (s; 0: never).
+    pub rotate_s: f64,
+    /// Rate of the decimated per-channel overview topics `/overview/chNN` (Hz; 0: none).
+    pub overview_hz: f64,
+}
+
+impl Default for LoggerConfig {
+    fn default() -> Self {
+        LoggerConfig { rotate_mb: 0.0, rotate_s: 0.0, overview_hz: 20.0 }
+    }
+}
+
 /// `[pipeline]`: how the processes share the work.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -313,6 +332,8 @@ pub struct Config {
     pub rig: RigParams,
     /// `[pipeline]`.
     pub pipeline: PipelineConfig,
+    /// `[logger]`.
+    pub logger: LoggerConfig,
     /// `[ipc]`.
     pub ipc: crate::ipc::IpcConfig,
     /// `[rt]`.
@@ -476,6 +497,11 @@ impl Config {
         }
         if let Some(ch) = owner.iter().position(Option::is_none) {
             return Err(err(f, "pipeline.ctrl_instances", format!("channel {ch} has no controller instance")));
+        }
+        for (k, v) in [("rotate_mb", self.logger.rotate_mb), ("rotate_s", self.logger.rotate_s), ("overview_hz", self.logger.overview_hz)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(err(f, format!("logger.{k}"), "must be 0 (off) or a positive number"));
+            }
         }
         if pl.watchdog_ticks == 0 {
             return Err(err(f, "pipeline.watchdog_ticks", "must be at least 1"));

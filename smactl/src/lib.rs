@@ -8,6 +8,7 @@ pub mod kptool;
 pub mod plot;
 pub mod recover;
 pub mod replay;
+pub mod report;
 pub mod sim;
 pub mod up;
 

@@ -160,6 +160,19 @@ enum Cmd {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Review plots and metrics of a recording: per channel the paper's Figs. 8-13 views
+    /// (chNN.png), the latency distribution, an all-channels overview, and metrics.json with
+    /// the same per-channel fields as `smactl sim --json`.
+    Report {
+        /// The recording (MCAP).
+        file: PathBuf,
+        /// Output directory.
+        #[arg(long, short)]
+        out: PathBuf,
+        /// Only these channels' PNGs (comma-separated; metrics always cover every channel).
+        #[arg(long, value_delimiter = ',')]
+        channels: Option<Vec<usize>>,
+    },
     /// Salvage every complete chunk (and the metadata) of a recording whose writer was
     /// killed, into a new indexed file; says how much was lost.
     Recover {
@@ -339,6 +352,18 @@ fn run() -> anyhow::Result<()> {
                 smactl::bench::plot(&report, &p)?;
                 println!("wrote {}", p.display());
             }
+        }
+        Cmd::Report { file, out, channels } => {
+            let m = smactl::report::report(&file, &out, channels.as_deref())?;
+            let worst = m.channels.iter().map(|c| c.rms_error_pct_pp).fold(f64::NAN, f64::max);
+            println!(
+                "{}: {} ticks, {} channels; worst RMS error {:.2} % of p-p; wrote plots, metrics.json and plots.json to {}",
+                m.file,
+                m.ticks,
+                m.channels.len(),
+                worst,
+                out.display()
+            );
         }
         Cmd::CheckHw { config } => {
             let cfg = shared::Config::load(&config).map_err(|e| anyhow::anyhow!("{e}"))?;

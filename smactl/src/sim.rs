@@ -135,6 +135,7 @@ impl<W: Write> TickSink for CsvTrace<W> {
 pub struct SimRecorder {
     rec: sma_recorder::Recorder,
     ch: [u16; 5],
+    overview: sma_recorder::OverviewTopics,
     daq: shared::wire::DaqFrame,
     cmd: shared::wire::SupplyCmd,
     st: shared::wire::CtrlState,
@@ -160,10 +161,12 @@ impl SimRecorder {
             rec.channel::<SupplyState>("/supply/state")?,
             rec.channel::<SimDac>("/sim/dac")?,
         ];
+        let overview = sma_recorder::OverviewTopics::new(&mut rec, cfg.run.channels, cfg.run.rate_hz, cfg.logger.overview_hz)?;
         let n = cfg.run.channels as u32;
         let mut s = SimRecorder {
             rec,
             ch,
+            overview,
             daq: DaqFrame::zeroed(),
             cmd: SupplyCmd::zeroed(),
             st: CtrlState::zeroed(),
@@ -201,6 +204,7 @@ impl SimRecorder {
         self.rec.write(self.ch[0], seq, ns, &self.daq)?;
         self.rec.write(self.ch[1], seq, ns, &self.cmd)?;
         self.rec.write(self.ch[2], seq, ns, &self.st)?;
+        self.overview.write(&mut self.rec, &self.st)?;
         self.rec.write(self.ch[3], seq, ns, &self.sup)?;
         self.rec.write(self.ch[4], seq, ns, &self.dac)?;
         Ok(())

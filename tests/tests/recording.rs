@@ -62,6 +62,11 @@ fn every_topic_of_a_recording_decodes_with_one_message_per_tick_and_no_gaps() {
     }
     assert!(v["topics"]["/sim/dac"]["no_tick"].as_u64().unwrap() >= 1, "the final 0 A write is recorded");
     assert!(v["topics"]["/health/supply"]["count"].as_u64().unwrap() >= 1);
+    // the decimated overview: fig11 runs at 100 Hz, logger.overview_hz = 20 -> every 5th tick
+    let o = &v["topics"]["/overview/ch00"];
+    assert_eq!(o["schema"], "sma/Overview", "{o}");
+    assert_eq!(o["count"].as_u64(), Some(ticks / 5), "{o}");
+    assert_eq!(o["distinct_seqs"].as_u64(), Some(ticks / 5), "{o}");
     let rec = v["metadata"]["recording"].as_array().unwrap();
     for k in ["config_toml", "software", "host"] {
         assert!(rec.iter().any(|x| x == k), "metadata lacks {k}: {rec:?}");
@@ -162,4 +167,91 @@ fn sim_records_the_same_format_and_replays_bit_for_bit() {
     let out = Command::new(bin("smactl")).arg("replay").arg(&file).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stdout));
     assert!(String::from_utf8_lossy(&out.stdout).contains("all 3500 commands identical"));
+}
+
+/// The recorded configuration of a scenario, edited, written to a file.
+fn scenario_config(dir: &std::path::Path, name: &str, edit: impl Fn(String) -> String) -> std::path::PathBuf {
+    let out = Command::new(bin("smactl")).args(["scenarios", "--show", name]).output().unwrap();
+    assert!(out.status.success());
+    let p = dir.join(format!("{name}.toml"));
+    std::fs::write(&p, edit(String::from_utf8(out.stdout).unwrap())).unwrap();
+    p
+}
+
+#[test]
+fn a_rotated_recording_splits_into_readable_files_and_a_restart_never_overwrites() {
+    let _serial = sma_tests::serial();
+    let iso = Isolated::new("rotate");
+    let dir = tempfile::tempdir().unwrap();
+    // a new file every 8 MB of message data (about 900 ticks; each file closes with its own
+    // summary and footer)
+    let cfg = scenario_config(dir.path(), "fig11", |t| t.replace("rotate_mb = 0.0", "rotate_mb = 8.0"));
+    let file = dir.path().join("fig11.mcap");
+    let run = || {
+        let out =
+            Command::new(bin("smactl")).args(["up", "--config"]).arg(&cfg).arg("--record").arg(&file).args(iso.args()).output().unwrap();
+        assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    };
+    run();
+    let mut segs: Vec<std::path::PathBuf> = vec![file.clone()];
+    segs.extend((1..).map(|k| dir.path().join(format!("fig11-{k:03}.mcap"))).take_while(|p| p.exists()));
+    assert!(segs.len() >= 3, "a 3500-tick recording (about 32 MB of messages) is split at 8 MB: {segs:?}");
+    let mut seqs = 0u64;
+    for (k, p) in segs.iter().enumerate() {
+        let v = check(p);
+        seqs += v["topics"]["/daq"]["distinct_seqs"].as_u64().unwrap_or(0);
+        let rec = v["metadata"]["recording"].as_array().unwrap();
+        assert!(rec.iter().any(|x| x == "segment") && rec.iter().any(|x| x == "config_toml"), "segment {k}: {rec:?}");
+    }
+    assert_eq!(seqs, 3500, "every tick in exactly one file");
+    // a second run (a restarted logger) with the same path starts a new file beside the old
+    let before = std::fs::read(&file).unwrap();
+    run();
+    assert_eq!(std::fs::read(&file).unwrap(), before, "the first recording is untouched");
+    let again = dir.path().join("fig11-r1.mcap");
+    assert!(again.exists(), "the new run went to {}", again.display());
+    assert!(check(&again)["topics"]["/daq"]["distinct_seqs"].as_u64().unwrap() > 0);
+}
+
+#[test]
+fn report_of_a_fig11_recording_shows_what_the_run_did() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("fig11.mcap");
+    let json = dir.path().join("sim.json");
+    let out =
+        Command::new(bin("smactl")).args(["sim", "--scenario", "fig11", "--record"]).arg(&file).arg("--json").arg(&json).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let rep = dir.path().join("report");
+    let out = Command::new(bin("smactl")).arg("report").arg(&file).arg("--out").arg(&rep).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // metrics.json: the same figures as smactl sim --json
+    let sim: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let m: Value = serde_json::from_str(&std::fs::read_to_string(rep.join("metrics.json")).unwrap()).unwrap();
+    let (a, b) = (&sim["channels"][0], &m["channels"][0]);
+    for k in ["rms_error_pct_pp", "phase_lag_deg", "amplitude_ratio", "max_current_a"] {
+        let (x, y) = (a[k].as_f64().unwrap(), b[k].as_f64().unwrap());
+        assert!((x - y).abs() <= 1e-9 * x.abs().max(1.0), "{k}: sim {x}, report {y}");
+    }
+    assert_eq!(m["ticks"].as_u64(), Some(3500));
+    // the plots: files exist and their axes cover what the rig can do
+    for f in ["ch00.png", "overview.png"] {
+        let len = std::fs::metadata(rep.join(f)).map(|m| m.len()).unwrap_or(0);
+        assert!(len > 20_000, "{f}: {len} bytes");
+    }
+    let panels: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(rep.join("plots.json")).unwrap()).unwrap();
+    let panel = |t: &str| panels.iter().find(|p| p["title"].as_str().unwrap().contains(t)).unwrap_or_else(|| panic!("no panel {t}"));
+    let rng = |p: &Value, k: &str| (p[k][0].as_f64().unwrap(), p[k][1].as_f64().unwrap());
+    // the rig's stroke: lever 4 x 4 % strain x 200 mm = 32 mm at most; fig11's reference spans about 3-9 mm
+    let (lo, hi) = rng(panel("reference and displacement"), "y");
+    assert!(lo > -1.0 && hi < 32.0 && hi - lo > 5.0, "displacement axis {lo}..{hi} mm");
+    let (t0, t1) = rng(panel("reference and displacement"), "x");
+    assert!(t1 <= 35.0 + 1e-9 && t1 > 34.9 && t0 >= 30.0, "time axis {t0}..{t1} s: the last periods of a 35 s run");
+    let (lo, hi) = rng(panel("current"), "y");
+    assert!(lo >= -2.0 && hi <= 30.0 * 1.06 && hi > 10.0, "current axis {lo}..{hi} A within 0..i_max");
+    let (lo, hi) = rng(panel("temperature"), "y");
+    assert!(lo > -20.0 && hi < 150.0, "temperature axis {lo}..{hi}");
+    let (lo, hi) = rng(panel("hysteresis"), "y");
+    assert!(lo > -1.0 && hi < 32.0, "hysteresis displacement axis {lo}..{hi} mm");
+    let (lo, hi) = rng(panel("tracking error"), "y");
+    assert!(lo < 0.0 && hi > 0.0 && hi - lo < 20.0, "error axis {lo}..{hi} mm");
 }
