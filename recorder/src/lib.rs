@@ -6,9 +6,10 @@
 //! the Python `mcap-ros1-support` decoder and the JS decoders all read and plot it, e.g.
 //! `/daq.y_m[3]` or `/ctrl/state.t_hat[0]`.
 //!
-//! Writer settings follow mcap-notes.md: zstd at the default level on the writer's own
+//! Writer settings follow mcap-notes.md: zstd (level 1) on the writer's own
 //! thread (`compression_threads(0)`), 4 MiB chunks, message indexes and CRCs on, a 1 MiB
-//! buffered file, a flush (closing the current chunk) and `sync_data` about once a second so
+//! buffered file, a flush (closing the current chunk) about once a second with `sync_data` on
+//! a helper thread (the writer never waits for the disk), so
 //! a crash or power loss costs at most the last second, and `finish()` on the way out.
 
 use mcap::records::{MessageHeader, Metadata};
@@ -51,6 +52,8 @@ impl Schema for SupplyCmd {
             "uint64 seq\nuint64 t_sample_ns\nuint64 t_daq_publish_ns\nuint64 t_ctrl_recv_ns\nuint64 t_ctrl_publish_ns\nuint32 instance\nuint32 ch_begin\nuint32 ch_end\nuint32 pad\n",
         );
         s += &arr("float64", "i_cmd_a");
+        s += &arr("float64", "t_hat_c");
+        s += &arr("float64", "y_m");
         s
     }
 }
@@ -222,6 +225,10 @@ pub struct Recorder {
     path: PathBuf,
     w: Writer<BufWriter<File>>,
     sync_handle: File,
+    /// Asks the syncer thread for an fsync (which can take a second under writeback
+    /// pressure: the writer must not wait for it, or its queue overflows at high rates).
+    syncer: Option<std::sync::mpsc::SyncSender<()>>,
+    syncer_thread: Option<std::thread::JoinHandle<()>>,
     last_sync: Instant,
     sync_every: Duration,
     /// Messages written.
@@ -238,8 +245,22 @@ impl Recorder {
         let mc = |source| RecordError::Mcap { path: path.to_path_buf(), source };
         let file = File::create(path).map_err(io)?;
         let sync_handle = file.try_clone().map_err(io)?;
+        let bg = file.try_clone().map_err(io)?;
+        let (tx, rx) = std::sync::mpsc::sync_channel::<()>(1);
+        let syncer_thread = std::thread::Builder::new()
+            .name("mcap-fsync".into())
+            .spawn(move || {
+                while rx.recv().is_ok() {
+                    let _ = bg.sync_data();
+                }
+            })
+            .map_err(io)?;
         let mut w = WriteOptions::new()
+            // zstd level 1: at 64 channels x 10 kHz it wrote 3 % more messages per second than
+            // level 3 for a 4 % bigger file; lz4 wrote fewer (its 40 % bigger file is the
+            // bottleneck on a disk that sustains ~40 MB/s)
             .compression(Some(Compression::Zstd))
+            .compression_level(1)
             .compression_threads(0)
             .chunk_size(Some(4 << 20))
             .create(BufWriter::with_capacity(1 << 20, file))
@@ -249,6 +270,8 @@ impl Recorder {
             path: path.to_path_buf(),
             w,
             sync_handle,
+            syncer: Some(tx),
+            syncer_thread: Some(syncer_thread),
             last_sync: Instant::now(),
             sync_every: Duration::from_secs(1),
             messages: 0,
@@ -290,7 +313,11 @@ impl Recorder {
     pub fn sync(&mut self) -> Result<(), RecordError> {
         self.last_sync = Instant::now();
         self.w.flush().map_err(|source| RecordError::Mcap { path: self.path.clone(), source })?;
-        self.sync_handle.sync_data().map_err(|source| RecordError::Io { path: self.path.clone(), source })
+        // fsync in the background; one pending request is enough
+        if let Some(tx) = &self.syncer {
+            let _ = tx.try_send(());
+        }
+        Ok(())
     }
 
     /// Write a metadata record (closes the current chunk).
@@ -313,6 +340,10 @@ impl Recorder {
     /// Write the summary and footer.
     pub fn finish(mut self) -> Result<(), RecordError> {
         self.w.finish().map_err(|source| RecordError::Mcap { path: self.path.clone(), source })?;
+        drop(self.syncer.take());
+        if let Some(t) = self.syncer_thread.take() {
+            let _ = t.join();
+        }
         self.sync_handle.sync_data().map_err(|source| RecordError::Io { path: self.path.clone(), source })
     }
 }
@@ -443,7 +474,7 @@ pub fn safe_prefix(bytes: &[u8]) -> &[u8] {
 /// Reading a recording back (replay, report, tests).
 pub mod read {
     use super::Schema;
-    use shared::wire::{DaqFrame, SupplyCmd, SupplyState};
+    use shared::wire::{DaqFrame, SimDac, SupplyCmd, SupplyState};
     use std::collections::BTreeMap;
     use std::path::Path;
 
@@ -458,6 +489,8 @@ pub mod read {
         pub cmd: Vec<SupplyCmd>,
         /// Supply states in file order.
         pub supply: Vec<SupplyState>,
+        /// Output writes in file order (including the 0 A writes that answer no tick).
+        pub dac: Vec<SimDac>,
         /// Messages per topic.
         pub counts: BTreeMap<String, u64>,
     }
@@ -499,6 +532,7 @@ pub mod read {
                     "/daq" => r.daq.push(decode(&m.data, topic)?),
                     "/supply/cmd" => r.cmd.push(decode(&m.data, topic)?),
                     "/supply/state" => r.supply.push(decode(&m.data, topic)?),
+                    "/sim/dac" => r.dac.push(decode(&m.data, topic)?),
                     _ => {}
                 }
             }

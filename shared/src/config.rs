@@ -245,6 +245,29 @@ pub struct ChannelOverride {
     pub i_max: Option<f64>,
 }
 
+/// `[safety]`: supply-proc's guards. Each trip forces every output to 0 A and latches a
+/// fault, logged once; `smactl reset` clears it only when the cause is gone.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// Highest estimated wire temperature (the observer's T_hat) a command may come with.
+    pub t_hat_max_c: f64,
+    /// How far below `t_hat_max_c` every channel must be before a reset clears the fault.
+    pub reset_margin_c: f64,
+    /// Lowest measured displacement (m) before the stroke guard trips.
+    pub y_min_m: f64,
+    /// Highest measured displacement (m) before the stroke guard trips. The default is the
+    /// simulated rig's full stroke (lever 4 x 4 % strain x 200 mm = 32 mm), which only a
+    /// wrong reading exceeds; set your rig's safe stroke here.
+    pub y_max_m: f64,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        SafetyConfig { t_hat_max_c: 120.0, reset_margin_c: 10.0, y_min_m: -0.003, y_max_m: 0.032 }
+    }
+}
+
 /// `[logger]`: how logger-proc records.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -282,7 +305,7 @@ pub struct PipelineConfig {
 
 impl Default for PipelineConfig {
     fn default() -> Self {
-        PipelineConfig { ctrl_instances: Vec::new(), watchdog_ticks: 5, peer_timeout_s: 10.0, lockstep_timeout_s: 2.0, logger: true }
+        PipelineConfig { ctrl_instances: Vec::new(), watchdog_ticks: 3, peer_timeout_s: 10.0, lockstep_timeout_s: 2.0, logger: true }
     }
 }
 
@@ -334,6 +357,8 @@ pub struct Config {
     pub pipeline: PipelineConfig,
     /// `[logger]`.
     pub logger: LoggerConfig,
+    /// `[safety]`.
+    pub safety: SafetyConfig,
     /// `[ipc]`.
     pub ipc: crate::ipc::IpcConfig,
     /// `[rt]`.
@@ -502,6 +527,13 @@ impl Config {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(err(f, format!("logger.{k}"), "must be 0 (off) or a positive number"));
             }
+        }
+        let sf = &self.safety;
+        if !(sf.t_hat_max_c.is_finite() && sf.reset_margin_c.is_finite() && sf.reset_margin_c >= 0.0) {
+            return Err(err(f, "safety.t_hat_max_c", "t_hat_max_c and reset_margin_c must be numbers (reset_margin_c >= 0)"));
+        }
+        if !(sf.y_min_m.is_finite() && sf.y_max_m.is_finite() && sf.y_min_m < sf.y_max_m) {
+            return Err(err(f, "safety.y_max_m", "the stroke limits must be numbers with y_min_m < y_max_m"));
         }
         if pl.watchdog_ticks == 0 {
             return Err(err(f, "pipeline.watchdog_ticks", "must be at least 1"));

@@ -112,6 +112,8 @@ pub mod names {
     pub const HEALTH: &str = "health";
     /// Commands to supply-proc (fault reset).
     pub const SUPPLY_CONTROL: &str = "supply/control";
+    /// supply-proc's answers to [`SUPPLY_CONTROL`] requests.
+    pub const SUPPLY_CONTROL_REPLY: &str = "supply/control/reply";
     /// logger-proc's progress (lockstep flow control).
     pub const LOGGER_PROGRESS: &str = "logger/progress";
 }
@@ -263,12 +265,26 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
 
     /// Block until a notification arrives or `timeout` passes; consumes the notifications.
     /// Returns false on timeout (or a signal).
+    ///
+    /// The wait is a `ppoll` on the listener's socket, whose timeout is a high-resolution
+    /// timer. iceoryx2's own `timed_wait` sets SO_RCVTIMEO, which the kernel rounds up to
+    /// whole jiffies: on a HZ=100 kernel a 1 ms wait lasted 10 ms, and supply-proc's
+    /// 3-tick watchdog tripped after 30 ms instead of 3 ms.
     pub fn wait(&self, timeout: Duration) -> bool {
-        let mut got = false;
-        match self.listener.timed_wait(|_| got = true, timeout) {
-            Ok(_) => got,
-            Err(_) => false,
+        use iceoryx2::prelude::FileDescriptorBased;
+        // SAFETY: the descriptor belongs to the listener, which outlives this call; ppoll
+        // only reads it.
+        let fd = unsafe { self.listener.file_descriptor().native_handle() };
+        let mut pfd = nix::libc::pollfd { fd, events: nix::libc::POLLIN, revents: 0 };
+        let ts = nix::libc::timespec { tv_sec: timeout.as_secs() as _, tv_nsec: timeout.subsec_nanos() as _ };
+        // SAFETY: one pollfd we own, a timespec we own, no signal mask change.
+        let r = unsafe { nix::libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
+        if r <= 0 {
+            return false;
         }
+        let mut got = false;
+        let _ = self.listener.try_wait(|_| got = true);
+        got
     }
 
     /// Consume pending notifications without blocking.

@@ -69,6 +69,8 @@ impl CtrlTick {
             let r = self.reference.value(frame.t_s, ch);
             let o = c.step(frame.y_m[ch], r);
             cmd.i_cmd_a[ch] = o.i_cmd;
+            cmd.t_hat_c[ch] = o.t_hat;
+            cmd.y_m[ch] = frame.y_m[ch];
             st.set_channel(ch, &o);
             if scored {
                 self.scores[i].add(frame.t_s, o.r, o.y);

@@ -66,6 +66,11 @@ pub struct SupplyCmd {
     pub _pad: u32,
     /// Commanded current (A), indexed by absolute channel; only [ch_begin, ch_end) is meaningful.
     pub i_cmd_a: [f64; MAX_CHANNELS],
+    /// The controller's temperature estimate behind each command (supply-proc's
+    /// over-temperature guard).
+    pub t_hat_c: [f64; MAX_CHANNELS],
+    /// The measured displacement (m) each command answers (supply-proc's stroke guard).
+    pub y_m: [f64; MAX_CHANNELS],
 }
 
 /// Controller telemetry of one instance for one tick.
@@ -136,6 +141,57 @@ pub mod fault {
     pub const WATCHDOG: u32 = 1;
     /// A controller stopped (its process is gone).
     pub const PEER_LOST: u32 = 2;
+    /// A channel's estimated temperature went above `safety.t_hat_max_c`.
+    pub const OVER_TEMP: u32 = 4;
+    /// A channel's measured displacement left `[safety.y_min_m, safety.y_max_m]`.
+    pub const STROKE: u32 = 8;
+
+    const NAMES: [(u32, &str); 4] =
+        [(WATCHDOG, "watchdog"), (PEER_LOST, "peer lost"), (OVER_TEMP, "over-temperature"), (STROKE, "stroke limit")];
+
+    /// Names of the bits set in `bits`.
+    pub fn names(bits: u32) -> Vec<&'static str> {
+        NAMES.iter().filter(|(b, _)| bits & b != 0).map(|(_, n)| *n).collect()
+    }
+
+    /// The bits as a comma-separated list, without allocating (for the loop's log lines).
+    pub struct Names(pub u32);
+
+    impl core::fmt::Display for Names {
+        fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+            let mut first = true;
+            for (b, n) in NAMES {
+                if self.0 & b != 0 {
+                    write!(f, "{}{n}", if first { "" } else { ", " })?;
+                    first = false;
+                }
+            }
+            Ok(())
+        }
+    }
+}
+
+/// A request to supply-proc (`smactl reset`), and its answer on the reply service.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sma::SupplyControl")]
+pub struct SupplyControl {
+    /// Request number (the answer carries the same).
+    pub seq: u64,
+    /// [`control::RESET`].
+    pub command: u32,
+    /// Answer: fault bits after the request.
+    pub fault: u32,
+    /// Answer: the fault bits whose cause is still present (not cleared).
+    pub refused: u32,
+    /// Answer: 1 once supply-proc has handled the request.
+    pub answered: u32,
+}
+
+/// [`SupplyControl`] commands.
+pub mod control {
+    /// Clear the latched faults whose cause is gone.
+    pub const RESET: u32 = 1;
 }
 
 /// The simulated DAC: supply-proc's programming voltages for the rig in daq-proc.
@@ -231,6 +287,7 @@ zeroed!(SupplyState);
 zeroed!(SimDac);
 zeroed!(Health);
 zeroed!(LoggerProgress);
+zeroed!(SupplyControl);
 
 #[cfg(test)]
 mod tests {
@@ -242,7 +299,8 @@ mod tests {
     #[test]
     fn sizes_equal_the_sum_of_fields_so_there_is_no_padding() {
         assert_eq!(size_of::<DaqFrame>(), 8 * 3 + 8 + 4 * 2 + 8 * M * 2 + 2 * M * 2);
-        assert_eq!(size_of::<SupplyCmd>(), 8 * 5 + 4 * 4 + 8 * M);
+        assert_eq!(size_of::<SupplyCmd>(), 8 * 5 + 4 * 4 + 8 * M * 3);
+        assert_eq!(size_of::<SupplyControl>(), 8 + 4 * 4);
         assert_eq!(size_of::<CtrlState>(), 8 * 3 + 4 * 4 + 8 * M * 8);
         assert_eq!(size_of::<SupplyState>(), 8 * 4 + 4 * 2 + 8 + 8 * M * 2);
         assert_eq!(size_of::<SimDac>(), 8 * 2 + 8 * M);

@@ -5,11 +5,13 @@ pub mod bench;
 pub mod calibrate;
 pub mod checkhw;
 pub mod kptool;
+pub mod ops;
 pub mod plot;
 pub mod recover;
 pub mod replay;
 pub mod report;
 pub mod sim;
+pub mod soak;
 pub mod up;
 
 use shared::Config;

@@ -109,6 +109,41 @@ enum Cmd {
         #[arg(long)]
         workdir: Option<PathBuf>,
     },
+    /// Which pipeline processes are alive, with their health figures and latched faults
+    /// (from the health services; exits non-zero if one is missing or a fault is latched).
+    Status {
+        #[command(flatten)]
+        common: shared::proc::CommonArgs,
+        /// How long to listen (s; every process publishes its health once a second).
+        #[arg(long, default_value_t = 1.5)]
+        window: f64,
+        /// Write the status as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Long realtime run of the pipeline sampling every process's memory once a second:
+    /// passes when memory stays flat (growth under --growth-limit-kb after a 5 s warm-up) and
+    /// no sample is lost.
+    Soak {
+        #[command(flatten)]
+        common: shared::proc::CommonArgs,
+        /// Length (minutes).
+        #[arg(long, default_value_t = 10.0)]
+        minutes: f64,
+        /// Largest RSS growth of any process that still counts as flat (KiB).
+        #[arg(long, default_value_t = 1024)]
+        growth_limit_kb: u64,
+        /// Write the findings as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Ask supply-proc to clear its latched faults; each is cleared only once its cause is
+    /// gone (commands flowing again, temperature estimates below the limit minus the margin,
+    /// displacement within the stroke limits). Exits non-zero if any fault stays latched.
+    Reset {
+        #[command(flatten)]
+        common: shared::proc::CommonArgs,
+    },
     /// Dry run of the hardware backend: open the configured comedi devices, print what they
     /// are (board, channels, ranges, maxdata) and read each configured input once, without
     /// writing any output.
@@ -364,6 +399,45 @@ fn run() -> anyhow::Result<()> {
                 worst,
                 out.display()
             );
+        }
+        Cmd::Status { common, window, json } => {
+            let cfg = common.load().map_err(anyhow::Error::msg)?;
+            let st = smactl::ops::status(&cfg, std::time::Duration::from_secs_f64(window))?;
+            smactl::ops::print_status(&st);
+            if let Some(p) = json {
+                std::fs::write(&p, serde_json::to_string_pretty(&st)?).with_context(|| format!("cannot write {}", p.display()))?;
+            }
+            let bad: Vec<&str> = st.iter().filter(|p| !p.alive && p.name != "logger").map(|p| p.name.as_str()).collect();
+            if !bad.is_empty() {
+                anyhow::bail!("not heard from: {}", bad.join(", "));
+            }
+            if st.iter().any(|p| !p.faults.is_empty()) {
+                anyhow::bail!("a fault is latched (smactl reset clears it once its cause is gone)");
+            }
+        }
+        Cmd::Soak { common, minutes, growth_limit_kb, json } => {
+            let cfg = common.load().map_err(anyhow::Error::msg)?;
+            let dir = std::env::temp_dir().join(format!("smactl-soak-{}", std::process::id()));
+            let r = smactl::soak::soak(&common, &cfg, minutes, &dir, growth_limit_kb);
+            let _ = std::fs::remove_dir_all(&dir);
+            let r = r?;
+            smactl::soak::print(&r);
+            if let Some(p) = json {
+                std::fs::write(&p, serde_json::to_string_pretty(&r)?).with_context(|| format!("cannot write {}", p.display()))?;
+            }
+            if !r.ok {
+                anyhow::bail!("soak failed");
+            }
+        }
+        Cmd::Reset { common } => {
+            let cfg = common.load().map_err(anyhow::Error::msg)?;
+            let a = smactl::ops::reset(&cfg, std::time::Duration::from_secs(2))?;
+            let names = |b: u32| shared::wire::fault::names(b).join(", ");
+            if a.fault == 0 {
+                println!("reset: no fault latched; outputs follow the controllers again");
+            } else {
+                anyhow::bail!("reset refused for [{}]: the cause is still present (still latched: [{}])", names(a.refused), names(a.fault));
+            }
         }
         Cmd::CheckHw { config } => {
             let cfg = shared::Config::load(&config).map_err(|e| anyhow::anyhow!("{e}"))?;

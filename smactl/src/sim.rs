@@ -196,6 +196,8 @@ impl SimRecorder {
         self.dac.seq = k;
         for (c, o) in outs.iter().enumerate() {
             self.cmd.i_cmd_a[c] = o.i_cmd;
+            self.cmd.t_hat_c[c] = o.t_hat;
+            self.cmd.y_m[c] = samples[c].y;
             self.st.set_channel(c, o);
             self.sup.i_applied_a[c] = o.i_cmd;
             self.sup.v_prog[c] = o.i_cmd * volts_per_amp;

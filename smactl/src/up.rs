@@ -109,6 +109,19 @@ pub fn up(
     dump_commands: Option<&Path>,
     record: Option<&Path>,
 ) -> anyhow::Result<UpReport> {
+    up_with(common, cfg, workdir, dump_commands, record, &mut |_| {})
+}
+
+/// [`up`], calling `monitor` with every running process (name, pid) about every 5 ms while
+/// the run lasts (`smactl soak` samples their memory from it).
+pub fn up_with(
+    common: &CommonArgs,
+    cfg: &Config,
+    workdir: &Path,
+    dump_commands: Option<&Path>,
+    record: Option<&Path>,
+    monitor: &mut dyn FnMut(&[(String, u32)]),
+) -> anyhow::Result<UpReport> {
     let bins = bin_dir();
     for b in ["daq-proc", "ctrl-proc", "supply-proc", "logger-proc"] {
         if !bins.join(b).exists() {
@@ -161,6 +174,8 @@ pub fn up(
     let mut interrupted = false;
     loop {
         std::thread::sleep(Duration::from_millis(5));
+        let running: Vec<(String, u32)> = procs.iter().filter(|p| p.status.is_none()).map(|p| (p.name.clone(), p.child.id())).collect();
+        monitor(&running);
         if ipc::stop_requested() {
             interrupted = true;
             break;

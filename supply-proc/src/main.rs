@@ -11,7 +11,7 @@ use shared::config::ClockMode;
 use shared::ipc::{self, names, In, Out};
 use shared::proc::{CommonArgs, HealthPub, LoopStats};
 use shared::tick::{latency_histogram, Percentiles, Rejections};
-use shared::wire::{fault, role, SimDac, SupplyCmd, SupplyState, MAX_CHANNELS};
+use shared::wire::{control, fault, role, SimDac, SupplyCmd, SupplyControl, SupplyState, MAX_CHANNELS};
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -39,6 +39,13 @@ struct Summary {
     clamped_above_i_max: u64,
     rejected_wrong_owner: u64,
     watchdog_trips: u64,
+    /// Over-temperature guard trips (safety.t_hat_max_c).
+    over_temp_trips: u64,
+    /// Stroke-limit guard trips (safety.y_min_m / y_max_m).
+    stroke_trips: u64,
+    /// Reset requests answered (cleared / refused).
+    resets_cleared: u64,
+    resets_refused: u64,
     fault: u32,
     end_to_end: Percentiles,
     /// (latency us, fraction of ticks above) for plots
@@ -55,6 +62,9 @@ struct Summary {
     hop_apply: Percentiles,
     rt: shared::rt::RtStatus,
 }
+
+/// Processes that may send supply-proc requests at once (`smactl reset`).
+pub const CONTROL_PUBLISHERS: usize = 4;
 
 /// `SimDac::seq` of a write that answers no tick (start-up, watchdog, shutdown).
 const NO_TICK: u64 = u64::MAX;
@@ -91,7 +101,9 @@ impl Outputs {
             }
         }
         let z = [0.0; MAX_CHANNELS];
-        let _ = self.write(seq, &z, MAX_CHANNELS);
+        if let Err(e) = self.write(seq, &z, MAX_CHANNELS) {
+            eprintln!("supply-proc: writing 0 A failed: {e}");
+        }
     }
     /// 0 A on every output, answering no tick (seq = u64::MAX).
     fn zero(&mut self) {
@@ -119,6 +131,9 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     let cmd_in = In::<SupplyCmd>::open(&node, &cfg.ipc.service(names::SUPPLY_CMD), n_inst).map_err(|e| e.to_string())?;
     let state_out = Out::<SupplyState>::open(&node, &cfg.ipc.service(names::SUPPLY_STATE), 1).map_err(|e| e.to_string())?;
     let dac = Out::<SimDac>::open(&node, &cfg.ipc.service(names::SIM_DAC), 1).map_err(|e| e.to_string())?;
+    let control_in =
+        In::<SupplyControl>::open(&node, &cfg.ipc.service(names::SUPPLY_CONTROL), CONTROL_PUBLISHERS).map_err(|e| e.to_string())?;
+    let control_out = Out::<SupplyControl>::open(&node, &cfg.ipc.service(names::SUPPLY_CONTROL_REPLY), 1).map_err(|e| e.to_string())?;
     let volts_per_amp = if hw.is_some() { cfg.hw.volts_per_amp } else { cfg.rig.supply.volts_per_amp };
     *outputs_slot = Some(Outputs { dac, msg: SimDac::zeroed(), volts_per_amp, hw });
     let outputs = outputs_slot.as_mut().expect("just set");
@@ -161,6 +176,12 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     // without commands, so it still trips after `watchdog_ticks` periods.
     let watchdog_waits: u32 = if realtime { cfg.pipeline.watchdog_ticks.max(1) } else { 1 };
     let mut silent_waits: u32 = 0;
+    // the guards' view of every channel, for trips and for deciding a reset
+    let mut last_t_hat = vec![0.0f64; n];
+    let mut last_y = vec![0.0f64; n];
+    let (mut over_temp_trips, mut stroke_trips, mut resets_cleared, mut resets_refused) = (0u64, 0u64, 0u64, 0u64);
+    let safety = cfg.safety.clone();
+    let mut req = SupplyControl::zeroed();
     let wait_step = Duration::from_nanos(period_ns.clamp(100_000, 10_000_000));
 
     let mut watch = shared::proc::AllocWatch::default();
@@ -213,6 +234,34 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
             }
             let [b, e] = ranges[inst];
             rej.merge(&cmd, b..e, &i_max, &mut merged);
+            for ch in b..e {
+                let (t, y) = (cmd.t_hat_c[ch], cmd.y_m[ch]);
+                last_t_hat[ch] = t;
+                last_y[ch] = y;
+                if fault_bits & fault::OVER_TEMP == 0 && !(t <= safety.t_hat_max_c) {
+                    fault_bits |= fault::OVER_TEMP;
+                    over_temp_trips += 1;
+                    outputs.zero();
+                    eprintln!(
+                        "supply-proc: over-temperature guard: channel {ch} estimated {t:.1} C > safety.t_hat_max_c = {} at tick {}: every output at 0 A, fault latched (smactl reset clears it once every channel is below {})",
+                        safety.t_hat_max_c,
+                        cmd.seq,
+                        safety.t_hat_max_c - safety.reset_margin_c
+                    );
+                }
+                if fault_bits & fault::STROKE == 0 && !(y >= safety.y_min_m && y <= safety.y_max_m) {
+                    fault_bits |= fault::STROKE;
+                    stroke_trips += 1;
+                    outputs.zero();
+                    eprintln!(
+                        "supply-proc: stroke-limit guard: channel {ch} measured {:.2} mm outside [{:.2}, {:.2}] mm (safety.y_min_m, y_max_m) at tick {}: every output at 0 A, fault latched",
+                        y * 1e3,
+                        safety.y_min_m * 1e3,
+                        safety.y_max_m * 1e3,
+                        cmd.seq
+                    );
+                }
+            }
             have[inst] = true;
             cur_recv = recv;
             cur_ctrl_pub = cur_ctrl_pub.max(cmd.t_ctrl_publish_ns);
@@ -268,15 +317,52 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
             }
         }
         let now = ipc::now_ns();
-        if started && fault_bits & fault::WATCHDOG == 0 && now > last_apply_ns + watchdog_ns && silent_waits >= watchdog_waits {
+        // reset requests: clear each latched fault whose cause is gone
+        while control_in.take(&mut req).map_err(|e| e.to_string())? {
+            if req.command != control::RESET {
+                continue;
+            }
+            let mut refused = 0u32;
+            if fault_bits & fault::WATCHDOG != 0 && !(started && now < last_apply_ns + watchdog_ns) {
+                refused |= fault::WATCHDOG; // commands are still not arriving
+            }
+            if fault_bits & fault::OVER_TEMP != 0 && last_t_hat.iter().any(|t| !(*t < safety.t_hat_max_c - safety.reset_margin_c)) {
+                refused |= fault::OVER_TEMP;
+            }
+            if fault_bits & fault::STROKE != 0 && last_y.iter().any(|y| !(*y >= safety.y_min_m && *y <= safety.y_max_m)) {
+                refused |= fault::STROKE;
+            }
+            let cleared = fault_bits & !refused & !fault::PEER_LOST;
+            fault_bits &= !cleared;
+            if cleared != 0 {
+                resets_cleared += 1;
+                silent_waits = 0;
+            }
+            if refused != 0 {
+                resets_refused += 1;
+            }
+            eprintln!(
+                "supply-proc: reset request {}: cleared [{}]; still latched [{}]{}",
+                req.seq,
+                fault::Names(cleared),
+                fault::Names(fault_bits),
+                if refused != 0 { ": its cause is still present" } else { "" }
+            );
+            let ans = SupplyControl { seq: req.seq, command: req.command, fault: fault_bits, refused, answered: 1 };
+            let _ = control_out.send(&ans);
+        }
+        // armed once the warm-up ticks are through (iceoryx2 connects lazily, first ticks are slow)
+        let armed = started && applied >= shared::proc::WARMUP_TICKS;
+        if armed && fault_bits & fault::WATCHDOG == 0 && now > last_apply_ns + watchdog_ns && silent_waits >= watchdog_waits {
             let finished = cur_seq.map(|s| s + 1 >= n_ticks).unwrap_or(false);
             if !finished {
                 fault_bits |= fault::WATCHDOG;
                 trips += 1;
                 outputs.zero();
                 eprintln!(
-                    "supply-proc: watchdog: no complete command for {:.1} ms: every output at 0 A, fault latched",
-                    (now - last_apply_ns) as f64 / 1e6
+                    "supply-proc: watchdog: no complete command for {:.1} ms after tick {}: every output at 0 A, fault latched",
+                    (now - last_apply_ns) as f64 / 1e6,
+                    cur_seq.map(|s| s as i64).unwrap_or(-1)
                 );
             }
         }
@@ -303,6 +389,10 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
         clamped_above_i_max: rej.above_i_max,
         rejected_wrong_owner: owner,
         watchdog_trips: trips,
+        over_temp_trips,
+        stroke_trips,
+        resets_cleared,
+        resets_refused,
         fault: fault_bits,
         end_to_end: Percentiles::of(&h_e2e),
         end_to_end_ccdf: shared::tick::ccdf(&h_e2e),

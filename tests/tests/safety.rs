@@ -93,3 +93,52 @@ fn a_rogue_publisher_never_reaches_the_outputs() {
     assert!(log.contains("rejected a command from instance"), "logged: {log}");
     assert_eq!(s["incomplete_ticks"].as_u64(), Some(0), "every tick had both instances' commands");
 }
+
+/// fig11 through the pipeline with a guard limit the run crosses: the guard trips once,
+/// latches, and every later output is 0 A (lockstep, so the tick of the trip is exact).
+fn guarded_run(tag: &str, edit: impl Fn(&mut shared::Config)) -> (serde_json::Value, Vec<f64>) {
+    let _serial = sma_tests::serial();
+    let iso = Isolated::new(tag);
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = shared::scenario::find("fig11").unwrap().config();
+    cfg.pipeline.logger = false;
+    edit(&mut cfg);
+    let p = dir.path().join("guard.toml");
+    std::fs::write(&p, cfg.to_toml()).unwrap();
+    let dump = dir.path().join("cmds.bin");
+    let json = dir.path().join("up.json");
+    let out = Command::new(bin("smactl"))
+        .args(["up", "--config"])
+        .arg(&p)
+        .arg("--dump-commands")
+        .arg(&dump)
+        .arg("--json")
+        .arg(&json)
+        .args(iso.args())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let amps: Vec<f64> = std::fs::read(&dump).unwrap().chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().unwrap())).collect();
+    (v["processes"]["supply"].clone(), amps)
+}
+
+#[test]
+fn the_over_temperature_guard_latches_zero_amps() {
+    let (sup, amps) = guarded_run("overtemp", |c| c.safety.t_hat_max_c = 35.0);
+    assert_eq!(sup["over_temp_trips"].as_u64(), Some(1), "{sup}");
+    assert_eq!(sup["fault"].as_u64(), Some(shared::wire::fault::OVER_TEMP as u64), "latched to the end: {sup}");
+    let first_zero_run = amps.iter().position(|a| *a > 0.0).expect("current flowed before the trip");
+    let trip = amps[first_zero_run..].iter().position(|a| *a == 0.0).unwrap() + first_zero_run;
+    assert!(trip < 3000, "fig11's estimate passes 35 C early (trip at tick {trip})");
+    assert!(amps[trip..].iter().all(|a| *a == 0.0), "every output after the trip is 0 A");
+}
+
+#[test]
+fn the_stroke_guard_latches_zero_amps() {
+    let (sup, amps) = guarded_run("stroke", |c| c.safety.y_max_m = 0.008);
+    assert_eq!(sup["stroke_trips"].as_u64(), Some(1), "{sup}");
+    assert_eq!(sup["fault"].as_u64(), Some(shared::wire::fault::STROKE as u64), "{sup}");
+    let last_on = amps.iter().rposition(|a| *a > 0.0).unwrap();
+    assert!(last_on < 1000, "no current after the trip near the start (last nonzero at tick {last_on})");
+}

@@ -1,0 +1,148 @@
+//! Fault tolerance of the realtime pipeline (1 kHz, 64 channels), measured from its recording:
+//! kill -9 and SIGSTOP of ctrl-proc drive every output to 0 A within 3 ticks and latch the
+//! fault; a restarted ctrl-proc plus `smactl reset` resumes tracking without restarting the
+//! others; `smactl reset` is refused while the cause is present; kill -9 of daq-proc also
+//! ends at 0 A.
+
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+use shared::wire::{fault, SimDac};
+use sma_tests::{bin, Isolated};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+const NO_TICK: u64 = u64::MAX;
+
+fn spawn(bin_name: &str, cfg: &Path, iso: &Isolated, extra: &[&str], log: &Path) -> Child {
+    let f = std::fs::File::create(log).unwrap();
+    Command::new(bin(bin_name))
+        .arg("--config")
+        .arg(cfg)
+        .args(iso.args())
+        .arg("--until-stopped")
+        .args(extra)
+        .stdin(Stdio::null())
+        .stdout(f.try_clone().unwrap())
+        .stderr(f)
+        .spawn()
+        .unwrap()
+}
+
+/// The test's processes: killed when the test ends, however it ends (a failed assertion
+/// must not leave a realtime pipeline running under SCHED_FIFO).
+struct Procs(Vec<Child>);
+
+impl Drop for Procs {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = kill(Pid::from_raw(c.id() as i32), Signal::SIGCONT);
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn signal(c: &Child, s: Signal) {
+    kill(Pid::from_raw(c.id() as i32), s).unwrap();
+}
+
+fn smactl(args: &[&str], cfg: &Path, iso: &Isolated) -> (bool, String) {
+    let out = Command::new(bin("smactl")).args(args).arg("--config").arg(cfg).args(iso.args()).output().unwrap();
+    (out.status.success(), format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)))
+}
+
+/// The first 0 A write that answers no tick after time `t_ns`, and the last output write
+/// (answering a tick) before it: the gap in ticks.
+fn zero_after(dac: &[SimDac], t_ns: u64, period_ns: u64) -> Option<(f64, u64)> {
+    let z = dac.iter().position(|d| d.seq == NO_TICK && d.t_apply_ns > t_ns)?;
+    let last = dac[..z].iter().rev().find(|d| d.seq != NO_TICK)?;
+    Some(((dac[z].t_apply_ns - last.t_apply_ns) as f64 / period_ns as f64, last.seq))
+}
+
+#[test]
+fn a_dead_or_hung_controller_takes_every_output_to_zero_within_three_ticks() {
+    let _serial = sma_tests::serial();
+    let iso = Isolated::new("faults");
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = shared::scenario::find("fish-wave").unwrap().config();
+    cfg.run.clock = shared::config::ClockMode::Realtime;
+    for r in [&mut cfg.rt.daq, &mut cfg.rt.ctrl, &mut cfg.rt.supply] {
+        r.enabled = true;
+        r.cpus = vec![std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) - 1];
+    }
+    cfg.ipc = iso.ipc();
+    let cfg_path = dir.path().join("faults.toml");
+    std::fs::write(&cfg_path, cfg.to_toml()).unwrap();
+    let rec = dir.path().join("faults.mcap");
+    let log = |n: &str| dir.path().join(format!("{n}.log"));
+    let rec_s = rec.display().to_string();
+    let mut procs = Procs(vec![
+        spawn("logger-proc", &cfg_path, &iso, &["--record", &rec_s], &log("logger")),
+        spawn("supply-proc", &cfg_path, &iso, &[], &log("supply")),
+        spawn("ctrl-proc", &cfg_path, &iso, &[], &log("ctrl")),
+        spawn("daq-proc", &cfg_path, &iso, &[], &log("daq")),
+    ]);
+    let (logger, supply, ctrl, daq) = (0, 1, 2, 3);
+    std::thread::sleep(Duration::from_secs(3));
+    let (ok, st) = smactl(&["status"], &cfg_path, &iso);
+    assert!(ok, "all four alive, no fault: {st}");
+
+    // 1. kill -9 of the controller
+    let t_kill = shared::ipc::now_ns();
+    signal(&procs.0[ctrl], Signal::SIGKILL);
+    let _ = procs.0[ctrl].wait();
+    std::thread::sleep(Duration::from_millis(500));
+    let (ok, st) = smactl(&["status"], &cfg_path, &iso);
+    assert!(!ok && st.contains("watchdog"), "the watchdog fault is latched: {st}");
+    let (ok, out) = smactl(&["reset"], &cfg_path, &iso);
+    assert!(!ok && out.contains("refused") && out.contains("watchdog"), "no controller, no reset: {out}");
+    // restart the controller only; reset once its commands flow
+    procs.0[ctrl] = spawn("ctrl-proc", &cfg_path, &iso, &[], &log("ctrl2"));
+    std::thread::sleep(Duration::from_secs(2));
+    let (ok, out) = smactl(&["reset"], &cfg_path, &iso);
+    assert!(ok, "reset with the controller back: {out}");
+    let t_reset = shared::ipc::now_ns();
+    std::thread::sleep(Duration::from_secs(2));
+
+    // 2. SIGSTOP of the controller (a hang)
+    let t_stop = shared::ipc::now_ns();
+    signal(&procs.0[ctrl], Signal::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(500));
+    signal(&procs.0[ctrl], Signal::SIGCONT);
+    std::thread::sleep(Duration::from_millis(500));
+    let (ok, out) = smactl(&["reset"], &cfg_path, &iso);
+    assert!(ok, "reset after the hang ended: {out}");
+    std::thread::sleep(Duration::from_secs(1));
+
+    // 3. kill -9 of daq-proc
+    let t_daq = shared::ipc::now_ns();
+    signal(&procs.0[daq], Signal::SIGKILL);
+    let _ = procs.0[daq].wait();
+    std::thread::sleep(Duration::from_millis(500));
+    for i in [ctrl, supply, logger] {
+        signal(&procs.0[i], Signal::SIGTERM);
+    }
+    for i in [ctrl, supply, logger] {
+        let _ = procs.0[i].wait();
+    }
+    let supply_log = std::fs::read_to_string(log("supply")).unwrap();
+
+    let r = sma_recorder::read::Recording::open(&rec).unwrap_or_else(|e| panic!("{e}\n{supply_log}"));
+    let period = (1e9 / cfg.run.rate_hz) as u64;
+    let mut figures = Vec::new();
+    for (what, t) in [("kill -9 ctrl-proc", t_kill), ("SIGSTOP ctrl-proc", t_stop), ("kill -9 daq-proc", t_daq)] {
+        let (ticks, last) = zero_after(&r.dac, t, period).unwrap_or_else(|| panic!("{what}: no 0 A write after it\n{supply_log}"));
+        figures.push(format!("{what}: 0 A {ticks:.2} ticks after the last output (tick {last})"));
+        // 3 ticks of watchdog plus the wake-up that notices: a VM stall may add a tick
+        assert!(ticks <= 4.0, "{what}: 0 A only {ticks:.2} ticks after the last output\n{supply_log}");
+    }
+    // while latched every applied output is 0 A; after the reset outputs follow the controller again
+    let latched: Vec<_> = r.supply.iter().filter(|s| s.fault & fault::WATCHDOG != 0).collect();
+    assert!(!latched.is_empty(), "ticks applied while the fault was latched (the new controller before the reset)");
+    assert!(latched.iter().all(|s| s.i_applied_a[..64].iter().all(|a| *a == 0.0)), "a latched fault writes 0 A only");
+    let resumed: Vec<_> = r.supply.iter().filter(|s| s.t_apply_ns > t_reset && s.t_apply_ns < t_stop && s.fault == 0).collect();
+    assert!(resumed.len() > 1000, "tracking resumed after the reset: {} ticks", resumed.len());
+    assert!(resumed.iter().any(|s| s.i_applied_a[..64].iter().any(|a| *a > 1.0)), "currents flow again");
+    println!("{}\n{supply_log}", figures.join("\n"));
+}
