@@ -100,10 +100,15 @@ fn run() -> Result<(), String> {
     let mut watch = shared::proc::AllocWatch::default();
     // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
     shared::alloc::arm_pool();
+    let mut next_due = 0u64;
     while !ipc::stop_requested() {
-        if !daq.wait(wait_step) {
+        // in realtime the wait ends half a period after the next frame is due, never in
+        // phase with it (a timeout there would delay the frame's wake-up)
+        let now = ipc::now_ns();
+        let step = if realtime && next_due > now { Duration::from_nanos(next_due - now) } else { wait_step };
+        if !daq.wait(step) {
             // no frame: fall through to a receive anyway (a lost wake-up must not stall us)
-            idle += wait_step;
+            idle += step;
         }
         while daq.take(&mut frame).map_err(|e| e.to_string())? {
             idle = Duration::ZERO;
@@ -120,6 +125,7 @@ fn run() -> Result<(), String> {
                 }
             }
             last_seq = Some(frame.seq);
+            next_due = frame.t_sample_ns + period_ns + period_ns / 2;
             work.step(&frame, &mut cmd, &mut st);
             cmd.t_ctrl_recv_ns = t_recv;
             cmd.t_ctrl_publish_ns = ipc::now_ns();

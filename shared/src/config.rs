@@ -305,7 +305,7 @@ pub struct PipelineConfig {
 
 impl Default for PipelineConfig {
     fn default() -> Self {
-        PipelineConfig { ctrl_instances: Vec::new(), watchdog_ticks: 3, peer_timeout_s: 10.0, lockstep_timeout_s: 2.0, logger: true }
+        PipelineConfig { ctrl_instances: Vec::new(), watchdog_ticks: 5, peer_timeout_s: 10.0, lockstep_timeout_s: 2.0, logger: true }
     }
 }
 

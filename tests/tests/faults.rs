@@ -1,5 +1,5 @@
 //! Fault tolerance of the realtime pipeline (1 kHz, 64 channels), measured from its recording:
-//! kill -9 and SIGSTOP of ctrl-proc drive every output to 0 A within 3 ticks and latch the
+//! kill -9 and SIGSTOP of ctrl-proc drive every output to 0 A within the watchdog's 5 ticks and latch the
 //! fault; a restarted ctrl-proc plus `smactl reset` resumes tracking without restarting the
 //! others; `smactl reset` is refused while the cause is present; kill -9 of daq-proc also
 //! ends at 0 A.
@@ -61,7 +61,7 @@ fn zero_after(dac: &[SimDac], t_ns: u64, period_ns: u64) -> Option<(f64, u64)> {
 }
 
 #[test]
-fn a_dead_or_hung_controller_takes_every_output_to_zero_within_three_ticks() {
+fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_ticks() {
     let _serial = sma_tests::serial();
     let iso = Isolated::new("faults");
     let dir = tempfile::tempdir().unwrap();
@@ -134,8 +134,8 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_three_ticks() {
     for (what, t) in [("kill -9 ctrl-proc", t_kill), ("SIGSTOP ctrl-proc", t_stop), ("kill -9 daq-proc", t_daq)] {
         let (ticks, last) = zero_after(&r.dac, t, period).unwrap_or_else(|| panic!("{what}: no 0 A write after it\n{supply_log}"));
         figures.push(format!("{what}: 0 A {ticks:.2} ticks after the last output (tick {last})"));
-        // 3 ticks of watchdog plus the wake-up that notices: a VM stall may add a tick
-        assert!(ticks <= 4.0, "{what}: 0 A only {ticks:.2} ticks after the last output\n{supply_log}");
+        // pipeline.watchdog_ticks (5) periods plus the wake-up that notices
+        assert!(ticks <= 6.0, "{what}: 0 A only {ticks:.2} ticks after the last output\n{supply_log}");
     }
     // while latched every applied output is 0 A; after the reset outputs follow the controller again
     let latched: Vec<_> = r.supply.iter().filter(|s| s.fault & fault::WATCHDOG != 0).collect();
