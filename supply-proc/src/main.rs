@@ -168,13 +168,14 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     let mut last_apply_ns = ipc::now_ns();
     let mut last_seq_per_inst: Vec<Option<u64>> = vec![None; n_inst];
     let mut started = false;
-    // The watchdog's wait ends exactly when it would trip (last output + watchdog_ticks
-    // periods), so in normal operation supply-proc wakes only for commands: a periodic
-    // timeout would land in phase with the next command and delay it. It trips only if that
-    // wake-up itself came on time. After a stall of the whole CPU (a VM losing its vCPU, an
-    // SMI) supply-proc, the highest priority, wakes first and late; it then gives daq-proc
-    // and ctrl-proc one more period to deliver the overdue tick before it trips.
-    let mut grace_until = 0u64;
+    // The watchdog trips on time without a complete command AND on this many of our own
+    // wake-ups in a row that found none. Time alone is not enough on a loaded machine: after
+    // the whole CPU stalls (a VM losing its vCPU for 10 ms, an SMI), supply-proc has the
+    // highest priority and wakes first, before daq-proc and ctrl-proc have had a chance to
+    // deliver the overdue tick. A controller that hangs or dies keeps us waking every period
+    // without commands, so it still trips after `watchdog_ticks` periods.
+    let watchdog_waits: u32 = if realtime { cfg.pipeline.watchdog_ticks.max(1) } else { 1 };
+    let mut silent_waits: u32 = 0;
     // the guards' view of every channel, for trips and for deciding a reset
     let mut last_t_hat = vec![0.0f64; n];
     let mut last_y = vec![0.0f64; n];
@@ -187,14 +188,9 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
     shared::alloc::arm_pool();
     while !ipc::stop_requested() {
-        let t_wait = ipc::now_ns();
-        let watching = started && fault_bits & fault::WATCHDOG == 0;
-        let due = if watching {
-            (last_apply_ns + watchdog_ns).max(grace_until).max(t_wait + 20_000)
-        } else {
-            t_wait + wait_step.as_nanos() as u64 // tripped or not started: a plain period
-        };
-        let woke = cmd_in.wait(Duration::from_nanos(due - t_wait));
+        if !cmd_in.wait(wait_step) {
+            silent_waits = silent_waits.saturating_add(1);
+        }
         while cmd_in.take(&mut cmd).map_err(|e| e.to_string())? {
             watch.tick(stats.ticks, &health);
             if stats.ticks < shared::proc::WARMUP_TICKS {
@@ -284,6 +280,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                 };
                 applied += 1;
                 last_apply_ns = t_apply;
+                silent_waits = 0;
                 h_cs.saturating_record(cur_recv.saturating_sub(cur_ctrl_pub).max(1));
                 h_sa.saturating_record(t_apply.saturating_sub(cur_recv).max(1));
                 h_e2e.saturating_record(t_apply.saturating_sub(cur_t_sample).max(1));
@@ -339,6 +336,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
             fault_bits &= !cleared;
             if cleared != 0 {
                 resets_cleared += 1;
+                silent_waits = 0;
             }
             if refused != 0 {
                 resets_refused += 1;
@@ -355,13 +353,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
         }
         // armed once the warm-up ticks are through (iceoryx2 connects lazily, first ticks are slow)
         let armed = started && applied >= shared::proc::WARMUP_TICKS;
-        let overdue = armed && fault_bits & fault::WATCHDOG == 0 && now > last_apply_ns + watchdog_ns;
-        let on_time = !woke && now < due + period_ns;
-        if overdue && !on_time && now >= grace_until {
-            // we were late ourselves (a stall): one more period for the others
-            grace_until = now + period_ns;
-        }
-        if overdue && on_time && now >= grace_until {
+        if armed && fault_bits & fault::WATCHDOG == 0 && now > last_apply_ns + watchdog_ns && silent_waits >= watchdog_waits {
             let finished = cur_seq.map(|s| s + 1 >= n_ticks).unwrap_or(false);
             if !finished {
                 fault_bits |= fault::WATCHDOG;
