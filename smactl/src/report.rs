@@ -14,6 +14,7 @@
 use crate::plot::{draw_lines, ensure_font, Axes, Line};
 use plotters::prelude::*;
 use serde::Serialize;
+use shared::tick::ChannelFigures;
 use shared::wire::{CtrlState, SupplyState};
 use shared::Config;
 use sma_law::score::StreamScore;
@@ -21,23 +22,6 @@ use std::path::{Path, PathBuf};
 
 /// Points per plotted series, at most.
 pub const MAX_POINTS: usize = 4000;
-
-/// One channel's metrics (the fields of `smactl sim --json`).
-#[derive(Debug, Clone, Serialize)]
-pub struct ChannelMetrics {
-    /// Channel.
-    pub channel: usize,
-    /// RMS tracking error over the scored window (% of the reference's peak-to-peak).
-    pub rms_error_pct_pp: f64,
-    /// Phase lag at the fundamental (deg).
-    pub phase_lag_deg: Option<f64>,
-    /// Amplitude ratio at the fundamental.
-    pub amplitude_ratio: Option<f64>,
-    /// Largest commanded current (A).
-    pub max_current_a: f64,
-    /// Ticks scored.
-    pub scored_samples: u64,
-}
 
 /// `metrics.json`.
 #[derive(Debug, Clone, Serialize)]
@@ -55,7 +39,7 @@ pub struct Metrics {
     /// End-to-end latency percentiles (pipeline recordings).
     pub end_to_end: Option<shared::tick::Percentiles>,
     /// Per channel.
-    pub channels: Vec<ChannelMetrics>,
+    pub channels: Vec<ChannelFigures>,
 }
 
 /// One panel of one PNG, with its axis ranges.
@@ -291,10 +275,10 @@ pub fn report(file: &Path, out: &Path, only: Option<&[usize]>) -> anyhow::Result
             });
         }
     }
-    let metrics: Vec<ChannelMetrics> = (0..n)
+    let metrics: Vec<ChannelFigures> = (0..n)
         .map(|ch| {
             let ap = scores[ch].amplitude_phase();
-            ChannelMetrics {
+            ChannelFigures {
                 channel: ch,
                 rms_error_pct_pp: scores[ch].rms_error_pct_pp(),
                 phase_lag_deg: ap.map(|x| x.1),
