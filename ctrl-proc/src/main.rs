@@ -119,12 +119,7 @@ fn run() -> Result<(), String> {
                 state_out.update_connections();
             }
             let t_recv = ipc::now_ns();
-            if let Some(l) = last_seq {
-                if frame.seq > l + 1 {
-                    stats.gaps += frame.seq - l - 1;
-                }
-            }
-            last_seq = Some(frame.seq);
+            stats.gaps += shared::tick::gap(&mut last_seq, frame.seq);
             next_due = frame.t_sample_ns + period_ns + period_ns / 2;
             work.step(&frame, &mut cmd, &mut st);
             cmd.t_ctrl_recv_ns = t_recv;

@@ -494,7 +494,8 @@ impl Board {
         Ok(())
     }
 
-    /// Write `amps[ch]` to every output (clamped into the output range by the code).
+    /// Write `amps[ch]` to every output (clamped into the output range by the code; a
+    /// missing, negative or non-finite value writes 0 A).
     pub fn write_amps(&mut self, amps: &[f64]) -> Result<(), HwError> {
         let mut first: Option<HwError> = None;
         for (ch, o) in self.output.iter().enumerate() {
@@ -511,13 +512,7 @@ impl Board {
 
     /// 0 A on every output.
     pub fn zero(&mut self) -> Result<(), HwError> {
-        let mut first: Option<HwError> = None;
-        for o in &self.output {
-            if let Err(e) = self.devs[o.dev].write(o.sub, o.chan, o.range, o.aref, o.code(0.0)) {
-                first.get_or_insert(e);
-            }
-        }
-        first.map_or(Ok(()), Err)
+        self.write_amps(&[])
     }
 }
 

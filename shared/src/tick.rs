@@ -24,6 +24,17 @@ pub fn fill_frame(frame: &mut DaqFrame, samples: &[Sample], k: u64, t_s: f64) {
     }
 }
 
+/// Samples lost between the previous sequence number seen (`last`, updated) and `seq`.
+#[inline]
+pub fn gap(last: &mut Option<u64>, seq: u64) -> u64 {
+    let lost = match *last {
+        Some(l) if seq > l + 1 => seq - l - 1,
+        _ => 0,
+    };
+    *last = Some(seq);
+    lost
+}
+
 /// Tracking figures of one channel, as `smactl sim --json` reports them.
 #[derive(Debug, Clone, Serialize)]
 pub struct ChannelFigures {

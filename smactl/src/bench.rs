@@ -24,7 +24,7 @@ use serde_json::Value;
 use shared::config::{ClockMode, Config};
 use shared::ipc;
 use shared::proc::CommonArgs;
-use shared::tick::{ccdf, fill_frame, latency_histogram, CtrlTick, Percentiles, Rejections};
+use shared::tick::{ccdf, fill_frame, gap, latency_histogram, CtrlTick, Percentiles, Rejections};
 use shared::wire::{DaqFrame, SimDac, SupplyCmd, MAX_CHANNELS};
 use std::collections::BTreeMap;
 use std::os::fd::AsRawFd;
@@ -313,7 +313,7 @@ fn run_cyclictest(cfg: &Config) -> Option<PathFigures> {
         let _ = h.record_n(20_000_000, overflows);
     }
     let mut f = PathFigures::from_percentiles(&Percentiles::of(&h));
-    f.max_us = max_us.max(f.max_us.min(max_us.max(f.max_us)));
+    f.max_us = f.max_us.max(max_us);
     f.deadline_misses = h.count_between(period_us * 1000 + 1, u64::MAX);
     f.ccdf = ccdf(&h);
     Some(f)
@@ -808,12 +808,7 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path) -> anyhow:
                     continue;
                 }
                 let t_recv = ipc::now_ns();
-                if let Some(l) = last {
-                    if frame.seq > l + 1 {
-                        out.gaps += frame.seq - l - 1;
-                    }
-                }
-                last = Some(frame.seq);
+                out.gaps += gap(&mut last, frame.seq);
                 work.step(&frame, &mut cmd, &mut st);
                 cmd.t_ctrl_recv_ns = t_recv;
                 cmd.t_ctrl_publish_ns = ipc::now_ns();
@@ -848,12 +843,7 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path) -> anyhow:
                     continue;
                 }
                 let recv = ipc::now_ns();
-                if let Some(l) = last {
-                    if cmd.seq > l + 1 {
-                        out.gaps += cmd.seq - l - 1;
-                    }
-                }
-                last = Some(cmd.seq);
+                out.gaps += gap(&mut last, cmd.seq);
                 rej.merge(&cmd, 0..n, &i_max, &mut merged);
                 dac.seq = cmd.seq;
                 for ch in 0..n {

@@ -416,9 +416,8 @@ fn run() -> anyhow::Result<()> {
             }
         }
         Cmd::Soak { common, minutes, growth_limit_kb, json } => {
-            let cfg = common.load().map_err(anyhow::Error::msg)?;
             let dir = std::env::temp_dir().join(format!("smactl-soak-{}", std::process::id()));
-            let r = smactl::soak::soak(&common, &cfg, minutes, &dir, growth_limit_kb);
+            let r = smactl::soak::soak(&common, minutes, &dir, growth_limit_kb);
             let _ = std::fs::remove_dir_all(&dir);
             let r = r?;
             smactl::soak::print(&r);

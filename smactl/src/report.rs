@@ -18,7 +18,7 @@ use shared::tick::ChannelFigures;
 use shared::wire::{CtrlState, SupplyState};
 use shared::Config;
 use sma_law::score::StreamScore;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// Points per plotted series, at most.
 pub const MAX_POINTS: usize = 4000;
@@ -355,11 +355,4 @@ pub fn report(file: &Path, out: &Path, only: Option<&[usize]>) -> anyhow::Result
     std::fs::write(out.join("metrics.json"), serde_json::to_string_pretty(&m)?)?;
     std::fs::write(out.join("plots.json"), serde_json::to_string_pretty(&panels)?)?;
     Ok(m)
-}
-
-/// The files `report` writes into `out` for `channels` channels (for messages and tests).
-pub fn outputs(out: &Path, channels: &[usize]) -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = channels.iter().map(|c| out.join(format!("ch{c:02}.png"))).collect();
-    v.extend(["overview.png", "metrics.json", "plots.json"].iter().map(|f| out.join(f)));
-    v
 }

@@ -3,7 +3,6 @@
 
 use serde::Serialize;
 use shared::proc::CommonArgs;
-use shared::Config;
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -49,12 +48,11 @@ fn rss_kb(pid: u32) -> Option<u64> {
 
 /// Run the soak: the config as given (realtime), for `minutes`; memory growth above
 /// `growth_limit_kb` after a 5 s warm-up, or any gap, fails it.
-pub fn soak(common: &CommonArgs, cfg: &Config, minutes: f64, workdir: &Path, growth_limit_kb: u64) -> anyhow::Result<SoakReport> {
+pub fn soak(common: &CommonArgs, minutes: f64, workdir: &Path, growth_limit_kb: u64) -> anyhow::Result<SoakReport> {
     let mut common = common.clone();
     common.duration = Some(minutes * 60.0);
     common.clock = Some(shared::config::ClockMode::Realtime);
     let cfg_run = common.load().map_err(anyhow::Error::msg)?;
-    let _ = cfg;
     let start = Instant::now();
     let warm = Duration::from_secs_f64((5.0f64).min(minutes * 60.0 * 0.2));
     let mut last_sample = Instant::now() - Duration::from_secs(2);

@@ -211,12 +211,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                 }
                 continue;
             }
-            if let Some(l) = last_seq_per_inst[inst] {
-                if cmd.seq > l + 1 {
-                    stats.gaps += cmd.seq - l - 1;
-                }
-            }
-            last_seq_per_inst[inst] = Some(cmd.seq);
+            stats.gaps += shared::tick::gap(&mut last_seq_per_inst[inst], cmd.seq);
             started = true;
             match cur_seq {
                 Some(s) if cmd.seq == s => {}
