@@ -17,7 +17,9 @@
 //! with the adaptation of step 6 carried to the start of the next tick, where the measurement
 //! that belongs to the new `T_hat` is available.
 
+use crate::comp::{Compensation, SupplyState};
 use crate::kp::{KpBuildError, KpModel, OperatorRange};
+use crate::reference::Reference;
 use serde::{Deserialize, Serialize};
 
 /// KP model settings of a controller.
@@ -61,6 +63,9 @@ pub struct LawParams {
     pub dt: f64,
     /// KP model.
     pub kp: KpSettings,
+    /// What the product adds to the paper's law (all off in `paper` mode).
+    #[serde(default)]
+    pub comp: Compensation,
 }
 
 impl Default for LawParams {
@@ -74,6 +79,7 @@ impl Default for LawParams {
             theta_max: 0.04,
             dt: 0.01,
             kp: KpSettings::default(),
+            comp: Compensation::off(),
         }
     }
 }
@@ -127,6 +133,7 @@ impl LawParams {
         if !nonneg(self.kp.w0) || self.kp.w0 > self.theta_max {
             return Err(LawBuildError::Param("kp.w0"));
         }
+        self.comp.validate().map_err(LawBuildError::Param)?;
         Ok(())
     }
 }
@@ -144,7 +151,8 @@ pub struct TickOutput {
     pub t_hat: f64,
     /// Target temperature from the inverse (model units).
     pub t_r: f64,
-    /// Commanded heating input u = i^2 (A^2), after clamping.
+    /// The thermal law's heating input u (A^2), after clamping to `[0, i_max^2]`. In the
+    /// paper's law `u = i_cmd^2`; with supply inversion the command leads it.
     pub u: f64,
     /// Commanded current (A).
     pub i_cmd: f64,
@@ -165,6 +173,34 @@ pub struct ChannelController {
     ad: f64,
     bd: f64,
     u_max: f64,
+    /// Supply model (supply inversion on).
+    supply: Option<SupplyState>,
+    /// Integral of the displacement error (m).
+    z: f64,
+    /// Horizon of the feed-forward's difference (s).
+    ff_h: f64,
+    /// Learned harmonic corrections: (frequency, cos and sin coefficients) (m).
+    harm: [(f64, f64, f64); 2],
+}
+
+/// What one tick of the law takes in.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickInput {
+    /// Measured displacement (m); NaN for a missing sample.
+    pub y: f64,
+    /// Measured supply current (A); NaN when there is none.
+    pub i_meas: f64,
+    /// Reference now (m), what `y` is compared with.
+    pub r: f64,
+    /// Reference `preview_s` ahead (m), what the inverse is taken of.
+    pub r_preview: f64,
+    /// Reference `preview_s + max(dt, comp.ff_horizon_s)` ahead (m), for the feed-forward's
+    /// derivative.
+    pub r_preview_next: f64,
+    /// Time of the sample (s), the phase of the harmonic correction.
+    pub t: f64,
+    /// The reference's known frequencies (Hz; 0 for none), from [`Reference::fundamental`].
+    pub freqs: [f64; 2],
 }
 
 impl ChannelController {
@@ -187,7 +223,22 @@ impl ChannelController {
         kp.reset_memory();
         let ad = (-p.alpha * p.dt).exp();
         let bd = p.beta / p.alpha * (1.0 - ad);
-        let mut c = ChannelController { p, kp, f: vec![0.0; n], ff: 0.0, y_hat: 0.0, t_hat: 0.0, ad, bd, u_max: p.i_max * p.i_max };
+        let supply = p.comp.supply.map(|m| SupplyState::new(m, p.dt));
+        let mut c = ChannelController {
+            p,
+            kp,
+            f: vec![0.0; n],
+            ff: 0.0,
+            y_hat: 0.0,
+            t_hat: 0.0,
+            ad,
+            bd,
+            u_max: p.i_max * p.i_max,
+            supply,
+            z: 0.0,
+            ff_h: p.comp.ff_horizon_s.max(p.dt),
+            harm: [(0.0, 0.0, 0.0); 2],
+        };
         c.y_hat = c.kp.update(c.t_hat);
         c.ff = c.kp.regressor(&mut c.f);
         Ok(c)
@@ -222,10 +273,11 @@ impl ChannelController {
         eps
     }
 
-    /// The thermal law for target `t_r`: clamped u and current.
+    /// The thermal law for target `t_r` moving at `dt_r` (0 without feed-forward): clamped u
+    /// and current.
     #[inline]
-    fn thermal_law(&self, t_r: f64) -> (f64, f64) {
-        let u = ((self.p.alpha_m * (t_r - self.t_hat) + self.p.alpha * self.t_hat) / self.p.beta).clamp(0.0, self.u_max);
+    fn thermal_law(&self, t_r: f64, dt_r: f64) -> (f64, f64) {
+        let u = ((self.p.alpha_m * (t_r - self.t_hat) + self.p.alpha * self.t_hat + dt_r) / self.p.beta).clamp(0.0, self.u_max);
         (u, u.sqrt())
     }
 
@@ -237,16 +289,97 @@ impl ChannelController {
         self.ff = self.kp.regressor(&mut self.f);
     }
 
-    /// One tick: measured displacement `y` (m), reference `r` (m). Non-finite `y` is treated
-    /// as a missing sample: no adaptation this tick, the law runs on the model alone.
+    /// One tick of the paper's law: measured displacement `y` (m), reference `r` (m), no
+    /// preview and no measured current. Non-finite `y` is treated as a missing sample: no
+    /// adaptation this tick, the law runs on the model alone.
     pub fn step(&mut self, y: f64, r: f64) -> TickOutput {
+        self.step_input(TickInput { y, i_meas: f64::NAN, r, r_preview: r, r_preview_next: r, t: 0.0, freqs: [0.0; 2] })
+    }
+
+    /// One tick at time `t` of channel `ch` of `reference`: evaluates the reference now and
+    /// `preview_s` ahead and runs [`ChannelController::step_input`]. The one entry point of
+    /// the pipeline, the in-process simulation and replay.
+    pub fn tick(&mut self, y: f64, i_meas: f64, reference: &Reference, t: f64, ch: usize) -> TickOutput {
+        let r = reference.value(t, ch);
+        let pv = self.p.comp.preview_s;
+        let r_preview = if pv > 0.0 { reference.value(t + pv, ch) } else { r };
+        let r_preview_next = if self.p.comp.feedforward { reference.value(t + pv + self.ff_h, ch) } else { r_preview };
+        let freqs = match reference.fundamental() {
+            Some((f, other)) => [f, other.unwrap_or(0.0)],
+            None => [0.0; 2],
+        };
+        self.step_input(TickInput { y, i_meas, r, r_preview, r_preview_next, t, freqs })
+    }
+
+    /// Learn and evaluate the harmonic correction: returns its value at the preview time and
+    /// at the feed-forward's horizon beyond it.
+    #[inline]
+    fn harmonics(&mut self, x: &TickInput) -> (f64, f64) {
+        let c = self.p.comp;
+        if c.harmonic_rate <= 0.0 {
+            return (0.0, 0.0);
+        }
+        let e = if x.y.is_finite() { x.r - x.y } else { 0.0 };
+        let (mut now, mut next) = (0.0, 0.0);
+        let w = 2.0 * std::f64::consts::PI;
+        for (k, &f) in x.freqs.iter().enumerate() {
+            let hk = &mut self.harm[k];
+            if f != hk.0 {
+                // a new frequency (or none): start over
+                *hk = (f, 0.0, 0.0);
+            }
+            if f.is_nan() || f <= 0.0 {
+                continue;
+            }
+            let ph = w * f * x.t;
+            let g = 2.0 * c.harmonic_rate * self.p.dt * e;
+            hk.1 += g * ph.cos();
+            hk.2 += g * ph.sin();
+            let amp = (hk.1 * hk.1 + hk.2 * hk.2).sqrt();
+            if amp > c.harmonic_max_m {
+                let s = c.harmonic_max_m / amp;
+                hk.1 *= s;
+                hk.2 *= s;
+            }
+            let p1 = w * f * (x.t + c.preview_s);
+            let p2 = w * f * (x.t + c.preview_s + self.ff_h);
+            now += hk.1 * p1.cos() + hk.2 * p1.sin();
+            next += hk.1 * p2.cos() + hk.2 * p2.sin();
+        }
+        (now, next)
+    }
+
+    /// One tick with everything the law may use (see the module doc and [`crate::comp`]).
+    pub fn step_input(&mut self, x: TickInput) -> TickOutput {
         let y_hat = self.y_hat;
         let t_hat = self.t_hat;
-        let eps = if y.is_finite() { self.adapt(y) } else { 0.0 };
-        let t_r = self.kp.inverse(r);
-        let (u, i_cmd) = self.thermal_law(t_r);
-        self.propagate(u);
-        TickOutput { r, y, y_hat, t_hat, t_r, u, i_cmd, eps }
+        let c = self.p.comp;
+        let eps = if x.y.is_finite() { self.adapt(x.y) } else { 0.0 };
+        // the inverse of the reference alone: feedback added before the inverse would dither
+        // the target across the model's output, where the inverse jumps between the rising
+        // and the falling branch (the width of the dead band) from one tick to the next
+        let h = self.harmonics(&x);
+        let t_ref = self.kp.inverse(x.r_preview + h.0);
+        // displacement feedback around the inverse, as a temperature correction scaled by the
+        // model's mean slope (input range over major-loop stroke)
+        let mut t_r = t_ref;
+        if c.y_kp > 0.0 || c.y_ki > 0.0 {
+            let e = if x.y.is_finite() { x.r - x.y } else { 0.0 };
+            self.z = (self.z + c.y_ki * e * self.p.dt).clamp(-c.y_int_max, c.y_int_max);
+            let stroke = self.kp.weights().iter().sum::<f64>() * self.kp.range().span();
+            let g = if stroke > 0.0 { (self.p.kp.s_max - self.p.kp.s_min) / stroke } else { 0.0 };
+            t_r = (t_ref + g * (c.y_kp * e + self.z)).clamp(self.p.kp.s_min, self.p.kp.s_max);
+        }
+        // feed-forward of the reference's motion through the inverse, both ends on this
+        // tick's memory (between ticks the memory moves, and the inverse of one r with it)
+        let dtr = if c.feedforward { (self.kp.inverse(x.r_preview_next + h.1) - t_ref) / self.ff_h } else { 0.0 };
+        let (u, i_want) = self.thermal_law(t_r, dtr);
+        let (i_cmd, u_applied) = match self.supply.as_mut() {
+            Some(s) => s.command(i_want, x.i_meas, self.p.i_max),
+            None => (i_want, u),
+        };
+        self.propagate(u_applied);
+        TickOutput { r: x.r, y: x.y, y_hat, t_hat, t_r, u, i_cmd, eps }
     }
 }
 
@@ -259,7 +392,7 @@ impl ChannelController {
         let t_hat = self.t_hat;
         let eps = if y.is_finite() { self.adapt(y) } else { 0.0 };
         let t_r = self.kp.inverse_bisection(r, iters);
-        let (u, i_cmd) = self.thermal_law(t_r);
+        let (u, i_cmd) = self.thermal_law(t_r, 0.0);
         self.propagate(u);
         TickOutput { r, y, y_hat, t_hat, t_r, u, i_cmd, eps }
     }
@@ -268,6 +401,7 @@ impl ChannelController {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::comp::SupplyModel;
 
     #[test]
     fn observer_matches_the_analytic_solution() {
@@ -364,5 +498,79 @@ mod tests {
             }
         }
         assert!(err_last < 0.2 * err_first, "first {err_first} last {err_last}");
+    }
+
+    #[test]
+    fn paper_mode_tick_equals_the_paper_step() {
+        // with every compensation part off, tick() is the paper's law bit for bit
+        let p = LawParams { dt: 1e-3, ..LawParams::default() };
+        let (mut a, mut b) = (ChannelController::new(p).unwrap(), ChannelController::new(p).unwrap());
+        let r = Reference::Eq27 { freq_hz: 2.0 };
+        for k in 0..3000 {
+            let t = k as f64 * 1e-3;
+            let y = 0.006 + 0.002 * (7.0 * t).sin();
+            let oa = a.tick(y, 12.0, &r, t, 0);
+            let ob = b.step(y, r.value(t, 0));
+            assert_eq!(oa, ob, "tick {k}");
+        }
+    }
+
+    #[test]
+    fn compensation_never_commands_outside_zero_and_i_max() {
+        // violent, noisy, non-finite inputs; every part on with strong gains
+        let comp = Compensation { y_kp: 5.0, y_ki: 50.0, harmonic_rate: 20.0, ..Compensation::product() };
+        let p = LawParams { dt: 1e-3, i_max: 12.0, comp, ..LawParams::default() };
+        let mut c = ChannelController::new(p).unwrap();
+        let r = Reference::Sine { offset: 0.006, amplitude: 0.004, freq_hz: 10.0, phase_rad: 0.0 };
+        let mut seed = 12345u64;
+        for k in 0..20_000 {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let u = (seed >> 11) as f64 / (1u64 << 53) as f64;
+            let y = match k % 97 {
+                0 => f64::NAN,
+                1 => 1.0,
+                2 => -1.0,
+                _ => 0.03 * u,
+            };
+            let i_meas = if k % 13 == 0 { f64::NAN } else { 40.0 * u - 5.0 };
+            let o = c.tick(y, i_meas, &r, k as f64 * 1e-3, 0);
+            assert!((0.0..=12.0).contains(&o.i_cmd), "tick {k}: {}", o.i_cmd);
+            assert!(o.t_hat.is_finite() && o.t_r.is_finite());
+        }
+    }
+
+    #[test]
+    fn supply_inversion_brings_a_lagging_supply_to_the_wanted_current_sooner() {
+        // a first-order 24.5 ms supply, asked for a step to 10 A: the inverted command gets the
+        // output within 5 % several times sooner than the plain command
+        let dt = 1e-3;
+        let settle = |inv: bool| {
+            let m = SupplyModel { use_measured_current: true, ..SupplyModel::default() };
+            let mut s = SupplyState::new(m, dt);
+            let a = (-dt / 0.0245f64).exp();
+            let mut i = 0.0f64;
+            for k in 0..500 {
+                let cmd = if inv { s.command(10.0, i, 30.0).0 } else { 10.0 };
+                assert!((0.0..=30.0).contains(&cmd));
+                let target = cmd + (i - cmd) * a;
+                i += (target - i).clamp(-370.0 * dt, 370.0 * dt);
+                if (i - 10.0).abs() < 0.5 {
+                    return k;
+                }
+            }
+            500
+        };
+        let (plain, inverted) = (settle(false), settle(true));
+        assert!(inverted * 2 < plain, "plain {plain} ticks, inverted {inverted} ticks");
+    }
+
+    #[test]
+    fn bad_compensation_parameters_name_themselves() {
+        let mut p = LawParams::default();
+        p.comp.preview_s = -0.1;
+        assert_eq!(ChannelController::new(p).unwrap_err(), LawBuildError::Param("comp.preview_s"));
+        let mut p = LawParams { comp: Compensation::product(), ..LawParams::default() };
+        p.comp.supply.as_mut().unwrap().tau_s = f64::NAN;
+        assert_eq!(ChannelController::new(p).unwrap_err(), LawBuildError::Param("comp.supply.tau_s"));
     }
 }

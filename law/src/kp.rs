@@ -55,7 +55,7 @@ impl OperatorRange {
     }
     /// Output change per unit change of `p`.
     #[inline]
-    fn span(self) -> f64 {
+    pub fn span(self) -> f64 {
         match self {
             OperatorRange::Unit => 1.0,
             OperatorRange::Signed => 2.0,

@@ -7,12 +7,14 @@
 //! results for identical inputs.
 #![warn(missing_docs)]
 
+pub mod comp;
 pub mod controller;
 pub mod kp;
 pub mod model_file;
 pub mod reference;
 pub mod score;
 
-pub use controller::{ChannelController, KpSettings, LawParams, TickOutput};
+pub use comp::{Compensation, SupplyModel};
+pub use controller::{ChannelController, KpSettings, LawParams, TickInput, TickOutput};
 pub use kp::{KpModel, OperatorRange};
 pub use reference::Reference;

@@ -182,8 +182,122 @@ pub struct ControllerConfig {
     pub i_max: f64,
     /// Projection bound of the weights (m).
     pub theta_max: f64,
+    /// `default` (the paper's law plus the product's compensation, see `sma_law::comp`) or
+    /// `paper` (the paper's law alone, a faithful reproduction).
+    pub mode: ControllerMode,
+    /// Settings of the compensation parts, over the mode's defaults.
+    pub comp: CompConfig,
     /// KP model.
     pub kp: KpConfig,
+}
+
+/// `controller.mode`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ControllerMode {
+    /// The paper's law plus the product's compensation.
+    #[default]
+    Default,
+    /// The paper's law alone.
+    Paper,
+}
+
+/// `[controller.comp]` (and `channel[i].comp`): each part of the compensation, each optional
+/// over the mode's defaults (`paper` mode: all off; `default` mode:
+/// `sma_law::Compensation::product`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct CompConfig {
+    /// Reference preview (s); 0 is off.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub preview_s: Option<f64>,
+    /// Reference-derivative feed-forward.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub feedforward: Option<bool>,
+    /// Horizon of the feed-forward's difference quotient (s).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ff_horizon_s: Option<f64>,
+    /// Proportional displacement feedback around the inverse; 0 is off.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub y_kp: Option<f64>,
+    /// Integral displacement feedback around the inverse (1/s); 0 is off.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub y_ki: Option<f64>,
+    /// Bound of the integral term (m).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub y_int_max_m: Option<f64>,
+    /// Learning rate of the harmonic correction for periodic references (1/s); 0 is off.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub harmonic_rate: Option<f64>,
+    /// Bound of each learned harmonic (m).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub harmonic_max_m: Option<f64>,
+    /// Supply inversion on or off.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub supply_inversion: Option<bool>,
+    /// Supply model: first-order time constant (s).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub supply_tau_s: Option<f64>,
+    /// Supply model: slew limit (A/s).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub supply_slew_a_per_s: Option<f64>,
+    /// Time constant the inversion asks of the supply (s).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub supply_tau_c_s: Option<f64>,
+    /// Re-anchor the supply model on the measured current each tick.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub use_measured_current: Option<bool>,
+}
+
+impl CompConfig {
+    /// Apply the set fields over `c`.
+    pub fn apply(&self, c: &mut sma_law::Compensation) {
+        c.preview_s = self.preview_s.unwrap_or(c.preview_s);
+        c.feedforward = self.feedforward.unwrap_or(c.feedforward);
+        c.ff_horizon_s = self.ff_horizon_s.unwrap_or(c.ff_horizon_s);
+        c.y_kp = self.y_kp.unwrap_or(c.y_kp);
+        c.y_ki = self.y_ki.unwrap_or(c.y_ki);
+        c.y_int_max = self.y_int_max_m.unwrap_or(c.y_int_max);
+        c.harmonic_rate = self.harmonic_rate.unwrap_or(c.harmonic_rate);
+        c.harmonic_max_m = self.harmonic_max_m.unwrap_or(c.harmonic_max_m);
+        let on = self.supply_inversion.unwrap_or(c.supply.is_some());
+        if on {
+            let mut m = c.supply.unwrap_or_default();
+            m.tau_s = self.supply_tau_s.unwrap_or(m.tau_s);
+            m.slew_a_per_s = self.supply_slew_a_per_s.unwrap_or(m.slew_a_per_s);
+            m.tau_c_s = self.supply_tau_c_s.unwrap_or(m.tau_c_s);
+            m.use_measured_current = self.use_measured_current.unwrap_or(m.use_measured_current);
+            c.supply = Some(m);
+        } else {
+            c.supply = None;
+        }
+    }
+
+    /// Whether the field the law names `name` (`comp.x`) is set here.
+    fn sets(&self, name: &str) -> bool {
+        match name {
+            "comp.preview_s" => self.preview_s.is_some(),
+            "comp.ff_horizon_s" => self.ff_horizon_s.is_some(),
+            "comp.y_kp" => self.y_kp.is_some(),
+            "comp.harmonic_rate" => self.harmonic_rate.is_some(),
+            "comp.harmonic_max_m" => self.harmonic_max_m.is_some(),
+            "comp.y_ki" => self.y_ki.is_some(),
+            "comp.y_int_max" => self.y_int_max_m.is_some(),
+            "comp.supply.tau_s" => self.supply_tau_s.is_some(),
+            "comp.supply.slew_a_per_s" => self.supply_slew_a_per_s.is_some(),
+            "comp.supply.tau_c_s" => self.supply_tau_c_s.is_some(),
+            _ => false,
+        }
+    }
+}
+
+/// The config key of a law parameter name (`comp.supply.tau_s` is `comp.supply_tau_s`).
+fn comp_key(name: &str) -> String {
+    match name {
+        "comp.y_int_max" => "comp.y_int_max_m".into(),
+        n if n.starts_with("comp.supply.") => format!("comp.supply_{}", &n["comp.supply.".len()..]),
+        n => n.into(),
+    }
 }
 
 impl Default for ControllerConfig {
@@ -197,6 +311,8 @@ impl Default for ControllerConfig {
             gamma: d.gamma,
             i_max: d.i_max,
             theta_max: d.theta_max,
+            mode: ControllerMode::Default,
+            comp: CompConfig::default(),
             kp: KpConfig::default(),
         }
     }
@@ -243,6 +359,9 @@ pub struct ChannelOverride {
     pub gamma: Option<f64>,
     /// i_max.
     pub i_max: Option<f64>,
+    /// Compensation settings over `[controller.comp]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub comp: Option<CompConfig>,
 }
 
 /// `[safety]`: supply-proc's guards. Each trip forces every output to 0 A and latches a
@@ -477,8 +596,8 @@ impl Config {
                     _ => "kp",
                 };
                 let key = match self.channel.iter().position(|o| o.index == ch) {
-                    Some(i) if override_sets(&self.channel[i], name) => format!("channel[{i}].{name}"),
-                    _ => format!("controller.{name}"),
+                    Some(i) if override_sets(&self.channel[i], name) => format!("channel[{i}].{}", comp_key(name)),
+                    _ => format!("controller.{}", comp_key(name)),
                 };
                 err(f, key, format!("not a valid value for channel {ch}"))
             })?;
@@ -583,13 +702,21 @@ impl Config {
             theta_max: c.theta_max,
             dt: 1.0 / self.run.rate_hz,
             kp: KpSettings { s_min: c.kp.s_min, s_max: c.kp.s_max, k: c.kp.k, range: c.kp.operator_range, w0: c.kp.w0 },
+            comp: match c.mode {
+                ControllerMode::Paper => sma_law::Compensation::off(),
+                ControllerMode::Default => sma_law::Compensation::product(),
+            },
         };
+        c.comp.apply(&mut p.comp);
         for o in self.channel.iter().filter(|o| o.index == ch) {
             p.alpha = o.alpha.unwrap_or(p.alpha);
             p.beta = o.beta.unwrap_or(p.beta);
             p.alpha_m = o.alpha_m.unwrap_or(p.alpha_m);
             p.gamma = o.gamma.unwrap_or(p.gamma);
             p.i_max = o.i_max.unwrap_or(p.i_max);
+            if let Some(cc) = &o.comp {
+                cc.apply(&mut p.comp);
+            }
         }
         p
     }
@@ -679,7 +806,7 @@ fn override_sets(o: &ChannelOverride, name: &str) -> bool {
         "alpha_m" => o.alpha_m.is_some(),
         "gamma" => o.gamma.is_some(),
         "i_max" => o.i_max.is_some(),
-        _ => false,
+        n => o.comp.as_ref().is_some_and(|c| c.sets(n)),
     }
 }
 
@@ -764,6 +891,30 @@ mod tests {
         assert!(e.problem.contains("30"), "{e}");
         let e = parse("[run]\nchannels = 4\n[[channel]]\nindex = 2\ni_max = 31.0\n").unwrap_err();
         assert_eq!(e.key, "channel[0].i_max");
+    }
+
+    #[test]
+    fn controller_modes_and_compensation_keys() {
+        // a config file's default is the compensated controller; paper mode turns it all off
+        let c = parse("").unwrap();
+        assert_eq!(c.law_params(0).comp, sma_law::Compensation::product());
+        let c = parse("[controller]\nmode = \"paper\"\n").unwrap();
+        assert!(c.law_params(0).comp.is_off());
+        // keys over the mode, and per channel over those
+        let c = parse("[run]\nchannels = 2\n[controller.comp]\npreview_s = 0.03\nsupply_inversion = false\n[[channel]]\nindex = 1\ncomp = { preview_s = 0.01, supply_inversion = true, supply_tau_s = 0.05 }\n").unwrap();
+        let (p0, p1) = (c.law_params(0).comp, c.law_params(1).comp);
+        assert_eq!((p0.preview_s, p0.supply), (0.03, None));
+        assert_eq!(p1.preview_s, 0.01);
+        assert_eq!(p1.supply.unwrap().tau_s, 0.05);
+        // bad values name their key
+        let e = parse("[controller.comp]\npreview_s = -1.0\n").unwrap_err();
+        assert_eq!(e.key, "controller.comp.preview_s");
+        let e = parse("[controller.comp]\nsupply_tau_s = 0.0\n").unwrap_err();
+        assert_eq!(e.key, "controller.comp.supply_tau_s");
+        let e = parse("[run]\nchannels = 2\n[[channel]]\nindex = 1\ncomp = { y_kp = -2.0 }\n").unwrap_err();
+        assert_eq!(e.key, "channel[0].comp.y_kp");
+        let e = parse("[controller.comp]\npreveiw_s = 0.1\n").unwrap_err();
+        assert!(e.problem.contains("preveiw_s"), "{e}");
     }
 
     #[test]

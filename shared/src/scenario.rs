@@ -2,7 +2,7 @@
 //! fish body wave. Each is an ordinary [`Config`]; `smactl scenarios --show NAME` prints it
 //! as TOML, a starting point for a user's own file.
 
-use crate::config::{ClockMode, Config, ControllerConfig, ReferenceConfig, RunConfig, Units};
+use crate::config::{ClockMode, Config, ControllerConfig, ControllerMode, ReferenceConfig, RunConfig, Units};
 use sma_plant::{Medium, RigParams, Spread, Variant};
 
 /// A built-in scenario.
@@ -29,7 +29,7 @@ fn rig(medium: Medium) -> RigParams {
 }
 
 fn paper_controller(alpha: f64, beta: f64, alpha_m: f64) -> ControllerConfig {
-    ControllerConfig { alpha, beta, alpha_m, gamma: 20.0, ..ControllerConfig::default() }
+    ControllerConfig { alpha, beta, alpha_m, gamma: 20.0, mode: ControllerMode::Paper, ..ControllerConfig::default() }
 }
 
 fn fig8() -> Config {
@@ -88,7 +88,8 @@ fn fig11() -> Config {
 fn fish_wave() -> Config {
     Config {
         run: RunConfig { channels: 64, rate_hz: 1000.0, duration_s: 20.0, score_from_s: 10.0, clock: ClockMode::Lockstep },
-        controller: paper_controller(30.76, 3.46, 40.0),
+        // the product's default controller (the paper's law plus compensation)
+        controller: ControllerConfig { mode: ControllerMode::Default, ..paper_controller(30.76, 3.46, 40.0) },
         reference: ReferenceConfig::Wave { offset: 0.25, amplitude: 0.1, freq_hz: 1.0, phase_step_deg: 360.0 / 32.0, units: Units::In },
         rig: RigParams {
             medium: Medium::Water0347,
@@ -112,7 +113,7 @@ pub const SCENARIOS: &[Scenario] = &[
     },
     Scenario {
         name: "fish-wave",
-        about: "64 wires, 1 kHz, travelling body wave at 1 Hz, water 0.347 m/s physics preset with per-wire spread",
+        about: "64 wires, 1 kHz, travelling body wave at 1 Hz, water 0.347 m/s physics preset with per-wire spread, default controller",
         build: fish_wave,
     },
 ];

@@ -77,8 +77,7 @@ impl CtrlTick {
         let scored = frame.t_s >= self.score_from - 1e-12;
         for (i, c) in self.ctrls.iter_mut().enumerate() {
             let ch = self.begin + i;
-            let r = self.reference.value(frame.t_s, ch);
-            let o = c.step(frame.y_m[ch], r);
+            let o = c.tick(frame.y_m[ch], frame.i_meas_a[ch], &self.reference, frame.t_s, ch);
             cmd.i_cmd_a[ch] = o.i_cmd;
             cmd.t_hat_c[ch] = o.t_hat;
             cmd.y_m[ch] = frame.y_m[ch];

@@ -12,6 +12,7 @@ pub mod replay;
 pub mod report;
 pub mod sim;
 pub mod soak;
+pub mod sweep;
 pub mod up;
 
 use shared::Config;

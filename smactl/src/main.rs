@@ -137,6 +137,42 @@ enum Cmd {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Tracking frequency response on the simulated rig: the paper's configuration (100 Hz,
+    /// no compensation), this product's default (1 kHz, compensated) and the rig's physical
+    /// limit (the best 0/i_max square wave), plus the fig11 case, a 10 Hz run at half the
+    /// reachable amplitude and both with a mis-set supply model.
+    Sweep {
+        /// Medium of the simulated rig.
+        #[arg(long, default_value = "water-0.415")]
+        medium: String,
+        /// Preset variant: paper or physics.
+        #[arg(long, default_value = "paper")]
+        variant: String,
+        /// Frequencies (Hz), comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "0.5,1,2,3,5,7,10,14,20")]
+        freqs: Vec<f64>,
+        /// Sine amplitude (mm).
+        #[arg(long, default_value_t = 2.54)]
+        amplitude_mm: f64,
+        /// Sine centre (mm): mid-stroke.
+        #[arg(long, default_value_t = 6.35)]
+        offset_mm: f64,
+        /// Length of each sine run (s); the last 10 s are scored.
+        #[arg(long, default_value_t = 30.0)]
+        duration: f64,
+        /// Control rate of the default configuration (Hz).
+        #[arg(long, default_value_t = 1000.0)]
+        rate: f64,
+        /// Only the sine rows (no fig11 case, 10 Hz check or mis-set supply model).
+        #[arg(long)]
+        no_checks: bool,
+        /// Write the rows as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Plot amplitude and phase against frequency (PNG).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+    },
     /// Ask supply-proc to clear its latched faults; each is cleared only once its cause is
     /// gone (commands flowing again, temperature estimates below the limit minus the margin,
     /// displacement within the stroke limits). Exits non-zero if any fault stays latched.
@@ -413,6 +449,41 @@ fn run() -> anyhow::Result<()> {
             }
             if st.iter().any(|p| !p.faults.is_empty()) {
                 anyhow::bail!("a fault is latched (smactl reset clears it once its cause is gone)");
+            }
+        }
+        Cmd::Sweep { medium, variant, freqs, amplitude_mm, offset_mm, duration, rate, no_checks, json, plot } => {
+            let medium = sma_plant::Medium::from_name(&medium).ok_or_else(|| {
+                anyhow::anyhow!("--medium {medium}: not a medium (still-air, vortex-air, water-0.167, water-0.347, water-0.415)")
+            })?;
+            let variant = match variant.as_str() {
+                "paper" => sma_plant::Variant::Paper,
+                "physics" => sma_plant::Variant::Physics,
+                v => anyhow::bail!("--variant {v}: not a variant (paper, physics)"),
+            };
+            if freqs.is_empty() || freqs.iter().any(|f| !(f.is_finite() && *f > 0.0)) {
+                anyhow::bail!("--freqs: every frequency must be a positive number");
+            }
+            if !(amplitude_mm > 0.0 && offset_mm.is_finite() && duration > 10.0 && rate > 0.0) {
+                anyhow::bail!("--amplitude-mm must be positive, --duration above 10 s, --rate positive");
+            }
+            let a = smactl::sweep::SweepArgs {
+                medium,
+                variant,
+                freqs,
+                amplitude_m: amplitude_mm * 1e-3,
+                offset_m: offset_mm * 1e-3,
+                duration_s: duration,
+                score_last_s: 10.0,
+                rate_hz: rate,
+                no_checks,
+            };
+            let s = smactl::sweep::run(&a)?;
+            smactl::sweep::print(&s);
+            if let Some(p) = json {
+                std::fs::write(&p, serde_json::to_string_pretty(&s.rows)?).with_context(|| format!("cannot write {}", p.display()))?;
+            }
+            if let Some(p) = plot {
+                smactl::sweep::plot(&s, amplitude_mm, &p)?;
             }
         }
         Cmd::Soak { common, minutes, growth_limit_kb, json } => {

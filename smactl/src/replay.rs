@@ -60,7 +60,7 @@ pub fn replay(rec: &Recording, cfg: &Config) -> anyhow::Result<ReplayReport> {
             missing += 1;
         }
         for (ch, c) in ctrls.iter_mut().enumerate() {
-            let o = c.step(f.y_m[ch], reference.value(f.t_s, ch));
+            let o = c.tick(f.y_m[ch], f.i_meas_a[ch], &reference, f.t_s, ch);
             if complete {
                 let r = recorded[s][ch];
                 compared += 1;

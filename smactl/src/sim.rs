@@ -53,6 +53,8 @@ pub struct ChannelResult {
     pub amplitude_ratio: Option<f64>,
     /// Largest commanded current (A).
     pub max_current_a: f64,
+    /// Smallest commanded current (A).
+    pub min_current_a: f64,
     /// RMS tick-to-tick change of the commanded current (A) over the scored window.
     pub rms_current_step_a: f64,
     /// Highest true wire temperature (deg C).
@@ -271,8 +273,7 @@ impl Loop {
         let t = self.k as f64 * dt;
         self.rig.sample(&mut self.samples);
         for (ch, c) in self.ctrls.iter_mut().enumerate() {
-            let r = self.reference.value(t, ch);
-            let out = c.step(self.samples[ch].y, r);
+            let out = c.tick(self.samples[ch].y, self.samples[ch].i, &self.reference, t, ch);
             self.outs[ch] = out;
             self.rig.set_current(ch, out.i_cmd);
         }
@@ -300,6 +301,7 @@ struct Scorer {
     all_y: Vec<Vec<f64>>,
     keep_all: bool,
     max_i: Vec<f64>,
+    min_i: Vec<f64>,
     max_t: Vec<f64>,
     last_i: Vec<f64>,
     di2: Vec<f64>,
@@ -310,6 +312,7 @@ impl Scorer {
     fn row(&mut self, row: &TraceRow) {
         let ch = row.ch;
         self.max_i[ch] = self.max_i[ch].max(row.out.i_cmd);
+        self.min_i[ch] = self.min_i[ch].min(row.out.i_cmd);
         self.max_t[ch] = self.max_t[ch].max(row.truth.t);
         if self.keep_all {
             self.all_r[ch].push(row.out.r);
@@ -359,6 +362,7 @@ pub fn run_recorded(cfg: &Config, sink: &mut dyn TickSink, record: Option<&std::
         all_y: vec![Vec::new(); n],
         keep_all: steps,
         max_i: vec![0.0; n],
+        min_i: vec![f64::INFINITY; n],
         max_t: vec![f64::MIN; n],
         last_i: vec![f64::NAN; n],
         di2: vec![0.0; n],
@@ -399,6 +403,7 @@ pub fn run_recorded(cfg: &Config, sink: &mut dyn TickSink, record: Option<&std::
                 phase_lag_deg: lag,
                 amplitude_ratio: ratio,
                 max_current_a: sc.max_i[ch],
+                min_current_a: sc.min_i[ch],
                 rms_current_step_a: if sc.ndi[ch] > 0 { (sc.di2[ch] / sc.ndi[ch] as f64).sqrt() } else { 0.0 },
                 max_true_temp_c: sc.max_t[ch],
                 steps,

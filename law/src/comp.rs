@@ -1,0 +1,208 @@
+//! What the product's default controller adds to the paper's law. Every part is a plain
+//! parameter with an "off" value, and [`Compensation::off`] (the `paper` mode) turns them all
+//! off, so the paper's law stays a faithful reproduction. Pure, like the rest of the law.
+//!
+//! The parts, in the order a tick uses them:
+//! - **preview** (`preview_s`): the reference is known ahead, so the inverse is taken of
+//!   `r(t + preview_s)`; it hides the delays the loop cannot remove (the supply's remaining
+//!   lag, the wire's heat-up).
+//! - **displacement feedback around the inverse** (`y_kp`, `y_ki`): the target the inverse
+//!   turns into a temperature is `r(t + preview) + y_kp e + y_ki int(e)`, `e = r(t) - y(t)`,
+//!   so the KP model's error (the rig's dead band after each reversal, which the 5.8 K ridges
+//!   and the slow adaptation only chase) is corrected through the inverse, where it is
+//!   linearised by the model's slope. The integral is clamped to `y_int_max`.
+//! - **reference-derivative feed-forward** (`feedforward`): the thermal law becomes
+//!   `u = (alpha_m (T_r - T_hat) + alpha T_hat + dT_r/dt) / beta`, so T_hat follows a moving
+//!   target without the reference model's lag `1/alpha_m`.
+//! - **supply inversion** (`supply`): a model of the supply (first order with time constant
+//!   `tau_s`, slew limit, `0..i_max`, cannot sink) turns the wanted current into a command
+//!   that brings the supply's output to it with the faster time constant `tau_c_s`; the model
+//!   is re-anchored every tick on the measured current when there is one, so a mis-set
+//!   `tau_s` changes only the lead's gain, never an integrated state. The observer is then fed
+//!   the supply's modelled output, not the command.
+//!
+//! - **harmonic learning** (`harmonic_rate`): for references with known frequencies (sine,
+//!   wave, Eq. 27's two components) a learned sinusoid per frequency is added to the target
+//!   before the inverse (adaptive feed-forward cancellation, a repetitive-control relative).
+//!
+//! Measured effect of each part, switched off alone (water 0.415 m/s paper-matched rig,
+//! 1 kHz, fig11 case / 10 Hz at half the reachable amplitude; RMS error % of p-p):
+//! all on 4.4 % / 10.8 %; preview off 4.5 % / 179 %; feed-forward off 4.4 % (current step
+//! 0.50 A instead of 0.24 A) / 155 %; displacement feedback off 9.4 % / 10.9 %; supply
+//! inversion off 7.1 % / 137 %; harmonic learning off 9.5 % (amplitude ratio 1.38) / 12.0 %.
+//! The paper's law: 17.9 % (100 Hz) / 39.7 %. Choices that measured worse and were dropped:
+//! the feedback added to the target before the inverse (current chatter 2.5-4 A RMS per tick:
+//! the target dithers across the model output, where the inverse jumps across the dead
+//! band), a one-tick difference for the feed-forward (chatter from the inverse's flat
+//! stretches; 10 ms and 20 ms horizons measured 0.54 A and 0.28 A), and `y_kp` 2-3 (4.7-6.9 %
+//! at best, 85-97 % where it limit-cycles). `smactl sweep` re-measures all of this.
+
+use serde::{Deserialize, Serialize};
+
+/// The supply model used to invert the supply's lag.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SupplyModel {
+    /// First-order time constant of the supply (s).
+    pub tau_s: f64,
+    /// Slew limit of the supply (A/s).
+    pub slew_a_per_s: f64,
+    /// Time constant the inversion asks of the supply's output (s), below `tau_s`.
+    pub tau_c_s: f64,
+    /// Re-anchor the model on the measured current each tick (when the sample has one).
+    pub use_measured_current: bool,
+}
+
+impl Default for SupplyModel {
+    /// The simulated rig's HP 6268B (plant-model.md section 6): 24.5 ms, 370 A/s.
+    fn default() -> Self {
+        SupplyModel { tau_s: 0.0245, slew_a_per_s: 370.0, tau_c_s: 0.008, use_measured_current: true }
+    }
+}
+
+/// The additions to the paper's law (see the module doc).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Compensation {
+    /// Preview of the reference (s); 0 is off.
+    pub preview_s: f64,
+    /// Reference-derivative feed-forward in the thermal law.
+    pub feedforward: bool,
+    /// Horizon of the feed-forward's difference quotient (s), at least one period: the KP
+    /// inverse is piecewise linear with flat stretches, so a one-tick difference jumps.
+    pub ff_horizon_s: f64,
+    /// Proportional displacement feedback around the inverse (m per m); 0 is off.
+    pub y_kp: f64,
+    /// Integral displacement feedback around the inverse (1/s); 0 is off.
+    pub y_ki: f64,
+    /// Bound of the integral term (m).
+    pub y_int_max: f64,
+    /// Supply inversion; `None` is off.
+    pub supply: Option<SupplyModel>,
+    /// Learning rate of the harmonic correction for periodic references (1/s); 0 is off.
+    /// At each of the reference's known frequencies it learns a sinusoid `a cos + b sin`
+    /// added to the target before the inverse, driven by the error's projection on that
+    /// frequency (adaptive feed-forward cancellation). Being a pure sinusoid it never reverses
+    /// the temperature's direction between the reference's own reversals, which matters on a
+    /// wire with a dead band after every reversal.
+    pub harmonic_rate: f64,
+    /// Bound of each learned harmonic's amplitude (m).
+    pub harmonic_max_m: f64,
+}
+
+impl Default for Compensation {
+    fn default() -> Self {
+        Compensation::product()
+    }
+}
+
+impl Compensation {
+    /// Everything off: the paper's law.
+    pub const fn off() -> Self {
+        Compensation {
+            preview_s: 0.0,
+            feedforward: false,
+            ff_horizon_s: 0.0,
+            y_kp: 0.0,
+            y_ki: 0.0,
+            y_int_max: 0.0,
+            supply: None,
+            harmonic_rate: 0.0,
+            harmonic_max_m: 0.0,
+        }
+    }
+
+    /// The product's default.
+    pub fn product() -> Self {
+        Compensation {
+            preview_s: 0.02,
+            feedforward: true,
+            ff_horizon_s: 0.02,
+            y_kp: 1.0,
+            y_ki: 5.0,
+            y_int_max: 0.003,
+            supply: Some(SupplyModel::default()),
+            harmonic_rate: 1.0,
+            harmonic_max_m: 0.01,
+        }
+    }
+
+    /// True when every part is off.
+    pub fn is_off(&self) -> bool {
+        *self == Compensation::off()
+    }
+
+    /// Check every parameter; names the first bad one.
+    pub fn validate(&self) -> Result<(), &'static str> {
+        let nonneg = |v: f64| v.is_finite() && v >= 0.0;
+        if !nonneg(self.preview_s) || self.preview_s > 1.0 {
+            return Err("comp.preview_s");
+        }
+        if !nonneg(self.ff_horizon_s) || self.ff_horizon_s > 1.0 {
+            return Err("comp.ff_horizon_s");
+        }
+        if !nonneg(self.y_kp) {
+            return Err("comp.y_kp");
+        }
+        if !nonneg(self.y_ki) {
+            return Err("comp.y_ki");
+        }
+        if !nonneg(self.y_int_max) {
+            return Err("comp.y_int_max");
+        }
+        if !nonneg(self.harmonic_rate) {
+            return Err("comp.harmonic_rate");
+        }
+        if !nonneg(self.harmonic_max_m) {
+            return Err("comp.harmonic_max_m");
+        }
+        if let Some(s) = &self.supply {
+            if !(s.tau_s.is_finite() && s.tau_s > 0.0) {
+                return Err("comp.supply.tau_s");
+            }
+            if !(s.slew_a_per_s.is_finite() && s.slew_a_per_s > 0.0) {
+                return Err("comp.supply.slew_a_per_s");
+            }
+            if !(s.tau_c_s.is_finite() && s.tau_c_s > 0.0) {
+                return Err("comp.supply.tau_c_s");
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The supply model's state inside a controller.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct SupplyState {
+    m: SupplyModel,
+    /// Modelled output current (A).
+    pub i: f64,
+    a: f64,
+    gain: f64,
+    max_step: f64,
+}
+
+impl SupplyState {
+    pub(crate) fn new(m: SupplyModel, dt: f64) -> Self {
+        let a = (-dt / m.tau_s).exp();
+        let ac = (-dt / m.tau_c_s).exp();
+        SupplyState { m, i: 0.0, a, gain: (1.0 - ac) / (1.0 - a), max_step: m.slew_a_per_s * dt }
+    }
+
+    /// The command that brings the output toward `i_want` within one tick as the faster
+    /// closed time constant would, clamped to `[0, i_max]`; advances the model with it and
+    /// returns `(command, mean u = i^2 over the tick)`.
+    pub(crate) fn command(&mut self, i_want: f64, i_meas: f64, i_max: f64) -> (f64, f64) {
+        if self.m.use_measured_current && i_meas.is_finite() {
+            self.i = i_meas.clamp(0.0, i_max);
+        }
+        let i0 = self.i;
+        let i_set = (i0 + self.gain * (i_want - i0)).clamp(0.0, i_max);
+        let target = i_set + (i0 - i_set) * self.a;
+        let i1 = (i0 + (target - i0).clamp(-self.max_step, self.max_step)).max(0.0);
+        self.i = i1;
+        // mean of i^2 over the tick for a linear current ramp from i0 to i1
+        let u = (i0 * i0 + i0 * i1 + i1 * i1) / 3.0;
+        (i_set, u)
+    }
+}
