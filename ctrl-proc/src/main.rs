@@ -147,6 +147,9 @@ fn run() -> Result<(), String> {
             break;
         }
     }
+    // the loop is over: shutdown's own allocations (sd_notify, iceoryx2 tearing down
+    // connections) are not the loop's
+    watch.freeze(&health);
     shared::proc::notify_stopping(&format!("{name}: stopping"));
     watch.finish(&mut stats, &health);
     health.publish(&stats, watch.base(), 0);

@@ -257,6 +257,9 @@ fn run() -> Result<(), String> {
         stats.ticks += 1;
         health.tick(frame.t_publish_ns, &stats, watch.base(), 0);
     }
+    // the loop is over: shutdown's own allocations (sd_notify, iceoryx2 tearing down
+    // connections) are not the loop's
+    watch.freeze(&health);
     shared::proc::notify_stopping("daq: stopping");
     watch.finish(&mut stats, &health);
     health.publish(&stats, watch.base(), 0);

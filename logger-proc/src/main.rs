@@ -289,7 +289,10 @@ fn run() -> Result<(), String> {
     let (mut f_daq, mut f_cmd, mut f_st, mut f_sup, mut f_dac, mut f_h) =
         (DaqFrame::zeroed(), SupplyCmd::zeroed(), CtrlState::zeroed(), SupplyState::zeroed(), SimDac::zeroed(), Health::zeroed());
     let mut stats = LoopStats::default();
-    let mut drain = |acc: &mut Vec<Account>, h_acc: &mut Vec<u64>| -> Result<u64, String> {
+    // drains every topic; returns the DAQ frames taken and, when there were any, the progress
+    // to publish (the caller publishes it, so that it can stop counting allocations first at
+    // the run's end)
+    let mut drain = |acc: &mut Vec<Account>, h_acc: &mut Vec<u64>| -> Result<(u64, Option<LoggerProgress>), String> {
         let mut got = 0;
         while daq.take(&mut f_daq).map_err(e)? {
             acc[0].see(0, f_daq.seq);
@@ -298,7 +301,6 @@ fn run() -> Result<(), String> {
         }
         if got > 0 {
             progress.daq_seq = f_daq.seq;
-            let _ = progress_out.send(&progress);
         }
         while cmd.take(&mut f_cmd).map_err(e)? {
             acc[1].see(f_cmd.instance as usize, f_cmd.seq);
@@ -322,8 +324,9 @@ fn run() -> Result<(), String> {
                 push(Rec::Health(i as u8, f_h));
             }
         }
-        Ok(got)
+        Ok((got, if got > 0 { Some(progress) } else { None }))
     };
+    let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
     let mut watch = shared::proc::AllocWatch::default();
     // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
     shared::alloc::arm_pool();
@@ -333,14 +336,26 @@ fn run() -> Result<(), String> {
         if stats.ticks < shared::proc::WARMUP_TICKS {
             health.connect();
         }
-        stats.ticks += drain(&mut acc, &mut h_acc)?;
+        let (got, prog) = drain(&mut acc, &mut h_acc)?;
+        stats.ticks += got;
+        if stats.ticks >= n_ticks {
+            // the run's last frame is in: stop counting (its peers now leave, and iceoryx2
+            // allocates to rebuild its connection lists)
+            watch.freeze(&health);
+        }
+        if let Some(p) = prog {
+            let _ = progress_out.send(&p);
+        }
         stats.gaps = acc.iter().map(|a| a.gaps).sum();
         health.tick(ipc::now_ns(), &stats, watch.base(), 0);
     }
+    // the loop is over: shutdown's own allocations (sd_notify, iceoryx2 tearing down
+    // connections) are not the loop's
+    watch.freeze(&health);
     shared::proc::notify_stopping("logger: stopping");
     // the last samples of the run
     std::thread::sleep(Duration::from_millis(50));
-    stats.ticks += drain(&mut acc, &mut h_acc)?;
+    stats.ticks += drain(&mut acc, &mut h_acc)?.0;
     watch.finish(&mut stats, &health);
     stats.gaps = acc.iter().map(|a| a.gaps).sum();
     for (n, c) in health_names.iter().zip(&h_acc) {

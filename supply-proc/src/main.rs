@@ -305,9 +305,10 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                 cur_done = true;
                 have.iter_mut().for_each(|h| *h = false);
                 if seq + 1 >= n_ticks {
-                    // the run is over: outputs to 0 A
-                    outputs.zero();
+                    // the run is over: stop counting (peers now leave, and iceoryx2 allocates
+                    // to rebuild its connection lists), outputs to 0 A
                     watch.freeze(&health);
+                    outputs.zero();
                 }
             }
         }
@@ -363,6 +364,9 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
         }
         health.tick(now, &stats, watch.base(), fault_bits);
     }
+    // the loop is over: what follows is shutdown (the 0 A write below reaches a notifier whose
+    // listeners may have left, and iceoryx2 allocates to rebuild its connection list)
+    watch.freeze(&health);
     outputs.zero();
     shared::proc::notify_stopping("supply: stopping, outputs at 0 A");
     watch.finish(&mut stats, &health);
