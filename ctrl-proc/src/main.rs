@@ -23,7 +23,8 @@ struct Args {
     /// Which `pipeline.ctrl_instances` entry this process runs (0 when there is one).
     #[arg(long, default_value_t = 0)]
     instance: usize,
-    /// Save each owned channel's adapted KP model to DIR/model-<ch>.json when stopping.
+    /// Keep each owned channel's adapted KP model in DIR/model-<ch>.json: loaded at start-up
+    /// when present (a warm start), saved every `pipeline.model_save_s` and when stopping.
     #[arg(long)]
     save_models: Option<std::path::PathBuf>,
 }
@@ -49,6 +50,45 @@ fn run() -> Result<(), String> {
         format!("--instance {}: the config has {} controller instance(s) (pipeline.ctrl_instances)", args.instance, ranges.len())
     })?;
     let mut work = CtrlTick::new(&cfg, b..e)?;
+    // warm start from the last checkpoint, channel by channel; a bad file is named and set
+    // aside, and that channel starts as the config says
+    let mut saver = None;
+    let handoff = std::sync::Arc::new(shared::checkpoint::Handoff::new(work.weight_count()));
+    let saver_stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    if let Some(dir) = &args.save_models {
+        std::fs::create_dir_all(dir).map_err(|e| format!("--save-models {}: {e}", dir.display()))?;
+        let mut warm = Vec::new();
+        for ch in b..e {
+            let template = work.controllers()[ch - b].model().clone();
+            match shared::checkpoint::load(dir, ch, &template) {
+                shared::checkpoint::Saved::None => {}
+                shared::checkpoint::Saved::Model(m) => {
+                    work.warm_start(ch, m)?;
+                    warm.push(ch);
+                }
+                shared::checkpoint::Saved::Bad(why) => {
+                    eprintln!("ctrl-proc: channel {ch}: not warm-started: {why} (moved aside to .bad)");
+                }
+            }
+        }
+        if !warm.is_empty() {
+            eprintln!(
+                "ctrl-proc: warm start: {} of {} channels ({}..={}) from the checkpoints in {}",
+                warm.len(),
+                e - b,
+                warm[0],
+                warm[warm.len() - 1],
+                dir.display()
+            );
+        }
+        let templates = work.controllers().iter().map(|c| sma_law::model_file::ModelFile::from_model(c.model())).collect();
+        // spawned before the real-time settings, so it runs SCHED_OTHER on any CPU
+        let every = std::time::Duration::from_secs_f64(cfg.pipeline.model_save_s);
+        saver = Some(
+            shared::checkpoint::spawn_saver(dir.clone(), b, templates, handoff.clone(), every, saver_stop.clone())
+                .map_err(|e| format!("model saver thread: {e}"))?,
+        );
+    }
 
     let name = format!("ctrl-proc-{}", args.instance);
     let node = ipc::node(&cfg.ipc, &name).map_err(|e| e.to_string())?;
@@ -136,6 +176,7 @@ fn run() -> Result<(), String> {
                 stats.deadline_misses += 1;
             }
             health.tick(done, &stats, watch.base(), 0);
+            handoff.offer(|buf| work.weights_into(buf));
             if frame.seq + 1 >= n_ticks {
                 // the run's last frame: stop counting; stay up until stopped (leaving now
                 // would make supply-proc tear down our connection while it may still be
@@ -154,13 +195,14 @@ fn run() -> Result<(), String> {
     watch.finish(&mut stats, &health);
     health.publish(&stats, watch.base(), 0);
 
+    saver_stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    if let Some(t) = saver {
+        let _ = t.join();
+    }
     if let Some(dir) = &args.save_models {
-        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
         for (i, c) in work.controllers().iter().enumerate() {
-            let p = dir.join(format!("model-{}.json", b + i));
             let mf = sma_law::model_file::ModelFile::from_model(c.model());
-            std::fs::write(&p, serde_json::to_string_pretty(&mf).map_err(|e| e.to_string())?)
-                .map_err(|e| format!("{}: {e}", p.display()))?;
+            shared::checkpoint::write_model(&shared::checkpoint::path(dir, b + i), &mf)?;
         }
     }
     let figures = work.figures();

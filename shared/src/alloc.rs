@@ -15,6 +15,10 @@
 //!   on free), reported as `loop_pool_allocs`.
 //!
 //! A pool that runs dry falls back to the system allocator, which [`allocations`] then shows.
+//!
+//! A helper thread that does I/O off the tick path (ctrl-proc's model saver) calls
+//! [`exempt_this_thread`]: its allocations go to the system allocator uncounted, so the
+//! counts stay those of the tick loop's thread.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::UnsafeCell;
@@ -39,6 +43,21 @@ static HEAD: AtomicU64 = AtomicU64::new(0);
 static ARMED: AtomicBool = AtomicBool::new(false);
 static SYS: AtomicU64 = AtomicU64::new(0);
 static POOLED: AtomicU64 = AtomicU64::new(0);
+
+thread_local! {
+    // const-initialised, no destructor: safe to read from inside the allocator
+    static EXEMPT: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Take this thread's allocations out of the counts and the pool (helper threads only).
+pub fn exempt_this_thread() {
+    EXEMPT.with(|e| e.set(true));
+}
+
+#[inline]
+fn exempt() -> bool {
+    EXEMPT.try_with(|e| e.get()).unwrap_or(false)
+}
 
 fn base() -> usize {
     POOL.0.get() as usize
@@ -106,6 +125,10 @@ fn fits(l: &Layout) -> bool {
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        if exempt() {
+            // SAFETY: forwarded unchanged to the system allocator.
+            return unsafe { System.alloc(l) };
+        }
         if ARMED.load(Ordering::Relaxed) && fits(&l) {
             if let Some(i) = pop() {
                 POOLED.fetch_add(1, Ordering::Relaxed);
@@ -150,7 +173,9 @@ unsafe impl GlobalAlloc for Counting {
                 q
             }
             None => {
-                SYS.fetch_add(1, Ordering::Relaxed);
+                if !exempt() {
+                    SYS.fetch_add(1, Ordering::Relaxed);
+                }
                 // SAFETY: a system block.
                 unsafe { System.realloc(p, l, n) }
             }

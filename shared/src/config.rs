@@ -420,11 +420,21 @@ pub struct PipelineConfig {
     pub lockstep_timeout_s: f64,
     /// Whether logger-proc is part of the run (daq-proc waits for it before the first tick).
     pub logger: bool,
+    /// How often ctrl-proc checkpoints its adapted KP models when run with `--save-models`
+    /// (s); 0: only at a clean stop.
+    pub model_save_s: f64,
 }
 
 impl Default for PipelineConfig {
     fn default() -> Self {
-        PipelineConfig { ctrl_instances: Vec::new(), watchdog_ticks: 5, peer_timeout_s: 10.0, lockstep_timeout_s: 2.0, logger: true }
+        PipelineConfig {
+            ctrl_instances: Vec::new(),
+            watchdog_ticks: 5,
+            peer_timeout_s: 10.0,
+            lockstep_timeout_s: 2.0,
+            logger: true,
+            model_save_s: 10.0,
+        }
     }
 }
 
@@ -653,6 +663,9 @@ impl Config {
         }
         if !(sf.y_min_m.is_finite() && sf.y_max_m.is_finite() && sf.y_min_m < sf.y_max_m) {
             return Err(err(f, "safety.y_max_m", "the stroke limits must be numbers with y_min_m < y_max_m"));
+        }
+        if !(pl.model_save_s.is_finite() && pl.model_save_s >= 0.0) {
+            return Err(err(f, "pipeline.model_save_s", "must be 0 (only at stop) or a positive number of seconds"));
         }
         if pl.watchdog_ticks == 0 {
             return Err(err(f, "pipeline.watchdog_ticks", "must be at least 1"));

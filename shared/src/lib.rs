@@ -4,6 +4,7 @@
 #![warn(missing_docs)]
 
 pub mod alloc;
+pub mod checkpoint;
 pub mod config;
 pub mod ipc;
 pub mod proc;

@@ -101,6 +101,31 @@ impl CtrlTick {
         &self.ctrls
     }
 
+    /// Restart owned channel `ch` (absolute index) from `model`'s weights (a warm start).
+    pub fn warm_start(&mut self, ch: usize, model: sma_law::KpModel) -> Result<(), String> {
+        let i = ch.checked_sub(self.begin).filter(|i| *i < self.ctrls.len()).ok_or_else(|| format!("channel {ch} is not owned"))?;
+        let p = *self.ctrls[i].params();
+        self.ctrls[i] = ChannelController::with_model(p, model).map_err(|e| format!("channel {ch}: {e}"))?;
+        Ok(())
+    }
+
+    /// Number of weights of all owned channels together.
+    pub fn weight_count(&self) -> usize {
+        self.ctrls.iter().map(|c| c.model().n()).sum()
+    }
+
+    /// Copy every owned channel's weights, channel after channel, into `out`
+    /// (`weight_count()` long). Allocation-free.
+    #[inline]
+    pub fn weights_into(&self, out: &mut [f64]) {
+        let mut off = 0;
+        for c in &self.ctrls {
+            let w = c.model().weights();
+            out[off..off + w.len()].copy_from_slice(w);
+            off += w.len();
+        }
+    }
+
     /// Per-channel tracking figures so far.
     pub fn figures(&self) -> Vec<ChannelFigures> {
         self.scores

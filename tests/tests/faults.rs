@@ -1,7 +1,7 @@
 //! Fault tolerance of the realtime pipeline (1 kHz, 64 channels), measured from its recording:
 //! kill -9 and SIGSTOP of ctrl-proc drive every output to 0 A within the watchdog's 5 ticks and latch the
-//! fault; a restarted ctrl-proc plus `smactl reset` resumes tracking without restarting the
-//! others; `smactl reset` is refused while the cause is present; kill -9 of daq-proc also
+//! fault; a restarted ctrl-proc warm-starts from the checkpoints the killed one left, and with
+//! `smactl reset` resumes tracking without restarting the others; `smactl reset` is refused while the cause is present; kill -9 of daq-proc also
 //! ends at 0 A.
 
 use nix::sys::signal::{kill, Signal};
@@ -72,6 +72,9 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
         r.cpus = vec![std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) - 1];
     }
     cfg.ipc = iso.ipc();
+    cfg.pipeline.model_save_s = 1.0;
+    let models = dir.path().join("models");
+    let models_s = models.display().to_string();
     let cfg_path = dir.path().join("faults.toml");
     std::fs::write(&cfg_path, cfg.to_toml()).unwrap();
     let rec = dir.path().join("faults.mcap");
@@ -80,7 +83,7 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
     let mut procs = Procs(vec![
         spawn("logger-proc", &cfg_path, &iso, &["--record", &rec_s], &log("logger")),
         spawn("supply-proc", &cfg_path, &iso, &[], &log("supply")),
-        spawn("ctrl-proc", &cfg_path, &iso, &[], &log("ctrl")),
+        spawn("ctrl-proc", &cfg_path, &iso, &["--save-models", &models_s], &log("ctrl")),
         spawn("daq-proc", &cfg_path, &iso, &[], &log("daq")),
     ]);
     let (logger, supply, ctrl, daq) = (0, 1, 2, 3);
@@ -97,8 +100,15 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
     assert!(!ok && st.contains("watchdog"), "the watchdog fault is latched: {st}");
     let (ok, out) = smactl(&["reset"], &cfg_path, &iso);
     assert!(!ok && out.contains("refused") && out.contains("watchdog"), "no controller, no reset: {out}");
-    // restart the controller only; reset once its commands flow
-    procs.0[ctrl] = spawn("ctrl-proc", &cfg_path, &iso, &[], &log("ctrl2"));
+    // the killed controller left its checkpoints (saved every second, adapted weights)
+    let w0 = cfg.controller.kp.w0;
+    for ch in 0..64 {
+        let m = shared::config::load_model(&shared::checkpoint::path(&models, ch))
+            .unwrap_or_else(|e| panic!("checkpoint of channel {ch}: {e}"));
+        assert!(m.weights().iter().any(|w| (w - w0).abs() > 1e-9), "channel {ch}: checkpoint holds adapted weights");
+    }
+    // restart the controller only; it warm-starts from them; reset once its commands flow
+    procs.0[ctrl] = spawn("ctrl-proc", &cfg_path, &iso, &["--save-models", &models_s], &log("ctrl2"));
     std::thread::sleep(Duration::from_secs(2));
     let (ok, out) = smactl(&["reset"], &cfg_path, &iso);
     assert!(ok, "reset with the controller back: {out}");
@@ -127,6 +137,8 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
         let _ = procs.0[i].wait();
     }
     let supply_log = std::fs::read_to_string(log("supply")).unwrap();
+    let ctrl2_log = std::fs::read_to_string(log("ctrl2")).unwrap();
+    assert!(ctrl2_log.contains("warm start: 64 of 64 channels"), "the restarted controller warm-started: {ctrl2_log}");
 
     let r = sma_recorder::read::Recording::open(&rec).unwrap_or_else(|e| panic!("{e}\n{supply_log}"));
     let period = (1e9 / cfg.run.rate_hz) as u64;
