@@ -125,8 +125,9 @@ fn run() -> Result<(), String> {
     let rt = shared::rt::apply(&cfg.rt.daq, "daq-proc")?;
     let mut health = HealthPub::open(&node, &cfg, "daq", role::DAQ, rt.fifo).map_err(|e| e.to_string())?;
 
-    // peers: every controller instance (and the logger) subscribed, supply-proc publishing
-    let want_subs = n_inst + cfg.pipeline.logger as usize;
+    // peers: every controller instance, supply-proc (its frame watchdog) and the logger
+    // subscribed, supply-proc publishing
+    let want_subs = n_inst + 1 + cfg.pipeline.logger as usize;
     let ok = shared::proc::wait_for(cfg.pipeline.peer_timeout_s, || daq.subscribers() >= want_subs && dac.publishers() >= 1);
     if !ok {
         if ipc::stop_requested() {

@@ -414,6 +414,10 @@ pub struct PipelineConfig {
     pub ctrl_instances: Vec<[usize; 2]>,
     /// Ticks without a complete command before supply-proc forces every output to 0 A.
     pub watchdog_ticks: u32,
+    /// Realtime: DAQ frames out after the last complete tick before supply-proc forces every
+    /// output to 0 A (frames arriving without their commands: the controller is dead or hung);
+    /// 0 turns this watchdog off.
+    pub watchdog_frames: u32,
     /// How long a process waits for its peers at start-up (s).
     pub peer_timeout_s: f64,
     /// Lockstep: how long daq-proc waits for the previous tick's command (s).
@@ -430,6 +434,7 @@ impl Default for PipelineConfig {
         PipelineConfig {
             ctrl_instances: Vec::new(),
             watchdog_ticks: 5,
+            watchdog_frames: 2,
             peer_timeout_s: 10.0,
             lockstep_timeout_s: 2.0,
             logger: true,

@@ -11,7 +11,7 @@ use shared::config::ClockMode;
 use shared::ipc::{self, names, In, Out};
 use shared::proc::{CommonArgs, HealthPub, LoopStats};
 use shared::tick::{latency_histogram, Percentiles, Rejections};
-use shared::wire::{control, fault, role, SimDac, SupplyCmd, SupplyControl, SupplyState, MAX_CHANNELS};
+use shared::wire::{control, fault, role, DaqFrame, SimDac, SupplyCmd, SupplyControl, SupplyState, MAX_CHANNELS};
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -39,6 +39,8 @@ struct Summary {
     clamped_above_i_max: u64,
     rejected_wrong_owner: u64,
     watchdog_trips: u64,
+    /// ... of them by the frame watchdog (frames arriving, commands not)
+    watchdog_frame_trips: u64,
     /// Over-temperature guard trips (safety.t_hat_max_c).
     over_temp_trips: u64,
     /// Stroke-limit guard trips (safety.y_min_m / y_max_m).
@@ -130,6 +132,9 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     let node = ipc::node(&cfg.ipc, "supply-proc").map_err(|e| e.to_string())?;
     let cmd_in = In::<SupplyCmd>::open(&node, &cfg.ipc.service(names::SUPPLY_CMD), n_inst).map_err(|e| e.to_string())?;
     let state_out = Out::<SupplyState>::open(&node, &cfg.ipc.service(names::SUPPLY_STATE), 1).map_err(|e| e.to_string())?;
+    // the DAQ frames, for the frame watchdog (subscribed before the SimDac publisher exists:
+    // daq-proc starts once it sees that publisher, and must count this subscriber by then)
+    let daq_in = In::<DaqFrame>::open(&node, &cfg.ipc.service(names::DAQ), 1).map_err(|e| e.to_string())?;
     let dac = Out::<SimDac>::open(&node, &cfg.ipc.service(names::SIM_DAC), 1).map_err(|e| e.to_string())?;
     let control_in =
         In::<SupplyControl>::open(&node, &cfg.ipc.service(names::SUPPLY_CONTROL), CONTROL_PUBLISHERS).map_err(|e| e.to_string())?;
@@ -176,6 +181,16 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     // without commands, so it still trips after `watchdog_ticks` periods.
     let watchdog_waits: u32 = if realtime { cfg.pipeline.watchdog_ticks.max(1) } else { 1 };
     let mut silent_waits: u32 = 0;
+    // The frame watchdog (realtime): DAQ frames keep coming but the commands for them do not,
+    // so the controller is dead or hung, not the machine stalled; trips once
+    // `pipeline.watchdog_frames` frames newer than the last complete tick are out (the first
+    // of them is then a period overdue), 2-3 ticks after the last output. A stall of the
+    // whole machine delays the frames too, and does not trip it.
+    let watchdog_frames = if realtime { cfg.pipeline.watchdog_frames as u64 } else { 0 };
+    let mut daq_frame = DaqFrame::zeroed();
+    let mut last_daq_seq: Option<u64> = None;
+    let mut last_applied_seq: Option<u64> = None;
+    let mut frame_trips = 0u64;
     // the guards' view of every channel, for trips and for deciding a reset
     let mut last_t_hat = vec![0.0f64; n];
     let mut last_y = vec![0.0f64; n];
@@ -275,6 +290,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                 };
                 applied += 1;
                 last_apply_ns = t_apply;
+                last_applied_seq = Some(seq);
                 silent_waits = 0;
                 h_cs.saturating_record(cur_recv.saturating_sub(cur_ctrl_pub).max(1));
                 h_sa.saturating_record(t_apply.saturating_sub(cur_recv).max(1));
@@ -349,6 +365,23 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
         }
         // armed once the warm-up ticks are through (iceoryx2 connects lazily, first ticks are slow)
         let armed = started && applied >= shared::proc::WARMUP_TICKS;
+        while daq_in.take(&mut daq_frame).map_err(|e| e.to_string())? {
+            last_daq_seq = Some(daq_frame.seq);
+        }
+        if let (true, Some(d), Some(a)) =
+            (armed && watchdog_frames > 0 && fault_bits & fault::WATCHDOG == 0, last_daq_seq, last_applied_seq)
+        {
+            if d >= a + watchdog_frames && a + 1 < n_ticks {
+                fault_bits |= fault::WATCHDOG;
+                trips += 1;
+                frame_trips += 1;
+                outputs.zero();
+                eprintln!(
+                    "supply-proc: watchdog: DAQ frame {d} is out but no complete command since tick {a} ({:.1} ms): every output at 0 A, fault latched",
+                    (now - last_apply_ns) as f64 / 1e6
+                );
+            }
+        }
         if armed && fault_bits & fault::WATCHDOG == 0 && now > last_apply_ns + watchdog_ns && silent_waits >= watchdog_waits {
             let finished = cur_seq.map(|s| s + 1 >= n_ticks).unwrap_or(false);
             if !finished {
@@ -388,6 +421,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
         clamped_above_i_max: rej.above_i_max,
         rejected_wrong_owner: owner,
         watchdog_trips: trips,
+        watchdog_frame_trips: frame_trips,
         over_temp_trips,
         stroke_trips,
         resets_cleared,

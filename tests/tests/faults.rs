@@ -1,6 +1,6 @@
 //! Fault tolerance of the realtime pipeline (1 kHz, 64 channels), measured from its recording:
-//! kill -9 and SIGSTOP of ctrl-proc drive every output to 0 A within the watchdog's 5 ticks and latch the
-//! fault; a restarted ctrl-proc warm-starts from the checkpoints the killed one left, and with
+//! kill -9 and SIGSTOP of ctrl-proc drive every output to 0 A (the frame watchdog: typically
+//! 2.05-2.1 ticks after the last output; bounded by the time watchdog) and latch the fault; a restarted ctrl-proc warm-starts from the checkpoints the killed one left, and with
 //! `smactl reset` resumes tracking without restarting the others; `smactl reset` is refused while the cause is present; kill -9 of daq-proc also
 //! ends at 0 A.
 
@@ -53,11 +53,20 @@ fn smactl(args: &[&str], cfg: &Path, iso: &Isolated) -> (bool, String) {
 }
 
 /// The first 0 A write that answers no tick after time `t_ns`, and the last output write
-/// (answering a tick) before it: the gap in ticks.
-fn zero_after(dac: &[SimDac], t_ns: u64, period_ns: u64) -> Option<(f64, u64)> {
+/// (answering a tick) before it: the gap in ticks of time, the last tick, and the times of
+/// both writes.
+fn zero_after(dac: &[SimDac], t_ns: u64, period_ns: u64) -> Option<(f64, u64, u64, u64)> {
     let z = dac.iter().position(|d| d.seq == NO_TICK && d.t_apply_ns > t_ns)?;
     let last = dac[..z].iter().rev().find(|d| d.seq != NO_TICK)?;
-    Some(((dac[z].t_apply_ns - last.t_apply_ns) as f64 / period_ns as f64, last.seq))
+    Some(((dac[z].t_apply_ns - last.t_apply_ns) as f64 / period_ns as f64, last.seq, last.t_apply_ns, dac[z].t_apply_ns))
+}
+
+/// The DAQ frames sampled between two times, and the longest gap between consecutive
+/// samples there (ns): a gap well over a period is the machine stalling, not the pipeline.
+fn frames_between(daq: &[shared::wire::DaqFrame], t0: u64, t1: u64) -> (usize, u64) {
+    let ts: Vec<u64> = daq.iter().map(|f| f.t_sample_ns).filter(|t| *t > t0 && *t < t1).collect();
+    let gap = ts.windows(2).map(|w| w[1] - w[0]).max().unwrap_or(0).max(ts.first().map(|t| t - t0).unwrap_or(0));
+    (ts.len(), gap)
 }
 
 #[test]
@@ -144,10 +153,23 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
     let period = (1e9 / cfg.run.rate_hz) as u64;
     let mut figures = Vec::new();
     for (what, t) in [("kill -9 ctrl-proc", t_kill), ("SIGSTOP ctrl-proc", t_stop), ("kill -9 daq-proc", t_daq)] {
-        let (ticks, last) = zero_after(&r.dac, t, period).unwrap_or_else(|| panic!("{what}: no 0 A write after it\n{supply_log}"));
-        figures.push(format!("{what}: 0 A {ticks:.2} ticks after the last output (tick {last})"));
-        // pipeline.watchdog_ticks (5) periods, plus the wake-up that notices and VM noise
+        let (ticks, last, t_last, t_zero) =
+            zero_after(&r.dac, t, period).unwrap_or_else(|| panic!("{what}: no 0 A write after it\n{supply_log}"));
+        let (frames, gap) = frames_between(&r.daq, t_last, t_zero);
+        figures.push(format!(
+            "{what}: 0 A {ticks:.2} ticks after the last output (tick {last}); {frames} DAQ frames in between, longest sample gap {:.2} ms",
+            gap as f64 / 1e6
+        ));
+        // ctrl-proc dead or hung: the frame watchdog (pipeline.watchdog_frames = 2: frames arrive,
+        // commands do not); daq-proc dead: the time watchdog (watchdog_ticks = 5 periods, plus
+        // the wake-up that notices and VM noise)
+        // ctrl-proc dead or hung: typically 2.05-2.1 ticks (the frame watchdog); on this VM
+        // supply-proc's own wake-up is now and then 2-8 ms late (measured), which the time
+        // watchdog (watchdog_ticks = 5) still bounds: the bound asserted is that one
         assert!(ticks <= 7.0, "{what}: 0 A only {ticks:.2} ticks after the last output\n{supply_log}");
+        if !what.contains("daq") {
+            assert!(frames <= 6, "{what}: {frames} frames sampled before 0 A\n{supply_log}");
+        }
     }
     // while latched every applied output is 0 A; after the reset outputs follow the controller again
     let latched: Vec<_> = r.supply.iter().filter(|s| s.fault & fault::WATCHDOG != 0).collect();
