@@ -455,20 +455,104 @@ pub fn safe_prefix(bytes: &[u8]) -> &[u8] {
                     return Some(false);
                 }
                 Some(match comp {
-                    b"" => rlen == usize_,
+                    b"" => rlen == usize_ && records_sane(records),
                     // a corrupted zstd stream can make the reader's decompressor ask for
                     // absurd memory: decompress once here with a hard cap instead
-                    b"zstd" => zstd::bulk::decompress(records, usize_ as usize).map(|d| d.len() as u64 == usize_).unwrap_or(false),
+                    b"zstd" => zstd::bulk::decompress(records, usize_ as usize)
+                        .map(|d| d.len() as u64 == usize_ && records_sane(&d))
+                        .unwrap_or(false),
                     _ => false, // this recorder writes only zstd or uncompressed chunks
                 })
             })();
             if ok != Some(true) {
                 return &bytes[..pos];
             }
+        } else if !record_sane(op, &bytes[body..end as usize]) {
+            return &bytes[..pos];
         }
         pos = end as usize;
     }
     bytes
+}
+
+/// Whether every record of a chunk's record stream is well-formed ([`record_sane`]).
+fn records_sane(mut b: &[u8]) -> bool {
+    while !b.is_empty() {
+        let Some((&op, rest)) = b.split_first() else { return false };
+        let Some(len) = rest.get(..8).map(|l| u64::from_le_bytes(l.try_into().unwrap())) else { return false };
+        let Some(body) = usize::try_from(len).ok().and_then(|l| rest.get(8..8usize.checked_add(l)?)) else { return false };
+        if op == 0x06 || !record_sane(op, body) {
+            return false; // no chunk inside a chunk
+        }
+        b = &rest[8 + body.len()..];
+    }
+    true
+}
+
+/// A bounds-checked reader over one record's body.
+struct Fields<'a>(&'a [u8]);
+
+impl<'a> Fields<'a> {
+    fn take(&mut self, n: usize) -> Option<&'a [u8]> {
+        let (h, t) = (self.0.get(..n)?, self.0.get(n..)?);
+        self.0 = t;
+        Some(h)
+    }
+    fn fixed(&mut self, n: usize) -> Option<()> {
+        self.take(n).map(|_| ())
+    }
+    fn u32(&mut self) -> Option<u32> {
+        self.take(4).map(|b| u32::from_le_bytes(b.try_into().unwrap()))
+    }
+    fn u64(&mut self) -> Option<u64> {
+        self.take(8).map(|b| u64::from_le_bytes(b.try_into().unwrap()))
+    }
+    /// A u32-length-prefixed string or byte array.
+    fn str(&mut self) -> Option<&'a [u8]> {
+        let n = self.u32()? as usize;
+        self.take(n)
+    }
+    /// A u32-byte-length-prefixed map or array whose entries `entry` reads.
+    fn group(&mut self, entry: impl Fn(&mut Fields<'a>) -> Option<()>) -> Option<()> {
+        let n = self.u32()? as usize;
+        let mut g = Fields(self.take(n)?);
+        while !g.0.is_empty() {
+            entry(&mut g)?;
+        }
+        Some(())
+    }
+    fn str_map(&mut self) -> Option<()> {
+        self.group(|g| g.str().and_then(|_| g.str()).map(|_| ()))
+    }
+}
+
+/// Whether a record's variable-length fields (strings, byte arrays, maps, arrays) all fit
+/// inside its body: the mcap crate sizes its allocations from those lengths, and a
+/// corrupted one made it ask for 8e18 bytes and abort. Opcodes per the MCAP specification.
+fn record_sane(op: u8, body: &[u8]) -> bool {
+    let mut f = Fields(body);
+    let ok = match op {
+        0x01 => f.str().and_then(|_| f.str()).map(|_| ()), // header
+        0x02 => f.fixed(20),                               // footer
+        0x03 => f.fixed(2).and_then(|_| f.str()).and_then(|_| f.str()).and_then(|_| f.str()).map(|_| ()), // schema
+        0x04 => f.fixed(4).and_then(|_| f.str()).and_then(|_| f.str()).and_then(|_| f.str_map()), // channel
+        0x05 => f.fixed(22),                               // message
+        0x07 => f.fixed(2).and_then(|_| f.group(|g| g.fixed(16))), // message index
+        0x08 => f.fixed(32).and_then(|_| f.group(|g| g.fixed(10))).and_then(|_| f.fixed(8)).and_then(|_| f.str()).and_then(|_| f.fixed(16)), // chunk index
+        0x09 => f.fixed(16).and_then(|_| f.str()).and_then(|_| f.str()).and_then(|_| {
+            let n = usize::try_from(f.u64()?).ok()?;
+            f.take(n)?;
+            f.fixed(4)
+        }), // attachment
+        0x0A => f.fixed(40).and_then(|_| f.str()).and_then(|_| f.str()).map(|_| ()), // attachment index
+        0x0B => f.fixed(42).and_then(|_| f.group(|g| g.fixed(10))),                  // statistics
+        0x0C => f.str().and_then(|_| f.str_map()),                                   // metadata
+        0x0D => f.fixed(16).and_then(|_| f.str()).map(|_| ()),                       // metadata index
+        0x0E => f.fixed(17),                                                         // summary offset
+        0x0F => f.fixed(4),                                                          // data end
+        _ => Some(()),                                                               // unknown: skipped by readers
+    };
+    ok.is_some()
 }
 
 /// Reading a recording back (replay, report, tests).

@@ -5,12 +5,12 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 use shared::wire::DaqFrame;
 use std::collections::BTreeMap;
 
-/// Open check (issue 7): the mcap 0.26 reader still aborts on some corrupted inputs by
-/// allocating from an untrusted length (8.4e18 bytes seen) on a path other than the chunk
-/// decompression that `safe_prefix` now guards. Run by hand with `-- --ignored`;
-/// `FUZZ_DUMP=1` leaves the input that aborted in /tmp/fuzz-last.mcap.
+/// 100 000 mutations (byte overwrites, bit flips, truncations) of a small recording. The mcap
+/// 0.26 reader sizes allocations from lengths inside records and aborted the process on
+/// corrupted ones (8.4e18 bytes asked for); `safe_prefix` now checks every record's
+/// variable-length fields, inside chunks too, before the crate sees them.
+/// `FUZZ_DUMP=1` leaves the input being read in /tmp/fuzz-last.mcap (for a crash).
 #[test]
-#[ignore = "open: mcap 0.26 aborts on some corrupted records; see the doc comment"]
 fn recording_reader_survives_100k_mutated_files() {
     let dir = std::env::temp_dir().join(format!("rec-fuzz-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
