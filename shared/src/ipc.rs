@@ -160,7 +160,8 @@ pub struct In<T: ZeroCopySend + Debug + Copy + 'static> {
     name: String,
     factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>,
     subscriber: Subscriber<Svc, T, ()>,
-    listener: Listener<Svc>,
+    /// None for a polled port ([`In::open_polled`]).
+    listener: Option<Listener<Svc>>,
 }
 
 fn pubsub<T: ZeroCopySend + Debug + Copy + 'static>(
@@ -239,7 +240,16 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
         let ps = pubsub::<T>(node, name, max_publishers)?;
         let subscriber = ps.subscriber_builder().buffer_size(BUFFER).create().map_err(|e| ipc_err(name, explain_open(e)))?;
         let listener = event(node, name)?.listener_builder().create().map_err(|e| ipc_err(name, explain_open(e)))?;
-        Ok(In { name: name.to_string(), factory: ps, subscriber, listener })
+        Ok(In { name: name.to_string(), factory: ps, subscriber, listener: Some(listener) })
+    }
+
+    /// A subscriber without a listener, for a port that is only polled (`take`) from a loop
+    /// woken by something else: the publisher's notifications then go to nobody instead of
+    /// piling up in a socket no one drains. [`In::wait`] on it returns false at once.
+    pub fn open_polled(node: &Node<Svc>, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
+        let ps = pubsub::<T>(node, name, max_publishers)?;
+        let subscriber = ps.subscriber_builder().buffer_size(BUFFER).create().map_err(|e| ipc_err(name, explain_open(e)))?;
+        Ok(In { name: name.to_string(), factory: ps, subscriber, listener: None })
     }
 
     /// Service name.
@@ -272,9 +282,10 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
     /// 3-tick watchdog tripped after 30 ms instead of 3 ms.
     pub fn wait(&self, timeout: Duration) -> bool {
         use iceoryx2::prelude::FileDescriptorBased;
+        let Some(listener) = self.listener.as_ref() else { return false };
         // SAFETY: the descriptor belongs to the listener, which outlives this call; ppoll
         // only reads it.
-        let fd = unsafe { self.listener.file_descriptor().native_handle() };
+        let fd = unsafe { listener.file_descriptor().native_handle() };
         let mut pfd = nix::libc::pollfd { fd, events: nix::libc::POLLIN, revents: 0 };
         let ts = nix::libc::timespec { tv_sec: timeout.as_secs() as _, tv_nsec: timeout.subsec_nanos() as _ };
         // SAFETY: one pollfd we own, a timespec we own, no signal mask change.
@@ -283,13 +294,15 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
             return false;
         }
         let mut got = false;
-        let _ = self.listener.try_wait(|_| got = true);
+        let _ = listener.try_wait(|_| got = true);
         got
     }
 
     /// Consume pending notifications without blocking.
     pub fn drain_events(&self) {
-        let _ = self.listener.try_wait(|_| {});
+        if let Some(l) = self.listener.as_ref() {
+            let _ = l.try_wait(|_| {});
+        }
     }
 }
 

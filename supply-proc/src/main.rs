@@ -134,7 +134,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     let state_out = Out::<SupplyState>::open(&node, &cfg.ipc.service(names::SUPPLY_STATE), 1).map_err(|e| e.to_string())?;
     // the DAQ frames, for the frame watchdog (subscribed before the SimDac publisher exists:
     // daq-proc starts once it sees that publisher, and must count this subscriber by then)
-    let daq_in = In::<DaqFrame>::open(&node, &cfg.ipc.service(names::DAQ), 1).map_err(|e| e.to_string())?;
+    let daq_in = In::<DaqFrame>::open_polled(&node, &cfg.ipc.service(names::DAQ), 1).map_err(|e| e.to_string())?;
     let dac = Out::<SimDac>::open(&node, &cfg.ipc.service(names::SIM_DAC), 1).map_err(|e| e.to_string())?;
     let control_in =
         In::<SupplyControl>::open(&node, &cfg.ipc.service(names::SUPPLY_CONTROL), CONTROL_PUBLISHERS).map_err(|e| e.to_string())?;
