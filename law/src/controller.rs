@@ -289,9 +289,10 @@ impl ChannelController {
         self.ff = self.kp.regressor(&mut self.f);
     }
 
-    /// One tick of the paper's law: measured displacement `y` (m), reference `r` (m), no
-    /// preview and no measured current. Non-finite `y` is treated as a missing sample: no
-    /// adaptation this tick, the law runs on the model alone.
+    /// One tick from a measured displacement `y` (m) and the reference `r` (m) alone: no
+    /// preview, no feed-forward motion, no measured current, no known frequencies (with
+    /// [`Compensation::off`], the paper's law exactly). Non-finite `y` is treated as a missing
+    /// sample: no adaptation this tick, the law runs on the model alone.
     pub fn step(&mut self, y: f64, r: f64) -> TickOutput {
         self.step_input(TickInput { y, i_meas: f64::NAN, r, r_preview: r, r_preview_next: r, t: 0.0, freqs: [0.0; 2] })
     }
