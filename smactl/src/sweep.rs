@@ -147,7 +147,7 @@ pub fn base_config(a: &SweepArgs, mode: ControllerMode) -> Config {
 }
 
 fn tracking_row(cfg: &Config, config: &str, reference: &str, freq: f64, ref_amp_m: f64) -> anyhow::Result<Row> {
-    let (res, _) = sim::run_keep(cfg, &mut |_: &sim::TraceRow| {})?;
+    let res = sim::run(cfg, &mut |_: &sim::TraceRow| {})?;
     let c = &res.channels[0];
     Ok(Row {
         freq_hz: freq,
