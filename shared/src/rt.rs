@@ -88,11 +88,59 @@ fn hold_cpu_latency(us: i32) -> std::io::Result<()> {
     Ok(())
 }
 
+/// Pin the calling thread to `cpus`, keeping its scheduling policy. The error names the CPU
+/// that does not exist or the refused call.
+fn pin_this_thread(cpus: &[usize]) -> Result<(), String> {
+    let mut set = nix::sched::CpuSet::new();
+    let n = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let missing: Vec<String> =
+        cpus.iter().filter(|&&c| c >= n || set.set(c).is_err()).map(|c| format!("cpu {c} does not exist (this machine has {n})")).collect();
+    if !missing.is_empty() {
+        return Err(missing.join("; "));
+    }
+    nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &set).map_err(|e| format!("sched_setaffinity failed ({e})"))
+}
+
+/// Put the calling thread back on SCHED_OTHER (threads inherit the policy of the thread that
+/// starts them).
+fn set_this_thread_normal() {
+    use thread_priority::unix::{set_thread_priority_and_policy, thread_native_id, NormalThreadSchedulePolicy, ThreadSchedulePolicy};
+    let normal = ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Other);
+    if let Ok(p) = 0u8.try_into() {
+        let _ = set_thread_priority_and_policy(thread_native_id(), thread_priority::ThreadPriority::Crossplatform(p), normal);
+    }
+}
+
+/// Start the process's teardown thread: a SCHED_OTHER thread pinned to `cpus` that only
+/// sleeps. The kernel frees a killed process's memory in the context of its last exiting
+/// thread; on the loop's core a SCHED_OTHER thread always exits after the SCHED_FIFO loop
+/// thread, so that work (3 ms measured for a killed ctrl-proc on the development VM, whose
+/// kernel is not preemptible) runs below every real-time task instead of at the loop's
+/// priority, where it held off daq-proc's next sample and so the frame watchdog.
+fn spawn_teardown_thread(cpus: Vec<usize>) -> std::io::Result<()> {
+    std::thread::Builder::new().name("teardown".into()).stack_size(64 * 1024).spawn(move || {
+        crate::alloc::exempt_this_thread();
+        if !cpus.is_empty() {
+            let _ = pin_this_thread(&cpus); // apply() reports a CPU that does not exist
+        }
+        set_this_thread_normal();
+        loop {
+            std::thread::park();
+        }
+    })?;
+    Ok(())
+}
+
 /// Apply `cfg` to the calling thread/process. `name` is the process name for messages.
+/// Threads the calling thread starts afterwards inherit its SCHED_FIFO policy: start helper
+/// threads meant to stay SCHED_OTHER before calling it.
 pub fn apply(cfg: &RtConfig, name: &str) -> Result<RtStatus, String> {
     let mut st = RtStatus::default();
     if !cfg.enabled {
         return Ok(st);
+    }
+    if let Err(e) = spawn_teardown_thread(cfg.cpus.clone()) {
+        st.problems.push(format!("teardown thread: {e}"));
     }
     if cfg.mlockall {
         use nix::sys::mman::{mlockall, MlockAllFlags};
@@ -111,20 +159,9 @@ pub fn apply(cfg: &RtConfig, name: &str) -> Result<RtStatus, String> {
         }
     }
     if !cfg.cpus.is_empty() {
-        let mut set = nix::sched::CpuSet::new();
-        let n = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-        let mut ok = true;
-        for &c in &cfg.cpus {
-            if c >= n || set.set(c).is_err() {
-                st.problems.push(format!("cpu {c} does not exist (this machine has {n})"));
-                ok = false;
-            }
-        }
-        if ok {
-            match nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &set) {
-                Ok(()) => st.pinned = true,
-                Err(e) => st.problems.push(format!("sched_setaffinity failed ({e})")),
-            }
+        match pin_this_thread(&cfg.cpus) {
+            Ok(()) => st.pinned = true,
+            Err(e) => st.problems.push(e),
         }
     }
     if cfg.priority > 0 {
@@ -144,4 +181,49 @@ pub fn apply(cfg: &RtConfig, name: &str) -> Result<RtStatus, String> {
         eprintln!("warning: {msg}; continuing without it");
     }
     Ok(st)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The threads of this process named `name`: (tid, scheduling policy number from
+    /// /proc/<tid>/stat field 41, allowed CPUs list).
+    fn threads_named(name: &str) -> Vec<(String, String, String)> {
+        let mut out = Vec::new();
+        for e in std::fs::read_dir("/proc/self/task").unwrap().flatten() {
+            let dir = e.path();
+            let comm = std::fs::read_to_string(dir.join("comm")).unwrap_or_default();
+            if comm.trim() != name {
+                continue;
+            }
+            let stat = std::fs::read_to_string(dir.join("stat")).unwrap();
+            let after = &stat[stat.rfind(')').unwrap() + 2..];
+            let policy = after.split(' ').nth(38).unwrap().to_string();
+            let status = std::fs::read_to_string(dir.join("status")).unwrap();
+            let cpus = status.lines().find(|l| l.starts_with("Cpus_allowed_list:")).unwrap().split(':').nth(1).unwrap().trim().to_string();
+            out.push((e.file_name().to_string_lossy().to_string(), policy, cpus));
+        }
+        out
+    }
+
+    #[test]
+    fn real_time_setup_leaves_a_sched_other_teardown_thread_on_the_loops_cpus() {
+        let last = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) - 1;
+        // no priority, no locking: this checks the thread, in any test environment
+        let cfg = RtConfig { enabled: true, priority: 0, cpus: vec![last], mlockall: false, prefault_stack_kb: 0, ..RtConfig::default() };
+        let before = threads_named("teardown").len();
+        std::thread::spawn(move || {
+            let st = apply(&cfg, "test").unwrap();
+            assert!(st.pinned, "{:?}", st.problems);
+        })
+        .join()
+        .unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        let t = threads_named("teardown");
+        assert_eq!(t.len(), before + 1, "one teardown thread started: {t:?}");
+        let (_, policy, cpus) = t.last().unwrap();
+        assert_eq!(policy, "0", "SCHED_OTHER");
+        assert_eq!(cpus, &last.to_string(), "pinned to the loop's CPU");
+    }
 }

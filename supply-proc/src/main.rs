@@ -173,14 +173,15 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     let mut last_apply_ns = ipc::now_ns();
     let mut last_seq_per_inst: Vec<Option<u64>> = vec![None; n_inst];
     let mut started = false;
-    // The watchdog trips on time without a complete command AND on this many of our own
-    // wake-ups in a row that found none. Time alone is not enough on a loaded machine: after
-    // the whole CPU stalls (a VM losing its vCPU for 10 ms, an SMI), supply-proc has the
-    // highest priority and wakes first, before daq-proc and ctrl-proc have had a chance to
-    // deliver the overdue tick. A controller that hangs or dies keeps us waking every period
-    // without commands, so it still trips after `watchdog_ticks` periods.
-    let watchdog_waits: u32 = if realtime { cfg.pipeline.watchdog_ticks.max(1) } else { 1 };
-    let mut silent_waits: u32 = 0;
+    // The watchdog trips on time without a complete command AND on `watchdog_ticks` periods
+    // of our own waits in a row that timed out without one. Time alone is not enough on a
+    // loaded machine: after the whole CPU stalls (a VM losing its vCPU for 10 ms, an SMI),
+    // supply-proc has the highest priority and wakes first, before daq-proc and ctrl-proc have
+    // had a chance to deliver the overdue tick; a wait that ends late counts at most twice the
+    // time it asked for. A controller that hangs or dies keeps our waits timing out, so it still trips
+    // after `watchdog_ticks` periods.
+    let watchdog_wait_ns: u64 = if realtime { cfg.pipeline.watchdog_ticks.max(1) as u64 * period_ns } else { 1 };
+    let mut silent_ns: u64 = 0;
     // The frame watchdog (realtime): DAQ frames keep coming but the commands for them do not,
     // so the controller is dead or hung, not the machine stalled; trips once
     // `pipeline.watchdog_frames` frames newer than the last complete tick are out (the first
@@ -198,13 +199,23 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     let safety = cfg.safety.clone();
     let mut req = SupplyControl::zeroed();
     let wait_step = Duration::from_nanos(period_ns.clamp(100_000, 10_000_000));
+    // Once a wait has timed out (a command is overdue) and until the watchdog trips, wait in
+    // eighths of a period: the DAQ frames are polled, not waited on (their notifications
+    // would wake us at every publish, ahead of ctrl-proc), so this is how soon the frame
+    // watchdog sees a frame arrive. With whole-period waits a frame published a little late
+    // was seen a period later: 3.1 ticks to 0 A instead of 2.1 (2 of 20 runs on the VM).
+    let fine_step = Duration::from_nanos((period_ns / 8).max(20_000)).min(wait_step);
 
     let mut watch = shared::proc::AllocWatch::default();
     // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
     shared::alloc::arm_pool();
     while !ipc::stop_requested() {
-        if !cmd_in.wait(wait_step) {
-            silent_waits = silent_waits.saturating_add(1);
+        let step = if realtime && silent_ns > 0 && fault_bits & fault::WATCHDOG == 0 { fine_step } else { wait_step };
+        let t_wait = ipc::now_ns();
+        if !cmd_in.wait(step) {
+            // at most twice what it asked for: a wait that ended late was a stall of ours
+            let step_ns = step.as_nanos() as u64;
+            silent_ns = silent_ns.saturating_add((ipc::now_ns() - t_wait).min(2 * step_ns));
         }
         while cmd_in.take(&mut cmd).map_err(|e| e.to_string())? {
             watch.tick(stats.ticks, &health);
@@ -291,7 +302,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                 applied += 1;
                 last_apply_ns = t_apply;
                 last_applied_seq = Some(seq);
-                silent_waits = 0;
+                silent_ns = 0;
                 h_cs.saturating_record(cur_recv.saturating_sub(cur_ctrl_pub).max(1));
                 h_sa.saturating_record(t_apply.saturating_sub(cur_recv).max(1));
                 h_e2e.saturating_record(t_apply.saturating_sub(cur_t_sample).max(1));
@@ -348,7 +359,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
             fault_bits &= !cleared;
             if cleared != 0 {
                 resets_cleared += 1;
-                silent_waits = 0;
+                silent_ns = 0;
             }
             if refused != 0 {
                 resets_refused += 1;
@@ -371,7 +382,9 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
         if let (true, Some(d), Some(a)) =
             (armed && watchdog_frames > 0 && fault_bits & fault::WATCHDOG == 0, last_daq_seq, last_applied_seq)
         {
-            if d >= a + watchdog_frames && a + 1 < n_ticks {
+            // and a command overdue by a period: a controller working through a backlog (the
+            // first ticks, while iceoryx2 connects) is behind on frames but still answering
+            if d >= a + watchdog_frames && a + 1 < n_ticks && now >= last_apply_ns + period_ns {
                 fault_bits |= fault::WATCHDOG;
                 trips += 1;
                 frame_trips += 1;
@@ -382,7 +395,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                 );
             }
         }
-        if armed && fault_bits & fault::WATCHDOG == 0 && now > last_apply_ns + watchdog_ns && silent_waits >= watchdog_waits {
+        if armed && fault_bits & fault::WATCHDOG == 0 && now > last_apply_ns + watchdog_ns && silent_ns >= watchdog_wait_ns {
             let finished = cur_seq.map(|s| s + 1 >= n_ticks).unwrap_or(false);
             if !finished {
                 fault_bits |= fault::WATCHDOG;

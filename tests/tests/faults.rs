@@ -1,6 +1,6 @@
 //! Fault tolerance of the realtime pipeline (1 kHz, 64 channels), measured from its recording:
-//! kill -9 and SIGSTOP of ctrl-proc drive every output to 0 A (the frame watchdog: typically
-//! 2.05-2.1 ticks after the last output; bounded by the time watchdog) and latch the fault; a restarted ctrl-proc warm-starts from the checkpoints the killed one left, and with
+//! kill -9 and SIGSTOP of ctrl-proc drive every output to 0 A within 3 ticks of the last
+//! output (the frame watchdog) and latch the fault; a restarted ctrl-proc warm-starts from the checkpoints the killed one left, and with
 //! `smactl reset` resumes tracking without restarting the others; `smactl reset` is refused while the cause is present; kill -9 of daq-proc also
 //! ends at 0 A.
 
@@ -98,7 +98,7 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
     let (logger, supply, ctrl, daq) = (0, 1, 2, 3);
     std::thread::sleep(Duration::from_secs(3));
     let (ok, st) = smactl(&["status"], &cfg_path, &iso);
-    assert!(ok, "all four alive, no fault: {st}");
+    assert!(ok, "all four alive, no fault: {st}\n{}", std::fs::read_to_string(log("supply")).unwrap_or_default());
 
     // 1. kill -9 of the controller
     let t_kill = shared::ipc::now_ns();
@@ -160,15 +160,15 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
             "{what}: 0 A {ticks:.2} ticks after the last output (tick {last}); {frames} DAQ frames in between, longest sample gap {:.2} ms",
             gap as f64 / 1e6
         ));
-        // ctrl-proc dead or hung: the frame watchdog (pipeline.watchdog_frames = 2: frames arrive,
-        // commands do not); daq-proc dead: the time watchdog (watchdog_ticks = 5 periods, plus
-        // the wake-up that notices and VM noise)
-        // ctrl-proc dead or hung: typically 2.05-2.1 ticks (the frame watchdog); on this VM
-        // supply-proc's own wake-up is now and then 2-8 ms late (measured), which the time
-        // watchdog (watchdog_ticks = 5) still bounds: the bound asserted is that one
-        assert!(ticks <= 7.0, "{what}: 0 A only {ticks:.2} ticks after the last output\n{supply_log}");
+        // ctrl-proc dead or hung: the frame watchdog (pipeline.watchdog_frames = 2: frames
+        // arrive, commands do not), 2.05-2.3 ticks measured; the bound is 3 ticks.
+        // daq-proc dead: the time watchdog (watchdog_ticks = 5 periods, plus the wake-up that
+        // notices), 5.1-5.8 ticks measured.
+        let bound = if what.contains("daq") { 7.0 } else { 3.0 };
+        let f = figures.last().unwrap();
+        assert!(ticks <= bound, "{what}: 0 A only {ticks:.2} ticks after the last output: {f}\n{supply_log}");
         if !what.contains("daq") {
-            assert!(frames <= 6, "{what}: {frames} frames sampled before 0 A\n{supply_log}");
+            assert!(frames <= 6, "{what}: {frames} frames sampled before 0 A: {f}\n{supply_log}");
         }
     }
     // while latched every applied output is 0 A; after the reset outputs follow the controller again
