@@ -123,11 +123,11 @@ where
             for (i, l) in lines.iter().enumerate() {
                 let c = SERIES[i % SERIES.len()];
                 let pts = l.points.iter().copied().filter(|p| p.0.is_finite() && p.1.is_finite());
-                chart
-                    .draw_series(LineSeries::new(pts, c.stroke_width(2)))
-                    .map_err(e)?
-                    .label(l.label)
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+                let series = chart.draw_series(LineSeries::new(pts, c.stroke_width(2))).map_err(e)?;
+                // an unlabelled line (e.g. one that only keeps a colour slot) gets no legend entry
+                if !l.label.is_empty() {
+                    series.label(l.label).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+                }
             }
             if lines.iter().any(|l| !l.label.is_empty()) {
                 chart

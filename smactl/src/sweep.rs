@@ -490,7 +490,7 @@ pub fn plot(s: &Sweep, ref_amp_mm: f64, path: &std::path::Path) -> anyhow::Resul
         &[
             crate::plot::Line { label: "paper", points: &lag_p },
             crate::plot::Line { label: "default", points: &lag_d },
-            crate::plot::Line { label: "", points: &[] },
+            crate::plot::Line { label: "", points: &[] }, // keeps the limit row's colour slot: 45 deg matches -3 dB
             crate::plot::Line { label: "45 deg", points: &l45 },
         ],
     )
