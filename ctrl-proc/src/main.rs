@@ -170,6 +170,7 @@ fn run() -> Result<(), String> {
             state_out.send(&st).map_err(|e| e.to_string())?;
             compute.saturating_record(c_ns.max(1));
             let done = ipc::now_ns();
+            stats.mark(t_recv);
             stats.ticks += 1;
             stats.worst_cycle_ns = stats.worst_cycle_ns.max(done - t_recv);
             if realtime && done > frame.t_sample_ns + period_ns {

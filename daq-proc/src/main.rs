@@ -255,6 +255,7 @@ fn run() -> Result<(), String> {
             src.advance(dt);
             stats.worst_cycle_ns = stats.worst_cycle_ns.max(ipc::now_ns() - frame.t_sample_ns);
         }
+        stats.mark(frame.t_sample_ns);
         stats.ticks += 1;
         health.tick(frame.t_publish_ns, &stats, watch.base(), 0);
     }

@@ -93,7 +93,7 @@ impl Schema for SimDac {
 impl Schema for Health {
     const NAME: &'static str = "sma/Health";
     fn definition() -> String {
-        "uint32 pid\nuint32 role\nuint64 ticks\nuint64 deadline_misses\nuint64 worst_cycle_ns\nuint64 gaps\nuint64 loop_allocs\nuint32 fault\nuint32 realtime\n".into()
+        "uint32 pid\nuint32 role\nuint64 ticks\nuint64 deadline_misses\nuint64 worst_cycle_ns\nuint64 gaps\nuint64 loop_allocs\nuint64 max_interval_ns\nuint32 fault\nuint32 realtime\n".into()
     }
 }
 

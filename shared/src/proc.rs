@@ -154,6 +154,22 @@ pub struct LoopStats {
     /// Heap allocations of the 1 Hz health publish inside the loop (not part of
     /// `loop_allocs`; iceoryx2 0.10 occasionally allocates there).
     pub health_allocs: u64,
+    /// Longest time between two consecutive [`LoopStats::mark`]s after the warm-up ticks (ns).
+    pub max_interval_ns: u64,
+    #[serde(skip)]
+    last_mark_ns: u64,
+}
+
+impl LoopStats {
+    /// Note that a tick was handled at `now_ns` (call once per tick, before counting it):
+    /// keeps the longest interval between two ticks that both come after the warm-up ticks.
+    #[inline]
+    pub fn mark(&mut self, now_ns: u64) {
+        if self.ticks > WARMUP_TICKS && self.last_mark_ns != 0 {
+            self.max_interval_ns = self.max_interval_ns.max(now_ns.saturating_sub(self.last_mark_ns));
+        }
+        self.last_mark_ns = now_ns;
+    }
 }
 
 /// Ticks after which a loop's allocation count starts: iceoryx2 sets up connections to new
@@ -290,6 +306,7 @@ impl HealthPub {
         self.h.deadline_misses = s.deadline_misses;
         self.h.worst_cycle_ns = s.worst_cycle_ns;
         self.h.gaps = s.gaps;
+        self.h.max_interval_ns = s.max_interval_ns;
         self.h.loop_allocs = if alloc_base == 0 { 0 } else { crate::alloc::allocations().saturating_sub(alloc_base) };
         self.h.fault = fault;
         let _ = self.out.send(&self.h);
@@ -347,5 +364,30 @@ pub fn exit_with(name: &str, r: Result<(), String>) -> std::process::ExitCode {
             eprintln!("{name}: error: {e}");
             std::process::ExitCode::from(1)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_longest_interval_between_ticks_counts_from_the_end_of_the_warm_up() {
+        let ms = 1_000_000u64;
+        let mut s = LoopStats::default();
+        let mut t = 0;
+        // a slow warm-up (iceoryx2 connecting), and the step out of it, are not stalls
+        for _ in 0..=WARMUP_TICKS {
+            t += 50 * ms;
+            s.mark(t);
+            s.ticks += 1;
+        }
+        assert_eq!(s.max_interval_ns, 0);
+        for dt in [1, 1, 1, 7, 1] {
+            t += dt * ms;
+            s.mark(t);
+            s.ticks += 1;
+        }
+        assert_eq!(s.max_interval_ns, 7 * ms, "the 7 ms stall");
     }
 }

@@ -226,6 +226,9 @@ pub struct Health {
     pub gaps: u64,
     /// Allocations inside the tick loop since start-up.
     pub loop_allocs: u64,
+    /// Longest time between two consecutive ticks handled after the warm-up (ns): a stall
+    /// of the machine or of the process shows here (daq-proc: between samples).
+    pub max_interval_ns: u64,
     /// Fault bits (supply-proc).
     pub fault: u32,
     /// 1 when real-time settings are in force.
@@ -304,7 +307,7 @@ mod tests {
         assert_eq!(size_of::<CtrlState>(), 8 * 3 + 4 * 4 + 8 * M * 8);
         assert_eq!(size_of::<SupplyState>(), 8 * 4 + 4 * 2 + 8 + 8 * M * 2);
         assert_eq!(size_of::<SimDac>(), 8 * 2 + 8 * M);
-        assert_eq!(size_of::<Health>(), 4 * 2 + 8 * 5 + 4 * 2);
+        assert_eq!(size_of::<Health>(), 4 * 2 + 8 * 6 + 4 * 2);
         for a in [
             align_of::<DaqFrame>(),
             align_of::<SupplyCmd>(),

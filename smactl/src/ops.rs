@@ -24,6 +24,9 @@ pub struct ProcStatus {
     pub gaps: Option<u64>,
     /// Worst cycle (us).
     pub worst_cycle_us: Option<f64>,
+    /// Longest time between two consecutive ticks after the warm-up (ms): how long the
+    /// process (daq-proc: the sampling) stood still at worst.
+    pub max_interval_ms: Option<f64>,
     /// Heap allocations in the loop.
     pub loop_allocs: Option<u64>,
     /// Real-time settings in force.
@@ -65,6 +68,7 @@ pub fn status(cfg: &Config, window: Duration) -> anyhow::Result<Vec<ProcStatus>>
             deadline_misses: h.map(|h| h.deadline_misses),
             gaps: h.map(|h| h.gaps),
             worst_cycle_us: h.map(|h| h.worst_cycle_ns as f64 / 1e3),
+            max_interval_ms: h.map(|h| h.max_interval_ns as f64 / 1e6),
             loop_allocs: h.map(|h| h.loop_allocs),
             realtime: h.map(|h| h.realtime != 0),
             faults: h.map(|h| fault::names(h.fault)).unwrap_or_default(),
@@ -75,13 +79,13 @@ pub fn status(cfg: &Config, window: Duration) -> anyhow::Result<Vec<ProcStatus>>
 /// Print a status table.
 pub fn print_status(v: &[ProcStatus]) {
     println!(
-        "{:<8} {:>6} {:>8} {:>10} {:>8} {:>6} {:>10} {:>7} {:>3}  faults",
-        "process", "alive", "pid", "ticks", "misses", "gaps", "worst us", "allocs", "rt"
+        "{:<8} {:>6} {:>8} {:>10} {:>8} {:>6} {:>10} {:>10} {:>7} {:>3}  faults",
+        "process", "alive", "pid", "ticks", "misses", "gaps", "worst us", "max dt ms", "allocs", "rt"
     );
     let o = |x: Option<u64>| x.map(|v| v.to_string()).unwrap_or_else(|| "-".into());
     for p in v {
         println!(
-            "{:<8} {:>6} {:>8} {:>10} {:>8} {:>6} {:>10} {:>7} {:>3}  {}",
+            "{:<8} {:>6} {:>8} {:>10} {:>8} {:>6} {:>10} {:>10} {:>7} {:>3}  {}",
             p.name,
             if p.alive { "yes" } else { "NO" },
             p.pid.map(|x| x.to_string()).unwrap_or_else(|| "-".into()),
@@ -89,6 +93,7 @@ pub fn print_status(v: &[ProcStatus]) {
             o(p.deadline_misses),
             o(p.gaps),
             p.worst_cycle_us.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into()),
+            p.max_interval_ms.map(|x| format!("{x:.2}")).unwrap_or_else(|| "-".into()),
             o(p.loop_allocs),
             p.realtime.map(|r| if r { "on" } else { "off" }).unwrap_or("-"),
             if p.faults.is_empty() { "-".to_string() } else { p.faults.join(", ") }

@@ -268,7 +268,10 @@ pub fn print(report: &UpReport, cfg: &Config) {
         println!("    (every 8th channel shown; all {}: mean rms {mean:.2} %pp, worst {worst:.2} %pp)", rows.len());
     }
     // stages
-    println!("{:<8} {:>9} {:>9} {:>7} {:>11} {:>12} {:>14}", "stage", "ticks", "misses", "gaps", "worst us", "heap allocs", "pool/publish");
+    println!(
+        "{:<8} {:>9} {:>9} {:>7} {:>11} {:>10} {:>12} {:>14}",
+        "stage", "ticks", "misses", "gaps", "worst us", "max dt ms", "heap allocs", "pool/publish"
+    );
     for (name, v) in p.iter() {
         let s = &v["stats"];
         if s.is_null() {
@@ -277,12 +280,13 @@ pub fn print(report: &UpReport, cfg: &Config) {
         }
         let u = |k: &str| s[k].as_u64().unwrap_or(0);
         println!(
-            "{:<8} {:>9} {:>9} {:>7} {:>11.1} {:>12} {:>14}",
+            "{:<8} {:>9} {:>9} {:>7} {:>11.1} {:>10.2} {:>12} {:>14}",
             name,
             u("ticks"),
             u("deadline_misses"),
             u("gaps"),
             s["worst_cycle_ns"].as_f64().unwrap_or(0.0) / 1e3,
+            s["max_interval_ns"].as_f64().unwrap_or(0.0) / 1e6,
             u("loop_allocs"),
             format!("{}/{}", u("loop_pool_allocs"), u("loop_publishes"))
         );

@@ -326,6 +326,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                     state.v_prog[ch] = a * cfg.rig.supply.volts_per_amp;
                 }
                 state_out.send(&state).map_err(|e| e.to_string())?;
+                stats.mark(t_apply);
                 stats.ticks += 1;
                 stats.worst_cycle_ns = stats.worst_cycle_ns.max(ipc::now_ns() - recv);
                 cur_seq = Some(seq);
