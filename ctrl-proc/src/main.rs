@@ -141,12 +141,14 @@ fn run() -> Result<(), String> {
     // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
     shared::alloc::arm_pool();
     let mut next_due = 0u64;
+    // the waits' deadline: a timerfd that a frame's wake-up leaves armed (ipc::In::wait_until)
+    let mut timer = ipc::WaitTimer::new().map_err(|e| format!("timerfd: {e}"))?;
     while !ipc::stop_requested() {
         // in realtime the wait ends half a period after the next frame is due, never in
         // phase with it (a timeout there would delay the frame's wake-up)
         let now = ipc::now_ns();
         let step = if realtime && next_due > now { Duration::from_nanos(next_due - now) } else { wait_step };
-        if !daq.wait(step) {
+        if !daq.wait_until(&mut timer, now + step.as_nanos() as u64) {
             // no frame: fall through to a receive anyway (a lost wake-up must not stall us)
             idle += step;
         }

@@ -14,6 +14,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use std::fmt::Debug;
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
@@ -298,11 +299,91 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
         got
     }
 
+    /// Block until a notification arrives or the clock (CLOCK_MONOTONIC, [`now_ns`]) reaches
+    /// `deadline_ns`; consumes the notifications. Returns false on the deadline (or a signal).
+    ///
+    /// Unlike [`In::wait`], the timeout is `timer`'s timerfd, which stays armed when a
+    /// notification ends the wait: the wake-up cancels no timer. On the development VM
+    /// cancelling the CPU's earliest timer reprograms its clock event, a VM exit of about
+    /// 10 us (ftrace: supply-proc's ppoll took 11 us from the switch to its return), and the
+    /// earliest timer at supply-proc's wake-up is its own. Re-arming happens on the next
+    /// call, after the tick's work.
+    pub fn wait_until(&self, timer: &mut WaitTimer, deadline_ns: u64) -> bool {
+        use iceoryx2::prelude::FileDescriptorBased;
+        let Some(listener) = self.listener.as_ref() else { return false };
+        timer.arm(deadline_ns);
+        // SAFETY: the descriptor belongs to the listener, which outlives this call; ppoll
+        // only reads it.
+        let fd = unsafe { listener.file_descriptor().native_handle() };
+        let mut pfd = [
+            nix::libc::pollfd { fd, events: nix::libc::POLLIN, revents: 0 },
+            nix::libc::pollfd { fd: timer.fd.as_raw_fd(), events: nix::libc::POLLIN, revents: 0 },
+        ];
+        // SAFETY: two pollfds we own, no timeout (the timerfd is it), no signal mask change.
+        let r = unsafe { nix::libc::ppoll(pfd.as_mut_ptr(), 2, std::ptr::null(), std::ptr::null()) };
+        if r <= 0 {
+            return false;
+        }
+        if pfd[1].revents != 0 {
+            timer.consume();
+        }
+        let mut got = false;
+        if pfd[0].revents != 0 {
+            let _ = listener.try_wait(|_| got = true);
+        }
+        got
+    }
+
     /// Consume pending notifications without blocking.
     pub fn drain_events(&self) {
         if let Some(l) = self.listener.as_ref() {
             let _ = l.try_wait(|_| {});
         }
+    }
+}
+
+/// The deadline of [`In::wait_until`]: a CLOCK_MONOTONIC timerfd, armed at an absolute time,
+/// re-armed only when the deadline changes or after it fired.
+pub struct WaitTimer {
+    fd: OwnedFd,
+    /// The deadline armed (ns), 0 when none is pending.
+    armed_ns: u64,
+}
+
+impl WaitTimer {
+    /// A new, unarmed timer (one per waiting loop, made before the loop: the wait itself
+    /// makes no allocation).
+    pub fn new() -> std::io::Result<WaitTimer> {
+        // SAFETY: timerfd_create takes no pointers; a non-negative result is a descriptor
+        // we own from here on.
+        let fd = unsafe { nix::libc::timerfd_create(nix::libc::CLOCK_MONOTONIC, nix::libc::TFD_NONBLOCK | nix::libc::TFD_CLOEXEC) };
+        if fd < 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        // SAFETY: `fd` was just created and nothing else owns it.
+        Ok(WaitTimer { fd: unsafe { OwnedFd::from_raw_fd(fd) }, armed_ns: 0 })
+    }
+
+    fn arm(&mut self, deadline_ns: u64) {
+        // 0 would disarm the timer; a deadline in the past fires at once
+        let deadline_ns = deadline_ns.max(1);
+        if deadline_ns == self.armed_ns {
+            return;
+        }
+        let its = nix::libc::itimerspec {
+            it_interval: nix::libc::timespec { tv_sec: 0, tv_nsec: 0 },
+            it_value: nix::libc::timespec { tv_sec: (deadline_ns / 1_000_000_000) as _, tv_nsec: (deadline_ns % 1_000_000_000) as _ },
+        };
+        // SAFETY: our descriptor, an itimerspec we own, no old value wanted.
+        unsafe { nix::libc::timerfd_settime(self.fd.as_raw_fd(), nix::libc::TFD_TIMER_ABSTIME, &its, std::ptr::null_mut()) };
+        self.armed_ns = deadline_ns;
+    }
+
+    fn consume(&mut self) {
+        let mut n = 0u64;
+        // SAFETY: reads 8 bytes into a u64 we own; non-blocking.
+        unsafe { nix::libc::read(self.fd.as_raw_fd(), (&mut n as *mut u64).cast(), 8) };
+        self.armed_ns = 0;
     }
 }
 

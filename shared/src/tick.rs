@@ -229,6 +229,20 @@ pub fn latency_histogram() -> Histogram<u64> {
     Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds")
 }
 
+/// A histogram's recorded buckets as (value ns, count) pairs: what a summary file carries so
+/// that a benchmark can pool the histograms of several runs exactly (to its 3 significant
+/// digits) instead of averaging their percentiles.
+pub fn counts(h: &Histogram<u64>) -> Vec<(u64, u64)> {
+    h.iter_recorded().map(|v| (v.value_iterated_to(), v.count_at_value())).collect()
+}
+
+/// Add [`counts`] back into a histogram.
+pub fn add_counts(h: &mut Histogram<u64>, counts: &[(u64, u64)]) {
+    for &(v, n) in counts {
+        let _ = h.record_n(v.max(1), n);
+    }
+}
+
 /// The complementary distribution of a histogram of nanoseconds, for plots: points
 /// `(latency_us, fraction of samples above it)`, log-spaced, ending at the maximum.
 pub fn ccdf(h: &Histogram<u64>) -> Vec<(f64, f64)> {

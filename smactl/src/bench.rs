@@ -54,6 +54,9 @@ pub struct BenchArgs {
     pub skip_nort: bool,
     /// Leave out the Unix-socket chain.
     pub skip_uds: bool,
+    /// Alternating segments for the iceoryx2 and socket chains (each at least
+    /// [`MIN_SEGMENT_S`]; fewer when the duration is short).
+    pub segments: usize,
     /// Where logs, summaries and sockets go.
     pub workdir: PathBuf,
 }
@@ -157,6 +160,9 @@ pub struct BenchReport {
     /// The same chain over Unix domain sockets.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub uds: Option<PathFigures>,
+    /// Segments the iceoryx2 and socket chains ran in, alternating (their figures pool them).
+    #[serde(default = "one")]
+    pub segments: usize,
     /// The control work of one tick (all channels of one instance), in the iceoryx2 run.
     pub compute: Percentiles,
     /// Verdicts.
@@ -165,6 +171,13 @@ pub struct BenchReport {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub sweep: Vec<SweepRow>,
 }
+
+fn one() -> usize {
+    1
+}
+
+/// The shortest segment `--segments` cuts a path into (s).
+pub const MIN_SEGMENT_S: f64 = 5.0;
 
 /// The configuration every path runs: the realtime pipeline on the simulated rig.
 pub fn bench_config(a: &BenchArgs) -> anyhow::Result<Config> {
@@ -335,7 +348,7 @@ fn run_iceoryx2(
     no_rt: bool,
     rate: Option<f64>,
     duration: Option<f64>,
-) -> anyhow::Result<(PathFigures, Percentiles)> {
+) -> anyhow::Result<(PathFigures, Hists)> {
     let common = CommonArgs {
         config: Some(cfg_path.to_path_buf()),
         no_rt,
@@ -372,12 +385,12 @@ fn run_iceoryx2(
         }
     }
     f.ccdf = serde_json::from_value(sup["end_to_end_ccdf"].clone()).unwrap_or_default();
-    let compute = f.hops.get("ctrl_compute").cloned().unwrap_or_default();
-    Ok((f, compute))
+    let hists = serde_json::from_value(sup["histograms"].clone()).unwrap_or_default();
+    Ok((f, hists))
 }
 
 /// The Unix-socket chain: supply, ctrl, daq stages as child processes.
-fn run_uds(cfg_path: &Path, cfg: &Config, dir: &Path) -> anyhow::Result<PathFigures> {
+fn run_uds(cfg_path: &Path, cfg: &Config, dir: &Path) -> anyhow::Result<(PathFigures, Hists)> {
     for s in ["uds-daq.sock", "uds-ctrl.sock", "uds-supply.sock"] {
         let _ = std::fs::remove_file(dir.join(s));
     }
@@ -419,7 +432,37 @@ fn run_uds(cfg_path: &Path, cfg: &Config, dir: &Path) -> anyhow::Result<PathFigu
         }
     }
     f.ccdf = serde_json::from_value(s["ccdf"].clone()).unwrap_or_default();
-    Ok(f)
+    let hists = serde_json::from_value(s["histograms"].clone()).unwrap_or_default();
+    Ok((f, hists))
+}
+
+/// A path's histograms by name (`end_to_end` and the hops), as (ns, count) pairs.
+type Hists = BTreeMap<String, Vec<(u64, u64)>>;
+
+/// One path measured in several segments, pooled: histograms merged, counts summed. A
+/// single segment comes back as it was.
+fn pool(mut parts: Vec<(PathFigures, Hists)>) -> PathFigures {
+    if parts.len() == 1 {
+        return parts.remove(0).0;
+    }
+    let mut merged: BTreeMap<String, hdrhistogram::Histogram<u64>> = BTreeMap::new();
+    for (_, h) in &parts {
+        for (k, c) in h {
+            shared::tick::add_counts(merged.entry(k.clone()).or_insert_with(latency_histogram), c);
+        }
+    }
+    let e2e = merged.remove("end_to_end").unwrap_or_else(latency_histogram);
+    let mut out = PathFigures::from_percentiles(&Percentiles::of(&e2e));
+    out.ccdf = ccdf(&e2e);
+    for (f, _) in &parts {
+        out.deadline_misses += f.deadline_misses;
+        out.gaps += f.gaps;
+        for (k, m) in &f.stage_misses {
+            *out.stage_misses.entry(k.clone()).or_default() += m;
+        }
+    }
+    out.hops = merged.iter().map(|(k, h)| (k.clone(), Percentiles::of(h))).collect();
+    out
 }
 
 /// Run the benchmark.
@@ -440,21 +483,53 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
         eprintln!("bench: cyclictest not installed (Debian: apt-get install rt-tests): floor from smactl's own timer loop only");
         None
     };
-    step("iceoryx2 pipeline, real-time on");
-    let (iox, compute) = run_iceoryx2(&cfg_path, &cfg, &a.workdir.join("iceoryx2"), false, None, None)?;
+    // the two chains in alternating segments, so that a noisy stretch of a shared machine
+    // lands on both (run one after the other, the same build once measured the same control
+    // work 58 us at p50 in one path and 93 us in the other)
+    let segments = a.segments.clamp(1, ((cfg.run.duration_s / MIN_SEGMENT_S).floor() as usize).max(1));
+    let (seg_path, seg_cfg) = if segments == 1 {
+        (cfg_path.clone(), cfg.clone())
+    } else {
+        let mut c = cfg.clone();
+        c.run.duration_s = cfg.run.duration_s / segments as f64;
+        c.run.score_from_s = c.run.duration_s * 0.5;
+        let p = a.workdir.join("bench-segment.toml");
+        std::fs::write(&p, c.to_toml())?;
+        (p, c)
+    };
+    let with_uds = !a.skip_uds;
+    let (mut iox_parts, mut uds_parts) = (Vec::new(), Vec::new());
+    for i in 0..segments {
+        if ipc::stop_requested() {
+            break;
+        }
+        let seg = |what: &str| {
+            if segments > 1 {
+                step(&format!("{what}, segment {} of {segments} ({:.1} s)", i + 1, seg_cfg.run.duration_s))
+            } else {
+                step(what)
+            }
+        };
+        seg("iceoryx2 pipeline, real-time on");
+        iox_parts.push(run_iceoryx2(&seg_path, &seg_cfg, &a.workdir.join(format!("iceoryx2-{i}")), false, None, None)?);
+        if with_uds && !ipc::stop_requested() {
+            seg("Unix-domain-socket chain, real-time on");
+            let d = a.workdir.join(format!("uds-{i}"));
+            std::fs::create_dir_all(&d)?;
+            uds_parts.push(run_uds(&seg_path, &seg_cfg, &d)?);
+        }
+    }
+    if iox_parts.is_empty() {
+        anyhow::bail!("stopped before the iceoryx2 pipeline was measured");
+    }
+    let iox = pool(iox_parts);
+    let uds = if uds_parts.is_empty() { None } else { Some(pool(uds_parts)) };
+    let compute = iox.hops.get("ctrl_compute").cloned().unwrap_or_default();
     let nort = if a.skip_nort || ipc::stop_requested() {
         None
     } else {
         step("iceoryx2 pipeline, real-time off");
         Some(run_iceoryx2(&cfg_path, &cfg, &a.workdir.join("iceoryx2_nort"), true, None, None)?.0)
-    };
-    let uds = if a.skip_uds || ipc::stop_requested() {
-        None
-    } else {
-        step("Unix-domain-socket chain, real-time on");
-        let d = a.workdir.join("uds");
-        std::fs::create_dir_all(&d)?;
-        Some(run_uds(&cfg_path, &cfg, &d)?)
     };
     let mut sweep = Vec::new();
     for &r in &a.sweep {
@@ -495,6 +570,7 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
         iceoryx2: iox,
         iceoryx2_nort: nort,
         uds,
+        segments,
         compute,
         checks,
         sweep,
@@ -507,7 +583,14 @@ fn which(prog: &str) -> bool {
 
 /// Print the report as a table.
 pub fn print(r: &BenchReport) {
-    println!("smactl bench: {} channels at {} Hz, {} s per path, CPUs {:?}", r.channels, r.rate_hz, r.duration_s, r.cpus);
+    println!(
+        "smactl bench: {} channels at {} Hz, {} s per path{}, CPUs {:?}",
+        r.channels,
+        r.rate_hz,
+        r.duration_s,
+        if r.segments > 1 { format!(" (iceoryx2 and uds in {} alternating segments)", r.segments) } else { String::new() },
+        r.cpus
+    );
     println!("machine: {}", r.machine);
     println!(
         "{:<16} {:>8} {:>9} {:>9} {:>9} {:>10} {:>9} {:>8} {:>6}",
@@ -706,6 +789,9 @@ struct StageSummary {
     end_to_end: Percentiles,
     hops: BTreeMap<String, Percentiles>,
     ccdf: Vec<(f64, f64)>,
+    /// The histograms behind `end_to_end` and `hops`, as (ns, count) pairs.
+    #[serde(default)]
+    histograms: BTreeMap<String, Vec<(u64, u64)>>,
     rt: shared::rt::RtStatus,
 }
 
@@ -871,10 +957,47 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path) -> anyhow:
                 [("daq_publish", &h_dp), ("ctrl_receive", &h_cr), ("ctrl_compute", &h_cc), ("supply_receive", &h_cs), ("apply", &h_ap)]
             {
                 out.hops.insert(k.to_string(), Percentiles::of(h));
+                out.histograms.insert(k.to_string(), shared::tick::counts(h));
             }
+            out.histograms.insert("end_to_end".into(), shared::tick::counts(&h_e2e));
         }
         other => anyhow::bail!("unknown bench stage `{other}` (floor, uds-daq, uds-ctrl, uds-supply)"),
     }
     std::fs::write(summary, serde_json::to_string_pretty(&out)?)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn part(latencies_us: &[u64], misses: u64) -> (PathFigures, Hists) {
+        let mut h = latency_histogram();
+        for &l in latencies_us {
+            h.record(l * 1000).unwrap();
+        }
+        let mut f = PathFigures::from_percentiles(&Percentiles::of(&h));
+        f.deadline_misses = misses;
+        f.stage_misses.insert("daq".into(), misses);
+        let c = shared::tick::counts(&h);
+        (f, [("end_to_end".to_string(), c.clone()), ("apply".to_string(), c)].into_iter().collect())
+    }
+
+    #[test]
+    fn segments_pool_their_histograms_not_their_percentiles() {
+        // a quiet segment and a noisy one: the pooled median is the median of all samples
+        let quiet: Vec<u64> = (0..900).map(|_| 50).collect();
+        let noisy: Vec<u64> = (0..100).map(|_| 400).collect();
+        let p = pool(vec![part(&quiet, 1), part(&noisy, 3)]);
+        assert_eq!(p.samples, 1000);
+        assert!((p.p50_us - 50.0).abs() < 0.1, "p50 {}", p.p50_us);
+        assert!((p.p99_us - 400.0).abs() < 1.0, "p99 {}", p.p99_us);
+        assert_eq!(p.deadline_misses, 4);
+        assert_eq!(p.stage_misses["daq"], 4);
+        assert_eq!(p.hops["apply"].samples, 1000);
+        assert!(!p.ccdf.is_empty());
+        // one segment is returned as measured
+        let one = pool(vec![part(&quiet, 2)]);
+        assert_eq!((one.samples, one.deadline_misses), (900, 2));
+    }
 }

@@ -99,6 +99,10 @@ enum Cmd {
         /// Leave out the Unix-socket chain.
         #[arg(long)]
         no_uds: bool,
+        /// Run the iceoryx2 and socket chains in this many alternating segments of the
+        /// duration (each at least 5 s), so that a noisy stretch of the machine lands on both.
+        #[arg(long, default_value_t = 6)]
+        segments: usize,
         /// Write the report as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -396,7 +400,22 @@ fn print_summary(res: &SimResult) {
 fn run() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.cmd {
-        Cmd::Bench { config, channels, rate, duration, cpus, sweep, sweep_rates, sweep_duration, no_nort, no_uds, json, plot, workdir } => {
+        Cmd::Bench {
+            config,
+            channels,
+            rate,
+            duration,
+            cpus,
+            sweep,
+            sweep_rates,
+            sweep_duration,
+            no_nort,
+            no_uds,
+            segments,
+            json,
+            plot,
+            workdir,
+        } => {
             let dir = workdir.clone().unwrap_or_else(|| std::env::temp_dir().join(format!("smactl-bench-{}", std::process::id())));
             let args = smactl::bench::BenchArgs {
                 config,
@@ -408,6 +427,7 @@ fn run() -> anyhow::Result<()> {
                 sweep_duration_s: sweep_duration,
                 skip_nort: no_nort,
                 skip_uds: no_uds,
+                segments,
                 workdir: dir.clone(),
             };
             let res = smactl::bench::run(&args);

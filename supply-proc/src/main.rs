@@ -62,6 +62,8 @@ struct Summary {
     hop_supply_receive: Percentiles,
     /// supply-proc has the commands -> output written (validation, merge, write)
     hop_apply: Percentiles,
+    /// The histograms behind these figures, as (ns, count) pairs (`smactl bench` pools runs)
+    histograms: std::collections::BTreeMap<&'static str, Vec<(u64, u64)>>,
     rt: shared::rt::RtStatus,
 }
 
@@ -206,15 +208,27 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     // was seen a period later: 3.1 ticks to 0 A instead of 2.1 (2 of 20 runs on the VM).
     let fine_step = Duration::from_nanos((period_ns / 8).max(20_000)).min(wait_step);
 
+    // the waits' deadline: a timerfd that a command's wake-up leaves armed (ipc::In::wait_until)
+    let mut timer = ipc::WaitTimer::new().map_err(|e| format!("timerfd: {e}"))?;
     let mut watch = shared::proc::AllocWatch::default();
     // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
     shared::alloc::arm_pool();
     while !ipc::stop_requested() {
         let step = if realtime && silent_ns > 0 && fault_bits & fault::WATCHDOG == 0 { fine_step } else { wait_step };
         let t_wait = ipc::now_ns();
-        if !cmd_in.wait(step) {
+        let fine_ns = fine_step.as_nanos() as u64;
+        let deadline = if realtime && started && silent_ns == 0 && fault_bits & fault::WATCHDOG == 0 {
+            // the next command is late only a period after the next sample, and the frame
+            // that trips the frame watchdog comes then: waking earlier finds nothing to do
+            // and takes the CPU from ctrl-proc (a timeout there used to start the fine
+            // steps below in the middle of a slow tick's control work)
+            (cur_t_sample + 2 * period_ns).saturating_sub(fine_ns).max(t_wait + fine_ns)
+        } else {
+            t_wait + step.as_nanos() as u64
+        };
+        if !cmd_in.wait_until(&mut timer, deadline) {
             // at most twice what it asked for: a wait that ended late was a stall of ours
-            let step_ns = step.as_nanos() as u64;
+            let step_ns = deadline - t_wait;
             silent_ns = silent_ns.saturating_add((ipc::now_ns() - t_wait).min(2 * step_ns));
         }
         while cmd_in.take(&mut cmd).map_err(|e| e.to_string())? {
@@ -448,6 +462,17 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
         hop_ctrl_compute: Percentiles::of(&h_cc),
         hop_supply_receive: Percentiles::of(&h_cs),
         hop_apply: Percentiles::of(&h_sa),
+        histograms: [
+            ("end_to_end", &h_e2e),
+            ("daq_publish", &h_dp),
+            ("ctrl_receive", &h_cr),
+            ("ctrl_compute", &h_cc),
+            ("supply_receive", &h_cs),
+            ("apply", &h_sa),
+        ]
+        .into_iter()
+        .map(|(k, h)| (k, shared::tick::counts(h)))
+        .collect(),
         rt,
     };
     shared::proc::write_summary(args.common.summary.as_deref(), &summary);
