@@ -69,13 +69,17 @@ fn frames_between(daq: &[shared::wire::DaqFrame], t0: u64, t1: u64) -> (usize, u
     (ts.len(), gap)
 }
 
-/// Before any fault is injected: all four alive and no fault latched, except a time-watchdog
-/// trip that daq-proc's own figures explain: its sampling stood still for the watchdog's
-/// ticks (the development VM loses its vCPU for 5-50 ms at times; cyclictest alone sees
-/// 5.9 ms there). No command for that long is a fault the watchdog must catch, so the test
-/// checks it was that, clears it with `smactl reset`, and goes on. Any other fault, or a
-/// trip while daq-proc sampled on time, fails.
-fn machine_stalls_only(cfg: &shared::Config, cfg_path: &Path, iso: &Isolated, supply_log: &Path) {
+/// At a point where no fault is injected: all four alive and no fault latched, except a
+/// time-watchdog trip on a stall of the machine. The development VM stops running its vCPU
+/// for 5-100 ms at times (cyclictest alone sees 5.9 ms there), and no command for that long
+/// is a fault the watchdog must catch. The test checks it was that and clears it with
+/// `smactl reset`. Evidence of a stall:
+/// - supply-proc's newest trip is the time watchdog's. The frame watchdog trips first
+///   whenever DAQ frames keep coming, so the frames had stopped too.
+/// - daq-proc's longest time between two samples covers the watchdog's ticks.
+///
+/// Any other fault, or a trip while daq-proc sampled on time, fails.
+fn healthy_but_for_stalls(phase: &str, cfg: &shared::Config, cfg_path: &Path, iso: &Isolated, supply_log: &Path) {
     let json = supply_log.with_file_name("status.json");
     let json_s = json.display().to_string();
     let (ok, st) = smactl(&["status", "--json", &json_s], cfg_path, iso);
@@ -84,7 +88,7 @@ fn machine_stalls_only(cfg: &shared::Config, cfg_path: &Path, iso: &Isolated, su
     }
     let log = std::fs::read_to_string(supply_log).unwrap_or_default();
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap_or_default())
-        .unwrap_or_else(|e| panic!("all four alive, no fault: {st} (no status JSON: {e})\n{log}"));
+        .unwrap_or_else(|e| panic!("{phase}: all four alive, no fault: {st} (no status JSON: {e})\n{log}"));
     let procs = v.as_array().unwrap();
     let daq = procs.iter().find(|p| p["name"] == "daq").unwrap();
     let faults: Vec<&str> = procs.iter().flat_map(|p| p["faults"].as_array().unwrap().iter().map(|f| f.as_str().unwrap())).collect();
@@ -92,17 +96,24 @@ fn machine_stalls_only(cfg: &shared::Config, cfg_path: &Path, iso: &Isolated, su
     let stood_still_ms = daq["max_interval_ms"].as_f64().unwrap_or(0.0);
     // the last complete command can come up to a period after its sample
     let explains = (cfg.pipeline.watchdog_ticks as f64 - 1.0) * period_ms;
+    let newest_trip = log.lines().filter(|l| l.contains("supply-proc: watchdog: ")).last().unwrap_or("");
     assert!(
-        procs.iter().all(|p| p["alive"] == true) && faults == ["watchdog"] && stood_still_ms >= explains,
-        "all four alive, no fault but a watchdog trip on a stall of the sampling \
-         (daq-proc stood still {stood_still_ms:.2} ms, {explains:.1} ms would explain a trip): {st}\n{log}"
+        procs.iter().all(|p| p["alive"] == true)
+            && faults == ["watchdog"]
+            && newest_trip.contains("no complete command for")
+            && stood_still_ms >= explains,
+        "{phase}: all four alive, no fault but a time-watchdog trip on a stall of the sampling \
+         (daq-proc stood still {stood_still_ms:.2} ms at most, {explains:.1} ms would explain a trip; \
+         newest trip: {newest_trip:?}): {st}\n{log}"
     );
-    eprintln!("before the kill: a time-watchdog trip while daq-proc's sampling stood still {stood_still_ms:.2} ms; resetting\n{st}");
+    eprintln!(
+        "{phase}: a time-watchdog trip on a stall ({newest_trip}; daq-proc stood still {stood_still_ms:.2} ms at most); resetting\n{st}"
+    );
     let (ok, out) = smactl(&["reset"], cfg_path, iso);
-    assert!(ok, "reset after the stall: {out}\n{log}");
+    assert!(ok, "{phase}: reset after the stall: {out}\n{log}");
     std::thread::sleep(Duration::from_millis(500));
     let (ok, st) = smactl(&["status"], cfg_path, iso);
-    assert!(ok, "all four alive, no fault after the reset: {st}\n{}", std::fs::read_to_string(supply_log).unwrap_or_default());
+    assert!(ok, "{phase}: all four alive, no fault after the reset: {st}\n{}", std::fs::read_to_string(supply_log).unwrap_or_default());
 }
 
 #[test]
@@ -133,7 +144,7 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
     ]);
     let (logger, supply, ctrl, daq) = (0, 1, 2, 3);
     std::thread::sleep(Duration::from_secs(3));
-    machine_stalls_only(&cfg, &cfg_path, &iso, &log("supply"));
+    healthy_but_for_stalls("before the kill", &cfg, &cfg_path, &iso, &log("supply"));
 
     // 1. kill -9 of the controller
     let t_kill = shared::ipc::now_ns();
@@ -158,6 +169,7 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
     assert!(ok, "reset with the controller back: {out}");
     let t_reset = shared::ipc::now_ns();
     std::thread::sleep(Duration::from_secs(2));
+    healthy_but_for_stalls("before the hang", &cfg, &cfg_path, &iso, &log("supply"));
 
     // 2. SIGSTOP of the controller (a hang)
     let t_stop = shared::ipc::now_ns();
@@ -168,6 +180,7 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
     let (ok, out) = smactl(&["reset"], &cfg_path, &iso);
     assert!(ok, "reset after the hang ended: {out}");
     std::thread::sleep(Duration::from_secs(1));
+    healthy_but_for_stalls("before daq-proc's kill", &cfg, &cfg_path, &iso, &log("supply"));
 
     // 3. kill -9 of daq-proc
     let t_daq = shared::ipc::now_ns();
