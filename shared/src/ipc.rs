@@ -311,7 +311,11 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
     pub fn wait_until(&self, timer: &mut WaitTimer, deadline_ns: u64) -> bool {
         use iceoryx2::prelude::FileDescriptorBased;
         let Some(listener) = self.listener.as_ref() else { return false };
-        timer.arm(deadline_ns);
+        if !timer.arm(deadline_ns) {
+            // never block without a deadline: a timer that cannot be armed falls back to a
+            // timed ppoll
+            return self.wait(Duration::from_nanos(deadline_ns.saturating_sub(now_ns())));
+        }
         // SAFETY: the descriptor belongs to the listener, which outlives this call; ppoll
         // only reads it.
         let fd = unsafe { listener.file_descriptor().native_handle() };
@@ -364,19 +368,21 @@ impl WaitTimer {
         Ok(WaitTimer { fd: unsafe { OwnedFd::from_raw_fd(fd) }, armed_ns: 0 })
     }
 
-    fn arm(&mut self, deadline_ns: u64) {
+    /// Arm for `deadline_ns` unless already armed for it; false when the kernel refused.
+    fn arm(&mut self, deadline_ns: u64) -> bool {
         // 0 would disarm the timer; a deadline in the past fires at once
         let deadline_ns = deadline_ns.max(1);
         if deadline_ns == self.armed_ns {
-            return;
+            return true;
         }
         let its = nix::libc::itimerspec {
             it_interval: nix::libc::timespec { tv_sec: 0, tv_nsec: 0 },
             it_value: nix::libc::timespec { tv_sec: (deadline_ns / 1_000_000_000) as _, tv_nsec: (deadline_ns % 1_000_000_000) as _ },
         };
         // SAFETY: our descriptor, an itimerspec we own, no old value wanted.
-        unsafe { nix::libc::timerfd_settime(self.fd.as_raw_fd(), nix::libc::TFD_TIMER_ABSTIME, &its, std::ptr::null_mut()) };
-        self.armed_ns = deadline_ns;
+        let r = unsafe { nix::libc::timerfd_settime(self.fd.as_raw_fd(), nix::libc::TFD_TIMER_ABSTIME, &its, std::ptr::null_mut()) };
+        self.armed_ns = if r == 0 { deadline_ns } else { 0 };
+        r == 0
     }
 
     fn consume(&mut self) {

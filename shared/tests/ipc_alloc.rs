@@ -131,6 +131,45 @@ fn a_peer_with_another_wire_layout_is_refused_naming_the_service() {
     }
 }
 
+fn wait_until_ends_on_a_notification_or_its_deadline_and_allocates_nothing() {
+    let cfg = IpcConfig {
+        prefix: format!("wu{}_", std::process::id()),
+        root: format!("/tmp/sma-test-wu-{}/", std::process::id()),
+        service_root: "p".into(),
+    };
+    let _cleanup = Cleanup(cfg.clone());
+    {
+        let node = shared::ipc::node(&cfg, "wu").unwrap();
+        let out = Out::<DaqFrame>::open(&node, "p/daq", 1).unwrap();
+        let inp = In::<DaqFrame>::open(&node, "p/daq", 1).unwrap();
+        let mut t = shared::ipc::WaitTimer::new().unwrap();
+        let mut f = DaqFrame::zeroed();
+        for _ in 0..3 {
+            out.send(&f).unwrap();
+            inp.take(&mut f).unwrap();
+            inp.wait_until(&mut t, shared::ipc::now_ns() + 1_000_000);
+        }
+        // no notification: false, not before the deadline
+        let t0 = shared::ipc::now_ns();
+        let deadline = t0 + 5_000_000;
+        let (got, a_timeout) = count(|| inp.wait_until(&mut t, deadline));
+        let t1 = shared::ipc::now_ns();
+        assert!(!got && t1 >= deadline, "timed out at +{} us", (t1 - t0) / 1000);
+        // the same deadline again, now past: returns at once instead of blocking for ever
+        assert!(!inp.wait_until(&mut t, deadline));
+        assert!(shared::ipc::now_ns() - t1 < 1_000_000_000, "a past deadline does not block");
+        // a notification ends a long wait, and the deadline armed stays for the next call
+        out.send(&f).unwrap();
+        let far = shared::ipc::now_ns() + 10_000_000_000;
+        let (got, a_notified) = count(|| inp.wait_until(&mut t, far));
+        assert!(got && shared::ipc::now_ns() < far);
+        assert!(inp.take(&mut f).unwrap());
+        let near = shared::ipc::now_ns() + 2_000_000;
+        assert!(!inp.wait_until(&mut t, near), "re-armed to the nearer deadline");
+        assert_eq!((a_timeout, a_notified), (0, 0), "wait_until allocates nothing");
+    }
+}
+
 /// One test, run in sequence: the allocation counter is process-wide, so parallel test
 /// threads would count each other's allocations.
 #[test]
@@ -138,4 +177,5 @@ fn iceoryx2_allocation_facts_and_wire_type_refusal() {
     our_send_allocates_once_for_iceoryx2s_loan_and_wait_and_take_never();
     the_one_allocation_of_a_send_is_iceoryx2s_loan();
     a_peer_with_another_wire_layout_is_refused_naming_the_service();
+    wait_until_ends_on_a_notification_or_its_deadline_and_allocates_nothing();
 }
