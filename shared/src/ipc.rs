@@ -282,21 +282,8 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
     /// whole jiffies: on a HZ=100 kernel a 1 ms wait lasted 10 ms, and supply-proc's
     /// 3-tick watchdog tripped after 30 ms instead of 3 ms.
     pub fn wait(&self, timeout: Duration) -> bool {
-        use iceoryx2::prelude::FileDescriptorBased;
-        let Some(listener) = self.listener.as_ref() else { return false };
-        // SAFETY: the descriptor belongs to the listener, which outlives this call; ppoll
-        // only reads it.
-        let fd = unsafe { listener.file_descriptor().native_handle() };
-        let mut pfd = nix::libc::pollfd { fd, events: nix::libc::POLLIN, revents: 0 };
         let ts = nix::libc::timespec { tv_sec: timeout.as_secs() as _, tv_nsec: timeout.subsec_nanos() as _ };
-        // SAFETY: one pollfd we own, a timespec we own, no signal mask change.
-        let r = unsafe { nix::libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
-        if r <= 0 {
-            return false;
-        }
-        let mut got = false;
-        let _ = listener.try_wait(|_| got = true);
-        got
+        self.poll(None, Some(&ts)).0
     }
 
     /// Block until a notification arrives or the clock (CLOCK_MONOTONIC, [`now_ns`]) reaches
@@ -309,33 +296,43 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
     /// earliest timer at supply-proc's wake-up is its own. Re-arming happens on the next
     /// call, after the tick's work.
     pub fn wait_until(&self, timer: &mut WaitTimer, deadline_ns: u64) -> bool {
-        use iceoryx2::prelude::FileDescriptorBased;
-        let Some(listener) = self.listener.as_ref() else { return false };
         if !timer.arm(deadline_ns) {
             // never block without a deadline: a timer that cannot be armed falls back to a
             // timed ppoll
             return self.wait(Duration::from_nanos(deadline_ns.saturating_sub(now_ns())));
         }
+        let (got, fired) = self.poll(Some(timer.fd.as_raw_fd()), None);
+        if fired {
+            timer.consume();
+        }
+        got
+    }
+
+    /// `ppoll` the listener's socket, and `also` when given, until one is readable or
+    /// `timeout` passes (none: no timeout); drains the listener's notifications. Returns
+    /// (a notification came, `also` became readable).
+    fn poll(&self, also: Option<std::os::fd::RawFd>, timeout: Option<&nix::libc::timespec>) -> (bool, bool) {
+        use iceoryx2::prelude::FileDescriptorBased;
+        let Some(listener) = self.listener.as_ref() else { return (false, false) };
         // SAFETY: the descriptor belongs to the listener, which outlives this call; ppoll
         // only reads it.
         let fd = unsafe { listener.file_descriptor().native_handle() };
         let mut pfd = [
             nix::libc::pollfd { fd, events: nix::libc::POLLIN, revents: 0 },
-            nix::libc::pollfd { fd: timer.fd.as_raw_fd(), events: nix::libc::POLLIN, revents: 0 },
+            nix::libc::pollfd { fd: also.unwrap_or(-1), events: nix::libc::POLLIN, revents: 0 },
         ];
-        // SAFETY: two pollfds we own, no timeout (the timerfd is it), no signal mask change.
-        let r = unsafe { nix::libc::ppoll(pfd.as_mut_ptr(), 2, std::ptr::null(), std::ptr::null()) };
+        let n = if also.is_some() { 2 } else { 1 };
+        let ts = timeout.map_or(std::ptr::null(), |t| t as *const nix::libc::timespec);
+        // SAFETY: `n` pollfds we own, a timespec we own or none, no signal mask change.
+        let r = unsafe { nix::libc::ppoll(pfd.as_mut_ptr(), n, ts, std::ptr::null()) };
         if r <= 0 {
-            return false;
-        }
-        if pfd[1].revents != 0 {
-            timer.consume();
+            return (false, false);
         }
         let mut got = false;
         if pfd[0].revents != 0 {
             let _ = listener.try_wait(|_| got = true);
         }
-        got
+        (got, pfd[1].revents != 0)
     }
 
     /// Consume pending notifications without blocking.

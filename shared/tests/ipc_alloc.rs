@@ -30,6 +30,15 @@ impl Drop for Cleanup {
     }
 }
 
+/// An iceoryx2 configuration of this test process alone (`tag` tells the probes apart).
+fn isolated(tag: &str, service_root: &str) -> IpcConfig {
+    IpcConfig {
+        prefix: format!("{tag}{}_", std::process::id()),
+        root: format!("/tmp/sma-test-{tag}-{}/", std::process::id()),
+        service_root: service_root.into(),
+    }
+}
+
 fn count<R>(f: impl FnOnce() -> R) -> (R, usize) {
     let a = N.load(Ordering::SeqCst);
     let r = f();
@@ -37,11 +46,7 @@ fn count<R>(f: impl FnOnce() -> R) -> (R, usize) {
 }
 
 fn our_send_allocates_once_for_iceoryx2s_loan_and_wait_and_take_never() {
-    let cfg = IpcConfig {
-        prefix: format!("probe{}_", std::process::id()),
-        root: format!("/tmp/sma-test-{}/", std::process::id()),
-        service_root: "p".into(),
-    };
+    let cfg = isolated("probe", "p");
     let _cleanup = Cleanup(cfg.clone());
     {
         let node = shared::ipc::node(&cfg, "probe").unwrap();
@@ -67,11 +72,7 @@ fn our_send_allocates_once_for_iceoryx2s_loan_and_wait_and_take_never() {
 
 fn the_one_allocation_of_a_send_is_iceoryx2s_loan() {
     use iceoryx2::prelude::*;
-    let cfg = IpcConfig {
-        prefix: format!("probe2{}_", std::process::id()),
-        root: format!("/tmp/sma-test2-{}/", std::process::id()),
-        service_root: "p".into(),
-    };
+    let cfg = isolated("probe2", "p");
     let _cleanup = Cleanup(cfg.clone());
     {
         let node = shared::ipc::node(&cfg, "probe2").unwrap();
@@ -115,11 +116,7 @@ fn a_peer_with_another_wire_layout_is_refused_naming_the_service() {
         seq: u64,
         y: [f64; 32],
     }
-    let cfg = IpcConfig {
-        prefix: format!("wt{}_", std::process::id()),
-        root: format!("/tmp/sma-test-wt-{}/", std::process::id()),
-        service_root: "sma".into(),
-    };
+    let cfg = isolated("wt", "sma");
     let _cleanup = Cleanup(cfg.clone());
     {
         let node = shared::ipc::node(&cfg, "a").unwrap();
@@ -132,11 +129,7 @@ fn a_peer_with_another_wire_layout_is_refused_naming_the_service() {
 }
 
 fn wait_until_ends_on_a_notification_or_its_deadline_and_allocates_nothing() {
-    let cfg = IpcConfig {
-        prefix: format!("wu{}_", std::process::id()),
-        root: format!("/tmp/sma-test-wu-{}/", std::process::id()),
-        service_root: "p".into(),
-    };
+    let cfg = isolated("wu", "p");
     let _cleanup = Cleanup(cfg.clone());
     {
         let node = shared::ipc::node(&cfg, "wu").unwrap();

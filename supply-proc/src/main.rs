@@ -13,7 +13,6 @@ use shared::proc::{CommonArgs, HealthPub, LoopStats};
 use shared::tick::{latency_histogram, Percentiles, Rejections};
 use shared::wire::{control, fault, role, DaqFrame, SimDac, SupplyCmd, SupplyControl, SupplyState, MAX_CHANNELS};
 use std::process::ExitCode;
-use std::time::Duration;
 
 #[global_allocator]
 static A: shared::alloc::Counting = shared::alloc::Counting;
@@ -200,13 +199,13 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     let (mut over_temp_trips, mut stroke_trips, mut resets_cleared, mut resets_refused) = (0u64, 0u64, 0u64, 0u64);
     let safety = cfg.safety.clone();
     let mut req = SupplyControl::zeroed();
-    let wait_step = Duration::from_nanos(period_ns.clamp(100_000, 10_000_000));
+    let wait_ns = period_ns.clamp(100_000, 10_000_000);
     // Once a wait has timed out (a command is overdue) and until the watchdog trips, wait in
     // eighths of a period: the DAQ frames are polled, not waited on (their notifications
     // would wake us at every publish, ahead of ctrl-proc), so this is how soon the frame
     // watchdog sees a frame arrive. With whole-period waits a frame published a little late
     // was seen a period later: 3.1 ticks to 0 A instead of 2.1 (2 of 20 runs on the VM).
-    let fine_step = Duration::from_nanos((period_ns / 8).max(20_000)).min(wait_step);
+    let fine_ns = (period_ns / 8).max(20_000).min(wait_ns);
 
     // the waits' deadline: a timerfd that a command's wake-up leaves armed (ipc::In::wait_until)
     let mut timer = ipc::WaitTimer::new().map_err(|e| format!("timerfd: {e}"))?;
@@ -214,17 +213,18 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
     shared::alloc::arm_pool();
     while !ipc::stop_requested() {
-        let step = if realtime && silent_ns > 0 && fault_bits & fault::WATCHDOG == 0 { fine_step } else { wait_step };
         let t_wait = ipc::now_ns();
-        let fine_ns = fine_step.as_nanos() as u64;
-        let deadline = if realtime && started && silent_ns == 0 && fault_bits & fault::WATCHDOG == 0 {
+        let watching = realtime && fault_bits & fault::WATCHDOG == 0;
+        let deadline = if watching && silent_ns > 0 {
+            t_wait + fine_ns
+        } else if watching && started {
             // the next command is late only a period after the next sample, and the frame
             // that trips the frame watchdog comes then: waking earlier finds nothing to do
             // and takes the CPU from ctrl-proc (a timeout there used to start the fine
-            // steps below in the middle of a slow tick's control work)
+            // steps in the middle of a slow tick's control work)
             (cur_t_sample + 2 * period_ns).saturating_sub(fine_ns).max(t_wait + fine_ns)
         } else {
-            t_wait + step.as_nanos() as u64
+            t_wait + wait_ns
         };
         if !cmd_in.wait_until(&mut timer, deadline) {
             // at most twice what it asked for: a wait that ended late was a stall of ours
