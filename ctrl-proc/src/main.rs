@@ -96,7 +96,7 @@ fn run() -> Result<(), String> {
     let daq = In::<DaqFrame>::open(&node, &cfg.ipc.service(names::DAQ), 1).map_err(|e| e.to_string())?;
     let cmd_out = Out::<SupplyCmd>::open(&node, &cfg.ipc.service(names::SUPPLY_CMD), n_inst).map_err(|e| e.to_string())?;
     let state_out = Out::<CtrlState>::open(&node, &cfg.ipc.service(names::CTRL_STATE), n_inst).map_err(|e| e.to_string())?;
-    let rt = shared::rt::apply(&cfg.rt.ctrl, &name)?;
+    let rt = shared::rt::apply(&cfg.rt.ctrl_of(args.instance), &name)?;
     let mut health = HealthPub::open(&node, &cfg, &format!("ctrl{}", args.instance), role::CTRL, rt.fifo).map_err(|e| e.to_string())?;
 
     // supply-proc (and the logger) must hear the commands before the first frame arrives
@@ -144,8 +144,10 @@ fn run() -> Result<(), String> {
     // the waits' deadline: a timerfd that a frame's wake-up leaves armed (ipc::In::wait_until)
     let mut timer = ipc::WaitTimer::new().map_err(|e| format!("timerfd: {e}"))?;
     while !ipc::stop_requested() {
-        // in realtime the wait ends half a period after the next frame is due, never in
-        // phase with it (a timeout there would delay the frame's wake-up)
+        // in realtime the wait ends half a period after the frame after next is due: never
+        // in phase with a frame (a timeout there would delay the frame's wake-up), and
+        // after the DAQ tick whose timer is armed, so that arming it does not reprogram the
+        // CPU's clock event (ipc::Ticker); a lost wake-up costs at most 1.5 periods
         let now = ipc::now_ns();
         let step = if realtime && next_due > now { Duration::from_nanos(next_due - now) } else { wait_step };
         if !daq.wait_until(&mut timer, now + step.as_nanos() as u64) {
@@ -162,7 +164,7 @@ fn run() -> Result<(), String> {
             }
             let t_recv = ipc::now_ns();
             stats.gaps += shared::tick::gap(&mut last_seq, frame.seq);
-            next_due = frame.t_sample_ns + period_ns + period_ns / 2;
+            next_due = frame.t_sample_ns + 2 * period_ns + period_ns / 2;
             work.step(&frame, &mut cmd, &mut st);
             cmd.t_ctrl_recv_ns = t_recv;
             cmd.t_ctrl_publish_ns = ipc::now_ns();

@@ -161,6 +161,7 @@ fn run() -> Result<(), String> {
     // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
     shared::alloc::arm_pool();
     let t0 = ipc::now_ns() + 5 * period_ns;
+    let mut ticker = ipc::Ticker::new(t0, period_ns).map_err(|e| format!("timerfd: {e}"))?;
     let mut last_dac_seq: Option<u64> = None;
     let mut prog = LoggerProgress::zeroed();
     let mut logger_seq = 0u64;
@@ -174,8 +175,7 @@ fn run() -> Result<(), String> {
             daq.update_connections();
         }
         if realtime {
-            let deadline = t0 + k * period_ns;
-            ipc::sleep_until_ns(deadline);
+            let deadline = ticker.wait(k);
             let wake = ipc::now_ns();
             // newest DAC answer
             while dac.take(&mut d).map_err(|e| e.to_string())? {

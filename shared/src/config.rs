@@ -462,12 +462,27 @@ pub struct RtSection {
     pub supply: crate::rt::RtConfig,
     /// logger-proc (normally off: the logger must never compete with the loop).
     pub logger: crate::rt::RtConfig,
+    /// CPUs of each ctrl-proc instance, in `pipeline.ctrl_instances` order, in place of
+    /// `rt.ctrl.cpus` (e.g. `[[1], [0]]` spreads two instances over two cores); empty: every
+    /// instance uses `rt.ctrl.cpus`.
+    pub ctrl_instance_cpus: Vec<Vec<usize>>,
+}
+
+impl RtSection {
+    /// The real-time settings of ctrl-proc instance `instance`.
+    pub fn ctrl_of(&self, instance: usize) -> crate::rt::RtConfig {
+        let mut c = self.ctrl.clone();
+        if let Some(cpus) = self.ctrl_instance_cpus.get(instance) {
+            c.cpus = cpus.clone();
+        }
+        c
+    }
 }
 
 impl Default for RtSection {
     fn default() -> Self {
         let at = |priority| crate::rt::RtConfig { priority, ..crate::rt::RtConfig::default() };
-        RtSection { daq: at(78), ctrl: at(79), supply: at(80), logger: crate::rt::RtConfig::default() }
+        RtSection { daq: at(78), ctrl: at(79), supply: at(80), logger: crate::rt::RtConfig::default(), ctrl_instance_cpus: Vec::new() }
     }
 }
 
@@ -684,6 +699,20 @@ impl Config {
             }
             if rt.cpu_dma_latency_us < -1 {
                 return Err(err(f, format!("rt.{n}.cpu_dma_latency_us"), "must be -1 (leave alone) or a latency in us >= 0"));
+            }
+        }
+        let n_cpu = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+        let ci = &self.rt.ctrl_instance_cpus;
+        if !ci.is_empty() && ci.len() != inst.len() {
+            return Err(err(
+                f,
+                "rt.ctrl_instance_cpus",
+                format!("{} CPU lists for {} ctrl-proc instance(s) (pipeline.ctrl_instances): give one per instance", ci.len(), inst.len()),
+            ));
+        }
+        for (i, cpus) in ci.iter().enumerate() {
+            if let Some(c) = cpus.iter().find(|c| **c >= n_cpu) {
+                return Err(err(f, format!("rt.ctrl_instance_cpus[{i}]"), format!("CPU {c} does not exist here (CPUs 0..{})", n_cpu - 1)));
             }
         }
         if self.hw.backend != sma_hw::Backend::Sim {
@@ -983,6 +1012,22 @@ mod tests {
         assert!(e.problem.contains("channel 4") && e.problem.contains("instances 0 and 1"), "{e}");
         let e = parse("[run]\nchannels = 8\n[pipeline]\nctrl_instances = [[0, 4]]\n").unwrap_err();
         assert!(e.problem.contains("channel 4 has no controller"), "{e}");
+    }
+
+    #[test]
+    fn ctrl_instance_cpus_pin_each_instance_and_bad_lists_are_named() {
+        let two = "[run]\nchannels = 8\n[pipeline]\nctrl_instances = [[0, 4], [4, 8]]\n";
+        let c = parse(&format!("{two}[rt]\nctrl_instance_cpus = [[0], [0]]\n")).unwrap();
+        assert_eq!((c.rt.ctrl_of(0).cpus, c.rt.ctrl_of(1).cpus), (vec![0], vec![0]));
+        // without the key every instance keeps rt.ctrl's CPUs
+        let c = parse(two).unwrap();
+        assert_eq!(c.rt.ctrl_of(1), c.rt.ctrl);
+        let e = parse(&format!("{two}[rt]\nctrl_instance_cpus = [[0]]\n")).unwrap_err();
+        assert_eq!(e.key, "rt.ctrl_instance_cpus");
+        assert!(e.problem.contains("1 CPU lists for 2"), "{e}");
+        let e = parse(&format!("{two}[rt]\nctrl_instance_cpus = [[0], [4096]]\n")).unwrap_err();
+        assert_eq!(e.key, "rt.ctrl_instance_cpus[1]");
+        assert!(e.problem.contains("CPU 4096 does not exist"), "{e}");
     }
 
     #[test]

@@ -366,7 +366,12 @@ impl WaitTimer {
     }
 
     /// Arm for `deadline_ns` unless already armed for it; false when the kernel refused.
-    fn arm(&mut self, deadline_ns: u64) -> bool {
+    ///
+    /// Cost on the development VM: 0.26 us, or 12 us when the timer becomes (or stops being)
+    /// the CPU's earliest, which reprograms the clock event (a VM exit). Loops on a shared
+    /// core therefore arm their timeouts for after the next DAQ tick, whose timer is
+    /// already armed ([`Ticker`]).
+    pub fn arm(&mut self, deadline_ns: u64) -> bool {
         // 0 would disarm the timer; a deadline in the past fires at once
         let deadline_ns = deadline_ns.max(1);
         if deadline_ns == self.armed_ns {
@@ -382,11 +387,69 @@ impl WaitTimer {
         r == 0
     }
 
+    /// Sleep until `deadline_ns` (CLOCK_MONOTONIC), on this timer: returns when it fired or
+    /// a stop was requested; a timer the kernel refuses falls back to `clock_nanosleep`.
+    pub fn sleep_until(&mut self, deadline_ns: u64) {
+        if !self.arm(deadline_ns) {
+            sleep_until_ns(deadline_ns);
+            return;
+        }
+        let mut pfd = [nix::libc::pollfd { fd: self.fd.as_raw_fd(), events: nix::libc::POLLIN, revents: 0 }];
+        loop {
+            // SAFETY: one pollfd we own, no timeout (the timer is armed), no signal mask change.
+            let r = unsafe { nix::libc::ppoll(pfd.as_mut_ptr(), 1, std::ptr::null(), std::ptr::null()) };
+            if r > 0 || stop_requested() {
+                break;
+            }
+        }
+        self.consume();
+    }
+
     fn consume(&mut self) {
         let mut n = 0u64;
         // SAFETY: reads 8 bytes into a u64 we own; non-blocking.
         unsafe { nix::libc::read(self.fd.as_raw_fd(), (&mut n as *mut u64).cast(), 8) };
         self.armed_ns = 0;
+    }
+}
+
+/// The DAQ tick's clock: wakes at `t0 + k * period` on two timerfds taking turns, each armed
+/// two ticks ahead as soon as it has fired.
+///
+/// A one-shot sleep (`clock_nanosleep`) arms the next tick's timer at the end of a tick,
+/// after ctrl-proc and supply-proc have armed their timeouts for after that tick: the sleep
+/// then becomes the CPU's earliest timer and reprograms the clock event, and so does each of
+/// their re-arms, which moved the earliest timer (ftrace on the development VM: about 10 us
+/// each, four per tick with the timer interrupt). Here the next tick's timer is always
+/// armed, so the only reprogram per tick is the timer interrupt's own.
+pub struct Ticker {
+    timers: [WaitTimer; 2],
+    t0_ns: u64,
+    period_ns: u64,
+}
+
+impl Ticker {
+    /// A clock whose tick `k` is due at `t0_ns + k * period_ns`.
+    pub fn new(t0_ns: u64, period_ns: u64) -> std::io::Result<Ticker> {
+        let mut t = Ticker { timers: [WaitTimer::new()?, WaitTimer::new()?], t0_ns, period_ns };
+        t.timers[0].arm(t0_ns);
+        t.timers[1].arm(t0_ns + period_ns);
+        Ok(t)
+    }
+
+    /// When tick `k` is due (ns).
+    pub fn due(&self, k: u64) -> u64 {
+        self.t0_ns + k * self.period_ns
+    }
+
+    /// Sleep until tick `k` is due (at once when it is past), then arm tick `k + 2` on the
+    /// timer that fired. Returns the due time.
+    pub fn wait(&mut self, k: u64) -> u64 {
+        let due = self.due(k);
+        let t = &mut self.timers[(k % 2) as usize];
+        t.sleep_until(due);
+        t.arm(due + 2 * self.period_ns);
+        due
     }
 }
 

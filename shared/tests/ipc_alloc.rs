@@ -163,6 +163,31 @@ fn wait_until_ends_on_a_notification_or_its_deadline_and_allocates_nothing() {
     }
 }
 
+fn the_ticker_wakes_on_its_grid_catches_up_when_late_and_allocates_nothing() {
+    let period = 50_000_000u64;
+    let t0 = shared::ipc::now_ns() + period;
+    let mut tk = shared::ipc::Ticker::new(t0, period).unwrap();
+    // on time: never before the tick is due
+    for k in 0..5 {
+        let (due, a) = count(|| tk.wait(k));
+        let now = shared::ipc::now_ns();
+        assert_eq!(due, t0 + k * period);
+        assert!(now >= due, "tick {k} woke {} us early", (due - now) / 1000);
+        assert_eq!(a, 0, "Ticker::wait allocates nothing");
+    }
+    // three ticks late: ticks 5, 6 and 7 are due already and come at once, one per call
+    // (every tick is produced, none skipped), then tick 8 waits for its time again
+    std::thread::sleep(std::time::Duration::from_nanos(3 * period + period / 2));
+    let t_late = shared::ipc::now_ns();
+    for k in 5..8 {
+        tk.wait(k);
+    }
+    // (a period of slack: the VM here has stalled for up to 35 ms)
+    assert!(shared::ipc::now_ns() - t_late < period, "past ticks do not block");
+    tk.wait(8);
+    assert!(shared::ipc::now_ns() >= t0 + 8 * period);
+}
+
 /// One test, run in sequence: the allocation counter is process-wide, so parallel test
 /// threads would count each other's allocations.
 #[test]
@@ -171,4 +196,5 @@ fn iceoryx2_allocation_facts_and_wire_type_refusal() {
     the_one_allocation_of_a_send_is_iceoryx2s_loan();
     a_peer_with_another_wire_layout_is_refused_naming_the_service();
     wait_until_ends_on_a_notification_or_its_deadline_and_allocates_nothing();
+    the_ticker_wakes_on_its_grid_catches_up_when_late_and_allocates_nothing();
 }

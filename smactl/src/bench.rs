@@ -843,13 +843,13 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path) -> anyhow:
             frame.n_channels = n as u32;
             let mut d = SimDac::zeroed();
             let mut last_dac: Option<u64> = None;
-            let t0 = ipc::now_ns() + 5 * period_ns;
+            // daq-proc's clock, so that both chains pay the same for their timers
+            let mut ticker = ipc::Ticker::new(ipc::now_ns() + 5 * period_ns, period_ns)?;
             for k in 0..n_ticks {
                 if ipc::stop_requested() {
                     break;
                 }
-                let deadline = t0 + k * period_ns;
-                ipc::sleep_until_ns(deadline);
+                let deadline = ticker.wait(k);
                 let wake = ipc::now_ns();
                 while link.recv_now(&mut buf, &mut d) {
                     last_dac = Some(d.seq);

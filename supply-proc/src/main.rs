@@ -205,7 +205,11 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     // would wake us at every publish, ahead of ctrl-proc), so this is how soon the frame
     // watchdog sees a frame arrive. With whole-period waits a frame published a little late
     // was seen a period later: 3.1 ticks to 0 A instead of 2.1 (2 of 20 runs on the VM).
-    let fine_ns = (period_ns / 8).max(20_000).min(wait_ns);
+    // Never below 100 us: each of these wake-ups re-arms the CPU's earliest timer (about
+    // 20 us of CPU on the development VM with the switches), and at 10 kHz eighths of a
+    // period took a third of the core from a controller that had fallen behind after a
+    // stall, which then never caught up.
+    let fine_ns = (period_ns / 8).max(100_000).min(wait_ns);
 
     // the waits' deadline: a timerfd that a command's wake-up leaves armed (ipc::In::wait_until)
     let mut timer = ipc::WaitTimer::new().map_err(|e| format!("timerfd: {e}"))?;
@@ -221,8 +225,10 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
             // the next command is late only a period after the next sample, and the frame
             // that trips the frame watchdog comes then: waking earlier finds nothing to do
             // and takes the CPU from ctrl-proc (a timeout there used to start the fine
-            // steps in the middle of a slow tick's control work)
-            (cur_t_sample + 2 * period_ns).saturating_sub(fine_ns).max(t_wait + fine_ns)
+            // steps in the middle of a slow tick's control work). An eighth of a period
+            // later still, the deadline is after the next DAQ tick, whose timer is armed:
+            // arming ours then does not reprogram the CPU's clock event (ipc::Ticker)
+            (cur_t_sample + 2 * period_ns + fine_ns).max(t_wait + fine_ns)
         } else {
             t_wait + wait_ns
         };
