@@ -169,9 +169,14 @@ fn run() -> Result<(), String> {
             cmd.t_ctrl_recv_ns = t_recv;
             cmd.t_ctrl_publish_ns = ipc::now_ns();
             let c_ns = cmd.t_ctrl_publish_ns - t_recv;
-            cmd_out.send(&cmd).map_err(|e| e.to_string())?;
+            // working through a backlog (after a stall), only the newest command wakes
+            // supply-proc: woken for each one it took the CPU from this catch-up (at 10 kHz
+            // on the development VM the backlog then never cleared); it takes and applies
+            // every command in order when it wakes
+            let last = !daq.pending();
+            cmd_out.publish(&cmd, last).map_err(|e| e.to_string())?;
             st.compute_ns = c_ns;
-            state_out.send(&st).map_err(|e| e.to_string())?;
+            state_out.publish(&st, last).map_err(|e| e.to_string())?;
             compute.saturating_record(c_ns.max(1));
             let done = ipc::now_ns();
             stats.mark(t_recv);

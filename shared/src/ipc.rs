@@ -215,11 +215,21 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Out<T> {
 
     /// Copy `value` into a loaned sample, send it, notify. Returns the subscribers reached.
     pub fn send(&self, value: &T) -> Result<usize, IpcError> {
+        self.publish(value, true)
+    }
+
+    /// [`Out::send`], notifying only when `notify`: without the notification the sample is
+    /// delivered and its subscribers take it at their next wake-up. For a sample that
+    /// another one follows at once (a controller working through a backlog): no wake-up
+    /// per sample, no syscall.
+    pub fn publish(&self, value: &T, notify: bool) -> Result<usize, IpcError> {
         let sample = self.publisher.loan_uninit().map_err(|e| ipc_err(&self.name, format!("loan failed: {e:?}")))?;
         let sample = sample.write_payload(*value);
         let n = sample.send().map_err(|e| ipc_err(&self.name, format!("send failed: {e:?}")))?;
         SENDS.fetch_add(1, Ordering::Relaxed);
-        self.notifier.notify().map_err(|e| ipc_err(&self.name, format!("notify failed: {e:?}")))?;
+        if notify {
+            self.notifier.notify().map_err(|e| ipc_err(&self.name, format!("notify failed: {e:?}")))?;
+        }
         Ok(n)
     }
 
@@ -272,6 +282,11 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
             }
             None => Ok(false),
         }
+    }
+
+    /// Whether a sample is waiting to be taken (non-blocking; false on an error).
+    pub fn pending(&self) -> bool {
+        self.subscriber.has_samples().unwrap_or(false)
     }
 
     /// Block until a notification arrives or `timeout` passes; consumes the notifications.

@@ -163,6 +163,34 @@ fn wait_until_ends_on_a_notification_or_its_deadline_and_allocates_nothing() {
     }
 }
 
+fn a_quiet_publish_delivers_without_waking_and_pending_sees_it() {
+    let cfg = isolated("qp", "p");
+    let _cleanup = Cleanup(cfg.clone());
+    {
+        let node = shared::ipc::node(&cfg, "qp").unwrap();
+        let out = Out::<DaqFrame>::open(&node, "p/daq", 1).unwrap();
+        let inp = In::<DaqFrame>::open(&node, "p/daq", 1).unwrap();
+        let mut t = shared::ipc::WaitTimer::new().unwrap();
+        let mut f = DaqFrame::zeroed();
+        assert!(!inp.pending());
+        for seq in 1..=3 {
+            f.seq = seq;
+            out.publish(&f, false).unwrap();
+        }
+        assert!(inp.pending(), "a quiet publish is delivered");
+        assert!(!inp.wait_until(&mut t, shared::ipc::now_ns() + 2_000_000), "and wakes nobody");
+        f.seq = 4;
+        out.publish(&f, true).unwrap();
+        assert!(inp.wait_until(&mut t, shared::ipc::now_ns() + 1_000_000_000), "the last one notifies");
+        let mut got = vec![];
+        while inp.take(&mut f).unwrap() {
+            got.push(f.seq);
+        }
+        assert_eq!(got, [1, 2, 3, 4], "every sample, in order");
+        assert!(!inp.pending());
+    }
+}
+
 fn the_ticker_wakes_on_its_grid_catches_up_when_late_and_allocates_nothing() {
     let period = 50_000_000u64;
     let t0 = shared::ipc::now_ns() + period;
@@ -197,4 +225,5 @@ fn iceoryx2_allocation_facts_and_wire_type_refusal() {
     a_peer_with_another_wire_layout_is_refused_naming_the_service();
     wait_until_ends_on_a_notification_or_its_deadline_and_allocates_nothing();
     the_ticker_wakes_on_its_grid_catches_up_when_late_and_allocates_nothing();
+    a_quiet_publish_delivers_without_waking_and_pending_sees_it();
 }

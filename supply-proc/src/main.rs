@@ -178,9 +178,10 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     // of our own waits in a row that timed out without one. Time alone is not enough on a
     // loaded machine: after the whole CPU stalls (a VM losing its vCPU for 10 ms, an SMI),
     // supply-proc has the highest priority and wakes first, before daq-proc and ctrl-proc have
-    // had a chance to deliver the overdue tick; a wait that ends late counts at most twice the
-    // time it asked for. A controller that hangs or dies keeps our waits timing out, so it still trips
-    // after `watchdog_ticks` periods.
+    // had a chance to deliver the overdue tick; a wait that ends late counts only the time it
+    // asked for (twice that, as before, tripped on 2-4 ms stalls at 2 and 5 kHz, where the
+    // first wait after a command asks for 2 1/8 periods). A controller that hangs or dies
+    // keeps our waits timing out, so it still trips after `watchdog_ticks` periods.
     let watchdog_wait_ns: u64 = if realtime { cfg.pipeline.watchdog_ticks.max(1) as u64 * period_ns } else { 1 };
     let mut silent_ns: u64 = 0;
     // The frame watchdog (realtime): DAQ frames keep coming but the commands for them do not,
@@ -233,9 +234,9 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
             t_wait + wait_ns
         };
         if !cmd_in.wait_until(&mut timer, deadline) {
-            // at most twice what it asked for: a wait that ended late was a stall of ours
-            let step_ns = deadline - t_wait;
-            silent_ns = silent_ns.saturating_add((ipc::now_ns() - t_wait).min(2 * step_ns));
+            // at most what it asked for: a wait that ended late was a stall of ours
+            let step_ns = deadline.saturating_sub(t_wait);
+            silent_ns = silent_ns.saturating_add((ipc::now_ns() - t_wait).min(step_ns));
         }
         while cmd_in.take(&mut cmd).map_err(|e| e.to_string())? {
             watch.tick(stats.ticks, &health);
