@@ -182,7 +182,9 @@ fn run() -> Result<(), String> {
             stats.mark(t_recv);
             stats.ticks += 1;
             stats.worst_cycle_ns = stats.worst_cycle_ns.max(done - t_recv);
-            if realtime && done > frame.t_sample_ns + period_ns {
+            // late when the command left after the frame's period (the sends return after
+            // supply-proc, which preempts us at the notification, has applied it)
+            if realtime && cmd.t_ctrl_publish_ns > frame.t_sample_ns + period_ns {
                 stats.deadline_misses += 1;
             }
             health.tick(done, &stats, watch.base(), 0);

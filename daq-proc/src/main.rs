@@ -201,7 +201,10 @@ fn run() -> Result<(), String> {
             daq.send(&frame).map_err(|e| e.to_string())?;
             let end = ipc::now_ns();
             stats.worst_cycle_ns = stats.worst_cycle_ns.max(end - wake);
-            if wake > deadline + period_ns || end > deadline + period_ns {
+            // late when the frame left after its period: not when the send returned, which
+            // on a shared core is after ctrl-proc and supply-proc have run (they preempt us
+            // at the notification), so that at 10 kHz every tick counted as a miss
+            if frame.t_publish_ns > deadline + period_ns {
                 stats.deadline_misses += 1;
             }
         } else {

@@ -850,7 +850,6 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path) -> anyhow:
                     break;
                 }
                 let deadline = ticker.wait(k);
-                let wake = ipc::now_ns();
                 while link.recv_now(&mut buf, &mut d) {
                     last_dac = Some(d.seq);
                     for ch in 0..n {
@@ -870,8 +869,8 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path) -> anyhow:
                 fill_frame(&mut frame, &samples, k, k as f64 * dt);
                 frame.t_publish_ns = ipc::now_ns();
                 link.send(&frame);
-                let end = ipc::now_ns();
-                if wake > deadline + period_ns || end > deadline + period_ns {
+                // as daq-proc: late when the frame left after its period
+                if frame.t_publish_ns > deadline + period_ns {
                     out.deadline_misses += 1;
                 }
                 out.ticks += 1;
@@ -899,7 +898,7 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path) -> anyhow:
                 cmd.t_ctrl_recv_ns = t_recv;
                 cmd.t_ctrl_publish_ns = ipc::now_ns();
                 link.send(&cmd);
-                if ipc::now_ns() > frame.t_sample_ns + period_ns {
+                if cmd.t_ctrl_publish_ns > frame.t_sample_ns + period_ns {
                     out.deadline_misses += 1;
                 }
                 out.ticks += 1;
