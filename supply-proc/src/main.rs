@@ -179,8 +179,9 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     // loaded machine: after the whole CPU stalls (a VM losing its vCPU for 10 ms, an SMI),
     // supply-proc has the highest priority and wakes first, before daq-proc and ctrl-proc have
     // had a chance to deliver the overdue tick; a wait that ends late counts only the time it
-    // asked for (twice that, as before, tripped on 2-4 ms stalls at 2 and 5 kHz, where the
-    // first wait after a command asks for 2 1/8 periods). A controller that hangs or dies
+    // asked for (with twice that, 2-4 ms stalls on the development VM tripped it in 8 of 8
+    // 20 s runs at 2 and 5 kHz, where the first wait after a command asks for 2 1/8
+    // periods; with once, in 2 of 4: a 1.7 ms and an 11.5 ms hole). A controller that hangs or dies
     // keeps our waits timing out, so it still trips after `watchdog_ticks` periods.
     let watchdog_wait_ns: u64 = if realtime { cfg.pipeline.watchdog_ticks.max(1) as u64 * period_ns } else { 1 };
     let mut silent_ns: u64 = 0;
