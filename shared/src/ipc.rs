@@ -131,9 +131,32 @@ pub fn node(cfg: &IpcConfig, name: &str) -> Result<Node<Svc>, IpcError> {
         .map_err(|e| ipc_err(name, format!("cannot create the iceoryx2 node: {e:?}")))
 }
 
-/// Queue depth of every subscriber: the logger may lag this many samples before it loses
-/// any (and counts them as gaps).
+/// Queue depth of every subscriber at rates up to 2.56 kHz: a subscriber (the logger, or a
+/// controller after a stall) may lag this many samples before it loses any (and counts them
+/// as gaps).
 pub const BUFFER: usize = 256;
+
+static QUEUE_DEPTH: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(BUFFER);
+
+/// The subscriber queue depth for a run at `rate_hz`: 0.1 s of samples as a power of two,
+/// at least [`BUFFER`], at most 4096. At 10 kHz, 1024: the development VM stopped a vCPU for
+/// up to 39 ms inside a control tick, and 256 samples (25 ms) then overflowed into gaps.
+/// The shared memory grows with it (10 kHz x 64: ctrl-proc's RSS 70 MB against 26 MB).
+pub fn queue_depth_for(rate_hz: f64) -> usize {
+    let n = if rate_hz.is_finite() && rate_hz > 0.0 { (rate_hz * 0.1).ceil() as usize } else { 0 };
+    n.next_power_of_two().clamp(BUFFER, 4096)
+}
+
+/// Set the queue depth of every service this process opens from now on (every process of a
+/// run must use the same: [`crate::proc::CommonArgs::load`] sets it from the run's rate).
+pub fn set_queue_depth(n: usize) {
+    QUEUE_DEPTH.store(n.max(1), Ordering::Relaxed);
+}
+
+/// The queue depth services are opened with.
+pub fn queue_depth() -> usize {
+    QUEUE_DEPTH.load(Ordering::Relaxed)
+}
 
 fn explain_open<E: Debug>(e: E) -> String {
     let s = format!("{e:?}");
@@ -175,7 +198,7 @@ fn pubsub<T: ZeroCopySend + Debug + Copy + 'static>(
         .publish_subscribe::<T>()
         .max_publishers(max_publishers)
         .max_subscribers(8)
-        .subscriber_max_buffer_size(BUFFER)
+        .subscriber_max_buffer_size(queue_depth())
         .subscriber_max_borrowed_samples(2)
         .history_size(0)
         .enable_safe_overflow(true)
@@ -249,7 +272,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
     /// Open (or create) service `name` and a subscriber on it.
     pub fn open(node: &Node<Svc>, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
         let ps = pubsub::<T>(node, name, max_publishers)?;
-        let subscriber = ps.subscriber_builder().buffer_size(BUFFER).create().map_err(|e| ipc_err(name, explain_open(e)))?;
+        let subscriber = ps.subscriber_builder().buffer_size(queue_depth()).create().map_err(|e| ipc_err(name, explain_open(e)))?;
         let listener = event(node, name)?.listener_builder().create().map_err(|e| ipc_err(name, explain_open(e)))?;
         Ok(In { name: name.to_string(), factory: ps, subscriber, listener: Some(listener) })
     }
@@ -259,7 +282,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
     /// piling up in a socket no one drains. [`In::wait`] on it returns false at once.
     pub fn open_polled(node: &Node<Svc>, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
         let ps = pubsub::<T>(node, name, max_publishers)?;
-        let subscriber = ps.subscriber_builder().buffer_size(BUFFER).create().map_err(|e| ipc_err(name, explain_open(e)))?;
+        let subscriber = ps.subscriber_builder().buffer_size(queue_depth()).create().map_err(|e| ipc_err(name, explain_open(e)))?;
         Ok(In { name: name.to_string(), factory: ps, subscriber, listener: None })
     }
 
@@ -527,5 +550,17 @@ pub fn sleep_until_ns(t_ns: u64) {
         if r != nix::libc::EINTR || stop_requested() {
             break;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn queues_hold_a_tenth_of_a_second_within_their_bounds() {
+        let d: Vec<usize> =
+            [100.0, 1000.0, 2560.0, 5000.0, 10_000.0, 20_000.0, 1e6, f64::NAN, -1.0].iter().map(|r| queue_depth_for(*r)).collect();
+        assert_eq!(d, [256, 256, 256, 512, 1024, 2048, 4096, 256, 256]);
     }
 }
