@@ -128,67 +128,62 @@ fn a_peer_with_another_wire_layout_is_refused_naming_the_service() {
     }
 }
 
+/// A publisher and a subscriber of DaqFrames on one isolated service, and the wait timer
+/// and frame a test drives them with (bound in this order, the files go last).
+fn loopback(tag: &str) -> (Cleanup, iceoryx2::node::Node<shared::ipc::Svc>, Out<DaqFrame>, In<DaqFrame>, shared::ipc::WaitTimer, DaqFrame) {
+    let cfg = isolated(tag, "p");
+    let cleanup = Cleanup(cfg.clone());
+    let node = shared::ipc::node(&cfg, tag).unwrap();
+    let out = Out::<DaqFrame>::open(&node, "p/daq", 1).unwrap();
+    let inp = In::<DaqFrame>::open(&node, "p/daq", 1).unwrap();
+    (cleanup, node, out, inp, shared::ipc::WaitTimer::new().unwrap(), DaqFrame::zeroed())
+}
+
 fn wait_until_ends_on_a_notification_or_its_deadline_and_allocates_nothing() {
-    let cfg = isolated("wu", "p");
-    let _cleanup = Cleanup(cfg.clone());
-    {
-        let node = shared::ipc::node(&cfg, "wu").unwrap();
-        let out = Out::<DaqFrame>::open(&node, "p/daq", 1).unwrap();
-        let inp = In::<DaqFrame>::open(&node, "p/daq", 1).unwrap();
-        let mut t = shared::ipc::WaitTimer::new().unwrap();
-        let mut f = DaqFrame::zeroed();
-        for _ in 0..3 {
-            out.send(&f).unwrap();
-            inp.take(&mut f).unwrap();
-            inp.wait_until(&mut t, shared::ipc::now_ns() + 1_000_000);
-        }
-        // no notification: false, not before the deadline
-        let t0 = shared::ipc::now_ns();
-        let deadline = t0 + 5_000_000;
-        let (got, a_timeout) = count(|| inp.wait_until(&mut t, deadline));
-        let t1 = shared::ipc::now_ns();
-        assert!(!got && t1 >= deadline, "timed out at +{} us", (t1 - t0) / 1000);
-        // the same deadline again, now past: returns at once instead of blocking for ever
-        assert!(!inp.wait_until(&mut t, deadline));
-        assert!(shared::ipc::now_ns() - t1 < 1_000_000_000, "a past deadline does not block");
-        // a notification ends a long wait, and the deadline armed stays for the next call
+    let (_cleanup, _node, out, inp, mut t, mut f) = loopback("wu");
+    for _ in 0..3 {
         out.send(&f).unwrap();
-        let far = shared::ipc::now_ns() + 10_000_000_000;
-        let (got, a_notified) = count(|| inp.wait_until(&mut t, far));
-        assert!(got && shared::ipc::now_ns() < far);
-        assert!(inp.take(&mut f).unwrap());
-        let near = shared::ipc::now_ns() + 2_000_000;
-        assert!(!inp.wait_until(&mut t, near), "re-armed to the nearer deadline");
-        assert_eq!((a_timeout, a_notified), (0, 0), "wait_until allocates nothing");
+        inp.take(&mut f).unwrap();
+        inp.wait_until(&mut t, shared::ipc::now_ns() + 1_000_000);
     }
+    // no notification: false, not before the deadline
+    let t0 = shared::ipc::now_ns();
+    let deadline = t0 + 5_000_000;
+    let (got, a_timeout) = count(|| inp.wait_until(&mut t, deadline));
+    let t1 = shared::ipc::now_ns();
+    assert!(!got && t1 >= deadline, "timed out at +{} us", (t1 - t0) / 1000);
+    // the same deadline again, now past: returns at once instead of blocking for ever
+    assert!(!inp.wait_until(&mut t, deadline));
+    assert!(shared::ipc::now_ns() - t1 < 1_000_000_000, "a past deadline does not block");
+    // a notification ends a long wait, and the deadline armed stays for the next call
+    out.send(&f).unwrap();
+    let far = shared::ipc::now_ns() + 10_000_000_000;
+    let (got, a_notified) = count(|| inp.wait_until(&mut t, far));
+    assert!(got && shared::ipc::now_ns() < far);
+    assert!(inp.take(&mut f).unwrap());
+    let near = shared::ipc::now_ns() + 2_000_000;
+    assert!(!inp.wait_until(&mut t, near), "re-armed to the nearer deadline");
+    assert_eq!((a_timeout, a_notified), (0, 0), "wait_until allocates nothing");
 }
 
 fn a_quiet_publish_delivers_without_waking_and_pending_sees_it() {
-    let cfg = isolated("qp", "p");
-    let _cleanup = Cleanup(cfg.clone());
-    {
-        let node = shared::ipc::node(&cfg, "qp").unwrap();
-        let out = Out::<DaqFrame>::open(&node, "p/daq", 1).unwrap();
-        let inp = In::<DaqFrame>::open(&node, "p/daq", 1).unwrap();
-        let mut t = shared::ipc::WaitTimer::new().unwrap();
-        let mut f = DaqFrame::zeroed();
-        assert!(!inp.pending());
-        for seq in 1..=3 {
-            f.seq = seq;
-            out.publish(&f, false).unwrap();
-        }
-        assert!(inp.pending(), "a quiet publish is delivered");
-        assert!(!inp.wait_until(&mut t, shared::ipc::now_ns() + 2_000_000), "and wakes nobody");
-        f.seq = 4;
-        out.publish(&f, true).unwrap();
-        assert!(inp.wait_until(&mut t, shared::ipc::now_ns() + 1_000_000_000), "the last one notifies");
-        let mut got = vec![];
-        while inp.take(&mut f).unwrap() {
-            got.push(f.seq);
-        }
-        assert_eq!(got, [1, 2, 3, 4], "every sample, in order");
-        assert!(!inp.pending());
+    let (_cleanup, _node, out, inp, mut t, mut f) = loopback("qp");
+    assert!(!inp.pending());
+    for seq in 1..=3 {
+        f.seq = seq;
+        out.publish(&f, false).unwrap();
     }
+    assert!(inp.pending(), "a quiet publish is delivered");
+    assert!(!inp.wait_until(&mut t, shared::ipc::now_ns() + 2_000_000), "and wakes nobody");
+    f.seq = 4;
+    out.publish(&f, true).unwrap();
+    assert!(inp.wait_until(&mut t, shared::ipc::now_ns() + 1_000_000_000), "the last one notifies");
+    let mut got = vec![];
+    while inp.take(&mut f).unwrap() {
+        got.push(f.seq);
+    }
+    assert_eq!(got, [1, 2, 3, 4], "every sample, in order");
+    assert!(!inp.pending());
 }
 
 fn the_ticker_wakes_on_its_grid_catches_up_when_late_and_allocates_nothing() {
