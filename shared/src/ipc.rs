@@ -312,8 +312,8 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
         self.subscriber.has_samples().unwrap_or(false)
     }
 
-    /// Block until a notification arrives or `timeout` passes; consumes the notifications.
-    /// Returns false on timeout (or a signal).
+    /// Block until a sample is waiting, a notification arrives or `timeout` passes (at once
+    /// when a sample is waiting already). Returns false on timeout (or a signal).
     ///
     /// The wait is a `ppoll` on the listener's socket, whose timeout is a high-resolution
     /// timer. iceoryx2's own `timed_wait` sets SO_RCVTIMEO, which the kernel rounds up to
@@ -325,7 +325,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
     }
 
     /// Block until a notification arrives or the clock (CLOCK_MONOTONIC, [`now_ns`]) reaches
-    /// `deadline_ns`; consumes the notifications. Returns false on the deadline (or a signal).
+    /// `deadline_ns`, as [`In::wait`]. Returns false on the deadline (or a signal).
     ///
     /// Unlike [`In::wait`], the timeout is `timer`'s timerfd, which stays armed when a
     /// notification ends the wait: the wake-up cancels no timer. On the development VM
@@ -346,12 +346,23 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
         got
     }
 
-    /// `ppoll` the listener's socket, and `also` when given, until one is readable or
-    /// `timeout` passes (none: no timeout); drains the listener's notifications. Returns
-    /// (a notification came, `also` became readable).
+    /// Consume the notifications of the samples taken since the last wait, then, unless a
+    /// sample is waiting already, `ppoll` the listener's socket, and `also` when given,
+    /// until one is readable or `timeout` passes (none: no timeout). Returns (a sample is
+    /// waiting or a notification came, `also` became readable).
+    ///
+    /// The draining comes first, not after the wake-up: there it cost the woken stage two
+    /// receives before it could take its sample (the stage preempts the notifier before
+    /// iceoryx2 marks the notification sent, so one receive takes the datagram and a second
+    /// finds the socket empty); here it runs after the tick's work. Looking for a sample
+    /// after draining and before sleeping loses no wake-up.
     fn poll(&self, also: Option<std::os::fd::RawFd>, timeout: Option<&nix::libc::timespec>) -> (bool, bool) {
         use iceoryx2::prelude::FileDescriptorBased;
         let Some(listener) = self.listener.as_ref() else { return (false, false) };
+        let _ = listener.try_wait(|_| {});
+        if self.pending() {
+            return (true, false);
+        }
         // SAFETY: the descriptor belongs to the listener, which outlives this call; ppoll
         // only reads it.
         let fd = unsafe { listener.file_descriptor().native_handle() };
@@ -366,11 +377,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
         if r <= 0 {
             return (false, false);
         }
-        let mut got = false;
-        if pfd[0].revents != 0 {
-            let _ = listener.try_wait(|_| got = true);
-        }
-        (got, pfd[1].revents != 0)
+        (pfd[0].revents != 0, pfd[1].revents != 0)
     }
 
     /// Consume pending notifications without blocking.

@@ -166,24 +166,45 @@ fn wait_until_ends_on_a_notification_or_its_deadline_and_allocates_nothing() {
     assert_eq!((a_timeout, a_notified), (0, 0), "wait_until allocates nothing");
 }
 
-fn a_quiet_publish_delivers_without_waking_and_pending_sees_it() {
-    let (_cleanup, _node, out, inp, mut t, mut f) = loopback("qp");
+fn a_quiet_publish_delivers_without_waking_and_a_waiting_sample_ends_a_wait() {
+    use iceoryx2::prelude::*;
+    let (_cleanup, node, out, inp, mut t, mut f) = loopback("qp");
+    // a second listener on the event service, to see every notification (ours drains its
+    // own at the start of each wait)
+    let sn: ServiceName = "p/daq".try_into().unwrap();
+    let probe = node
+        .service_builder(&sn)
+        .event()
+        .event_id_max_value(0)
+        .max_notifiers(8)
+        .max_listeners(8)
+        .open_or_create()
+        .unwrap()
+        .listener_builder()
+        .create()
+        .unwrap();
+    let notified = || probe.try_wait(|_| ()).unwrap() > 0;
     assert!(!inp.pending());
     for seq in 1..=3 {
         f.seq = seq;
         out.publish(&f, false).unwrap();
     }
     assert!(inp.pending(), "a quiet publish is delivered");
-    assert!(!inp.wait_until(&mut t, shared::ipc::now_ns() + 2_000_000), "and wakes nobody");
+    assert!(!notified(), "and wakes nobody");
     f.seq = 4;
     out.publish(&f, true).unwrap();
-    assert!(inp.wait_until(&mut t, shared::ipc::now_ns() + 1_000_000_000), "the last one notifies");
+    assert!(notified(), "the last one notifies");
+    // a sample waiting ends a wait at once, however far its deadline
+    let far = shared::ipc::now_ns() + 10_000_000_000;
+    assert!(inp.wait_until(&mut t, far) && shared::ipc::now_ns() < far);
     let mut got = vec![];
     while inp.take(&mut f).unwrap() {
         got.push(f.seq);
     }
     assert_eq!(got, [1, 2, 3, 4], "every sample, in order");
     assert!(!inp.pending());
+    // every sample taken: the next wait drains the old notification and sleeps to its deadline
+    assert!(!inp.wait_until(&mut t, shared::ipc::now_ns() + 2_000_000), "no stale wake-up");
 }
 
 fn the_ticker_wakes_on_its_grid_catches_up_when_late_and_allocates_nothing() {
@@ -220,5 +241,5 @@ fn iceoryx2_allocation_facts_and_wire_type_refusal() {
     a_peer_with_another_wire_layout_is_refused_naming_the_service();
     wait_until_ends_on_a_notification_or_its_deadline_and_allocates_nothing();
     the_ticker_wakes_on_its_grid_catches_up_when_late_and_allocates_nothing();
-    a_quiet_publish_delivers_without_waking_and_pending_sees_it();
+    a_quiet_publish_delivers_without_waking_and_a_waiting_sample_ends_a_wait();
 }
