@@ -178,10 +178,13 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     // of our own waits in a row that timed out without one. Time alone is not enough on a
     // loaded machine: after the whole CPU stalls (a VM losing its vCPU for 10 ms, an SMI),
     // supply-proc has the highest priority and wakes first, before daq-proc and ctrl-proc have
-    // had a chance to deliver the overdue tick; a wait that ends late counts only the time it
-    // asked for (with twice that, 2-4 ms stalls on the development VM tripped it in 8 of 8
-    // 20 s runs at 2 and 5 kHz, where the first wait after a command asks for 2 1/8
-    // periods; with once, in 2 of 4: a 1.7 ms and an 11.5 ms hole). A controller that hangs or dies
+    // had a chance to deliver the overdue tick; a wait that ends late counts at most the time
+    // it asked for plus one fine step. Twice the time asked let one stall fill most of the
+    // window, since the first wait after a command asks for 2 1/8 periods (on the
+    // development VM, 2-4 ms stalls tripped it in 8 of 8 20 s runs at 2 and 5 kHz); the time
+    // asked alone left the fine steps' wake-up latency uncounted (daq-proc's kill: 5.6-6.1
+    // ticks to 0 A instead of 5.0-5.3). At 5 kHz holes of 1.2 and 2.4 ms still trip the
+    // 5-tick (1 ms) window: size `watchdog_ticks` for the machine. A controller that hangs or dies
     // keeps our waits timing out, so it still trips after `watchdog_ticks` periods.
     let watchdog_wait_ns: u64 = if realtime { cfg.pipeline.watchdog_ticks.max(1) as u64 * period_ns } else { 1 };
     let mut silent_ns: u64 = 0;
@@ -235,9 +238,9 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
             t_wait + wait_ns
         };
         if !cmd_in.wait_until(&mut timer, deadline) {
-            // at most what it asked for: a wait that ended late was a stall of ours
+            // at most what it asked for and a fine step: a wait that ended later was a stall of ours
             let step_ns = deadline.saturating_sub(t_wait);
-            silent_ns = silent_ns.saturating_add((ipc::now_ns() - t_wait).min(step_ns));
+            silent_ns = silent_ns.saturating_add((ipc::now_ns() - t_wait).min(step_ns + fine_ns));
         }
         while cmd_in.take(&mut cmd).map_err(|e| e.to_string())? {
             watch.tick(stats.ticks, &health);
