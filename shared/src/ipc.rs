@@ -359,7 +359,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
     fn poll(&self, also: Option<std::os::fd::RawFd>, timeout: Option<&nix::libc::timespec>) -> (bool, bool) {
         use iceoryx2::prelude::FileDescriptorBased;
         let Some(listener) = self.listener.as_ref() else { return (false, false) };
-        let _ = listener.try_wait(|_| {});
+        self.drain_events();
         if self.pending() {
             return (true, false);
         }

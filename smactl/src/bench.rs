@@ -789,9 +789,9 @@ struct StageSummary {
     end_to_end: Percentiles,
     hops: BTreeMap<String, Percentiles>,
     ccdf: Vec<(f64, f64)>,
-    /// The histograms behind `end_to_end` and `hops`, as (ns, count) pairs.
+    /// The histograms behind `end_to_end` and `hops`.
     #[serde(default)]
-    histograms: BTreeMap<String, Vec<(u64, u64)>>,
+    histograms: Hists,
     rt: shared::rt::RtStatus,
 }
 
