@@ -6,8 +6,8 @@
 //! the Python `mcap-ros1-support` decoder and the JS decoders all read and plot it, e.g.
 //! `/daq.y_m[3]` or `/ctrl/state.t_hat[0]`.
 //!
-//! Writer settings follow mcap-notes.md: zstd (level 1) on the writer's own
-//! thread (`compression_threads(0)`), 4 MiB chunks, message indexes and CRCs on, a 1 MiB
+//! Writer settings follow mcap-notes.md: zstd on the writer's own thread
+//! (`compression_threads(0)`) at a fast negative level by default ([`DEFAULT_ZSTD_LEVEL`]), 4 MiB chunks, message indexes and CRCs on, a 1 MiB
 //! buffered file, a flush (closing the current chunk) about once a second with `sync_data` on
 //! a helper thread (the writer never waits for the disk), so
 //! a crash or power loss costs at most the last second, and `finish()` on the way out.
@@ -237,10 +237,33 @@ pub struct Recorder {
     pub message_bytes: u64,
 }
 
+/// The zstd level recordings are written at unless configured (`[logger] zstd_level`).
+///
+/// zstd's negative ("fast") levels trade a little ratio for speed. On the development VM,
+/// one core:
+/// - rewriting a real 64-channel 10 kHz `smactl sim` recording (100 000 messages): level 1
+///   wrote 157 000-191 000 messages/s at a ratio of 1.96, level -3 324 000-370 000 at 1.85;
+/// - `cargo bench -p sma-recorder` (synthetic traffic that compresses worse): level 1
+///   114 000 messages/s at 1.53, level -3 150 000 at 1.44 (1.31x the baseline).
+///
+/// At 10 kHz x 64 the logger needs 50 000 messages/s, 88 MB/s of message data, on a
+/// machine whose loops already use most of both cores.
+pub const DEFAULT_ZSTD_LEVEL: i32 = -3;
+
+/// The zstd levels a recording may be written at: zstd's fast levels down to -50, and 1-19
+/// (0 is zstd's default, level 3).
+pub const ZSTD_LEVELS: std::ops::RangeInclusive<i32> = -50..=19;
+
 impl Recorder {
     /// Create `path` and write `metadata` (e.g. the rig config, version, host) as a metadata
-    /// record named `recording`.
+    /// record named `recording`, compressing at [`DEFAULT_ZSTD_LEVEL`].
     pub fn create(path: &Path, metadata: BTreeMap<String, String>) -> Result<Self, RecordError> {
+        Self::create_with(path, metadata, DEFAULT_ZSTD_LEVEL)
+    }
+
+    /// [`Recorder::create`] at zstd level `zstd_level` (within [`ZSTD_LEVELS`]; a level
+    /// outside is clamped into it).
+    pub fn create_with(path: &Path, metadata: BTreeMap<String, String>, zstd_level: i32) -> Result<Self, RecordError> {
         let io = |source| RecordError::Io { path: path.to_path_buf(), source };
         let mc = |source| RecordError::Mcap { path: path.to_path_buf(), source };
         let file = File::create(path).map_err(io)?;
@@ -256,11 +279,13 @@ impl Recorder {
             })
             .map_err(io)?;
         let mut w = WriteOptions::new()
-            // zstd level 1: at 64 channels x 10 kHz it wrote 3 % more messages per second than
-            // level 3 for a 4 % bigger file; lz4 wrote fewer (its 40 % bigger file is the
-            // bottleneck on a disk that sustains ~40 MB/s)
+            // zstd, not lz4: lz4 wrote fewer messages per second than zstd's fast levels
+            // (262 000 against 324 000-370 000) for a bigger file (ratio 1.63 against 1.85).
+            // mcap 0.26 takes the level as a u32 and hands it to zstd `as i32`
+            // (write.rs, `zstd_encoder`), so a negative level goes through the cast; the test
+            // `a_fast_level_reaches_zstd` checks that it does.
             .compression(Some(Compression::Zstd))
-            .compression_level(1)
+            .compression_level(zstd_level.clamp(*ZSTD_LEVELS.start(), *ZSTD_LEVELS.end()) as u32)
             .compression_threads(0)
             .chunk_size(Some(4 << 20))
             .create(BufWriter::with_capacity(1 << 20, file))
@@ -289,14 +314,20 @@ impl Recorder {
 
     /// Write one message.
     pub fn write<T: Schema>(&mut self, channel: u16, sequence: u32, log_time_ns: u64, v: &T) -> Result<(), RecordError> {
+        self.write_bytes(channel, sequence, log_time_ns, as_bytes(v))
+    }
+
+    /// Write one message given as its bytes ([`as_bytes`] of the channel's type, e.g. copied
+    /// through a buffer).
+    pub fn write_bytes(&mut self, channel: u16, sequence: u32, log_time_ns: u64, bytes: &[u8]) -> Result<(), RecordError> {
         self.w
             .write_to_known_channel(
                 &MessageHeader { channel_id: channel, sequence, log_time: log_time_ns, publish_time: log_time_ns },
-                as_bytes(v),
+                bytes,
             )
             .map_err(|source| RecordError::Mcap { path: self.path.clone(), source })?;
         self.messages += 1;
-        self.message_bytes += std::mem::size_of::<T>() as u64;
+        self.message_bytes += bytes.len() as u64;
         Ok(())
     }
 

@@ -392,17 +392,25 @@ impl Default for SafetyConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct LoggerConfig {
     /// Start a new file after this much message data (MB before compression; the file is
-    /// smaller by zstd's ratio, typically 3-10x; 0: never).
+    /// smaller by zstd's ratio: 1.85-1.96x for a 64-channel 10 kHz run; 0: never).
     pub rotate_mb: f64,
     /// Start a new file after this long (s; 0: never).
     pub rotate_s: f64,
     /// Rate of the decimated per-channel overview topics `/overview/chNN` (Hz; 0: none).
     pub overview_hz: f64,
+    /// zstd level of the chunks: -50 to -1 are zstd's fast levels, 1 to 19 the usual ones
+    /// (0: zstd's default, 3). Every level reads back the same; lower is faster and bigger.
+    pub zstd_level: i32,
+    /// Memory for samples on their way to the MCAP writer (MiB, at least 4): what lets the
+    /// recording ride out a writer that falls behind (a busy CPU, a slow disk) without
+    /// dropping samples. Allocated and touched at start. 64 MiB hold at least 0.36 s of a
+    /// 64-channel 10 kHz run (88 MB/s of message data), ten times that at 1 kHz.
+    pub buffer_mb: usize,
 }
 
 impl Default for LoggerConfig {
     fn default() -> Self {
-        LoggerConfig { rotate_mb: 0.0, rotate_s: 0.0, overview_hz: 20.0 }
+        LoggerConfig { rotate_mb: 0.0, rotate_s: 0.0, overview_hz: 20.0, zstd_level: -3, buffer_mb: 64 }
     }
 }
 
@@ -676,6 +684,16 @@ impl Config {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(err(f, format!("logger.{k}"), "must be 0 (off) or a positive number"));
             }
+        }
+        if !(-50..=19).contains(&self.logger.zstd_level) {
+            return Err(err(
+                f,
+                "logger.zstd_level",
+                format!("{} is not a zstd level: use -50..=19 (-3 by default)", self.logger.zstd_level),
+            ));
+        }
+        if !(4..=65536).contains(&self.logger.buffer_mb) {
+            return Err(err(f, "logger.buffer_mb", format!("{} MiB: use 4 to 65536 (64 by default)", self.logger.buffer_mb)));
         }
         let sf = &self.safety;
         if !(sf.t_hat_max_c.is_finite() && sf.reset_margin_c.is_finite() && sf.reset_margin_c >= 0.0) {
@@ -962,6 +980,32 @@ mod tests {
         assert_eq!(e.key, "channel[0].comp.y_kp");
         let e = parse("[controller.comp]\npreveiw_s = 0.1\n").unwrap_err();
         assert!(e.problem.contains("preveiw_s"), "{e}");
+    }
+
+    #[test]
+    fn every_shipped_config_loads() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
+        let mut n = 0;
+        for e in std::fs::read_dir(&dir).unwrap().flatten() {
+            let p = e.path();
+            if p.extension().is_some_and(|x| x == "toml") {
+                Config::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+                n += 1;
+            }
+        }
+        assert!(n >= 4, "{n} configs in {}", dir.display());
+    }
+
+    #[test]
+    fn logger_buffer_and_zstd_level_outside_their_ranges_are_named() {
+        let e = parse("[logger]\nbuffer_mb = 2\n").unwrap_err();
+        assert_eq!(e.key, "logger.buffer_mb");
+        assert_eq!(parse("[logger]\nzstd_level = -7\n").unwrap().logger.zstd_level, -7);
+        for bad in ["-51", "20"] {
+            let e = parse(&format!("[logger]\nzstd_level = {bad}\n")).unwrap_err();
+            assert_eq!(e.key, "logger.zstd_level");
+            assert!(e.problem.contains(bad), "{e}");
+        }
     }
 
     #[test]

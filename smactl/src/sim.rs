@@ -155,7 +155,7 @@ impl SimRecorder {
         meta.insert("software".to_string(), format!("sma-control {} (smactl sim)", env!("CARGO_PKG_VERSION")));
         meta.insert("host".to_string(), nix::unistd::gethostname().map(|h| h.to_string_lossy().into_owned()).unwrap_or_default());
         meta.insert("clock".to_string(), "simulated".to_string());
-        let mut rec = sma_recorder::Recorder::create(path, meta)?;
+        let mut rec = sma_recorder::Recorder::create_with(path, meta, cfg.logger.zstd_level)?;
         let ch = [
             rec.channel::<DaqFrame>("/daq")?,
             rec.channel::<SupplyCmd>("/supply/cmd")?,
