@@ -743,6 +743,9 @@ impl Config {
         if self.ipc.prefix.is_empty() || self.ipc.prefix.contains('/') {
             return Err(err(f, "ipc.prefix", "must be a non-empty file-name prefix"));
         }
+        if !(self.ipc.queue_s.is_finite() && self.ipc.queue_s > 0.0 && self.ipc.queue_s <= 10.0) {
+            return Err(err(f, "ipc.queue_s", "must be a time in seconds, above 0 and at most 10"));
+        }
         Ok(())
     }
 
@@ -1000,6 +1003,8 @@ mod tests {
     fn logger_buffer_and_zstd_level_outside_their_ranges_are_named() {
         let e = parse("[logger]\nbuffer_mb = 2\n").unwrap_err();
         assert_eq!(e.key, "logger.buffer_mb");
+        let e = parse("[ipc]\nqueue_s = 0.0\n").unwrap_err();
+        assert_eq!(e.key, "ipc.queue_s");
         assert_eq!(parse("[logger]\nzstd_level = -7\n").unwrap().logger.zstd_level, -7);
         for bad in ["-51", "20"] {
             let e = parse(&format!("[logger]\nzstd_level = {bad}\n")).unwrap_err();

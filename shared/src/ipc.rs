@@ -32,11 +32,14 @@ pub struct IpcConfig {
     pub root: String,
     /// First component of every service name.
     pub service_root: String,
+    /// How long a stall of a reader the subscriber queues ride out (s): each holds this
+    /// much of the run's samples (see [`queue_depth_for`]). Longer costs shared memory.
+    pub queue_s: f64,
 }
 
 impl Default for IpcConfig {
     fn default() -> Self {
-        IpcConfig { prefix: "sma_".into(), root: "/tmp/sma-iox2/".into(), service_root: "sma".into() }
+        IpcConfig { prefix: "sma_".into(), root: "/tmp/sma-iox2/".into(), service_root: "sma".into(), queue_s: 0.1 }
     }
 }
 
@@ -138,14 +141,22 @@ pub const BUFFER: usize = 256;
 
 static QUEUE_DEPTH: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(BUFFER);
 
-/// The subscriber queue depth for a run at `rate_hz`: 0.1 s of samples as a power of two,
-/// at least [`BUFFER`], at most 4096. At 10 kHz, 1024: the development VM stopped a vCPU for
-/// up to 39 ms inside a control tick, and 256 samples (25 ms) then overflowed into gaps.
-/// The shared memory grows with it (10 kHz x 64: ctrl-proc's RSS 70 MB against 26 MB).
-pub fn queue_depth_for(rate_hz: f64) -> usize {
-    let n = if rate_hz.is_finite() && rate_hz > 0.0 { (rate_hz * 0.1).ceil() as usize } else { 0 };
-    n.next_power_of_two().clamp(BUFFER, 4096)
+/// The subscriber queue depth for a run at `rate_hz` holding `queue_s` of samples
+/// (`ipc.queue_s`, 0.1 s by default): a power of two, at least [`BUFFER`], at most
+/// [`MAX_QUEUE`].
+///
+/// At 10 kHz, 0.1 s is 1024: the development VM stopped a vCPU for up to 39 ms inside a
+/// control tick, and 256 samples (25 ms) then overflowed into gaps. The shared memory grows
+/// with the depth (10 kHz x 64, RSS of ctrl-proc: 26 MB at 256, 70 MB at 1024, 247 MB at
+/// 4096).
+pub fn queue_depth_for(rate_hz: f64, queue_s: f64) -> usize {
+    let ok = |v: f64| v.is_finite() && v > 0.0;
+    let n = if ok(rate_hz) && ok(queue_s) { (rate_hz * queue_s).ceil().min(MAX_QUEUE as f64) as usize } else { 0 };
+    n.next_power_of_two().clamp(BUFFER, MAX_QUEUE)
 }
+
+/// The deepest subscriber queue (1.6 s at 10 kHz).
+pub const MAX_QUEUE: usize = 16384;
 
 /// Set the queue depth of every service this process opens from now on (every process of a
 /// run must use the same: [`crate::proc::CommonArgs::load`] sets it from the run's rate).
@@ -567,7 +578,11 @@ mod tests {
     #[test]
     fn queues_hold_a_tenth_of_a_second_within_their_bounds() {
         let d: Vec<usize> =
-            [100.0, 1000.0, 2560.0, 5000.0, 10_000.0, 20_000.0, 1e6, f64::NAN, -1.0].iter().map(|r| queue_depth_for(*r)).collect();
-        assert_eq!(d, [256, 256, 256, 512, 1024, 2048, 4096, 256, 256]);
+            [100.0, 1000.0, 2560.0, 5000.0, 10_000.0, 20_000.0, 1e6, f64::NAN, -1.0].iter().map(|r| queue_depth_for(*r, 0.1)).collect();
+        assert_eq!(d, [256, 256, 256, 512, 1024, 2048, 16384, 256, 256]);
+        // a longer queue_s: 0.3 s at 10 kHz is 3000 samples, so 4096
+        assert_eq!(queue_depth_for(10_000.0, 0.3), 4096);
+        assert_eq!(queue_depth_for(1000.0, 2.0), 2048);
+        assert_eq!(queue_depth_for(10_000.0, f64::NAN), 256);
     }
 }

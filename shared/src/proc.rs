@@ -98,7 +98,7 @@ impl CommonArgs {
         cfg.validate().map_err(|e| e.to_string())?;
         // every process of the run loads the same config and rate, so they all open the
         // services with the same queue depth (iceoryx2 refuses a mismatch)
-        crate::ipc::set_queue_depth(crate::ipc::queue_depth_for(cfg.run.rate_hz));
+        crate::ipc::set_queue_depth(crate::ipc::queue_depth_for(cfg.run.rate_hz, cfg.ipc.queue_s));
         Ok(cfg)
     }
 

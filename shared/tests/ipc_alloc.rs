@@ -36,6 +36,7 @@ fn isolated(tag: &str, service_root: &str) -> IpcConfig {
         prefix: format!("{tag}{}_", std::process::id()),
         root: format!("/tmp/sma-test-{tag}-{}/", std::process::id()),
         service_root: service_root.into(),
+        ..Default::default()
     }
 }
 

@@ -59,7 +59,7 @@ impl Isolated {
     }
     /// The IPC config these name.
     pub fn ipc(&self) -> shared::ipc::IpcConfig {
-        shared::ipc::IpcConfig { prefix: self.prefix.clone(), root: self.root.clone(), service_root: "sma".into() }
+        shared::ipc::IpcConfig { prefix: self.prefix.clone(), root: self.root.clone(), service_root: "sma".into(), ..Default::default() }
     }
     /// `--ipc-prefix P --ipc-root R`.
     pub fn args(&self) -> Vec<String> {
