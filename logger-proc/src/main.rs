@@ -367,7 +367,8 @@ fn run() -> Result<(), String> {
 
     let health_topics: Vec<String> = health_names.iter().map(|h| format!("/health/{h}")).collect();
     // lockstep has no deadline to protect: the hand-off to the writer may wait
-    let (mut handoff, writer_ends) = Handoff::new(cfg.logger.buffer_mb, lockstep);
+    // the pool only when recording (without a file nothing is ever pushed)
+    let (mut handoff, writer_ends) = Handoff::new(if args.record.is_some() { cfg.logger.buffer_mb } else { 2 }, lockstep);
     // a restarted logger never overwrites the recording of the run before: it starts a new
     // file beside it (the old one stays readable; `smactl recover` mends it if it was cut)
     let record_path = args.record.as_ref().map(|p| {
