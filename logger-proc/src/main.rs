@@ -76,6 +76,8 @@ const POLL_NS: u64 = 5_000_000;
 /// The receive loop's side of the hand-off: the batch being filled, the pool's return
 /// path, and the count of samples dropped because the writer was too far behind.
 struct Handoff {
+    /// Recording at all (without a file every push is a no-op).
+    enabled: bool,
     cur: Vec<u8>,
     cur_since_ns: u64,
     full: std::sync::mpsc::SyncSender<Vec<u8>>,
@@ -89,9 +91,9 @@ struct Handoff {
 type WriterEnds = (std::sync::mpsc::Receiver<Vec<u8>>, std::sync::mpsc::SyncSender<Vec<u8>>);
 
 impl Handoff {
-    /// A pool of `buffer_mb` MiB of batches.
-    fn new(buffer_mb: usize, wait: bool) -> (Handoff, WriterEnds) {
-        let n = buffer_mb.max(2);
+    /// A pool of `buffer_mb` MiB of batches; `None`: not recording (a pool of two).
+    fn new(buffer_mb: Option<usize>, wait: bool) -> (Handoff, WriterEnds) {
+        let n = buffer_mb.unwrap_or(0).max(2);
         let (full_tx, full_rx) = std::sync::mpsc::sync_channel(n);
         let (free_tx, free_rx) = std::sync::mpsc::sync_channel(n);
         let batch = || {
@@ -104,11 +106,14 @@ impl Handoff {
         for _ in 1..n {
             free_tx.send(batch()).expect("the pool's channel holds every batch");
         }
-        let h = Handoff { cur: batch(), cur_since_ns: 0, full: full_tx, free: free_rx, wait, drops: 0 };
+        let h = Handoff { enabled: buffer_mb.is_some(), cur: batch(), cur_since_ns: 0, full: full_tx, free: free_rx, wait, drops: 0 };
         (h, (full_rx, free_tx))
     }
 
     fn push<T: sma_recorder::Schema>(&mut self, kind: Kind, index: u8, seq: u64, log_time_ns: u64, v: &T) {
+        if !self.enabled {
+            return;
+        }
         let need = HEAD + std::mem::size_of::<T>();
         if self.cur.len() + need > BATCH_BYTES {
             self.hand_over();
@@ -246,11 +251,11 @@ fn writer_thread(
     let mut written = 0u64;
     loop {
         let mut batch = match rx.recv_timeout(Duration::from_millis(200)) {
-            Ok(b) => b,
-            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => Vec::new(),
+            Ok(b) => Some(b),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
             Err(_) => break,
         };
-        for rec in records(&batch) {
+        for rec in batch.iter().flat_map(|b| records(b)) {
             let (kind, index, seq, t_ns, bytes) = rec?;
             let topic = match kind {
                 Kind::Daq => t.daq,
@@ -269,10 +274,10 @@ fn writer_thread(
             }
             written += 1;
         }
-        if batch.capacity() > 0 {
-            batch.clear();
+        if let Some(mut b) = batch.take() {
+            b.clear();
             // the receive loop may have gone (at the end of the run): nothing to return to
-            let _ = back.send(batch);
+            let _ = back.send(b);
         }
         r.maybe_sync().map_err(e)?;
         // rotation: by message data written (before compression), or by time
@@ -367,8 +372,7 @@ fn run() -> Result<(), String> {
 
     let health_topics: Vec<String> = health_names.iter().map(|h| format!("/health/{h}")).collect();
     // lockstep has no deadline to protect: the hand-off to the writer may wait
-    // the pool only when recording (without a file nothing is ever pushed)
-    let (mut handoff, writer_ends) = Handoff::new(if args.record.is_some() { cfg.logger.buffer_mb } else { 2 }, lockstep);
+    let (mut handoff, writer_ends) = Handoff::new(args.record.as_ref().map(|_| cfg.logger.buffer_mb), lockstep);
     // a restarted logger never overwrites the recording of the run before: it starts a new
     // file beside it (the old one stays readable; `smactl recover` mends it if it was cut)
     let record_path = args.record.as_ref().map(|p| {
@@ -415,7 +419,6 @@ fn run() -> Result<(), String> {
         }
         None => None,
     };
-    let recording = writer.is_some();
     let mut progress = LoggerProgress::zeroed();
     shared::proc::notify_ready("logger: subscribed to every service");
     let mut acc = vec![
@@ -436,9 +439,7 @@ fn run() -> Result<(), String> {
         let mut got = 0;
         while daq.take(&mut f_daq).map_err(e)? {
             acc[0].see(0, f_daq.seq);
-            if recording {
-                ho.push(Kind::Daq, 0, f_daq.seq, f_daq.t_sample_ns, &f_daq);
-            }
+            ho.push(Kind::Daq, 0, f_daq.seq, f_daq.t_sample_ns, &f_daq);
             got += 1;
         }
         if got > 0 {
@@ -446,34 +447,24 @@ fn run() -> Result<(), String> {
         }
         while cmd.take(&mut f_cmd).map_err(e)? {
             acc[1].see(f_cmd.instance as usize, f_cmd.seq);
-            if recording {
-                ho.push(Kind::Cmd, 0, f_cmd.seq, f_cmd.t_sample_ns, &f_cmd);
-            }
+            ho.push(Kind::Cmd, 0, f_cmd.seq, f_cmd.t_sample_ns, &f_cmd);
         }
         while st.take(&mut f_st).map_err(e)? {
             acc[2].see(f_st.instance as usize, f_st.seq);
-            if recording {
-                ho.push(Kind::State, 0, f_st.seq, f_st.t_sample_ns, &f_st);
-            }
+            ho.push(Kind::State, 0, f_st.seq, f_st.t_sample_ns, &f_st);
         }
         while sup.take(&mut f_sup).map_err(e)? {
             acc[3].see(0, f_sup.seq);
-            if recording {
-                ho.push(Kind::Sup, 0, f_sup.seq, f_sup.t_sample_ns, &f_sup);
-            }
+            ho.push(Kind::Sup, 0, f_sup.seq, f_sup.t_sample_ns, &f_sup);
         }
         while dac.take(&mut f_dac).map_err(e)? {
             acc[4].see(0, f_dac.seq);
-            if recording {
-                ho.push(Kind::Dac, 0, f_dac.seq, f_dac.t_apply_ns, &f_dac);
-            }
+            ho.push(Kind::Dac, 0, f_dac.seq, f_dac.t_apply_ns, &f_dac);
         }
         for (i, h) in healths.iter().enumerate() {
             while h.take(&mut f_h).map_err(e)? {
                 h_acc[i] += 1;
-                if recording {
-                    ho.push(Kind::Health, i as u8, f_h.ticks, ipc::now_ns(), &f_h);
-                }
+                ho.push(Kind::Health, i as u8, f_h.ticks, ipc::now_ns(), &f_h);
             }
         }
         Ok((got, if got > 0 { Some(progress) } else { None }))
@@ -579,7 +570,7 @@ mod tests {
 
     #[test]
     fn batches_carry_every_sample_back_byte_for_byte() {
-        let (mut h, (rx, back)) = Handoff::new(4, false);
+        let (mut h, (rx, back)) = Handoff::new(Some(4), false);
         let mut st = CtrlState::zeroed();
         st.seq = 7;
         st.t_hat[63] = 41.5;
@@ -605,7 +596,7 @@ mod tests {
     #[test]
     fn a_writer_that_falls_behind_costs_counted_drops_not_a_blocked_loop() {
         // 4 batches of 1 MiB, and a writer that never takes one
-        let (mut h, (_rx, _back)) = Handoff::new(4, false);
+        let (mut h, (_rx, _back)) = Handoff::new(Some(4), false);
         let per_batch = BATCH_BYTES / (HEAD + std::mem::size_of::<DaqFrame>());
         let total = 10 * per_batch as u64;
         for k in 0..total {
@@ -617,8 +608,17 @@ mod tests {
     }
 
     #[test]
+    fn without_a_file_nothing_is_kept_or_handed_over() {
+        let (mut h, (rx, _back)) = Handoff::new(None, false);
+        h.push(Kind::Daq, 0, 1, 1, &daq(1));
+        h.poll_done(u64::MAX);
+        assert!(rx.try_recv().is_err());
+        assert_eq!(h.finish(), 0);
+    }
+
+    #[test]
     fn a_cut_or_unknown_record_is_an_error_not_a_panic() {
-        let (mut h, (rx, _back)) = Handoff::new(4, false);
+        let (mut h, (rx, _back)) = Handoff::new(Some(4), false);
         h.push(Kind::Daq, 0, 1, 1, &daq(1));
         h.hand_over();
         let mut b = rx.try_recv().unwrap();
