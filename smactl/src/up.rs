@@ -321,6 +321,9 @@ pub fn print(report: &UpReport, cfg: &Config) {
             println!("recorded {} messages to {r} ({} dropped for backlog)", lg["recorded_messages"], lg["backlog_drops"]);
         }
     }
+    for w in warnings(p, cfg) {
+        println!("warning: {w}");
+    }
     for (n, st, log) in &report.failures {
         println!("FAILED: {n}: {st}");
         for l in log.lines() {
@@ -329,5 +332,64 @@ pub fn print(report: &UpReport, cfg: &Config) {
     }
     if !report.shm_leftovers.is_empty() {
         println!("warning: {} file(s) of the run left in /dev/shm", report.shm_leftovers.len());
+    }
+}
+
+/// What a user should not miss in a run's summaries: a controller whose work does not fit
+/// the period (realtime), and a latched watchdog fault behind the tracking figures.
+pub fn warnings(p: &serde_json::Map<String, Value>, cfg: &Config) -> Vec<String> {
+    let mut w = Vec::new();
+    let period_us = 1e6 / cfg.run.rate_hz;
+    if cfg.run.clock == shared::config::ClockMode::Realtime {
+        for (name, v) in p.iter().filter(|(k, _)| k.starts_with("ctrl")) {
+            let c_us = v["compute_p50_ns"].as_f64().unwrap_or(0.0) / 1e3;
+            let ticks = v["stats"]["ticks"].as_f64().unwrap_or(0.0);
+            let late = v["stats"]["deadline_misses"].as_f64().unwrap_or(0.0);
+            if c_us >= 0.7 * period_us {
+                let ch = &v["channels"];
+                w.push(format!(
+                    "{name}'s control work for channels {}..{} takes {c_us:.1} us per tick at p50, {:.0} % of the {period_us:.0} us period ({:.0} % of its commands late): lower run.rate_hz, split the channels over more controller instances on other CPUs (pipeline.ctrl_instances, rt.ctrl_instance_cpus), or use the lighter paper's law (controller.mode = \"paper\")",
+                    ch[0],
+                    ch[1],
+                    100.0 * c_us / period_us,
+                    100.0 * late / ticks.max(1.0)
+                ));
+            }
+        }
+    }
+    if let Some(n) = p.get("supply").and_then(|s| s["watchdog_trips"].as_u64()).filter(|n| *n > 0) {
+        w.push(format!(
+            "supply-proc's watchdog tripped {n} time(s): every output was at 0 A from the trip on, so the tracking figures above are not the controller's (supply-proc's log names the cause; `smactl reset` clears a latched fault in a running rig)"
+        ));
+    }
+    w
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_controller_over_its_period_and_a_watchdog_trip_are_named() {
+        let mut cfg = Config::default();
+        cfg.run.rate_hz = 10_000.0;
+        cfg.run.clock = shared::config::ClockMode::Realtime;
+        let p: serde_json::Map<String, Value> = serde_json::from_str(
+            r#"{"ctrl0": {"compute_p50_ns": 127000, "channels": [0, 64], "stats": {"ticks": 1000, "deadline_misses": 440}},
+                "ctrl1": {"compute_p50_ns": 30000, "channels": [64, 64], "stats": {"ticks": 1000, "deadline_misses": 0}},
+                "supply": {"watchdog_trips": 1}}"#,
+        )
+        .unwrap();
+        let w = warnings(&p, &cfg);
+        assert_eq!(w.len(), 2, "{w:?}");
+        assert!(w[0].starts_with("ctrl0's control work for channels 0..64 takes 127.0 us per tick at p50, 127 % of the 100 us period (44 % of its commands late)"), "{}", w[0]);
+        assert!(w[1].contains("watchdog tripped 1 time(s)"), "{}", w[1]);
+        // at 1 kHz the same work fits, and a run without a trip says nothing
+        cfg.run.rate_hz = 1000.0;
+        let p: serde_json::Map<String, Value> = serde_json::from_str(
+            r#"{"ctrl0": {"compute_p50_ns": 127000, "channels": [0, 64], "stats": {}}, "supply": {"watchdog_trips": 0}}"#,
+        )
+        .unwrap();
+        assert!(warnings(&p, &cfg).is_empty());
     }
 }
