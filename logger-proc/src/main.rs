@@ -486,8 +486,13 @@ fn run() -> Result<(), String> {
         if stats.ticks < shared::proc::WARMUP_TICKS {
             health.connect();
         }
+        // `max dt` in the summaries: the longest time between two polls (a logger that was
+        // held back for longer than its queues hold shows up here beside its gaps)
+        let t_poll = ipc::now_ns();
+        stats.mark(t_poll);
         let (got, prog) = drain(&mut acc, &mut h_acc, &mut handoff)?;
         handoff.poll_done(ipc::now_ns());
+        stats.worst_cycle_ns = stats.worst_cycle_ns.max(ipc::now_ns() - t_poll);
         stats.ticks += got;
         if stats.ticks >= n_ticks {
             // the run's last frame is in: stop counting (its peers now leave, and iceoryx2
