@@ -238,11 +238,15 @@ fn writer_thread(
     (rx, back): WriterEnds,
 ) -> Result<(sma_recorder::Recorder, u64, u32), String> {
     // the receive loop must win the CPU against compression: lag here lands in the batches
-    // (and, past BATCH x BATCHES samples, in counted drops), never in lost samples upstream
-    // SAFETY: setpriority on our own thread id; no memory is involved.
+    // (and, past the pool, in counted drops), never in lost samples upstream. The writer
+    // never runs under SCHED_FIFO, even when `[rt.logger]` gives the receive loop a priority
+    // (it computes for as long as there is data: it must not hold a core).
+    // SAFETY: sched_setscheduler and setpriority on our own thread id, with a param we own.
     unsafe {
-        let tid = nix::libc::syscall(nix::libc::SYS_gettid) as nix::libc::id_t;
-        nix::libc::setpriority(nix::libc::PRIO_PROCESS, tid, 10);
+        let tid = nix::libc::syscall(nix::libc::SYS_gettid) as nix::libc::pid_t;
+        let param = nix::libc::sched_param { sched_priority: 0 };
+        nix::libc::sched_setscheduler(tid, nix::libc::SCHED_OTHER, &param);
+        nix::libc::setpriority(nix::libc::PRIO_PROCESS, tid as nix::libc::id_t, 10);
     }
     let mut segment = 0u32;
     let (mut r, mut t) = open_segment(&path, segment, &meta, &health_topics, &ws)?;
