@@ -68,8 +68,9 @@ const BATCH_BYTES: usize = 1 << 20;
 /// it the file, is never far behind at low rates).
 const BATCH_AGE_NS: u64 = 100_000_000;
 
-/// How often the realtime receive loop drains its subscribers. Their queues hold at least
-/// 0.1 s of samples (`ipc::queue_depth_for`), so 5 ms leaves a 20x margin; waking on every
+/// How often the realtime receive loop drains its subscribers. Their queues hold
+/// `ipc.queue_s` of samples (0.1 s by default) and at least 256 (`ipc::queue_depth_for`),
+/// so 5 ms leaves a 20x margin by default; waking on every
 /// DAQ frame instead cost the logger about 40 % of a core at 10 kHz (top, 64 channels).
 const POLL_NS: u64 = 5_000_000;
 

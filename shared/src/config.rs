@@ -387,6 +387,23 @@ impl Default for SafetyConfig {
     }
 }
 
+/// The zstd level recordings are written at unless configured (`[logger] zstd_level`).
+///
+/// zstd's negative ("fast") levels trade a little ratio for speed. On the development VM,
+/// one core:
+/// - rewriting a real 64-channel 10 kHz `smactl sim` recording (100 000 messages): level 1
+///   wrote 157 000-191 000 messages/s at a ratio of 1.96, level -3 324 000-370 000 at 1.85;
+/// - `cargo bench -p sma-recorder` (synthetic traffic that compresses worse): level 1
+///   114 000 messages/s at 1.53, level -3 150 000 at 1.44 (1.31x the baseline).
+///
+/// At 10 kHz x 64 the logger needs 50 000 messages/s, 88 MB/s of message data, on a
+/// machine whose loops already use most of both cores.
+pub const DEFAULT_ZSTD_LEVEL: i32 = -3;
+
+/// The zstd levels a recording may be written at: zstd's fast levels down to -50, and 1-19
+/// (0 is zstd's default, level 3).
+pub const ZSTD_LEVELS: std::ops::RangeInclusive<i32> = -50..=19;
+
 /// `[logger]`: how logger-proc records.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -410,7 +427,7 @@ pub struct LoggerConfig {
 
 impl Default for LoggerConfig {
     fn default() -> Self {
-        LoggerConfig { rotate_mb: 0.0, rotate_s: 0.0, overview_hz: 20.0, zstd_level: -3, buffer_mb: 64 }
+        LoggerConfig { rotate_mb: 0.0, rotate_s: 0.0, overview_hz: 20.0, zstd_level: DEFAULT_ZSTD_LEVEL, buffer_mb: 64 }
     }
 }
 
@@ -685,11 +702,11 @@ impl Config {
                 return Err(err(f, format!("logger.{k}"), "must be 0 (off) or a positive number"));
             }
         }
-        if !(-50..=19).contains(&self.logger.zstd_level) {
+        if !ZSTD_LEVELS.contains(&self.logger.zstd_level) {
             return Err(err(
                 f,
                 "logger.zstd_level",
-                format!("{} is not a zstd level: use -50..=19 (-3 by default)", self.logger.zstd_level),
+                format!("{} is not a zstd level: use {ZSTD_LEVELS:?} ({DEFAULT_ZSTD_LEVEL} by default)", self.logger.zstd_level),
             ));
         }
         if !(4..=65536).contains(&self.logger.buffer_mb) {
