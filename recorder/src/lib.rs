@@ -7,7 +7,8 @@
 //! `/daq.y_m[3]` or `/ctrl/state.t_hat[0]`.
 //!
 //! Writer settings follow mcap-notes.md: zstd on the writer's own thread
-//! (`compression_threads(0)`) at a fast negative level by default ([`DEFAULT_ZSTD_LEVEL`]), 4 MiB chunks, message indexes and CRCs on, a 1 MiB
+//! (`compression_threads(0)`) at a fast negative level by default ([`DEFAULT_ZSTD_LEVEL`]),
+//! 4 MiB chunks, message indexes and CRCs on, a 1 MiB
 //! buffered file, a flush (closing the current chunk) about once a second with `sync_data` on
 //! a helper thread (the writer never waits for the disk), so
 //! a crash or power loss costs at most the last second, and `finish()` on the way out.
