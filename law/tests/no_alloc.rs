@@ -9,16 +9,28 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 struct Counting;
 static ALLOCS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    /// Set on the thread under test: the test harness's own threads allocate too (a CI run
+    /// counted 4 allocations that were not the loop's).
+    static WATCHED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+fn count() {
+    if WATCHED.with(|w| w.get()) {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        count();
         unsafe { System.alloc(l) }
     }
     unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
         unsafe { System.dealloc(p, l) }
     }
     unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        count();
         unsafe { System.realloc(p, l, n) }
     }
 }
@@ -43,6 +55,7 @@ fn ten_thousand_closed_loop_ticks_allocate_nothing() {
         }
         rig.advance(1e-3);
     }
+    WATCHED.with(|w| w.set(true));
     let before = ALLOCS.load(Ordering::SeqCst);
     let mut i_sum = 0.0;
     for k in 10..10_010 {
@@ -55,6 +68,7 @@ fn ten_thousand_closed_loop_ticks_allocate_nothing() {
         rig.advance(1e-3);
     }
     let after = ALLOCS.load(Ordering::SeqCst);
+    WATCHED.with(|w| w.set(false));
     assert!(i_sum > 0.0, "the loop did work");
     assert_eq!(after - before, 0, "allocations in 10 000 ticks");
 }
