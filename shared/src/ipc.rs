@@ -186,6 +186,9 @@ fn explain_open<E: Debug>(e: E) -> String {
 pub struct Out<T: ZeroCopySend + Debug + Copy + 'static> {
     name: String,
     factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>,
+    /// The next sample's chunk, loaned after the previous send (see [`Out::publish`]);
+    /// before the publisher, so that it is dropped first.
+    spare: std::cell::RefCell<Option<iceoryx2::sample_mut_uninit::SampleMutUninit<Svc, std::mem::MaybeUninit<T>, ()>>>,
     publisher: Publisher<Svc, T, ()>,
     notifier: Notifier<Svc>,
 }
@@ -194,6 +197,9 @@ pub struct Out<T: ZeroCopySend + Debug + Copy + 'static> {
 pub struct In<T: ZeroCopySend + Debug + Copy + 'static> {
     name: String,
     factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>,
+    /// The sample last taken, released by the next wait or take (see [`In::take`]); before
+    /// the subscriber, so that it is dropped first.
+    held: std::cell::RefCell<Option<iceoryx2::sample::Sample<Svc, T, ()>>>,
     subscriber: Subscriber<Svc, T, ()>,
     /// None for a polled port ([`In::open_polled`]).
     listener: Option<Listener<Svc>>,
@@ -239,7 +245,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Out<T> {
         let ps = pubsub::<T>(node, name, max_publishers)?;
         let publisher = ps.publisher_builder().max_loaned_samples(2).create().map_err(|e| ipc_err(name, explain_open(e)))?;
         let notifier = event(node, name)?.notifier_builder().create().map_err(|e| ipc_err(name, explain_open(e)))?;
-        Ok(Out { name: name.to_string(), factory: ps, publisher, notifier })
+        Ok(Out { name: name.to_string(), factory: ps, spare: std::cell::RefCell::new(None), publisher, notifier })
     }
 
     /// Service name.
@@ -256,14 +262,27 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Out<T> {
     /// delivered and its subscribers take it at their next wake-up. For a sample that
     /// another one follows at once (a controller working through a backlog): no wake-up
     /// per sample, no syscall.
+    ///
+    /// The chunk written is the one loaned after the previous send: a loan (iceoryx2's
+    /// chunk allocation and its bookkeeping allocation) cost 0.84 us at p50 and 2.9 us at
+    /// p99 inside ctrl-proc's publish on the development VM, between the command's time
+    /// stamp and supply-proc's wake-up. Loaned after the notification, it runs once the
+    /// woken stage has taken the CPU and given it back. The first publish loans both.
     pub fn publish(&self, value: &T, notify: bool) -> Result<usize, IpcError> {
-        let sample = self.publisher.loan_uninit().map_err(|e| ipc_err(&self.name, format!("loan failed: {e:?}")))?;
+        let loan = || self.publisher.loan_uninit().map_err(|e| ipc_err(&self.name, format!("loan failed: {e:?}")));
+        let spare = self.spare.borrow_mut().take();
+        let sample = match spare {
+            Some(s) => s,
+            None => loan()?,
+        };
         let sample = sample.write_payload(*value);
         let n = sample.send().map_err(|e| ipc_err(&self.name, format!("send failed: {e:?}")))?;
         SENDS.fetch_add(1, Ordering::Relaxed);
         if notify {
             self.notifier.notify().map_err(|e| ipc_err(&self.name, format!("notify failed: {e:?}")))?;
         }
+        // a loan that fails now is retried, and reported, by the next publish
+        *self.spare.borrow_mut() = loan().ok();
         Ok(n)
     }
 
@@ -285,7 +304,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
         let ps = pubsub::<T>(node, name, max_publishers)?;
         let subscriber = ps.subscriber_builder().buffer_size(queue_depth()).create().map_err(|e| ipc_err(name, explain_open(e)))?;
         let listener = event(node, name)?.listener_builder().create().map_err(|e| ipc_err(name, explain_open(e)))?;
-        Ok(In { name: name.to_string(), factory: ps, subscriber, listener: Some(listener) })
+        Ok(In { name: name.to_string(), factory: ps, subscriber, listener: Some(listener), held: std::cell::RefCell::new(None) })
     }
 
     /// A subscriber without a listener, for a port that is only polled (`take`) from a loop
@@ -294,7 +313,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
     pub fn open_polled(node: &Node<Svc>, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
         let ps = pubsub::<T>(node, name, max_publishers)?;
         let subscriber = ps.subscriber_builder().buffer_size(queue_depth()).create().map_err(|e| ipc_err(name, explain_open(e)))?;
-        Ok(In { name: name.to_string(), factory: ps, subscriber, listener: None })
+        Ok(In { name: name.to_string(), factory: ps, subscriber, listener: None, held: std::cell::RefCell::new(None) })
     }
 
     /// Service name.
@@ -308,14 +327,25 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
     }
 
     /// Take the next sample, copying it into `out`. Non-blocking.
+    ///
+    /// The sample's chunk goes back to its publisher at the next wait or take, not here:
+    /// after a wake-up, the release (a push on the publisher's return queue) then runs after
+    /// the tick's work instead of before its time stamp.
     pub fn take(&self, out: &mut T) -> Result<bool, IpcError> {
+        self.release();
         match self.subscriber.receive().map_err(|e| ipc_err(&self.name, format!("receive failed: {e:?}")))? {
             Some(s) => {
                 *out = *s.payload();
+                *self.held.borrow_mut() = Some(s);
                 Ok(true)
             }
             None => Ok(false),
         }
+    }
+
+    /// Give the sample last taken back to its publisher.
+    fn release(&self) {
+        drop(self.held.borrow_mut().take());
     }
 
     /// Whether a sample is waiting to be taken (non-blocking; false on an error).
@@ -391,8 +421,9 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
         (pfd[0].revents != 0, pfd[1].revents != 0)
     }
 
-    /// Consume pending notifications without blocking.
+    /// Release the sample last taken and consume pending notifications, without blocking.
     pub fn drain_events(&self) {
+        self.release();
         if let Some(l) = self.listener.as_ref() {
             let _ = l.try_wait(|_| {});
         }
