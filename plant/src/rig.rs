@@ -83,10 +83,10 @@ impl Medium {
     /// These are lower than the note's first-principles values (h = alpha * rho c d / 4,
     /// e.g. 1.06 x Churchill-Bernstein at 0.347 m/s) because the procedure's fall time also
     /// contains the latent heat released on A -> M and, in water, the supply's 25 ms decay:
-    /// on a faithful wire it reads alpha 1.3x (water) to 1.9x (air) too high.
+    /// on the correlation's h it reads alpha 1.25x (water 0.347 m/s) to 2.1x (still air) too high.
     pub fn paper_factor(self) -> f64 {
         match self {
-            Medium::StillAir => 0.647,
+            Medium::StillAir => 0.4444,
             Medium::VortexAir => 0.5145,
             Medium::Water0167 => 0.3301,
             Medium::Water0347 | Medium::Water0415 => 0.695,

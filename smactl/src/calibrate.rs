@@ -192,8 +192,20 @@ pub fn calibrate<I: CalIo>(io: &mut I, s: CalSettings) -> Result<CalResult, CalE
     let settle = 5.0 / alpha1;
     let level_hold = 3.0 / alpha1;
     run.hold(0.0, settle);
-    // pass 2a: coarse quasi-static staircase from far below to locate the onset
-    let u2 = run.first_move(u1 / 4.0, 1.1, level_hold, y_rest + moved_by)?;
+    // pass 2a: coarse quasi-static staircase from far below to locate the onset. Pass 1
+    // climbs faster than a slow medium heats (in still air it first saw movement at 4.4x
+    // the power that holds the wire at A_f), so a quarter of its level can still be above
+    // the onset: then the first level moves at once, and the staircase starts again from a
+    // quarter as low, from rest
+    let mut u_from = u1 / 4.0;
+    let u2 = loop {
+        let u = run.first_move(u_from, 1.1, level_hold, y_rest + moved_by)?;
+        if u > u_from || u_from < 1e-6 {
+            break u;
+        }
+        run.hold(0.0, settle);
+        u_from /= 4.0;
+    };
     run.hold(0.0, settle);
     // pass 2b: fine quasi-static staircase from the last level that did not move
     let u_start = u2 / 1.1;
@@ -240,6 +252,32 @@ mod tests {
     use super::*;
     use sma_plant::{Medium, RigParams, Variant};
 
+    #[test]
+    fn in_still_air_u_max_is_where_full_stroke_begins_not_above_it() {
+        // still air heats slower than pass 1 climbs: before pass 2a restarted lower, its
+        // first level was already past the onset and u_max came out 2.3x the power that
+        // holds the wire at full stroke
+        let p = RigParams { medium: Medium::StillAir, variant: Variant::Paper, ..RigParams::default() };
+        let mut io = SimCal::new(&p, 100.0).unwrap();
+        let r = calibrate(&mut io, CalSettings::default()).unwrap();
+        // the true displacement (no sensor noise or drift) after 400 s at u, as a fraction of
+        // the full stroke
+        let settled = |u: f64| {
+            let mut rig = sma_plant::Rig::new(&p, 1).unwrap();
+            let y0 = rig.truth(0).y;
+            rig.set_current(0, u.sqrt());
+            for _ in 0..400 {
+                rig.advance(1.0);
+            }
+            rig.truth(0).y - y0
+        };
+        let full = settled(2.0 * r.u_max);
+        let (below, at) = (settled(0.8 * r.u_max) / full, settled(r.u_max) / full);
+        eprintln!("u_max {:.3} A^2: {:.1} % of the stroke held there, {:.1} % at 0.8 u_max", r.u_max, 100.0 * at, 100.0 * below);
+        assert!(at > 0.9, "held at u_max: {:.1} % of the stroke", 100.0 * at);
+        assert!(below < 0.9, "held at 0.8 u_max: {:.1} % of the stroke, so u_max is past the onset", 100.0 * below);
+    }
+
     /// Prints the correlation multipliers that make the paper's procedure return Table 1's
     /// alpha on each medium (the paper-matched presets' factors). Slow; run by hand:
     /// `cargo test --release -p smactl derive_paper_factors -- --ignored --nocapture`.
@@ -257,7 +295,11 @@ mod tests {
             let (mut f0, mut f1) = (0.5, 1.0);
             let (mut g0, mut g1) = (alpha_at(f0).ln() - a1.ln(), alpha_at(f1).ln() - a1.ln());
             for _ in 0..8 {
-                let f2 = (f1.ln() - g1 * (f1.ln() - f0.ln()) / (g1 - g0)).exp();
+                let mut f2 = (f1.ln() - g1 * (f1.ln() - f0.ln()) / (g1 - g0)).exp();
+                if !(f2.is_finite() && f2 > 0.0) {
+                    // a flat step of the secant: halve the bracket in log space instead
+                    f2 = (0.5 * (f0.ln() + f1.ln())).exp();
+                }
                 f0 = f1;
                 g0 = g1;
                 f1 = f2;

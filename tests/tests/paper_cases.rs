@@ -87,8 +87,9 @@ fn calibration_on_paper_matched_presets_reproduces_table1_alpha() {
         let r = calibrate(&mut io, CalSettings::default()).unwrap();
         println!("{}: alpha {:.3} (Table 1 {a1}), beta {:.3} (Table 1 {b1})", m.name(), r.alpha, r.beta);
         assert!((r.alpha / a1 - 1.0).abs() <= 0.25, "{}: alpha {:.3} vs {a1}", m.name(), r.alpha);
-        // beta is set by the 0.508 mm wire's heating power; see the closing note of issue 2
-        assert!(r.beta > 0.5 * b1 && r.beta < 3.0 * b1);
+        // beta is set by the 0.508 mm wire's heating power, 1.6-3.4x Table 1's here (README,
+        // Known limits); this only guards against a calibration gone wild
+        assert!(r.beta > 0.5 * b1 && r.beta < 4.0 * b1, "{}: beta {:.3} vs {b1}", m.name(), r.beta);
     }
 }
 
