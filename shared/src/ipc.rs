@@ -267,7 +267,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Out<T> {
     /// chunk allocation and its bookkeeping allocation) cost 0.84 us at p50 and 2.9 us at
     /// p99 inside ctrl-proc's publish on the development VM, between the command's time
     /// stamp and supply-proc's wake-up. Loaned after the notification, it runs once the
-    /// woken stage has taken the CPU and given it back. The first publish loans both.
+    /// woken stage has taken the CPU and given it back. The first publish loans twice.
     pub fn publish(&self, value: &T, notify: bool) -> Result<usize, IpcError> {
         let loan = || self.publisher.loan_uninit().map_err(|e| ipc_err(&self.name, format!("loan failed: {e:?}")));
         let spare = self.spare.borrow_mut().take();

@@ -8,8 +8,9 @@
 //! "Slowly" depends on the wire's own time constant, which is what is being measured, so the
 //! ramp runs twice. Pass 1 is a geometric staircase in u whose every level is held until y is
 //! steady (adaptive window), then a cut-and-fall that gives a first alpha. Pass 2 cools to
-//! rest, starts well below the onset seen in pass 1, holds at least two fall times per level
-//! and climbs in 2 % steps: a quasi-static heating branch. u_max is the first level whose
+//! rest, starts well below the onset seen in pass 1 (a quarter of it, and lower again while
+//! its first level already moves), holds at least two fall times per level and climbs in
+//! 2 % steps: a quasi-static heating branch. u_max is the first level whose
 //! settled displacement reaches 99 % of the plateau. The final cut-and-fall from u_max held
 //! to steady state gives alpha.
 
@@ -193,10 +194,10 @@ pub fn calibrate<I: CalIo>(io: &mut I, s: CalSettings) -> Result<CalResult, CalE
     let level_hold = 3.0 / alpha1;
     run.hold(0.0, settle);
     // pass 2a: coarse quasi-static staircase from far below to locate the onset. Pass 1
-    // climbs faster than a slow medium heats (in still air it first saw movement at 4.4x
-    // the power that holds the wire at A_f), so a quarter of its level can still be above
-    // the onset: then the first level moves at once, and the staircase starts again from a
-    // quarter as low, from rest
+    // climbs faster than a slow medium heats (in still air it first saw movement at 10x
+    // the power that holds the wire at full stroke), so a quarter of its level can still be
+    // above the onset: then the first level moves at once, and the staircase starts again
+    // from a quarter as low, from rest
     let mut u_from = u1 / 4.0;
     let u2 = loop {
         let u = run.first_move(u_from, 1.1, level_hold, y_rest + moved_by)?;
