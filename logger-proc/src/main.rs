@@ -355,7 +355,7 @@ fn run() -> Result<(), String> {
     let e = |e: shared::ipc::IpcError| e.to_string();
     // daq last: daq-proc starts ticking when it sees this subscriber, so every other
     // subscription must already exist by then
-    // every port is polled (no listener, so no publisher notifies the logger), except the
+    // every port is polled (no waits, so no publisher wakes the logger), except the
     // DAQ frames in lockstep, where the logger keeps pace with daq-proc frame by frame
     let lockstep = cfg.run.clock == shared::config::ClockMode::Lockstep;
     let cmd = In::<SupplyCmd>::open_polled(&node, &s(names::SUPPLY_CMD), n_inst).map_err(e)?;

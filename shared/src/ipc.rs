@@ -1,15 +1,13 @@
 //! iceoryx2 plumbing shared by the processes: isolated configs, service names, ports that pair
-//! each publish-subscribe service with an event service of the same name, open errors that
+//! each publish-subscribe service with its wake-up word ([`crate::wake`]), open errors that
 //! name the service and the cause, a blocking receive with a deadline, and signal handling.
 //!
 //! Nothing here allocates after the ports are built: sending copies into a loaned sample,
-//! receiving copies out of one, waiting blocks on the event listener with a timeout
-//! (`Listener::timed_wait`; the WaitSet is not used in the tick path because its
-//! `wait_and_process_once_with_timeout` builds a `Vec` of triggered descriptors on every call).
+//! receiving copies out of one, waiting is a futex wait with an absolute deadline. (iceoryx2's
+//! own event services are not used: see [`crate::wake`] for why; nor is the WaitSet, whose
+//! `wait_and_process_once_with_timeout` builds a `Vec` of triggered descriptors on every call.)
 
 use iceoryx2::config::Config as IoxConfig;
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -17,6 +15,8 @@ use std::fmt::Debug;
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
+
+use crate::wake::{Wake, Woken};
 
 /// The iceoryx2 service variant used everywhere.
 pub type Svc = ipc::Service;
@@ -182,7 +182,7 @@ fn explain_open<E: Debug>(e: E) -> String {
     }
 }
 
-/// A publisher with its event notifier.
+/// A publisher with its service's wake-up word ([`crate::wake`]).
 pub struct Out<T: ZeroCopySend + Debug + Copy + 'static> {
     name: String,
     factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>,
@@ -190,10 +190,10 @@ pub struct Out<T: ZeroCopySend + Debug + Copy + 'static> {
     /// before the publisher, so that it is dropped first.
     spare: std::cell::RefCell<Option<iceoryx2::sample_mut_uninit::SampleMutUninit<Svc, std::mem::MaybeUninit<T>, ()>>>,
     publisher: Publisher<Svc, T, ()>,
-    notifier: Notifier<Svc>,
+    wake: Wake,
 }
 
-/// A subscriber with its event listener.
+/// A subscriber with its service's wake-up word ([`crate::wake`]).
 pub struct In<T: ZeroCopySend + Debug + Copy + 'static> {
     name: String,
     factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>,
@@ -202,7 +202,7 @@ pub struct In<T: ZeroCopySend + Debug + Copy + 'static> {
     held: std::cell::RefCell<Option<iceoryx2::sample::Sample<Svc, T, ()>>>,
     subscriber: Subscriber<Svc, T, ()>,
     /// None for a polled port ([`In::open_polled`]).
-    listener: Option<Listener<Svc>>,
+    wake: Option<Wake>,
 }
 
 fn pubsub<T: ZeroCopySend + Debug + Copy + 'static>(
@@ -223,19 +223,8 @@ fn pubsub<T: ZeroCopySend + Debug + Copy + 'static>(
         .map_err(|e| ipc_err(name, explain_open(e)))
 }
 
-fn event(node: &Node<Svc>, name: &str) -> Result<iceoryx2::service::port_factory::event::PortFactory<Svc>, IpcError> {
-    let sn: ServiceName = name.try_into().map_err(|e| ipc_err(name, format!("bad service name: {e:?}")))?;
-    node.service_builder(&sn)
-        .event()
-        // Every notification uses event id 0. A listener's wake-up resets every counter of
-        // the id range (one atomic swap per id in shared memory): iceoryx2's default range
-        // of 256 ids cost about 4 us per hop on the development VM, a range of one costs
-        // nothing measurable.
-        .event_id_max_value(0)
-        .max_notifiers(8)
-        .max_listeners(8)
-        .open_or_create()
-        .map_err(|e| ipc_err(name, format!("event service: {}", explain_open(e))))
+fn wake(node: &Node<Svc>, name: &str) -> Result<Wake, IpcError> {
+    Wake::open(&node.config().global.prefix.to_string(), name).map_err(|e| ipc_err(name, e))
 }
 
 impl<T: ZeroCopySend + Debug + Copy + 'static> Out<T> {
@@ -244,8 +233,8 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Out<T> {
     pub fn open(node: &Node<Svc>, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
         let ps = pubsub::<T>(node, name, max_publishers)?;
         let publisher = ps.publisher_builder().max_loaned_samples(2).create().map_err(|e| ipc_err(name, explain_open(e)))?;
-        let notifier = event(node, name)?.notifier_builder().create().map_err(|e| ipc_err(name, explain_open(e)))?;
-        Ok(Out { name: name.to_string(), factory: ps, spare: std::cell::RefCell::new(None), publisher, notifier })
+        let wake = wake(node, name)?;
+        Ok(Out { name: name.to_string(), factory: ps, spare: std::cell::RefCell::new(None), publisher, wake })
     }
 
     /// Service name.
@@ -279,7 +268,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Out<T> {
         let n = sample.send().map_err(|e| ipc_err(&self.name, format!("send failed: {e:?}")))?;
         SENDS.fetch_add(1, Ordering::Relaxed);
         if notify {
-            self.notifier.notify().map_err(|e| ipc_err(&self.name, format!("notify failed: {e:?}")))?;
+            self.wake.notify();
         }
         // a loan that fails now is retried, and reported, by the next publish
         *self.spare.borrow_mut() = loan().ok();
@@ -303,17 +292,18 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
     pub fn open(node: &Node<Svc>, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
         let ps = pubsub::<T>(node, name, max_publishers)?;
         let subscriber = ps.subscriber_builder().buffer_size(queue_depth()).create().map_err(|e| ipc_err(name, explain_open(e)))?;
-        let listener = event(node, name)?.listener_builder().create().map_err(|e| ipc_err(name, explain_open(e)))?;
-        Ok(In { name: name.to_string(), factory: ps, subscriber, listener: Some(listener), held: std::cell::RefCell::new(None) })
+        let wake = wake(node, name)?;
+        Ok(In { name: name.to_string(), factory: ps, subscriber, wake: Some(wake), held: std::cell::RefCell::new(None) })
     }
 
-    /// A subscriber without a listener, for a port that is only polled (`take`) from a loop
-    /// woken by something else: the publisher's notifications then go to nobody instead of
-    /// piling up in a socket no one drains. [`In::wait`] on it returns false at once.
+    /// A subscriber that never waits, for a port that is only polled (`take`) from a loop
+    /// woken by something else. [`In::wait`] on it returns false at once. (Since nobody
+    /// sleeps on the service's word for it, a notification costs its publisher no syscall
+    /// on its account.)
     pub fn open_polled(node: &Node<Svc>, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
         let ps = pubsub::<T>(node, name, max_publishers)?;
         let subscriber = ps.subscriber_builder().buffer_size(queue_depth()).create().map_err(|e| ipc_err(name, explain_open(e)))?;
-        Ok(In { name: name.to_string(), factory: ps, subscriber, listener: None, held: std::cell::RefCell::new(None) })
+        Ok(In { name: name.to_string(), factory: ps, subscriber, wake: None, held: std::cell::RefCell::new(None) })
     }
 
     /// Service name.
@@ -355,78 +345,55 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
 
     /// Block until a sample is waiting, a notification arrives or `timeout` passes (at once
     /// when a sample is waiting already). Returns false on timeout (or a signal).
-    ///
-    /// The wait is a `ppoll` on the listener's socket, whose timeout is a high-resolution
-    /// timer. iceoryx2's own `timed_wait` sets SO_RCVTIMEO, which the kernel rounds up to
-    /// whole jiffies: on a HZ=100 kernel a 1 ms wait lasted 10 ms, and supply-proc's
-    /// 3-tick watchdog tripped after 30 ms instead of 3 ms.
     pub fn wait(&self, timeout: Duration) -> bool {
-        let ts = nix::libc::timespec { tv_sec: timeout.as_secs() as _, tv_nsec: timeout.subsec_nanos() as _ };
-        self.poll(None, Some(&ts)).0
+        self.sleep(now_ns().saturating_add(timeout.as_nanos() as u64)) == Some(Woken::Notified)
     }
 
     /// Block until a notification arrives or the clock (CLOCK_MONOTONIC, [`now_ns`]) reaches
     /// `deadline_ns`, as [`In::wait`]. Returns false on the deadline (or a signal).
     ///
-    /// Unlike [`In::wait`], the timeout is `timer`'s timerfd, which stays armed when a
-    /// notification ends the wait: the wake-up cancels no timer. On the development VM
-    /// cancelling the CPU's earliest timer reprograms its clock event, a VM exit of about
-    /// 10 us (ftrace: supply-proc's ppoll took 11 us from the switch to its return), and the
-    /// earliest timer at supply-proc's wake-up is its own. Re-arming happens on the next
-    /// call, after the tick's work.
+    /// The wait's own deadline is the futex's timer, which the kernel arms at the wait and
+    /// cancels at the wake-up. `timer`, armed for the same time and left armed by a
+    /// wake-up, keeps that from costing anything: on the development VM cancelling the
+    /// CPU's earliest timer reprograms its clock event, a VM exit of about 10 us (ftrace:
+    /// supply-proc's ppoll took 11 us from the switch to its return), and the futex's timer,
+    /// queued after `timer`'s, is never the earliest. The timerfd is never read: the
+    /// deadline itself does not depend on it. Re-arming happens on the next call, after
+    /// the tick's work.
     pub fn wait_until(&self, timer: &mut WaitTimer, deadline_ns: u64) -> bool {
-        if !timer.arm(deadline_ns) {
-            // never block without a deadline: a timer that cannot be armed falls back to a
-            // timed ppoll
-            return self.wait(Duration::from_nanos(deadline_ns.saturating_sub(now_ns())));
+        // a timer the kernel refuses costs the reprogramming, not the deadline
+        let _ = timer.arm(deadline_ns);
+        match self.sleep(deadline_ns) {
+            Some(Woken::Notified) => true,
+            Some(Woken::Deadline) => {
+                timer.expired();
+                false
+            }
+            _ => false,
         }
-        let (got, fired) = self.poll(Some(timer.fd.as_raw_fd()), None);
-        if fired {
-            timer.consume();
-        }
-        got
     }
 
-    /// Consume the notifications of the samples taken since the last wait, then, unless a
-    /// sample is waiting already, `ppoll` the listener's socket, and `also` when given,
-    /// until one is readable or `timeout` passes (none: no timeout). Returns (a sample is
-    /// waiting or a notification came, `also` became readable).
+    /// Release the sample last taken, read the service's word, and unless a sample is
+    /// waiting already, sleep on it until a notification or `deadline_ns`. None for a
+    /// polled port.
     ///
-    /// The draining comes first, not after the wake-up: there it cost the woken stage two
-    /// receives before it could take its sample (the stage preempts the notifier before
-    /// iceoryx2 marks the notification sent, so one receive takes the datagram and a second
-    /// finds the socket empty); here it runs after the tick's work. Looking for a sample
-    /// after draining and before sleeping loses no wake-up.
-    fn poll(&self, also: Option<std::os::fd::RawFd>, timeout: Option<&nix::libc::timespec>) -> (bool, bool) {
-        use iceoryx2::prelude::FileDescriptorBased;
-        let Some(listener) = self.listener.as_ref() else { return (false, false) };
-        self.drain_events();
+    /// The release comes first, not after the wake-up, so that it runs after the tick's
+    /// work. Reading the word before looking for a sample loses no wake-up: a publish
+    /// after the look moves the word on before it notifies.
+    fn sleep(&self, deadline_ns: u64) -> Option<Woken> {
+        let wake = self.wake.as_ref()?;
+        self.release();
+        let seen = wake.seq();
         if self.pending() {
-            return (true, false);
+            return Some(Woken::Notified);
         }
-        // SAFETY: the descriptor belongs to the listener, which outlives this call; ppoll
-        // only reads it.
-        let fd = unsafe { listener.file_descriptor().native_handle() };
-        let mut pfd = [
-            nix::libc::pollfd { fd, events: nix::libc::POLLIN, revents: 0 },
-            nix::libc::pollfd { fd: also.unwrap_or(-1), events: nix::libc::POLLIN, revents: 0 },
-        ];
-        let n = if also.is_some() { 2 } else { 1 };
-        let ts = timeout.map_or(std::ptr::null(), |t| t as *const nix::libc::timespec);
-        // SAFETY: `n` pollfds we own, a timespec we own or none, no signal mask change.
-        let r = unsafe { nix::libc::ppoll(pfd.as_mut_ptr(), n, ts, std::ptr::null()) };
-        if r <= 0 {
-            return (false, false);
-        }
-        (pfd[0].revents != 0, pfd[1].revents != 0)
+        Some(wake.wait(seen, deadline_ns))
     }
 
-    /// Release the sample last taken and consume pending notifications, without blocking.
+    /// Release the sample last taken, without blocking (a loop that only polls this port
+    /// calls it once per tick).
     pub fn drain_events(&self) {
         self.release();
-        if let Some(l) = self.listener.as_ref() {
-            let _ = l.try_wait(|_| {});
-        }
     }
 }
 
@@ -490,6 +457,11 @@ impl WaitTimer {
             }
         }
         self.consume();
+    }
+
+    /// The armed deadline has passed (the timer fired, unread).
+    fn expired(&mut self) {
+        self.armed_ns = 0;
     }
 
     fn consume(&mut self) {

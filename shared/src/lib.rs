@@ -11,6 +11,7 @@ pub mod proc;
 pub mod rt;
 pub mod scenario;
 pub mod tick;
+pub mod wake;
 pub mod wire;
 
 pub use config::{Config, ConfigError};

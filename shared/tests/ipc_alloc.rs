@@ -168,23 +168,15 @@ fn wait_until_ends_on_a_notification_or_its_deadline_and_allocates_nothing() {
 }
 
 fn a_quiet_publish_delivers_without_waking_and_a_waiting_sample_ends_a_wait() {
-    use iceoryx2::prelude::*;
     let (_cleanup, node, out, inp, mut t, mut f) = loopback("qp");
-    // a second listener on the event service, to see every notification (ours drains its
-    // own at the start of each wait)
-    let sn: ServiceName = "p/daq".try_into().unwrap();
-    let probe = node
-        .service_builder(&sn)
-        .event()
-        .event_id_max_value(0)
-        .max_notifiers(8)
-        .max_listeners(8)
-        .open_or_create()
-        .unwrap()
-        .listener_builder()
-        .create()
-        .unwrap();
-    let notified = || probe.try_wait(|_| ()).unwrap() > 0;
+    // a second handle on the service's wake-up word, to see every notification
+    let probe = shared::wake::Wake::open(&node.config().global.prefix.to_string(), "p/daq").unwrap();
+    let mut last = probe.seq();
+    let mut notified = || {
+        let moved = probe.seq() != last;
+        last = probe.seq();
+        moved
+    };
     assert!(!inp.pending());
     for seq in 1..=3 {
         f.seq = seq;
@@ -204,7 +196,7 @@ fn a_quiet_publish_delivers_without_waking_and_a_waiting_sample_ends_a_wait() {
     }
     assert_eq!(got, [1, 2, 3, 4], "every sample, in order");
     assert!(!inp.pending());
-    // every sample taken: the next wait drains the old notification and sleeps to its deadline
+    // every sample taken: the next wait sleeps to its deadline, whatever came before it
     assert!(!inp.wait_until(&mut t, shared::ipc::now_ns() + 2_000_000), "no stale wake-up");
 }
 

@@ -11,7 +11,8 @@
 //! - `uds`: the same three stages, with the same payloads (the wire structs' bytes), the same
 //!   per-tick work (the same rig, the same [`shared::tick::CtrlTick`], the same validation)
 //!   and the same priorities and CPUs, over Unix datagram sockets: a blocking receive with a
-//!   timeout of one period wakes each stage, as iceoryx2's listener does.
+//!   timeout of one period wakes each stage, as the pipeline's futex wait
+//!   ([`shared::wake`]) does.
 //!
 //! Latency is t_sample -> t_apply (CLOCK_MONOTONIC across processes). A deadline miss is
 //! counted per stage that missed: the DAQ waking more than one period late, or a tick's

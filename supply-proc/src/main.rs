@@ -436,8 +436,8 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
         }
         health.tick(now, &stats, watch.base(), fault_bits);
     }
-    // the loop is over: what follows is shutdown (the 0 A write below reaches a notifier whose
-    // listeners may have left, and iceoryx2 allocates to rebuild its connection list)
+    // the loop is over: what follows is shutdown (the 0 A write below reaches subscribers
+    // that may have left, and iceoryx2 allocates to rebuild its connection list)
     watch.freeze(&health);
     outputs.zero();
     shared::proc::notify_stopping("supply: stopping, outputs at 0 A");
