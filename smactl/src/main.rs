@@ -101,7 +101,7 @@ enum Cmd {
         no_uds: bool,
         /// Run the iceoryx2 and socket chains in this many alternating segments of the
         /// duration (each at least 5 s), so that a noisy stretch of the machine lands on both.
-        #[arg(long, default_value_t = 6)]
+        #[arg(long, default_value_t = 12)]
         segments: usize,
         /// Write the report as JSON.
         #[arg(long)]

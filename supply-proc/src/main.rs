@@ -311,11 +311,8 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
             have[inst] = true;
             cur_recv = recv;
             cur_ctrl_pub = cur_ctrl_pub.max(cmd.t_ctrl_publish_ns);
-            if cmd.t_ctrl_recv_ns >= cmd.t_daq_publish_ns && cmd.t_daq_publish_ns >= cmd.t_sample_ns {
-                h_dp.saturating_record((cmd.t_daq_publish_ns - cmd.t_sample_ns).max(1));
-                h_cr.saturating_record((cmd.t_ctrl_recv_ns - cmd.t_daq_publish_ns).max(1));
-                h_cc.saturating_record((cmd.t_ctrl_publish_ns - cmd.t_ctrl_recv_ns).max(1));
-            }
+            // the hops' histograms are recorded after the write (below), off the path they measure
+            let upstream_stamps_ordered = cmd.t_ctrl_recv_ns >= cmd.t_daq_publish_ns && cmd.t_daq_publish_ns >= cmd.t_sample_ns;
             if have.iter().all(|h| *h) {
                 let seq = cur_seq.unwrap_or(0);
                 let t_apply = if fault_bits != 0 {
@@ -363,6 +360,11 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                     watch.freeze(&health);
                     outputs.zero();
                 }
+            }
+            if upstream_stamps_ordered {
+                h_dp.saturating_record((cmd.t_daq_publish_ns - cmd.t_sample_ns).max(1));
+                h_cr.saturating_record((cmd.t_ctrl_recv_ns - cmd.t_daq_publish_ns).max(1));
+                h_cc.saturating_record((cmd.t_ctrl_publish_ns - cmd.t_ctrl_recv_ns).max(1));
             }
         }
         let now = ipc::now_ns();
