@@ -165,8 +165,8 @@ pub struct TickOutput {
 pub struct ChannelController {
     p: LawParams,
     kp: KpModel,
-    /// Regressor F at the current estimate.
-    f: Vec<f64>,
+    /// `F^T F` of the regressor F at the current estimate (F itself is the model's operator
+    /// outputs, read from its memory when the weights step: `KpModel::step_weights`).
     ff: f64,
     y_hat: f64,
     t_hat: f64,
@@ -216,7 +216,6 @@ impl ChannelController {
     /// reset to "far below s_min" and brought to `T_hat = 0`.
     pub fn with_model(p: LawParams, mut kp: KpModel) -> Result<Self, LawBuildError> {
         p.validate()?;
-        let n = kp.n();
         for w in kp.weights_mut() {
             *w = w.clamp(0.0, p.theta_max);
         }
@@ -227,7 +226,6 @@ impl ChannelController {
         let mut c = ChannelController {
             p,
             kp,
-            f: vec![0.0; n],
             ff: 0.0,
             y_hat: 0.0,
             t_hat: 0.0,
@@ -240,7 +238,7 @@ impl ChannelController {
             harm: [(0.0, 0.0, 0.0); 2],
         };
         c.y_hat = c.kp.update(c.t_hat);
-        c.ff = c.kp.regressor(&mut c.f);
+        c.ff = c.kp.regressor_norm();
         Ok(c)
     }
 
@@ -267,9 +265,8 @@ impl ChannelController {
         let eps = (y - self.y_hat) / (1.0 + self.ff);
         let g = self.p.dt * self.p.gamma * eps;
         let tmax = self.p.theta_max;
-        for (w, f) in self.kp.weights_mut().iter_mut().zip(&self.f) {
-            *w = (*w + g * f).clamp(0.0, tmax);
-        }
+        // the memory has not moved since the last propagate: F is the regressor there
+        self.kp.step_weights(g, tmax);
         eps
     }
 
@@ -286,7 +283,7 @@ impl ChannelController {
     fn propagate(&mut self, u: f64) {
         self.t_hat = self.ad * self.t_hat + self.bd * u;
         self.y_hat = self.kp.update(self.t_hat);
-        self.ff = self.kp.regressor(&mut self.f);
+        self.ff = self.kp.regressor_norm();
     }
 
     /// One tick from a measured displacement `y` (m) and the reference `r` (m) alone: no
@@ -360,7 +357,12 @@ impl ChannelController {
         // the target across the model's output, where the inverse jumps between the rising
         // and the falling branch (the width of the dead band) from one tick to the next
         let h = self.harmonics(&x);
-        let t_ref = self.kp.inverse(x.r_preview + h.0);
+        // the feed-forward's second inverse is on the same memory: both in one pass over it
+        let (t_ref, t_ref_next) = if c.feedforward {
+            self.kp.inverse2(x.r_preview + h.0, x.r_preview_next + h.1)
+        } else {
+            (self.kp.inverse(x.r_preview + h.0), 0.0)
+        };
         // displacement feedback around the inverse, as a temperature correction scaled by the
         // model's mean slope (input range over major-loop stroke)
         let mut t_r = t_ref;
@@ -373,7 +375,7 @@ impl ChannelController {
         }
         // feed-forward of the reference's motion through the inverse, both ends on this
         // tick's memory (between ticks the memory moves, and the inverse of one r with it)
-        let dtr = if c.feedforward { (self.kp.inverse(x.r_preview_next + h.1) - t_ref) / self.ff_h } else { 0.0 };
+        let dtr = if c.feedforward { (t_ref_next - t_ref) / self.ff_h } else { 0.0 };
         let (u, i_want) = self.thermal_law(t_r, dtr);
         let (i_cmd, u_applied) = match self.supply.as_mut() {
             Some(s) => s.command(i_want, x.i_meas, self.p.i_max),

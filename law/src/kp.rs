@@ -63,6 +63,12 @@ impl OperatorRange {
     }
 }
 
+/// What [`KpModel::inverse`] needs of the memory before it looks at its target.
+struct Cells {
+    rise: [f64; K_MAX],
+    y_lo: f64,
+}
+
 /// Errors building a KP model.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum KpBuildError {
@@ -124,10 +130,10 @@ pub struct KpModel {
     row: Vec<u8>,
     /// Column (rising-threshold index j) of each operator.
     col: Vec<u8>,
-    /// Falling threshold s1 of each operator.
-    s1: Vec<f64>,
-    /// Rising threshold s2 of each operator.
-    s2: Vec<f64>,
+    /// The grid `s_min + a * j`, j < K: operator n's falling threshold s1 is
+    /// `grid[row[n]]`, its rising threshold s2 `grid[col[n]]` (K values instead of two
+    /// arrays of N: a 64-channel controller's per-tick working set shrinks by 93 KB).
+    grid: [f64; K_MAX],
     inv_a: f64,
     /// Last input applied through [`KpModel::update`].
     last_input: f64,
@@ -174,15 +180,16 @@ impl KpModel {
             }
         }
         let a = (s_max - s_min) / (k as f64 - 1.0);
-        let s1 = row.iter().map(|&i| s_min + a * i as f64).collect();
-        let s2 = col.iter().map(|&j| s_min + a * j as f64).collect();
+        let mut grid = [0.0; K_MAX];
+        for (j, g) in grid.iter_mut().enumerate().take(k) {
+            *g = s_min + a * j as f64;
+        }
         Ok(KpModel {
             s_min,
             s_max,
             k,
             a,
-            s1,
-            s2,
+            grid,
             inv_a: 1.0 / a,
             range,
             bias,
@@ -251,6 +258,16 @@ impl KpModel {
         (x * self.inv_a).clamp(0.0, 1.0)
     }
 
+    /// `ramp(t - grid[j])` for every grid point j < K.
+    #[inline]
+    fn ramps(&self, t: f64) -> [f64; K_MAX] {
+        let mut r = [0.0; K_MAX];
+        for (r, g) in r.iter_mut().zip(&self.grid).take(self.k) {
+            *r = self.ramp(t - g);
+        }
+        r
+    }
+
     /// Apply input `t` (clamped to `[s_min, s_max]`), update the memory, return the output.
     pub fn update(&mut self, t: f64) -> f64 {
         let t = t.clamp(self.s_min, self.s_max);
@@ -258,10 +275,12 @@ impl KpModel {
         let mut y = self.bias;
         let lo_phi = self.range.phi(0.0);
         let mut sum_w = 0.0;
-        let ia = self.inv_a;
-        for (((p, w), s1), s2) in self.p.iter_mut().zip(&self.weights).zip(&self.s1).zip(&self.s2) {
-            let lo = ((t - s2) * ia).clamp(0.0, 1.0);
-            let hi = ((t - s1) * ia).clamp(0.0, 1.0);
+        // ramp(T - s) at each grid point: operator n's ridge is clamped between the ramp at
+        // its rising threshold (col) and the one at its falling threshold (row)
+        let ramps = self.ramps(t);
+        for (((p, w), &i), &j) in self.p.iter_mut().zip(&self.weights).zip(&self.row).zip(&self.col) {
+            let lo = ramps[j as usize];
+            let hi = ramps[i as usize];
             let q = p.clamp(lo, hi);
             *p = q;
             y += w * q * span;
@@ -283,6 +302,26 @@ impl KpModel {
         ff
     }
 
+    /// `F^T F` of the current memory, what [`KpModel::regressor`] returns, without writing F.
+    pub fn regressor_norm(&self) -> f64 {
+        let mut ff = 0.0;
+        for p in &self.p {
+            let phi = self.range.phi(*p);
+            ff += phi * phi;
+        }
+        ff
+    }
+
+    /// One gradient step along the current memory's regressor, with projection:
+    /// `w <- clamp(w + g * phi_n, 0, w_max)` for every operator n. The same as stepping
+    /// along [`KpModel::regressor`]'s F, without a copy of F per channel.
+    pub fn step_weights(&mut self, g: f64, w_max: f64) {
+        let range = self.range;
+        for (w, p) in self.weights.iter_mut().zip(&self.p) {
+            *w = (*w + g * range.phi(*p)).clamp(0.0, w_max);
+        }
+    }
+
     /// Output of the current memory without changing it (the last update's output).
     pub fn output(&self) -> f64 {
         let mut y = self.bias;
@@ -296,8 +335,9 @@ impl KpModel {
     pub fn output_at(&self, t: f64) -> f64 {
         let t = t.clamp(self.s_min, self.s_max);
         let mut y = self.bias;
+        let ramps = self.ramps(t);
         for n in 0..self.p.len() {
-            let p = self.p[n].clamp(self.ramp(t - self.s2[n]), self.ramp(t - self.s1[n]));
+            let p = self.p[n].clamp(ramps[self.col[n] as usize], ramps[self.row[n] as usize]);
             y += self.weights[n] * self.range.phi(p);
         }
         y
@@ -312,7 +352,17 @@ impl KpModel {
     /// `output_at(T) == r`, saturated at the ends when `r` lies outside the reachable range.
     /// Where the model is flat at level `r`, the returned `T` is the lowest such input.
     pub fn inverse(&self, r: f64) -> f64 {
-        let k = self.k;
+        self.inverse_on(&self.cells(), r)
+    }
+
+    /// [`KpModel::inverse`] of two targets on the same memory (the cells are summed once).
+    pub fn inverse2(&self, r1: f64, r2: f64) -> (f64, f64) {
+        let c = self.cells();
+        (self.inverse_on(&c, r1), self.inverse_on(&c, r2))
+    }
+
+    /// The current memory's output at s_min and its rise across each grid cell.
+    fn cells(&self) -> Cells {
         let span = self.range.span();
         // Rise of H_mem across each cell c = [s_c, s_c + a]; cells 0..K-1 lie inside the range
         // (cell K-1 starts at s_max and is outside).
@@ -327,6 +377,13 @@ impl KpModel {
             // rising part inside the s2 cell: from p to 1
             rise[self.col[n] as usize] += w * span * (1.0 - p);
         }
+        Cells { rise, y_lo }
+    }
+
+    fn inverse_on(&self, cells: &Cells, r: f64) -> f64 {
+        let k = self.k;
+        let span = self.range.span();
+        let (rise, y_lo) = (&cells.rise, cells.y_lo);
         if !(r > y_lo) {
             return self.s_min;
         }
