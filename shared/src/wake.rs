@@ -42,7 +42,10 @@ const SIZE: usize = 64;
 pub struct Wake {
     words: NonNull<Words>,
     fd: OwnedFd,
+    /// The shm name (`/<file>`), for `shm_unlink`.
     name: CString,
+    /// The same file's path under /dev/shm, for the inode check.
+    path: String,
 }
 
 // SAFETY: the mapping is only accessed through atomics.
@@ -88,7 +91,7 @@ impl Wake {
             if unsafe { libc::flock(fd.as_raw_fd(), libc::LOCK_SH) } != 0 {
                 return Err(os_err("cannot lock the wake-up word", &path));
             }
-            if !same_file(&fd, &name) {
+            if !same_file(&fd, &path) {
                 continue; // removed by its last closer after our open: open the new one
             }
             // growing to SIZE zero-fills; a file of that size already keeps its words
@@ -103,7 +106,7 @@ impl Wake {
                 return Err(os_err("cannot map the wake-up word", &path));
             }
             let words = NonNull::new(p.cast::<Words>()).ok_or_else(|| format!("mmap of {path} returned null"))?;
-            return Ok(Wake { words, fd, name });
+            return Ok(Wake { words, fd, name, path });
         }
         Err(format!("{path} kept being removed while it was being opened"))
     }
@@ -170,10 +173,9 @@ impl Wake {
     }
 }
 
-/// Whether `name` (a shm name) still leads to the file open on `fd`.
-fn same_file(fd: &OwnedFd, name: &CString) -> bool {
+/// Whether `path` still leads to the file open on `fd`.
+fn same_file(fd: &OwnedFd, path: &str) -> bool {
     use std::os::unix::fs::MetadataExt;
-    let path = format!("/dev/shm{}", name.to_string_lossy());
     let mut st = std::mem::MaybeUninit::<libc::stat>::uninit();
     // SAFETY: our descriptor and a stat buffer we own, read only when fstat succeeded.
     if unsafe { libc::fstat(fd.as_raw_fd(), st.as_mut_ptr()) } != 0 {
@@ -181,7 +183,7 @@ fn same_file(fd: &OwnedFd, name: &CString) -> bool {
     }
     // SAFETY: initialised by the successful fstat.
     let st = unsafe { st.assume_init() };
-    std::fs::metadata(&path).is_ok_and(|m| m.ino() == st.st_ino && m.dev() == st.st_dev)
+    std::fs::metadata(path).is_ok_and(|m| m.ino() == st.st_ino && m.dev() == st.st_dev)
 }
 
 impl Drop for Wake {
@@ -190,7 +192,7 @@ impl Drop for Wake {
         unsafe { libc::munmap(self.words.as_ptr().cast(), SIZE) };
         // the last port of the service removes the file; the others keep their shared lock
         // SAFETY: our descriptor.
-        if unsafe { libc::flock(self.fd.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0 && same_file(&self.fd, &self.name) {
+        if unsafe { libc::flock(self.fd.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0 && same_file(&self.fd, &self.path) {
             // SAFETY: a NUL-terminated name we own.
             unsafe { libc::shm_unlink(self.name.as_ptr()) };
         }
