@@ -172,8 +172,12 @@ fn run() -> Result<(), String> {
             // working through a backlog (after a stall), only the newest command wakes
             // supply-proc: woken for each one it took the CPU from this catch-up (at 10 kHz
             // on the development VM the backlog then never cleared); it takes and applies
-            // every command in order when it wakes
-            let last = !daq.pending();
+            // every command in order when it wakes. A frame sampled less than half a
+            // period ago has no successor yet (daq-proc samples once per period), so the
+            // backlog probe (0.2 us of the command's path on the development VM) is
+            // skipped for it; a wrong guess costs supply-proc one early wake-up, no command
+            let fresh = realtime && cmd.t_ctrl_publish_ns < frame.t_sample_ns + period_ns / 2;
+            let last = fresh || !daq.pending();
             cmd_out.publish(&cmd, last).map_err(|e| e.to_string())?;
             st.compute_ns = c_ns;
             state_out.publish(&st, last).map_err(|e| e.to_string())?;
