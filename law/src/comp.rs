@@ -26,16 +26,17 @@
 //!   before the inverse (adaptive feed-forward cancellation, a repetitive-control relative).
 //!
 //! Measured effect of each part, switched off alone (water 0.415 m/s paper-matched rig,
-//! 1 kHz, fig11 case / 10 Hz at half the reachable amplitude; RMS error % of p-p):
-//! all on 4.4 % / 10.8 %; preview off 4.5 % / 179 %; feed-forward off 4.4 % (current step
-//! 0.50 A instead of 0.24 A) / 155 %; displacement feedback off 9.4 % / 10.9 %; supply
-//! inversion off 7.1 % / 137 %; harmonic learning off 9.5 % (amplitude ratio 1.38) / 12.0 %.
-//! The paper's law: 17.9 % (100 Hz) / 39.7 %. Choices that measured worse and were dropped:
-//! the feedback added to the target before the inverse (current chatter 2.5-4 A RMS per tick:
+//! 1 kHz, fig11 case / 10 Hz at half the reachable amplitude; RMS error % of p-p;
+//! `cargo run --release -p smactl --example ablation`): all on 4.3 % / 10.9 %; preview off
+//! 4.5 % / 177 %; feed-forward off 4.4 % (current step 0.75 A instead of 0.33 A) / 165 %;
+//! displacement feedback off 8.8 % / 10.8 %; supply inversion off 45.8 % (7.1 % without the
+//! KP headroom of the config's default mode) / 138 %; harmonic learning off 10.4 % (amplitude
+//! ratio 1.43) / 11.0 %. The paper's law: 17.9 % (100 Hz) / 39.5 %. Choices that measured
+//! worse and were dropped: the feedback added to the target before the inverse (current chatter 2.5-4 A RMS per tick:
 //! the target dithers across the model output, where the inverse jumps across the dead
 //! band), a one-tick difference for the feed-forward (chatter from the inverse's flat
 //! stretches; 10 ms and 20 ms horizons measured 0.54 A and 0.28 A), and `y_kp` 2-3 (4.7-6.9 %
-//! at best, 85-97 % where it limit-cycles). `smactl sweep` re-measures all of this.
+//! at best, 85-97 % where it limit-cycles). `smactl sweep` re-measures the all-on figures.
 
 use serde::{Deserialize, Serialize};
 

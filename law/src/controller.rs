@@ -214,7 +214,11 @@ impl ChannelController {
 
     /// A controller that starts from a given (e.g. saved, adapted) model. The model's memory is
     /// reset to "far below s_min" and brought to `T_hat = 0`.
-    pub fn with_model(p: LawParams, mut kp: KpModel) -> Result<Self, LawBuildError> {
+    pub fn with_model(mut p: LawParams, mut kp: KpModel) -> Result<Self, LawBuildError> {
+        // the model's grid is the law's input range (the target temperature's clamp)
+        p.kp.s_min = kp.s_min();
+        p.kp.s_max = kp.s_max();
+        p.kp.k = kp.k();
         p.validate()?;
         for w in kp.weights_mut() {
             *w = w.clamp(0.0, p.theta_max);

@@ -324,8 +324,15 @@ impl Default for ControllerConfig {
 pub struct KpConfig {
     /// Lower end of the input range.
     pub s_min: f64,
-    /// Upper end of the input range.
+    /// Normalised temperature of full austenite (model units): the calibration's
+    /// normalisation (`alpha/beta = u_max/s_max`) and, without headroom, the top of the KP grid.
     pub s_max: f64,
+    /// Model units the KP grid, and so the target temperature, reach above `s_max`. Without
+    /// it the law can never heat a wire harder than `alpha*s_max/beta` at steady state, so
+    /// alpha set too low or beta too high leaves the wire short of its stroke. Unset: 20 in
+    /// `default` mode (the grid is `[s_min, s_max + 20]`), 0 in `paper` mode (the paper's grid).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub headroom: Option<f64>,
     /// Grid size K.
     pub k: usize,
     /// `unit` or `signed`.
@@ -339,7 +346,20 @@ pub struct KpConfig {
 impl Default for KpConfig {
     fn default() -> Self {
         let d = KpSettings::default();
-        KpConfig { s_min: d.s_min, s_max: d.s_max, k: d.k, operator_range: d.range, w0: d.w0, model: None }
+        KpConfig { s_min: d.s_min, s_max: d.s_max, headroom: None, k: d.k, operator_range: d.range, w0: d.w0, model: None }
+    }
+}
+
+/// `controller.kp.headroom` of `default` mode when the config leaves it unset.
+pub const DEFAULT_KP_HEADROOM: f64 = 20.0;
+
+impl KpConfig {
+    /// The headroom in effect for `mode` (see [`KpConfig::headroom`]).
+    pub fn headroom_for(&self, mode: ControllerMode) -> f64 {
+        self.headroom.unwrap_or(match mode {
+            ControllerMode::Default => DEFAULT_KP_HEADROOM,
+            ControllerMode::Paper => 0.0,
+        })
     }
 }
 
@@ -640,6 +660,11 @@ impl Config {
         if !(c.kp.s_min < c.kp.s_max) {
             return Err(err(f, "controller.kp.s_min", "must be below controller.kp.s_max"));
         }
+        if let Some(h) = c.kp.headroom {
+            if !(h.is_finite() && h >= 0.0) {
+                return Err(err(f, "controller.kp.headroom", format!("must be 0 or more model units (got {h})")));
+            }
+        }
         if c.i_max > self.rig.supply.i_max {
             return Err(err(f, "controller.i_max", format!("{} A is above the supply's rating of {} A", c.i_max, self.rig.supply.i_max)));
         }
@@ -786,7 +811,13 @@ impl Config {
             i_max: c.i_max,
             theta_max: c.theta_max,
             dt: 1.0 / self.run.rate_hz,
-            kp: KpSettings { s_min: c.kp.s_min, s_max: c.kp.s_max, k: c.kp.k, range: c.kp.operator_range, w0: c.kp.w0 },
+            kp: KpSettings {
+                s_min: c.kp.s_min,
+                s_max: c.kp.s_max + c.kp.headroom_for(c.mode),
+                k: c.kp.k,
+                range: c.kp.operator_range,
+                w0: c.kp.w0,
+            },
             comp: match c.mode {
                 ControllerMode::Paper => sma_law::Compensation::off(),
                 ControllerMode::Default => sma_law::Compensation::product(),
@@ -1028,6 +1059,18 @@ mod tests {
             assert_eq!(e.key, "logger.zstd_level");
             assert!(e.problem.contains(bad), "{e}");
         }
+    }
+
+    #[test]
+    fn kp_headroom_is_the_modes_unless_set_and_a_negative_one_is_named() {
+        let grid_top = |toml: &str| parse(toml).unwrap().law_params(0).kp.s_max;
+        assert_eq!(grid_top(""), 60.0 + DEFAULT_KP_HEADROOM);
+        assert_eq!(grid_top("[controller]\nmode = \"paper\"\n"), 60.0);
+        assert_eq!(grid_top("[controller]\nmode = \"paper\"\n[controller.kp]\nheadroom = 10.0\n"), 70.0);
+        assert_eq!(grid_top("[controller.kp]\ns_max = 50.0\nheadroom = 0.0\n"), 50.0);
+        let e = parse("[controller.kp]\nheadroom = -5.0\n").unwrap_err();
+        assert_eq!(e.key, "controller.kp.headroom");
+        assert!(e.problem.contains("-5"), "{e}");
     }
 
     #[test]

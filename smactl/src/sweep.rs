@@ -146,7 +146,7 @@ pub fn base_config(a: &SweepArgs, mode: ControllerMode) -> Config {
     c
 }
 
-fn tracking_row(cfg: &Config, config: &str, reference: &str, freq: f64, ref_amp_m: f64) -> anyhow::Result<Row> {
+pub fn tracking_row(cfg: &Config, config: &str, reference: &str, freq: f64, ref_amp_m: f64) -> anyhow::Result<Row> {
     let res = sim::run(cfg, &mut |_: &sim::TraceRow| {})?;
     let c = &res.channels[0];
     Ok(Row {
@@ -168,7 +168,7 @@ fn tracking_row(cfg: &Config, config: &str, reference: &str, freq: f64, ref_amp_
     })
 }
 
-fn sine(cfg: &mut Config, offset_m: f64, amplitude_m: f64, freq: f64, duration: f64, score_last: f64) {
+pub fn sine(cfg: &mut Config, offset_m: f64, amplitude_m: f64, freq: f64, duration: f64, score_last: f64) {
     cfg.reference =
         ReferenceConfig::Sine { offset: offset_m * 1e3, amplitude: amplitude_m * 1e3, freq_hz: freq, phase_deg: 0.0, units: Units::Mm };
     cfg.run.duration_s = duration;

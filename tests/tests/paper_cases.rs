@@ -54,10 +54,15 @@ fn fig8_and_fig10_steps_settle_within_5_percent_of_the_step() {
     }
 }
 
-/// Open check of issue 2: on the paper-matched rig the paper's exact law does not hold this
-/// (alpha x0.5 and beta x2 cap the steady heating at alpha*s_max/beta, below what the wire
-/// needs at 0.415 m/s, so y never leaves martensite: 86 %; alpha x2 and beta x0.5 chatter
-/// the current: 54 % and 50 %, against 17.9 % calibrated). Kept so the claim stays measured.
+/// Open check of issue 2, for the paper's exact law: it does not hold on the paper-matched rig.
+/// At steady state the law heats at `u = alpha*T_r/beta`, and the inverse clamps `T_r` to
+/// `s_max`, so it can never heat harder than `alpha*s_max/beta`: 267 A^2 with alpha x0.5 or
+/// beta x2, below the ~310 A^2 at which this wire starts to contract in 0.415 m/s water (full
+/// stroke 366 A^2, `smactl calibrate --all-presets`), so y never leaves martensite (86 %). On
+/// Table 1's own figures (533 A^2 for full stroke at 0.347 m/s) the ceiling would be half
+/// the full-stroke power as well. alpha x2 and beta x0.5 double the loop gain at 100 Hz beside
+/// the supply's 24.5 ms lag and chatter the current: 54 % and 50 %, against 17.9 % calibrated.
+/// The product's answer is the next test. Kept so the claim stays measured.
 #[test]
 #[ignore = "open: fails on the paper-matched rig, see the doc comment"]
 fn fig11_is_robust_to_alpha_and_beta_halved_and_doubled() {
@@ -75,6 +80,47 @@ fn fig11_is_robust_to_alpha_and_beta_halved_and_doubled() {
         println!("fig11 with {which} x{f}: rms {e:.2} %pp (calibrated {base:.2})");
         assert!(e <= 2.0 * base, "{which} x{f}: {e:.2} % vs calibrated {base:.2} %");
     }
+}
+
+/// The robustness the paper claims, delivered by the product's default controller (1 kHz,
+/// compensation on, the KP grid 20 model units above s_max: `controller.kp.headroom`): the
+/// fig11 case with alpha and beta each halved and doubled tracks within twice its calibrated
+/// error. Without the headroom alpha x0.5 and beta x2 fail here as the paper's law does
+/// (71 % and 64 % against 4.4 %).
+#[test]
+fn the_default_controller_tracks_fig11_with_alpha_and_beta_halved_and_doubled() {
+    let default_1khz = |c: &mut shared::Config| {
+        c.controller.mode = shared::config::ControllerMode::Default;
+        c.run.rate_hz = 1000.0;
+    };
+    let base = run("fig11", default_1khz).channels[0].rms_error_pct_pp;
+    println!("fig11, default controller at 1 kHz: rms {base:.2} %pp calibrated");
+    assert!(base <= 10.0, "calibrated {base:.2} %");
+    for (which, f) in [("alpha", 0.5), ("alpha", 2.0), ("beta", 0.5), ("beta", 2.0)] {
+        let e = run("fig11", |c| {
+            default_1khz(c);
+            if which == "alpha" {
+                c.controller.alpha *= f;
+            } else {
+                c.controller.beta *= f;
+            }
+        })
+        .channels[0]
+            .rms_error_pct_pp;
+        println!("fig11, default controller with {which} x{f}: rms {e:.2} %pp (calibrated {base:.2})");
+        assert!(e <= 2.0 * base, "{which} x{f}: {e:.2} % vs calibrated {base:.2} %");
+    }
+    // the headroom is what holds the halved alpha: without it the wire stays short of the
+    // reference
+    let capped = run("fig11", |c| {
+        default_1khz(c);
+        c.controller.kp.headroom = Some(0.0);
+        c.controller.alpha *= 0.5;
+    })
+    .channels[0]
+        .rms_error_pct_pp;
+    println!("fig11, default controller, no headroom, alpha x0.5: rms {capped:.2} %pp");
+    assert!(capped > 4.0 * base, "no headroom, alpha x0.5: {capped:.2} %");
 }
 
 #[test]
