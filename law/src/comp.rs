@@ -10,7 +10,12 @@
 //!   turns into a temperature is `r(t + preview) + y_kp e + y_ki int(e)`, `e = r(t) - y(t)`,
 //!   so the KP model's error (the rig's dead band after each reversal, which the 5.8 K ridges
 //!   and the slow adaptation only chase) is corrected through the inverse, where it is
-//!   linearised by the model's slope. The integral is clamped to `y_int_max`.
+//!   linearised by the model's slope. The integral is clamped to `y_int_max`. `y_kp` is the
+//!   gain at the loop delay it was tuned at (1 kHz with the supply inversion's 8 ms:
+//!   `1.5 dt + tau_c` = 9.5 ms, where the stability edge is `y_kp` 2-3); a slower loop gets it
+//!   scaled, with `y_ki`, by the square of 9.5 ms over its own delay
+//!   ([`Compensation::feedback_gains_at`]): at the paper's 100 Hz, `y_kp` 1 unscaled
+//!   limit-cycles (fig11 case 119 % RMS).
 //! - **reference-derivative feed-forward** (`feedforward`): the thermal law becomes
 //!   `u = (alpha_m (T_r - T_hat) + alpha T_hat + dT_r/dt) / beta`, so T_hat follows a moving
 //!   target without the reference model's lag `1/alpha_m`.
@@ -128,6 +133,35 @@ impl Compensation {
         }
     }
 
+    /// The loop delay `y_kp` is the gain at (s): 1.5 periods of 1 kHz (the sample-and-hold's
+    /// half period plus one period of computation and transport) plus the default supply
+    /// inversion's 8 ms.
+    pub const Y_KP_DELAY_REF_S: f64 = 0.0095;
+
+    /// How much a loop at control period `dt` scales the displacement feedback: 1 up to
+    /// [`Self::Y_KP_DELAY_REF_S`] of loop delay `1.5 dt + tau_c` (`tau_c` is the supply
+    /// inversion's asked time constant, 0 without it), their ratio beyond (never above 1).
+    fn delay_scale(&self, dt: f64) -> f64 {
+        let lag = self.supply.map(|m| m.tau_c_s).unwrap_or(0.0);
+        let delay = 1.5 * dt + lag;
+        if delay > Self::Y_KP_DELAY_REF_S {
+            Self::Y_KP_DELAY_REF_S / delay
+        } else {
+            1.0
+        }
+    }
+
+    /// The displacement feedback's gains used at control period `dt`, `(y_kp, y_ki)`: both
+    /// scaled by the square of the delay the set gains were tuned at
+    /// ([`Self::Y_KP_DELAY_REF_S`]) over the loop's; a faster loop keeps them. The square is
+    /// measured, not derived: at 100 Hz (ratio 0.41) the proportional gain scaled by the
+    /// ratio alone still limit-cycled the fig11 case with alpha halved (71 %), scaled by its
+    /// square it held 3.4 %.
+    pub fn feedback_gains_at(&self, dt: f64) -> (f64, f64) {
+        let k = self.delay_scale(dt);
+        (self.y_kp * k * k, self.y_ki * k * k)
+    }
+
     /// True when every part is off.
     pub fn is_off(&self) -> bool {
         *self == Compensation::off()
@@ -205,5 +239,29 @@ impl SupplyState {
         // mean of i^2 over the tick for a linear current ramp from i0 to i1
         let u = (i0 * i0 + i0 * i1 + i1 * i1) / 3.0;
         (i_set, u)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn feedback_gains_shrink_with_the_square_of_a_longer_loop_delay_and_never_grow() {
+        let c = Compensation::product();
+        // 1 kHz with the 8 ms inversion is the delay the gains were set at: unchanged
+        assert_eq!(c.feedback_gains_at(0.001), (c.y_kp, c.y_ki));
+        // faster loops keep them too
+        assert_eq!(c.feedback_gains_at(0.0001), (c.y_kp, c.y_ki));
+        // 100 Hz: delay 15 + 8 ms
+        let k = (0.0095f64 / 0.023).powi(2);
+        let (kp, ki) = c.feedback_gains_at(0.01);
+        assert!((kp - c.y_kp * k).abs() < 1e-12 && (ki - c.y_ki * k).abs() < 1e-12, "{kp} {ki}");
+        // without the supply inversion the delay is the sampling's alone: 100 Hz is 15 ms
+        let bare = Compensation { supply: None, ..c };
+        let k = (0.0095f64 / 0.015).powi(2);
+        let (kp, _) = bare.feedback_gains_at(0.01);
+        assert!((kp - c.y_kp * k).abs() < 1e-12, "{kp}");
+        assert_eq!(bare.feedback_gains_at(0.001), (c.y_kp, c.y_ki));
     }
 }

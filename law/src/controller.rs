@@ -179,6 +179,9 @@ pub struct ChannelController {
     z: f64,
     /// Horizon of the feed-forward's difference (s).
     ff_h: f64,
+    /// Displacement feedback gains at this period, proportional and integral
+    /// ([`Compensation::feedback_gains_at`]).
+    y_gains: (f64, f64),
     /// Learned harmonic corrections: (frequency, cos and sin coefficients) (m).
     harm: [(f64, f64, f64); 2],
 }
@@ -239,6 +242,7 @@ impl ChannelController {
             supply,
             z: 0.0,
             ff_h: p.comp.ff_horizon_s.max(p.dt),
+            y_gains: p.comp.feedback_gains_at(p.dt),
             harm: [(0.0, 0.0, 0.0); 2],
         };
         c.y_hat = c.kp.update(c.t_hat);
@@ -372,10 +376,11 @@ impl ChannelController {
         let mut t_r = t_ref;
         if c.y_kp > 0.0 || c.y_ki > 0.0 {
             let e = if x.y.is_finite() { x.r - x.y } else { 0.0 };
-            self.z = (self.z + c.y_ki * e * self.p.dt).clamp(-c.y_int_max, c.y_int_max);
+            let (y_kp, y_ki) = self.y_gains;
+            self.z = (self.z + y_ki * e * self.p.dt).clamp(-c.y_int_max, c.y_int_max);
             let stroke = self.kp.weights().iter().sum::<f64>() * self.kp.range().span();
             let g = if stroke > 0.0 { (self.p.kp.s_max - self.p.kp.s_min) / stroke } else { 0.0 };
-            t_r = (t_ref + g * (c.y_kp * e + self.z)).clamp(self.p.kp.s_min, self.p.kp.s_max);
+            t_r = (t_ref + g * (y_kp * e + self.z)).clamp(self.p.kp.s_min, self.p.kp.s_max);
         }
         // feed-forward of the reference's motion through the inverse, both ends on this
         // tick's memory (between ticks the memory moves, and the inverse of one r with it)

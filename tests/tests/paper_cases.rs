@@ -82,45 +82,51 @@ fn fig11_is_robust_to_alpha_and_beta_halved_and_doubled() {
     }
 }
 
-/// The robustness the paper claims, delivered by the product's default controller (1 kHz,
-/// compensation on, the KP grid 20 model units above s_max: `controller.kp.headroom`): the
-/// fig11 case with alpha and beta each halved and doubled tracks within twice its calibrated
-/// error. Without the headroom alpha x0.5 and beta x2 fail here as the paper's law does
-/// (71 % and 64 % against 4.4 %).
+/// The robustness the paper claims, delivered by the product's default controller
+/// (compensation on, the KP grid 20 model units above s_max: `controller.kp.headroom`), at
+/// 1 kHz and at the paper's own 100 Hz: the fig11 case with alpha and beta each halved and
+/// doubled tracks within twice its calibrated error. Without the headroom alpha x0.5 and
+/// beta x2 fail at 1 kHz as the paper's law does (71 % and 64 % against 4.4 %); without the
+/// displacement feedback's delay scaling (`Compensation::feedback_gains_at`) the default
+/// controller limit-cycles at 100 Hz even calibrated (119 %).
 #[test]
 fn the_default_controller_tracks_fig11_with_alpha_and_beta_halved_and_doubled() {
-    let default_1khz = |c: &mut shared::Config| {
-        c.controller.mode = shared::config::ControllerMode::Default;
-        c.run.rate_hz = 1000.0;
-    };
-    let base = run("fig11", default_1khz).channels[0].rms_error_pct_pp;
-    println!("fig11, default controller at 1 kHz: rms {base:.2} %pp calibrated");
-    assert!(base <= 10.0, "calibrated {base:.2} %");
-    for (which, f) in [("alpha", 0.5), ("alpha", 2.0), ("beta", 0.5), ("beta", 2.0)] {
-        let e = run("fig11", |c| {
-            default_1khz(c);
-            if which == "alpha" {
-                c.controller.alpha *= f;
-            } else {
-                c.controller.beta *= f;
-            }
-        })
-        .channels[0]
-            .rms_error_pct_pp;
-        println!("fig11, default controller with {which} x{f}: rms {e:.2} %pp (calibrated {base:.2})");
-        assert!(e <= 2.0 * base, "{which} x{f}: {e:.2} % vs calibrated {base:.2} %");
+    for rate in [1000.0, 100.0] {
+        let default_at = |c: &mut shared::Config| {
+            c.controller.mode = shared::config::ControllerMode::Default;
+            c.run.rate_hz = rate;
+        };
+        let base = run("fig11", default_at).channels[0].rms_error_pct_pp;
+        println!("fig11, default controller at {rate} Hz: rms {base:.2} %pp calibrated");
+        // better than the paper's law (17.9 % at 100 Hz)
+        assert!(base <= 10.0, "{rate} Hz calibrated {base:.2} %");
+        for (which, f) in [("alpha", 0.5), ("alpha", 2.0), ("beta", 0.5), ("beta", 2.0)] {
+            let e = run("fig11", |c| {
+                default_at(c);
+                if which == "alpha" {
+                    c.controller.alpha *= f;
+                } else {
+                    c.controller.beta *= f;
+                }
+            })
+            .channels[0]
+                .rms_error_pct_pp;
+            println!("fig11, default controller at {rate} Hz with {which} x{f}: rms {e:.2} %pp (calibrated {base:.2})");
+            assert!(e <= 2.0 * base, "{rate} Hz, {which} x{f}: {e:.2} % vs calibrated {base:.2} %");
+        }
     }
     // the headroom is what holds the halved alpha: without it the wire stays short of the
     // reference
     let capped = run("fig11", |c| {
-        default_1khz(c);
+        c.controller.mode = shared::config::ControllerMode::Default;
+        c.run.rate_hz = 1000.0;
         c.controller.kp.headroom = Some(0.0);
         c.controller.alpha *= 0.5;
     })
     .channels[0]
         .rms_error_pct_pp;
     println!("fig11, default controller, no headroom, alpha x0.5: rms {capped:.2} %pp");
-    assert!(capped > 4.0 * base, "no headroom, alpha x0.5: {capped:.2} %");
+    assert!(capped > 40.0, "no headroom, alpha x0.5: {capped:.2} %");
 }
 
 #[test]
