@@ -37,11 +37,12 @@
 //! displacement feedback off 8.8 % / 10.8 %; supply inversion off 45.8 % (7.1 % without the
 //! KP headroom of the config's default mode) / 138 %; harmonic learning off 10.4 % (amplitude
 //! ratio 1.43) / 11.0 %. The paper's law: 17.9 % (100 Hz) / 39.5 %. Choices that measured
-//! worse and were dropped: the feedback added to the target before the inverse (current chatter 2.5-4 A RMS per tick:
-//! the target dithers across the model output, where the inverse jumps across the dead
-//! band), a one-tick difference for the feed-forward (chatter from the inverse's flat
-//! stretches; 10 ms and 20 ms horizons measured 0.54 A and 0.28 A), and `y_kp` 2-3 (4.7-6.9 %
-//! at best, 85-97 % where it limit-cycles). `smactl sweep` re-measures the all-on figures.
+//! worse and were dropped: the feedback added to the target before the inverse (current
+//! chatter 2.5-4 A RMS per tick: the target dithers across the model output, where the
+//! inverse jumps across the dead band), a one-tick difference for the feed-forward
+//! (chatter from the inverse's flat stretches; 10 ms and 20 ms horizons measured 0.54 A and
+//! 0.28 A), and `y_kp` 2-3 (4.7-6.9 % at best, 85-97 % where it limit-cycles). `smactl
+//! sweep` re-measures the all-on figures.
 
 use serde::{Deserialize, Serialize};
 
