@@ -120,7 +120,6 @@ fn run() -> Result<(), String> {
     let period_ns = (1e9 / cfg.run.rate_hz).round() as u64;
     let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
     let realtime = cfg.run.clock == ClockMode::Realtime;
-    let mut frame = DaqFrame::zeroed();
     let mut cmd = SupplyCmd::zeroed();
     cmd.instance = args.instance as u32;
     cmd.ch_begin = b as u32;
@@ -154,7 +153,8 @@ fn run() -> Result<(), String> {
             // no frame: fall through to a receive anyway (a lost wake-up must not stall us)
             idle += step;
         }
-        while daq.take(&mut frame).map_err(|e| e.to_string())? {
+        // each frame is read where it lies in shared memory (no copy before the law's work)
+        while let Some(frame) = daq.take_ref().map_err(|e| e.to_string())? {
             idle = Duration::ZERO;
             watch.tick(stats.ticks, &health);
             if stats.ticks < shared::proc::WARMUP_TICKS {

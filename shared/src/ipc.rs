@@ -333,6 +333,21 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
         }
     }
 
+    /// Take the next sample and lend it where it lies in shared memory, without a copy
+    /// (non-blocking). The sample goes back to its publisher at the next wait or take, as
+    /// with [`In::take`]; the reference must be dropped before either (a `while let` loop
+    /// does), or that call panics.
+    pub fn take_ref(&self) -> Result<Option<std::cell::Ref<'_, T>>, IpcError> {
+        self.release();
+        match self.subscriber.receive().map_err(|e| ipc_err(&self.name, format!("receive failed: {e:?}")))? {
+            Some(s) => {
+                *self.held.borrow_mut() = Some(s);
+                Ok(std::cell::Ref::filter_map(self.held.borrow(), |h| h.as_ref().map(|s| s.payload())).ok())
+            }
+            None => Ok(None),
+        }
+    }
+
     /// Give the sample last taken back to its publisher.
     fn release(&self) {
         drop(self.held.borrow_mut().take());

@@ -200,6 +200,44 @@ fn a_quiet_publish_delivers_without_waking_and_a_waiting_sample_ends_a_wait() {
     assert!(!inp.wait_until(&mut t, shared::ipc::now_ns() + 2_000_000), "no stale wake-up");
 }
 
+/// The line of /proc/self/maps whose range holds `addr` (empty when none does).
+fn mapping_of(addr: usize) -> String {
+    let maps = std::fs::read_to_string("/proc/self/maps").unwrap();
+    maps.lines()
+        .find(|l| {
+            let range = l.split_whitespace().next().unwrap_or("");
+            let (a, b) = range.split_once('-').unwrap_or(("0", "0"));
+            let (a, b) = (usize::from_str_radix(a, 16).unwrap_or(0), usize::from_str_radix(b, 16).unwrap_or(0));
+            a <= addr && addr < b
+        })
+        .unwrap_or("")
+        .to_string()
+}
+
+fn take_ref_lends_each_sample_in_place_in_order_allocating_nothing_and_gives_it_back() {
+    let (_cleanup, _node, out, inp, _t, mut f) = loopback("tr");
+    // more samples than the publisher may have out at once (queue depth plus its loans),
+    // so that a chunk never given back would end the publishes with an error
+    let n = 4 * shared::ipc::queue_depth() as u64;
+    let mut seen = 0u64;
+    for seq in 0..n {
+        f.seq = seq;
+        f.y_m[3] = seq as f64 * 0.5;
+        out.send(&f).unwrap();
+        let (got, a) = count(|| inp.take_ref().unwrap().map(|s| (s.seq, s.y_m[3], &s.y_m as *const _ as usize)));
+        let (s, y, at) = got.expect("a sample");
+        assert_eq!((s, y), (seq, seq as f64 * 0.5), "the sample as sent");
+        if seq == 0 {
+            let map = mapping_of(at);
+            assert!(map.contains("/dev/shm/"), "read in place in shared memory, not from a copy: {map}");
+        }
+        assert_eq!(a, 0, "take_ref allocates nothing");
+        seen += 1;
+    }
+    assert_eq!(seen, n);
+    assert!(inp.take_ref().unwrap().is_none(), "nothing left");
+}
+
 fn the_ticker_wakes_on_its_grid_catches_up_when_late_and_allocates_nothing() {
     let period = 50_000_000u64;
     let t0 = shared::ipc::now_ns() + period;
@@ -235,4 +273,5 @@ fn iceoryx2_allocation_facts_and_wire_type_refusal() {
     wait_until_ends_on_a_notification_or_its_deadline_and_allocates_nothing();
     the_ticker_wakes_on_its_grid_catches_up_when_late_and_allocates_nothing();
     a_quiet_publish_delivers_without_waking_and_a_waiting_sample_ends_a_wait();
+    take_ref_lends_each_sample_in_place_in_order_allocating_nothing_and_gives_it_back();
 }

@@ -165,7 +165,6 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     let hist = latency_histogram;
     let (mut h_e2e, mut h_dp, mut h_cr, mut h_cc, mut h_cs, mut h_sa) = (hist(), hist(), hist(), hist(), hist(), hist());
     let mut stats = LoopStats::default();
-    let mut cmd = SupplyCmd::zeroed();
     let mut merged = [0.0f64; MAX_CHANNELS];
     let mut have = vec![false; n_inst];
     let mut cur_seq: Option<u64> = None;
@@ -249,7 +248,8 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
             let step_ns = deadline.saturating_sub(t_wait);
             silent_ns = silent_ns.saturating_add((ipc::now_ns() - t_wait).min(step_ns + fine_ns));
         }
-        while cmd_in.take(&mut cmd).map_err(|e| e.to_string())? {
+        // each command is read where it lies in shared memory (no copy on the path to the write)
+        while let Some(cmd) = cmd_in.take_ref().map_err(|e| e.to_string())? {
             watch.tick(stats.ticks, &health);
             if stats.ticks < shared::proc::WARMUP_TICKS {
                 health.connect();
@@ -287,8 +287,6 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
             }
             let [b, e] = ranges[inst];
             rej.merge(&cmd, b..e, &i_max, &mut merged);
-            last_t_hat[b..e].copy_from_slice(&cmd.t_hat_c[b..e]);
-            last_y[b..e].copy_from_slice(&cmd.y_m[b..e]);
             // the guards' per-channel pass (and its messages) only when a channel is out
             // of bounds or NaN; the common case is one branch-free sweep
             let in_bounds = guards_hold(&cmd.t_hat_c[b..e], &cmd.y_m[b..e], &safety);
@@ -371,6 +369,9 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                     outputs.zero();
                 }
             }
+            // what the reset checks against, kept after the write, off its path
+            last_t_hat[b..e].copy_from_slice(&cmd.t_hat_c[b..e]);
+            last_y[b..e].copy_from_slice(&cmd.y_m[b..e]);
             if upstream_stamps_ordered {
                 h_dp.saturating_record((cmd.t_daq_publish_ns - cmd.t_sample_ns).max(1));
                 h_cr.saturating_record((cmd.t_ctrl_recv_ns - cmd.t_daq_publish_ns).max(1));
