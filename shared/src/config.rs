@@ -407,6 +407,15 @@ impl Default for SafetyConfig {
     }
 }
 
+impl SafetyConfig {
+    /// Whether every channel's estimated temperature and measured displacement are inside the
+    /// guards' bounds (false for a NaN): the check a supply stage makes before it writes. No
+    /// early exit, so that the sweep compiles to straight vector compares.
+    pub fn holds(&self, t_hat_c: &[f64], y_m: &[f64]) -> bool {
+        t_hat_c.iter().zip(y_m).fold(true, |ok, (&t, &y)| ok & (t <= self.t_hat_max_c) & (y >= self.y_min_m) & (y <= self.y_max_m))
+    }
+}
+
 /// The zstd level recordings are written at unless configured (`[logger] zstd_level`).
 ///
 /// zstd's negative ("fast") levels trade a little ratio for speed. On the development VM,
@@ -1071,6 +1080,27 @@ mod tests {
         let e = parse("[controller.kp]\nheadroom = -5.0\n").unwrap_err();
         assert_eq!(e.key, "controller.kp.headroom");
         assert!(e.problem.contains("-5"), "{e}");
+    }
+
+    #[test]
+    fn the_guards_sweep_flags_any_channel_out_of_bounds_or_nan() {
+        let s = SafetyConfig::default();
+        let t = [40.0; 64];
+        let y = [0.01; 64];
+        assert!(s.holds(&t, &y));
+        assert!(s.holds(&[], &[]));
+        for (ch, tv, yv) in [(0, 121.0, 0.01), (63, 40.0, 0.033), (17, 40.0, -0.004), (5, f64::NAN, 0.01), (40, 40.0, f64::NAN)] {
+            let (mut t2, mut y2) = (t, y);
+            t2[ch] = tv;
+            y2[ch] = yv;
+            assert!(!s.holds(&t2, &y2), "channel {ch}: T_hat {tv}, y {yv}");
+        }
+        // the bounds themselves are inside
+        let (mut t3, mut y3) = (t, y);
+        t3[3] = s.t_hat_max_c;
+        y3[4] = s.y_max_m;
+        y3[5] = s.y_min_m;
+        assert!(s.holds(&t3, &y3));
     }
 
     #[test]

@@ -9,8 +9,9 @@
 //! - `iceoryx2_nort`: the same with every real-time setting off (default scheduler, no
 //!   pinning, no mlockall).
 //! - `uds`: the same three stages, with the same payloads (the wire structs' bytes), the same
-//!   per-tick work (the same rig, the same [`shared::tick::CtrlTick`], the same validation)
-//!   and the same priorities and CPUs, over Unix datagram sockets: a blocking receive with a
+//!   per-tick work on the path to the output (the same rig, the same
+//!   [`shared::tick::CtrlTick`], the same validation and safety guards before the write) and
+//!   the same priorities and CPUs, over Unix datagram sockets: a blocking receive with a
 //!   timeout of one period wakes each stage, as the pipeline's futex wait
 //!   ([`shared::wake`]) does.
 //!
@@ -417,6 +418,10 @@ fn run_uds(cfg_path: &Path, cfg: &Config, dir: &Path) -> anyhow::Result<(PathFig
     let d = read_json(&daq_sum)?;
     let e2e: Percentiles = serde_json::from_value(s["end_to_end"].clone())?;
     let mut f = PathFigures::from_percentiles(&e2e);
+    let trips = u(&s, &["guard_trips"]);
+    if trips > 0 {
+        eprintln!("bench: the Unix-socket chain's supply stage answered {trips} commands with 0 A (safety guards)");
+    }
     let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
     f.gaps = u(&s, &["gaps"]) + u(&c, &["gaps"]);
     for (name, v) in [("daq", &d), ("ctrl0", &c), ("supply", &s)] {
@@ -786,6 +791,9 @@ struct StageSummary {
     gaps: u64,
     send_drops: u64,
     applied: u64,
+    /// Commands the supply stage's guards answered with 0 A (none on the bench's scenario).
+    #[serde(default)]
+    guard_trips: u64,
     late_commands: u64,
     end_to_end: Percentiles,
     hops: BTreeMap<String, Percentiles>,
@@ -931,9 +939,14 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path) -> anyhow:
                 let recv = ipc::now_ns();
                 out.gaps += gap(&mut last, cmd.seq);
                 rej.merge(&cmd, 0..n, &i_max, &mut merged);
+                // supply-proc's guards, checked before the write as there (a trip writes 0 A)
+                let safe = cfg.safety.holds(&cmd.t_hat_c[..n], &cmd.y_m[..n]);
+                if !safe {
+                    out.guard_trips += 1;
+                }
                 dac.seq = cmd.seq;
                 for ch in 0..n {
-                    dac.v_prog[ch] = merged[ch] * cfg.rig.supply.volts_per_amp;
+                    dac.v_prog[ch] = if safe { merged[ch] * cfg.rig.supply.volts_per_amp } else { 0.0 };
                 }
                 let t_apply = ipc::now_ns();
                 dac.t_apply_ns = t_apply;

@@ -114,13 +114,6 @@ impl Outputs {
     }
 }
 
-/// Whether every channel's estimated temperature and measured displacement are inside the
-/// guards' bounds (false for a NaN). No early exit, so that the sweep compiles to straight
-/// vector compares.
-fn guards_hold(t_hat_c: &[f64], y_m: &[f64], s: &shared::config::SafetyConfig) -> bool {
-    t_hat_c.iter().zip(y_m).fold(true, |ok, (&t, &y)| ok & (t <= s.t_hat_max_c) & (y >= s.y_min_m) & (y <= s.y_max_m))
-}
-
 fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     let cfg = args.common.load()?;
     // hardware first: 0 A on every output before anything else exists
@@ -289,7 +282,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
             rej.merge(&cmd, b..e, &i_max, &mut merged);
             // the guards' per-channel pass (and its messages) only when a channel is out
             // of bounds or NaN; the common case is one branch-free sweep
-            let in_bounds = guards_hold(&cmd.t_hat_c[b..e], &cmd.y_m[b..e], &safety);
+            let in_bounds = safety.holds(&cmd.t_hat_c[b..e], &cmd.y_m[b..e]);
             for ch in (b..e).filter(|_| !in_bounds) {
                 let (t, y) = (cmd.t_hat_c[ch], cmd.y_m[ch]);
                 if fault_bits & fault::OVER_TEMP == 0 && !(t <= safety.t_hat_max_c) {
@@ -532,32 +525,5 @@ fn main() -> ExitCode {
             eprintln!("supply-proc: panic; outputs at 0 A");
             ExitCode::from(101)
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::guards_hold;
-    use shared::config::SafetyConfig;
-
-    #[test]
-    fn the_guards_sweep_flags_any_channel_out_of_bounds_or_nan() {
-        let s = SafetyConfig::default();
-        let t = [40.0; 64];
-        let y = [0.01; 64];
-        assert!(guards_hold(&t, &y, &s));
-        assert!(guards_hold(&[], &[], &s));
-        for (ch, tv, yv) in [(0, 121.0, 0.01), (63, 40.0, 0.033), (17, 40.0, -0.004), (5, f64::NAN, 0.01), (40, 40.0, f64::NAN)] {
-            let (mut t2, mut y2) = (t, y);
-            t2[ch] = tv;
-            y2[ch] = yv;
-            assert!(!guards_hold(&t2, &y2, &s), "channel {ch}: T_hat {tv}, y {yv}");
-        }
-        // the bounds themselves are inside
-        let (mut t3, mut y3) = (t, y);
-        t3[3] = s.t_hat_max_c;
-        y3[4] = s.y_max_m;
-        y3[5] = s.y_min_m;
-        assert!(guards_hold(&t3, &y3, &s));
     }
 }
