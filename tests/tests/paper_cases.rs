@@ -59,17 +59,27 @@ fn fig8_and_fig10_steps_settle_within_5_percent_of_the_step() {
 /// `s_max`, so it can never heat harder than `alpha*s_max/beta`: 267 A^2 with alpha x0.5 or
 /// beta x2, below the 310-324 A^2 at which this wire starts to contract in 0.415 m/s water
 /// (held 400 s: no stroke at 17.6 A, 0.2 mm at 18.0 A, full at 19.1 A; the `fall_probe`
-/// example), so y never leaves martensite (86 %). On
-/// Table 1's own figures (533 A^2 for full stroke at 0.347 m/s) the ceiling would be half
-/// the full-stroke power as well. alpha x2 and beta x0.5 double the loop gain at 100 Hz beside
+/// example), so y never leaves martensite (86 %). On Table 1's own figures (533 A^2 for
+/// full stroke at 0.347 m/s) the ceiling would be half the full-stroke power as well. alpha x2 and beta x0.5 double the loop gain at 100 Hz beside
 /// the supply's 24.5 ms lag and chatter the current: 54 % and 50 %, against 17.9 % calibrated.
 /// The product's answer is the next test. Kept so the claim stays measured.
 #[test]
 #[ignore = "open: fails on the paper-matched rig, see the doc comment"]
 fn fig11_is_robust_to_alpha_and_beta_halved_and_doubled() {
-    let base = run("fig11", |_| {}).channels[0].rms_error_pct_pp;
-    for (which, f) in [("alpha", 0.5), ("alpha", 2.0), ("beta", 0.5), ("beta", 2.0)] {
+    let (base, cases) = misset_alpha_beta("fig11", |_| {});
+    for (which, f, e) in cases {
+        assert!(e <= 2.0 * base, "{which} x{f}: {e:.2} % vs calibrated {base:.2} %");
+    }
+}
+
+/// fig11 after `setup`, calibrated and with alpha and beta each halved and doubled: the
+/// calibrated RMS (% of p-p) and each mis-set case as (parameter, factor, RMS).
+fn misset_alpha_beta(label: &str, setup: impl Fn(&mut shared::Config)) -> (f64, [(&'static str, f64, f64); 4]) {
+    let base = run("fig11", &setup).channels[0].rms_error_pct_pp;
+    println!("{label}: rms {base:.2} %pp calibrated");
+    let cases = [("alpha", 0.5), ("alpha", 2.0), ("beta", 0.5), ("beta", 2.0)].map(|(which, f)| {
         let e = run("fig11", |c| {
+            setup(c);
             if which == "alpha" {
                 c.controller.alpha *= f;
             } else {
@@ -78,9 +88,10 @@ fn fig11_is_robust_to_alpha_and_beta_halved_and_doubled() {
         })
         .channels[0]
             .rms_error_pct_pp;
-        println!("fig11 with {which} x{f}: rms {e:.2} %pp (calibrated {base:.2})");
-        assert!(e <= 2.0 * base, "{which} x{f}: {e:.2} % vs calibrated {base:.2} %");
-    }
+        println!("{label} with {which} x{f}: rms {e:.2} %pp (calibrated {base:.2})");
+        (which, f, e)
+    });
+    (base, cases)
 }
 
 /// The robustness the paper claims, delivered by the product's default controller
@@ -93,26 +104,13 @@ fn fig11_is_robust_to_alpha_and_beta_halved_and_doubled() {
 #[test]
 fn the_default_controller_tracks_fig11_with_alpha_and_beta_halved_and_doubled() {
     for rate in [1000.0, 100.0] {
-        let default_at = |c: &mut shared::Config| {
+        let (base, cases) = misset_alpha_beta(&format!("fig11, default controller at {rate} Hz"), |c| {
             c.controller.mode = shared::config::ControllerMode::Default;
             c.run.rate_hz = rate;
-        };
-        let base = run("fig11", default_at).channels[0].rms_error_pct_pp;
-        println!("fig11, default controller at {rate} Hz: rms {base:.2} %pp calibrated");
+        });
         // better than the paper's law (17.9 % at 100 Hz)
         assert!(base <= 10.0, "{rate} Hz calibrated {base:.2} %");
-        for (which, f) in [("alpha", 0.5), ("alpha", 2.0), ("beta", 0.5), ("beta", 2.0)] {
-            let e = run("fig11", |c| {
-                default_at(c);
-                if which == "alpha" {
-                    c.controller.alpha *= f;
-                } else {
-                    c.controller.beta *= f;
-                }
-            })
-            .channels[0]
-                .rms_error_pct_pp;
-            println!("fig11, default controller at {rate} Hz with {which} x{f}: rms {e:.2} %pp (calibrated {base:.2})");
+        for (which, f, e) in cases {
             assert!(e <= 2.0 * base, "{rate} Hz, {which} x{f}: {e:.2} % vs calibrated {base:.2} %");
         }
     }
