@@ -182,7 +182,7 @@ fn run() -> Result<(), String> {
                 last_dac_seq = Some(d.seq);
                 src.set_dac(&d, n);
             }
-            dac.drain_events();
+            dac.release_taken();
             frame.flags = 0;
             if k > 0 && last_dac_seq != Some(k - 1) {
                 late += 1;

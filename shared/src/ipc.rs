@@ -3,7 +3,7 @@
 //! name the service and the cause, a blocking receive with a deadline, and signal handling.
 //!
 //! Nothing here allocates after the ports are built: sending copies into a loaned sample,
-//! receiving copies out of one, waiting is a futex wait with an absolute deadline. (iceoryx2's
+//! receiving copies out of one or lends it in place ([`In::take_ref`]), waiting is a futex wait with an absolute deadline. (iceoryx2's
 //! own event services are not used: see [`crate::wake`] for why; nor is the WaitSet, whose
 //! `wait_and_process_once_with_timeout` builds a `Vec` of triggered descriptors on every call.)
 
@@ -322,11 +322,9 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
     /// after a wake-up, the release (a push on the publisher's return queue) then runs after
     /// the tick's work instead of before its time stamp.
     pub fn take(&self, out: &mut T) -> Result<bool, IpcError> {
-        self.release();
-        match self.subscriber.receive().map_err(|e| ipc_err(&self.name, format!("receive failed: {e:?}")))? {
+        match self.take_ref()? {
             Some(s) => {
-                *out = *s.payload();
-                *self.held.borrow_mut() = Some(s);
+                *out = *s;
                 Ok(true)
             }
             None => Ok(false),
@@ -407,7 +405,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
 
     /// Release the sample last taken, without blocking (a loop that only polls this port
     /// calls it once per tick).
-    pub fn drain_events(&self) {
+    pub fn release_taken(&self) {
         self.release();
     }
 }

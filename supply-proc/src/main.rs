@@ -312,8 +312,6 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
             have[inst] = true;
             cur_recv = recv;
             cur_ctrl_pub = cur_ctrl_pub.max(cmd.t_ctrl_publish_ns);
-            // the hops' histograms are recorded after the write (below), off the path they measure
-            let upstream_stamps_ordered = cmd.t_ctrl_recv_ns >= cmd.t_daq_publish_ns && cmd.t_daq_publish_ns >= cmd.t_sample_ns;
             if have.iter().all(|h| *h) {
                 let seq = cur_seq.unwrap_or(0);
                 let t_apply = if fault_bits != 0 {
@@ -362,10 +360,11 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                     outputs.zero();
                 }
             }
-            // what the reset checks against, kept after the write, off its path
+            // what the reset checks against, and the upstream hops' histograms: after the
+            // write, off the path they measure
             last_t_hat[b..e].copy_from_slice(&cmd.t_hat_c[b..e]);
             last_y[b..e].copy_from_slice(&cmd.y_m[b..e]);
-            if upstream_stamps_ordered {
+            if cmd.t_ctrl_recv_ns >= cmd.t_daq_publish_ns && cmd.t_daq_publish_ns >= cmd.t_sample_ns {
                 h_dp.saturating_record((cmd.t_daq_publish_ns - cmd.t_sample_ns).max(1));
                 h_cr.saturating_record((cmd.t_ctrl_recv_ns - cmd.t_daq_publish_ns).max(1));
                 h_cc.saturating_record((cmd.t_ctrl_publish_ns - cmd.t_ctrl_recv_ns).max(1));
