@@ -770,7 +770,7 @@ impl Config {
                 return Err(err(f, format!("rt.{n}.cpu_dma_latency_us"), "must be -1 (leave alone) or a latency in us >= 0"));
             }
         }
-        let n_cpu = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+        let n_cpu = crate::rt::machine_cpus();
         let ci = &self.rt.ctrl_instance_cpus;
         if !ci.is_empty() && ci.len() != inst.len() {
             return Err(err(

@@ -88,17 +88,35 @@ fn hold_cpu_latency(us: i32) -> std::io::Result<()> {
     Ok(())
 }
 
+/// The machine's online CPUs. Not `available_parallelism`, which counts only the CPUs the
+/// calling thread may run on: in a process started by a pinned one (`taskset`, or a pinned
+/// parent) it is 1, and every other CPU would look missing.
+pub fn machine_cpus() -> usize {
+    // SAFETY: sysconf has no preconditions
+    let n = unsafe { nix::libc::sysconf(nix::libc::_SC_NPROCESSORS_ONLN) };
+    if n > 0 {
+        n as usize
+    } else {
+        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+    }
+}
+
 /// Pin the calling thread to `cpus`, keeping its scheduling policy. The error names the CPU
 /// that does not exist or the refused call.
 fn pin_this_thread(cpus: &[usize]) -> Result<(), String> {
     let mut set = nix::sched::CpuSet::new();
-    let n = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let n = machine_cpus();
     let missing: Vec<String> =
         cpus.iter().filter(|&&c| c >= n || set.set(c).is_err()).map(|c| format!("cpu {c} does not exist (this machine has {n})")).collect();
     if !missing.is_empty() {
         return Err(missing.join("; "));
     }
-    nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &set).map_err(|e| format!("sched_setaffinity failed ({e})"))
+    nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &set).map_err(|e| match e {
+        nix::errno::Errno::EINVAL => {
+            format!("sched_setaffinity to cpus {cpus:?} refused: none of them is in this process's cpuset (container or cgroup limits)")
+        }
+        e => format!("sched_setaffinity to cpus {cpus:?} failed ({e})"),
+    })
 }
 
 /// Put the calling thread back on SCHED_OTHER (threads inherit the policy of the thread that
@@ -209,7 +227,7 @@ mod tests {
 
     #[test]
     fn real_time_setup_leaves_a_sched_other_teardown_thread_on_the_loops_cpus() {
-        let last = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) - 1;
+        let last = machine_cpus() - 1;
         // no priority, no locking: this checks the thread, in any test environment
         let cfg = RtConfig { enabled: true, priority: 0, cpus: vec![last], mlockall: false, prefault_stack_kb: 0, ..RtConfig::default() };
         let before = threads_named("teardown").len();
@@ -225,5 +243,26 @@ mod tests {
         let (_, policy, cpus) = t.last().unwrap();
         assert_eq!(policy, "0", "SCHED_OTHER");
         assert_eq!(cpus, &last.to_string(), "pinned to the loop's CPU");
+    }
+
+    #[test]
+    fn a_thread_pinned_to_one_cpu_can_still_pin_itself_to_another() {
+        // a process started by a pinned parent inherits its one CPU; the config's CPUs must
+        // still count as existing (they did not, when this counted available_parallelism)
+        let n = machine_cpus();
+        if n < 2 {
+            return; // nothing to move to
+        }
+        let r = std::thread::spawn(move || {
+            pin_this_thread(&[0]).expect("pin to CPU 0");
+            assert_eq!(std::thread::available_parallelism().map(|p| p.get()).unwrap_or(0), 1);
+            // SAFETY: sched_getcpu has no preconditions
+            pin_this_thread(&[n - 1]).map(|_| unsafe { nix::libc::sched_getcpu() })
+        })
+        .join()
+        .unwrap();
+        assert_eq!(r, Ok(n as i32 - 1), "moved from CPU 0 to CPU {}", n - 1);
+        let missing = pin_this_thread(&[n]).unwrap_err();
+        assert!(missing.contains(&format!("cpu {n} does not exist (this machine has {n})")), "{missing}");
     }
 }

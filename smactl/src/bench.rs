@@ -199,7 +199,7 @@ pub fn bench_config(a: &BenchArgs) -> anyhow::Result<Config> {
     cfg.run.clock = ClockMode::Realtime;
     cfg.pipeline.logger = false;
     cfg.pipeline.ctrl_instances.clear();
-    let n_cpu = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let n_cpu = shared::rt::machine_cpus();
     let cpus = a.cpus.clone().unwrap_or_else(|| vec![n_cpu - 1]);
     for r in [&mut cfg.rt.daq, &mut cfg.rt.ctrl, &mut cfg.rt.supply] {
         r.enabled = true;
@@ -214,7 +214,7 @@ pub fn bench_config(a: &BenchArgs) -> anyhow::Result<Config> {
 fn machine() -> String {
     let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
     let model = cpuinfo.lines().find_map(|l| l.strip_prefix("model name").map(|r| r.trim_start_matches([' ', '\t', ':']).to_string()));
-    let n = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let n = shared::rt::machine_cpus();
     let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").map(|s| s.trim().to_string()).unwrap_or_default();
     let virt = Command::new("systemd-detect-virt")
         .output()

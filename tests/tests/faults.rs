@@ -125,7 +125,7 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
     cfg.run.clock = shared::config::ClockMode::Realtime;
     for r in [&mut cfg.rt.daq, &mut cfg.rt.ctrl, &mut cfg.rt.supply] {
         r.enabled = true;
-        r.cpus = vec![std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) - 1];
+        r.cpus = vec![shared::rt::machine_cpus() - 1];
     }
     cfg.ipc = iso.ipc();
     cfg.pipeline.model_save_s = 1.0;

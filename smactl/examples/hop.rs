@@ -1,0 +1,276 @@
+//! One hop alone: a 1.6 KB `SupplyCmd` from a sender to a receiver on the same CPU, both
+//! SCHED_FIFO (the receiver higher, so the notification switches to it at once, as
+//! ctrl-proc -> supply-proc in the pipeline), once a millisecond, over the product's
+//! iceoryx2 ports and over a Unix datagram socket; each between two processes and between
+//! two threads of one process. Before each send the sender walks `TOUCH_KB` of memory (the
+//! control work's footprint). The four cases run in alternating segments and the one-way
+//! latency (send stamp -> the receiver has read the payload) is printed per case.
+//!
+//! `sudo cargo run --release -p smactl --example hop -- [SAMPLES] [TOUCH_KB]`
+//!
+//! Between processes every switch changes the address space; between threads it does not.
+//! On a machine whose CPUs cannot tag TLB entries by address space (no PCID, as on the
+//! development VM: `dmesg | grep pcid`), each switch between processes empties the TLB, and
+//! every page the receive path touches after it costs a page walk. The difference between
+//! the two columns is what that costs each transport.
+
+use shared::ipc::{self, In, IpcConfig, Out, WaitTimer};
+use shared::rt::RtConfig;
+use shared::wire::{SupplyCmd, MAX_CHANNELS};
+use std::os::unix::net::UnixDatagram;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+const PERIOD_NS: u64 = 1_000_000;
+const WARMUP: u64 = 200;
+const SEGMENTS: usize = 4;
+const SERVICE: &str = "hop/cmd";
+
+#[derive(Clone, Copy, PartialEq)]
+enum Transport {
+    Iox,
+    Uds,
+}
+
+impl Transport {
+    fn name(self) -> &'static str {
+        match self {
+            Transport::Iox => "iox",
+            Transport::Uds => "uds",
+        }
+    }
+}
+
+fn rt(priority: u8, mlock: bool) -> RtConfig {
+    let cpu = shared::rt::machine_cpus() - 1;
+    RtConfig {
+        enabled: true,
+        priority,
+        cpus: vec![cpu],
+        mlockall: mlock,
+        prefault_stack_kb: if mlock { 256 } else { 0 },
+        cpu_dma_latency_us: if mlock { 0 } else { -1 },
+        ..RtConfig::default()
+    }
+}
+
+fn ipc_config(tag: &str) -> IpcConfig {
+    IpcConfig { prefix: format!("smahop{tag}_"), root: format!("/tmp/smahop{tag}/"), ..IpcConfig::default() }
+}
+
+/// Receive `n` samples (after the warm-up) and return their one-way latencies (ns).
+fn receive(t: Transport, tag: &str, sock: &Path, n: u64) -> Result<Vec<u64>, String> {
+    let mut lat = Vec::with_capacity(n as usize);
+    if std::env::var_os("HOP_DEBUG").is_some() {
+        eprintln!("receiver on cpu {}", unsafe { nix::libc::sched_getcpu() });
+    }
+    let total = n + WARMUP;
+    let mut sink = 0.0f64;
+    let mut account = |cmd: &SupplyCmd, t_in: u64, lat: &mut Vec<u64>| {
+        // read what supply-proc's guards read: every channel's estimate and stroke
+        sink += cmd.t_hat_c.iter().sum::<f64>() + cmd.y_m.iter().sum::<f64>();
+        if cmd.seq >= WARMUP {
+            lat.push(t_in.saturating_sub(cmd.t_ctrl_publish_ns));
+        }
+        cmd.seq + 1 >= total
+    };
+    match t {
+        Transport::Iox => {
+            let cfg = ipc_config(tag);
+            let node = ipc::node(&cfg, "hop_recv").map_err(|e| e.to_string())?;
+            let rx = In::<SupplyCmd>::open(&node, &cfg.service(SERVICE), 1).map_err(|e| e.to_string())?;
+            let mut timer = WaitTimer::new().map_err(|e| e.to_string())?;
+            std::fs::write(sock, b"ready").map_err(|e| e.to_string())?;
+            let mut idle = 0;
+            'outer: while idle < 2000 {
+                // as supply-proc: the deadline falls after the sender's next tick
+                if !rx.wait_until(&mut timer, ipc::now_ns() + PERIOD_NS * 3 / 2) {
+                    idle += 1;
+                }
+                while let Some(cmd) = rx.take_ref().map_err(|e| e.to_string())? {
+                    idle = 0;
+                    let t_in = ipc::now_ns();
+                    if account(&cmd, t_in, &mut lat) {
+                        break 'outer;
+                    }
+                }
+            }
+        }
+        Transport::Uds => {
+            let _ = std::fs::remove_file(sock);
+            let rx = UnixDatagram::bind(sock).map_err(|e| format!("{}: {e}", sock.display()))?;
+            rx.set_read_timeout(Some(Duration::from_nanos(PERIOD_NS * 3 / 2))).map_err(|e| e.to_string())?;
+            let mut buf = vec![0u8; 64 * 1024];
+            let mut cmd = SupplyCmd::zeroed();
+            let mut idle = 0;
+            while idle < 2000 {
+                match rx.recv(&mut buf) {
+                    Ok(k) if k == std::mem::size_of::<SupplyCmd>() => {
+                        idle = 0;
+                        // SAFETY: SupplyCmd is repr(C) plain data of exactly k bytes
+                        unsafe { std::ptr::copy_nonoverlapping(buf.as_ptr(), &mut cmd as *mut SupplyCmd as *mut u8, k) };
+                        let t_in = ipc::now_ns();
+                        if account(&cmd, t_in, &mut lat) {
+                            break;
+                        }
+                    }
+                    _ => idle += 1,
+                }
+            }
+        }
+    }
+    std::hint::black_box(sink);
+    Ok(lat)
+}
+
+/// Send `n` samples (after the warm-up) once a period, walking `touch` bytes before each.
+fn send(t: Transport, tag: &str, sock: &Path, n: u64, touch: &mut [u8]) -> Result<(), String> {
+    let mut cmd = SupplyCmd::zeroed();
+    cmd.ch_end = MAX_CHANNELS as u32;
+    let cfg = ipc_config(tag);
+    let mut iox = None;
+    let mut uds = None;
+    match t {
+        Transport::Iox => {
+            let node = ipc::node(&cfg, "hop_send").map_err(|e| e.to_string())?;
+            let tx = Out::<SupplyCmd>::open(&node, &cfg.service(SERVICE), 1).map_err(|e| e.to_string())?;
+            if !shared::proc::wait_for(5.0, || sock.exists() && tx.subscribers() >= 1) {
+                return Err("the iceoryx2 receiver did not appear within 5 s".into());
+            }
+            tx.update_connections();
+            iox = Some((node, tx));
+        }
+        Transport::Uds => {
+            if !shared::proc::wait_for(5.0, || sock.exists()) {
+                return Err(format!("{} did not appear within 5 s", sock.display()));
+            }
+            let tx = UnixDatagram::unbound().map_err(|e| e.to_string())?;
+            tx.connect(sock).map_err(|e| e.to_string())?;
+            uds = Some(tx);
+        }
+    }
+    let t0 = ipc::now_ns() + 20 * PERIOD_NS;
+    for k in 0..n + WARMUP {
+        ipc::sleep_until_ns(t0 + k * PERIOD_NS);
+        for line in touch.chunks_mut(64) {
+            line[0] = line[0].wrapping_add(1);
+        }
+        cmd.seq = k;
+        cmd.t_ctrl_publish_ns = ipc::now_ns();
+        if let Some((_, tx)) = &iox {
+            tx.send(&cmd).map_err(|e| e.to_string())?;
+        }
+        if let Some(tx) = &uds {
+            // SAFETY: SupplyCmd is repr(C) plain data; the slice covers exactly its bytes
+            let b = unsafe { std::slice::from_raw_parts(&cmd as *const SupplyCmd as *const u8, std::mem::size_of::<SupplyCmd>()) };
+            tx.send(b).map_err(|e| e.to_string())?;
+        }
+    }
+    Ok(())
+}
+
+/// Say what of the real-time settings did not take (the figures mean little then).
+fn report(st: shared::rt::RtStatus) {
+    for p in &st.problems {
+        eprintln!("hop: {p}");
+    }
+}
+
+fn read_latencies(p: &Path) -> Vec<u64> {
+    std::fs::read(p).unwrap_or_default().chunks_exact(8).map(|c| u64::from_le_bytes(c.try_into().unwrap())).collect()
+}
+
+/// One segment of one case; returns its latencies.
+fn run_case(t: Transport, processes: bool, n: u64, touch: &mut [u8], dir: &Path, seg: usize) -> Result<Vec<u64>, String> {
+    let tag = format!("{}{}{}{}", std::process::id(), t.name(), if processes { "p" } else { "t" }, seg);
+    let sock = dir.join(format!("{tag}.sock"));
+    let out = dir.join(format!("{tag}.lat"));
+    let lat = if processes {
+        let mut child = std::process::Command::new(std::env::current_exe().map_err(|e| e.to_string())?)
+            .args(["--recv", t.name(), &tag, &sock.to_string_lossy(), &n.to_string(), &out.to_string_lossy()])
+            .spawn()
+            .map_err(|e| e.to_string())?;
+        send(t, &tag, &sock, n, touch)?;
+        let st = child.wait().map_err(|e| e.to_string())?;
+        if !st.success() {
+            return Err(format!("receiver exited with {st}"));
+        }
+        read_latencies(&out)
+    } else {
+        let (tag2, sock2) = (tag.clone(), sock.clone());
+        let h = std::thread::spawn(move || {
+            report(shared::rt::apply(&rt(85, false), "hop receiver")?);
+            receive(t, &tag2, &sock2, n)
+        });
+        send(t, &tag, &sock, n, touch)?;
+        h.join().map_err(|_| "receiver thread panicked".to_string())??
+    };
+    let _ = std::fs::remove_file(&sock);
+    let _ = std::fs::remove_file(&out);
+    ipc_config(&tag).remove_leftovers();
+    let _ = std::fs::remove_dir_all(format!("/tmp/smahop{tag}"));
+    Ok(lat)
+}
+
+fn pct(v: &mut [u64], p: f64) -> f64 {
+    v.sort_unstable();
+    v[((v.len() - 1) as f64 * p).round() as usize] as f64 / 1e3
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    if args.get(1).map(String::as_str) == Some("--recv") {
+        // the receiver process: --recv TRANSPORT TAG SOCK N OUT
+        let t = if args[2] == "iox" { Transport::Iox } else { Transport::Uds };
+        let n: u64 = args[5].parse().unwrap_or(1000);
+        let r = shared::rt::apply(&rt(85, true), "hop receiver").and_then(|st| {
+            report(st);
+            receive(t, &args[3], Path::new(&args[4]), n)
+        });
+        match r {
+            Ok(lat) => {
+                let bytes: Vec<u8> = lat.iter().flat_map(|v| v.to_le_bytes()).collect();
+                std::fs::write(&args[6], bytes).expect("write latencies");
+            }
+            Err(e) => {
+                eprintln!("hop receiver: {e}");
+                std::process::exit(1);
+            }
+        }
+        return;
+    }
+    let n: u64 = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(20_000);
+    let touch_kb: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(512);
+    match shared::rt::apply(&rt(80, true), "hop sender") {
+        Ok(st) => report(st),
+        Err(e) => eprintln!("hop: {e}"),
+    }
+    let dir = PathBuf::from(format!("/tmp/smahop-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("work dir");
+    let mut touch = vec![0u8; touch_kb * 1024];
+    let cases = [(Transport::Iox, true), (Transport::Uds, true), (Transport::Iox, false), (Transport::Uds, false)];
+    let mut lat: Vec<Vec<u64>> = vec![Vec::new(); cases.len()];
+    let per = (n / SEGMENTS as u64).max(1);
+    for seg in 0..SEGMENTS {
+        for (i, &(t, p)) in cases.iter().enumerate() {
+            match run_case(t, p, per, &mut touch, &dir, seg) {
+                Ok(v) => lat[i].extend(v),
+                Err(e) => {
+                    eprintln!("hop: {} between {}: {e}", t.name(), if p { "processes" } else { "threads" });
+                    std::process::exit(1);
+                }
+            }
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    println!("one hop, 1.6 KB SupplyCmd, same CPU, {touch_kb} KB walked before each send, {} samples per case", per * SEGMENTS as u64);
+    println!("{:<28} {:>8} {:>8} {:>8} {:>8}", "case (us)", "p50", "p90", "p99", "p99.9");
+    for (i, &(t, p)) in cases.iter().enumerate() {
+        let v = &mut lat[i];
+        if v.is_empty() {
+            continue;
+        }
+        let name = format!("{} between {}", t.name(), if p { "processes" } else { "threads" });
+        println!("{:<28} {:>8.2} {:>8.2} {:>8.2} {:>8.2}", name, pct(v, 0.5), pct(v, 0.9), pct(v, 0.99), pct(v, 0.999));
+    }
+}
