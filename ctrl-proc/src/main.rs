@@ -120,6 +120,7 @@ fn run() -> Result<(), String> {
     let period_ns = (1e9 / cfg.run.rate_hz).round() as u64;
     let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
     let realtime = cfg.run.clock == ClockMode::Realtime;
+    // what every command starts from; the law fills in the rest of each (Out::publish_in_place)
     let mut cmd = SupplyCmd::zeroed();
     cmd.instance = args.instance as u32;
     cmd.ch_begin = b as u32;
@@ -165,20 +166,29 @@ fn run() -> Result<(), String> {
             let t_recv = ipc::now_ns();
             stats.gaps += shared::tick::gap(&mut last_seq, frame.seq);
             next_due = frame.t_sample_ns + 2 * period_ns + period_ns / 2;
-            work.step(&frame, &mut cmd, &mut st);
-            cmd.t_ctrl_recv_ns = t_recv;
-            cmd.t_ctrl_publish_ns = ipc::now_ns();
-            let c_ns = cmd.t_ctrl_publish_ns - t_recv;
-            // working through a backlog (after a stall), only the newest command wakes
-            // supply-proc: woken for each one it took the CPU from this catch-up (at 10 kHz
-            // on the development VM the backlog then never cleared); it takes and applies
-            // every command in order when it wakes. A frame sampled less than half a
-            // period ago has no successor yet (daq-proc samples once per period), so the
-            // backlog probe (0.2 us of the command's path on the development VM) is
-            // skipped for it; a wrong guess costs supply-proc one early wake-up, no command
-            let fresh = realtime && cmd.t_ctrl_publish_ns < frame.t_sample_ns + period_ns / 2;
-            let last = fresh || !daq.pending();
-            cmd_out.publish(&cmd, last).map_err(|e| e.to_string())?;
+            // the law writes the command straight into the chunk it is sent in
+            let mut t_pub = 0;
+            let mut last = true;
+            cmd_out
+                .publish_in_place(&cmd, |c| {
+                    work.step(&frame, c, &mut st);
+                    c.t_ctrl_recv_ns = t_recv;
+                    t_pub = ipc::now_ns();
+                    c.t_ctrl_publish_ns = t_pub;
+                    // working through a backlog (after a stall), only the newest command
+                    // wakes supply-proc: woken for each one it took the CPU from this
+                    // catch-up (at 10 kHz on the development VM the backlog then never
+                    // cleared); it takes and applies every command in order when it wakes.
+                    // A frame sampled less than half a period ago has no successor yet
+                    // (daq-proc samples once per period), so the backlog probe (0.2 us of the
+                    // command's path on the development VM) is skipped for it; a wrong guess
+                    // costs supply-proc one early wake-up, no command
+                    let fresh = realtime && t_pub < frame.t_sample_ns + period_ns / 2;
+                    last = fresh || !daq.pending();
+                    Some(last)
+                })
+                .map_err(|e| e.to_string())?;
+            let c_ns = t_pub - t_recv;
             st.compute_ns = c_ns;
             state_out.publish(&st, last).map_err(|e| e.to_string())?;
             compute.saturating_record(c_ns.max(1));
@@ -188,7 +198,7 @@ fn run() -> Result<(), String> {
             stats.worst_cycle_ns = stats.worst_cycle_ns.max(done - t_recv);
             // late when the command left after the frame's period (the sends return after
             // supply-proc, which preempts us at the notification, has applied it)
-            if realtime && cmd.t_ctrl_publish_ns > frame.t_sample_ns + period_ns {
+            if realtime && t_pub > frame.t_sample_ns + period_ns {
                 stats.deadline_misses += 1;
             }
             health.tick(done, &stats, watch.base(), 0);

@@ -81,6 +81,35 @@ impl Source {
     }
 }
 
+/// Sample tick `k` into the chunk the frame is sent in (no copy before the send:
+/// [`ipc::Out::publish_in_place`]) and notify. Returns the frame's sample and publish stamps,
+/// or the source's error (nothing is sent then).
+fn sample_and_send(
+    daq: &ipc::Out<DaqFrame>,
+    template: &DaqFrame,
+    src: &mut Source,
+    k: u64,
+    t_s: f64,
+    flags: u32,
+) -> Result<Result<(u64, u64), String>, String> {
+    let mut out = Err(String::new());
+    daq.publish_in_place(template, |f| {
+        f.flags = flags;
+        let t_sample = ipc::now_ns();
+        f.t_sample_ns = t_sample;
+        if let Err(e) = src.sample(f, k, t_s) {
+            out = Err(e);
+            return None;
+        }
+        let t_publish = ipc::now_ns();
+        f.t_publish_ns = t_publish;
+        out = Ok((t_sample, t_publish));
+        Some(true)
+    })
+    .map_err(|e| e.to_string())?;
+    Ok(out)
+}
+
 #[global_allocator]
 static A: shared::alloc::Counting = shared::alloc::Counting;
 
@@ -149,8 +178,10 @@ fn run() -> Result<(), String> {
     std::thread::sleep(Duration::from_millis(20));
     shared::proc::notify_ready(&format!("daq: {n} channels at {} Hz, {:?} clock, peers up", cfg.run.rate_hz, cfg.run.clock));
 
+    // what every frame starts from; sampling fills in the rest of each (sample_and_send)
     let mut frame = DaqFrame::zeroed();
     frame.n_channels = n as u32;
+    let frame = frame;
     let mut d = SimDac::zeroed();
     let mut stats = LoopStats::default();
     let mut late = 0u64;
@@ -174,6 +205,7 @@ fn run() -> Result<(), String> {
             health.connect();
             daq.update_connections();
         }
+        let (t_sample, t_publish): (u64, u64);
         if realtime {
             let deadline = ticker.wait(k);
             let wake = ipc::now_ns();
@@ -183,28 +215,28 @@ fn run() -> Result<(), String> {
                 src.set_dac(&d, n);
             }
             dac.release_taken();
-            frame.flags = 0;
+            let mut flags = 0;
             if k > 0 && last_dac_seq != Some(k - 1) {
                 late += 1;
-                frame.flags = 1;
+                flags = 1;
             }
             if k > 0 {
                 src.advance(dt);
             }
-            frame.t_sample_ns = ipc::now_ns();
-            if let Err(e) = src.sample(&mut frame, k, k as f64 * dt) {
-                // no frame: supply-proc's watchdog takes every output to 0 A
-                error = Some(format!("tick {k}: {e}"));
-                break;
+            match sample_and_send(&daq, &frame, &mut src, k, k as f64 * dt, flags)? {
+                Ok(t) => (t_sample, t_publish) = t,
+                Err(e) => {
+                    // no frame: supply-proc's watchdog takes every output to 0 A
+                    error = Some(format!("tick {k}: {e}"));
+                    break;
+                }
             }
-            frame.t_publish_ns = ipc::now_ns();
-            daq.send(&frame).map_err(|e| e.to_string())?;
             let end = ipc::now_ns();
             stats.worst_cycle_ns = stats.worst_cycle_ns.max(end - wake);
             // late when the frame left after its period: not when the send returned, which
             // on a shared core is after ctrl-proc and supply-proc have run (they preempt us
             // at the notification), so that at 10 kHz every tick counted as a miss
-            if frame.t_publish_ns > deadline + period_ns {
+            if t_publish > deadline + period_ns {
                 stats.deadline_misses += 1;
             }
         } else {
@@ -223,14 +255,10 @@ fn run() -> Result<(), String> {
                     p.wait(Duration::from_nanos((give_up - now).min(10_000_000)));
                 }
             }
-            frame.t_sample_ns = ipc::now_ns();
-            src.sample(&mut frame, k, k as f64 * dt)?;
-            frame.flags = 0;
-            frame.t_publish_ns = ipc::now_ns();
-            daq.send(&frame).map_err(|e| e.to_string())?;
+            (t_sample, t_publish) = sample_and_send(&daq, &frame, &mut src, k, k as f64 * dt, 0)??;
             // the answer to this tick, within the lockstep timeout
             let mut got = false;
-            let give_up = frame.t_publish_ns + lockstep_timeout.as_nanos() as u64;
+            let give_up = t_publish + lockstep_timeout.as_nanos() as u64;
             loop {
                 while dac.take(&mut d).map_err(|e| e.to_string())? {
                     if d.seq == k {
@@ -256,11 +284,11 @@ fn run() -> Result<(), String> {
             }
             src.set_dac(&d, n);
             src.advance(dt);
-            stats.worst_cycle_ns = stats.worst_cycle_ns.max(ipc::now_ns() - frame.t_sample_ns);
+            stats.worst_cycle_ns = stats.worst_cycle_ns.max(ipc::now_ns() - t_sample);
         }
-        stats.mark(frame.t_sample_ns);
+        stats.mark(t_sample);
         stats.ticks += 1;
-        health.tick(frame.t_publish_ns, &stats, watch.base(), 0);
+        health.tick(t_publish, &stats, watch.base(), 0);
     }
     // the loop is over: shutdown's own allocations (sd_notify, iceoryx2 tearing down
     // connections) are not the loop's

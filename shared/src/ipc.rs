@@ -188,9 +188,17 @@ pub struct Out<T: ZeroCopySend + Debug + Copy + 'static> {
     factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>,
     /// The next sample's chunk, loaned after the previous send (see [`Out::publish`]);
     /// before the publisher, so that it is dropped first.
-    spare: std::cell::RefCell<Option<iceoryx2::sample_mut_uninit::SampleMutUninit<Svc, std::mem::MaybeUninit<T>, ()>>>,
+    spare: std::cell::RefCell<Option<Spare<T>>>,
     publisher: Publisher<Svc, T, ()>,
     wake: Wake,
+}
+
+/// A chunk loaned ahead of its send: blank for [`Out::publish`], which copies the whole
+/// value in, or holding a template for [`Out::publish_in_place`], whose caller writes the
+/// rest into it.
+enum Spare<T: ZeroCopySend + Debug + Copy + 'static> {
+    Blank(iceoryx2::sample_mut_uninit::SampleMutUninit<Svc, std::mem::MaybeUninit<T>, ()>),
+    Filled(iceoryx2::sample_mut::SampleMut<Svc, T, ()>),
 }
 
 /// A subscriber with its service's wake-up word ([`crate::wake`]).
@@ -258,20 +266,59 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Out<T> {
     /// stamp and supply-proc's wake-up. Loaned after the notification, it runs once the
     /// woken stage has taken the CPU and given it back. The first publish loans twice.
     pub fn publish(&self, value: &T, notify: bool) -> Result<usize, IpcError> {
-        let loan = || self.publisher.loan_uninit().map_err(|e| ipc_err(&self.name, format!("loan failed: {e:?}")));
-        let spare = self.spare.borrow_mut().take();
-        let sample = match spare {
-            Some(s) => s,
-            None => loan()?,
+        let sample = match self.spare.borrow_mut().take() {
+            Some(Spare::Blank(s)) => s.write_payload(*value),
+            Some(Spare::Filled(mut s)) => {
+                *s.payload_mut() = *value;
+                s
+            }
+            None => self.loan()?.write_payload(*value),
         };
-        let sample = sample.write_payload(*value);
+        let n = self.send_sample(sample, notify)?;
+        // a loan that fails now is retried, and reported, by the next publish
+        *self.spare.borrow_mut() = self.loan().ok().map(Spare::Blank);
+        Ok(n)
+    }
+
+    /// Write the next sample where it lies in shared memory and send it: `write` gets the
+    /// payload of a chunk loaned after the previous send and set to `template` then, and
+    /// must write every field that differs from it. It returns whether to notify (as
+    /// `notify` of [`Out::publish`]), or None to send nothing (a sample that could not be
+    /// made: the chunk goes back to the publisher). Returns the subscribers reached.
+    ///
+    /// Nothing is copied between `write` and the send. [`Out::publish`] copies the whole
+    /// value into a chunk that a tick's work has pushed out of the cache; here that copy
+    /// (the template's) happens after the notification, when the next chunk is set up. On
+    /// the development VM that took 1.1 us off supply-proc's receive hop at p50 (1.6 KB
+    /// commands; `smactl bench`, the socket chain's hop alongside as the yardstick).
+    pub fn publish_in_place(&self, template: &T, write: impl FnOnce(&mut T) -> Option<bool>) -> Result<usize, IpcError> {
+        let mut sample = match self.spare.borrow_mut().take() {
+            Some(Spare::Filled(s)) => s,
+            Some(Spare::Blank(s)) => s.write_payload(*template),
+            None => self.loan()?.write_payload(*template),
+        };
+        let n = match write(sample.payload_mut()) {
+            Some(notify) => self.send_sample(sample, notify)?,
+            None => {
+                drop(sample);
+                0
+            }
+        };
+        // a loan that fails now is retried, and reported, by the next publish
+        *self.spare.borrow_mut() = self.loan().ok().map(|s| Spare::Filled(s.write_payload(*template)));
+        Ok(n)
+    }
+
+    fn loan(&self) -> Result<iceoryx2::sample_mut_uninit::SampleMutUninit<Svc, std::mem::MaybeUninit<T>, ()>, IpcError> {
+        self.publisher.loan_uninit().map_err(|e| ipc_err(&self.name, format!("loan failed: {e:?}")))
+    }
+
+    fn send_sample(&self, sample: iceoryx2::sample_mut::SampleMut<Svc, T, ()>, notify: bool) -> Result<usize, IpcError> {
         let n = sample.send().map_err(|e| ipc_err(&self.name, format!("send failed: {e:?}")))?;
         SENDS.fetch_add(1, Ordering::Relaxed);
         if notify {
             self.wake.notify();
         }
-        // a loan that fails now is retried, and reported, by the next publish
-        *self.spare.borrow_mut() = loan().ok();
         Ok(n)
     }
 

@@ -238,6 +238,49 @@ fn take_ref_lends_each_sample_in_place_in_order_allocating_nothing_and_gives_it_
     assert!(inp.take_ref().unwrap().is_none(), "nothing left");
 }
 
+fn publish_in_place_sends_the_template_with_what_was_written_and_a_discard_sends_nothing() {
+    let (_cleanup, node, out, inp, _t, _f) = loopback("ip");
+    let probe = shared::wake::Wake::open(&node.config().global.prefix.to_string(), "p/daq").unwrap();
+    let mut template = DaqFrame::zeroed();
+    template.n_channels = 7;
+    template.y_m[40] = -1.0; // a field no write touches
+                             // more samples than the publisher may have out at once, a quarter of them discarded:
+                             // every chunk, sent or not, must come back
+    let n = 4 * shared::ipc::queue_depth() as u64;
+    let mut got = vec![];
+    let mut allocs_after_warmup = 0;
+    for seq in 0..n {
+        let before = probe.seq();
+        let (sent, a) = count(|| {
+            out.publish_in_place(&template, |f| {
+                // each chunk holds the template when it is lent, whatever went out in it before
+                assert_eq!((f.n_channels, f.y_m[3], f.y_m[40]), (7, 0.0, -1.0), "the template, at sample {seq}");
+                f.seq = seq;
+                f.y_m[3] = seq as f64;
+                if seq % 4 == 3 {
+                    None
+                } else {
+                    Some(seq % 4 != 1)
+                }
+            })
+            .unwrap()
+        });
+        if seq >= 8 {
+            allocs_after_warmup += a;
+        }
+        assert_eq!(sent, if seq % 4 == 3 { 0 } else { 1 }, "subscribers reached by sample {seq}");
+        assert_eq!(probe.seq() != before, seq % 4 == 0 || seq % 4 == 2, "notified as asked, at sample {seq}");
+        while let Some(s) = inp.take_ref().unwrap() {
+            assert_eq!((s.n_channels, s.y_m[3], s.y_m[40]), (7, s.seq as f64, -1.0), "what was written, on the template");
+            got.push(s.seq);
+        }
+    }
+    let want: Vec<u64> = (0..n).filter(|s| s % 4 != 3).collect();
+    assert_eq!(got, want, "every sample not discarded, in order");
+    // iceoryx2's per-loan allocation, as for Out::send (see above); nothing more
+    assert!(allocs_after_warmup <= n as usize, "{allocs_after_warmup} allocations for {n} samples");
+}
+
 fn the_ticker_wakes_on_its_grid_catches_up_when_late_and_allocates_nothing() {
     let period = 50_000_000u64;
     let t0 = shared::ipc::now_ns() + period;
@@ -274,4 +317,5 @@ fn iceoryx2_allocation_facts_and_wire_type_refusal() {
     the_ticker_wakes_on_its_grid_catches_up_when_late_and_allocates_nothing();
     a_quiet_publish_delivers_without_waking_and_a_waiting_sample_ends_a_wait();
     take_ref_lends_each_sample_in_place_in_order_allocating_nothing_and_gives_it_back();
+    publish_in_place_sends_the_template_with_what_was_written_and_a_discard_sends_nothing();
 }
