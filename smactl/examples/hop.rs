@@ -3,8 +3,9 @@
 //! ctrl-proc -> supply-proc in the pipeline), once a millisecond, over the product's
 //! iceoryx2 ports and over a Unix datagram socket; each between two processes and between
 //! two threads of one process. Before each send the sender walks `TOUCH_KB` of memory (the
-//! control work's footprint). The four cases run in alternating segments and the one-way
-//! latency (send stamp -> the receiver has read the payload) is printed per case.
+//! control work's footprint) and writes the command's 64 channels (into the chunk it is sent
+//! in for iceoryx2, as ctrl-proc does). The four cases run in alternating segments and the
+//! one-way latency (send stamp -> the receiver has read the payload) is printed per case.
 //!
 //! `sudo cargo run --release -p smactl --example hop -- [SAMPLES] [TOUCH_KB]`
 //!
@@ -150,17 +151,34 @@ fn send(t: Transport, tag: &str, sock: &Path, n: u64, touch: &mut [u8]) -> Resul
         }
     }
     let t0 = ipc::now_ns() + 20 * PERIOD_NS;
+    // the tick's work: the memory walk, then every channel's command, estimate and stroke
+    // written, as the control law writes them (into the chunk itself for iceoryx2, as
+    // ctrl-proc does: Out::publish_in_place; into the value the socket copies otherwise)
+    let fill = |c: &mut SupplyCmd, k: u64| {
+        for ch in 0..MAX_CHANNELS {
+            let x = (k as usize + ch) as f64;
+            c.i_cmd_a[ch] = x * 1e-3;
+            c.t_hat_c[ch] = 20.0 + x * 1e-6;
+            c.y_m[ch] = x * 1e-7;
+        }
+        c.seq = k;
+    };
     for k in 0..n + WARMUP {
         ipc::sleep_until_ns(t0 + k * PERIOD_NS);
         for line in touch.chunks_mut(64) {
             line[0] = line[0].wrapping_add(1);
         }
-        cmd.seq = k;
-        cmd.t_ctrl_publish_ns = ipc::now_ns();
         if let Some((_, tx)) = &iox {
-            tx.send(&cmd).map_err(|e| e.to_string())?;
+            tx.publish_in_place(&cmd, |c| {
+                fill(c, k);
+                c.t_ctrl_publish_ns = ipc::now_ns();
+                Some(true)
+            })
+            .map_err(|e| e.to_string())?;
         }
         if let Some(tx) = &uds {
+            fill(&mut cmd, k);
+            cmd.t_ctrl_publish_ns = ipc::now_ns();
             // SAFETY: SupplyCmd is repr(C) plain data; the slice covers exactly its bytes
             let b = unsafe { std::slice::from_raw_parts(&cmd as *const SupplyCmd as *const u8, std::mem::size_of::<SupplyCmd>()) };
             tx.send(b).map_err(|e| e.to_string())?;
