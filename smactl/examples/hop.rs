@@ -8,6 +8,7 @@
 //! one-way latency (send stamp -> the receiver has read the payload) is printed per case.
 //!
 //! `sudo cargo run --release -p smactl --example hop -- [SAMPLES] [TOUCH_KB]`
+//! (`HOP_RECEIVER_CPU=0` puts the receiver on CPU 0: a wake-up across CPUs)
 //!
 //! Between processes every switch changes the address space; between threads it does not.
 //! On a machine whose CPUs cannot tag TLB entries by address space (no PCID, as on the
@@ -42,8 +43,20 @@ impl Transport {
     }
 }
 
+/// The sender's CPU (the machine's last), and the receiver's: the same unless
+/// `HOP_RECEIVER_CPU` names another (a wake-up across CPUs then).
+fn cpu_of(receiver: bool) -> usize {
+    let last = shared::rt::machine_cpus() - 1;
+    let other = std::env::var("HOP_RECEIVER_CPU").ok().and_then(|v| v.parse().ok());
+    if receiver {
+        other.unwrap_or(last)
+    } else {
+        last
+    }
+}
+
 fn rt(priority: u8, mlock: bool) -> RtConfig {
-    let cpu = shared::rt::machine_cpus() - 1;
+    let cpu = cpu_of(priority > 80);
     RtConfig {
         enabled: true,
         priority,
@@ -62,8 +75,10 @@ fn ipc_config(tag: &str) -> IpcConfig {
 /// Receive `n` samples (after the warm-up) and return their one-way latencies (ns).
 fn receive(t: Transport, tag: &str, sock: &Path, n: u64) -> Result<Vec<u64>, String> {
     let mut lat = Vec::with_capacity(n as usize);
-    if std::env::var_os("HOP_DEBUG").is_some() {
-        eprintln!("receiver on cpu {}", unsafe { nix::libc::sched_getcpu() });
+    // SAFETY: sched_getcpu has no preconditions
+    let on = unsafe { nix::libc::sched_getcpu() };
+    if on != cpu_of(true) as i32 {
+        return Err(format!("the receiver runs on CPU {on}, not {}", cpu_of(true)));
     }
     let total = n + WARMUP;
     let mut sink = 0.0f64;
@@ -281,7 +296,9 @@ fn main() {
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
-    println!("one hop, 1.6 KB SupplyCmd, same CPU, {touch_kb} KB walked before each send, {} samples per case", per * SEGMENTS as u64);
+    let (tx_cpu, rx_cpu) = (cpu_of(false), cpu_of(true));
+    let cpus = if tx_cpu == rx_cpu { format!("both on CPU {tx_cpu}") } else { format!("sender on CPU {tx_cpu}, receiver on CPU {rx_cpu}") };
+    println!("one hop, 1.6 KB SupplyCmd, {cpus}, {touch_kb} KB walked before each send, {} samples per case", per * SEGMENTS as u64);
     println!("{:<28} {:>8} {:>8} {:>8} {:>8}", "case (us)", "p50", "p90", "p99", "p99.9");
     for (i, &(t, p)) in cases.iter().enumerate() {
         let v = &mut lat[i];
