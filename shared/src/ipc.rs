@@ -2,10 +2,12 @@
 //! each publish-subscribe service with its wake-up word ([`crate::wake`]), open errors that
 //! name the service and the cause, a blocking receive with a deadline, and signal handling.
 //!
-//! Nothing here allocates after the ports are built: sending copies into a loaned sample,
-//! receiving copies out of one or lends it in place ([`In::take_ref`]), waiting is a futex wait with an absolute deadline. (iceoryx2's
-//! own event services are not used: see [`crate::wake`] for why; nor is the WaitSet, whose
-//! `wait_and_process_once_with_timeout` builds a `Vec` of triggered descriptors on every call.)
+//! Nothing here allocates after the ports are built: sending copies into a loaned sample or
+//! lets the caller write it in place ([`Out::publish_in_place`]), receiving copies out of one
+//! or lends it in place ([`In::take_ref`]), waiting is a futex wait with an absolute
+//! deadline. (iceoryx2's own event services are not used: see [`crate::wake`] for why; nor is
+//! the WaitSet, whose `wait_and_process_once_with_timeout` builds a `Vec` of triggered
+//! descriptors on every call.)
 
 use iceoryx2::config::Config as IoxConfig;
 use iceoryx2::port::publisher::Publisher;
