@@ -179,9 +179,7 @@ fn run() -> Result<(), String> {
     shared::proc::notify_ready(&format!("daq: {n} channels at {} Hz, {:?} clock, peers up", cfg.run.rate_hz, cfg.run.clock));
 
     // what every frame starts from; sampling fills in the rest of each (sample_and_send)
-    let mut frame = DaqFrame::zeroed();
-    frame.n_channels = n as u32;
-    let frame = frame;
+    let frame = DaqFrame { n_channels: n as u32, ..DaqFrame::zeroed() };
     let mut d = SimDac::zeroed();
     let mut stats = LoopStats::default();
     let mut late = 0u64;

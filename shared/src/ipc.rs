@@ -291,8 +291,8 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Out<T> {
     /// Nothing is copied between `write` and the send. [`Out::publish`] copies the whole
     /// value into a chunk that a tick's work has pushed out of the cache; here that copy
     /// (the template's) happens after the notification, when the next chunk is set up. On
-    /// the development VM that took 1.1 us off supply-proc's receive hop at p50 (1.6 KB
-    /// commands; `smactl bench`, the socket chain's hop alongside as the yardstick).
+    /// the development VM supply-proc's receive hop came 0.4-1.4 us closer to the socket
+    /// chain's at p50 (1.6 KB commands; `smactl bench`, builds alternating, README).
     pub fn publish_in_place(&self, template: &T, write: impl FnOnce(&mut T) -> Option<bool>) -> Result<usize, IpcError> {
         let mut sample = match self.spare.borrow_mut().take() {
             Some(Spare::Filled(s)) => s,

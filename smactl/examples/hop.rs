@@ -19,6 +19,7 @@
 use shared::ipc::{self, In, IpcConfig, Out, WaitTimer};
 use shared::rt::RtConfig;
 use shared::wire::{SupplyCmd, MAX_CHANNELS};
+use smactl::bench::Bytes;
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -121,10 +122,8 @@ fn receive(t: Transport, tag: &str, sock: &Path, n: u64) -> Result<Vec<u64>, Str
             let mut idle = 0;
             while idle < 2000 {
                 match rx.recv(&mut buf) {
-                    Ok(k) if k == std::mem::size_of::<SupplyCmd>() => {
+                    Ok(k) if cmd.set_from(&buf[..k]) => {
                         idle = 0;
-                        // SAFETY: SupplyCmd is repr(C) plain data of exactly k bytes
-                        unsafe { std::ptr::copy_nonoverlapping(buf.as_ptr(), &mut cmd as *mut SupplyCmd as *mut u8, k) };
                         let t_in = ipc::now_ns();
                         if account(&cmd, t_in, &mut lat) {
                             break;
@@ -194,9 +193,7 @@ fn send(t: Transport, tag: &str, sock: &Path, n: u64, touch: &mut [u8]) -> Resul
         if let Some(tx) = &uds {
             fill(&mut cmd, k);
             cmd.t_ctrl_publish_ns = ipc::now_ns();
-            // SAFETY: SupplyCmd is repr(C) plain data; the slice covers exactly its bytes
-            let b = unsafe { std::slice::from_raw_parts(&cmd as *const SupplyCmd as *const u8, std::mem::size_of::<SupplyCmd>()) };
-            tx.send(b).map_err(|e| e.to_string())?;
+            tx.send(cmd.as_bytes()).map_err(|e| e.to_string())?;
         }
     }
     Ok(())

@@ -709,13 +709,14 @@ pub fn plot(r: &BenchReport, path: &Path) -> anyhow::Result<()> {
 // ---------------------------------------------------------------------------------------
 // The stages (hidden subcommand `smactl bench-stage ROLE`).
 
-/// Wire structs sent as raw bytes over the sockets.
+/// Wire structs sent as raw bytes over the sockets (the bench's socket chain, and
+/// `examples/hop`).
 ///
 /// # Safety
 /// Implementors are `#[repr(C)]`, `Copy`, without padding bytes, and every bit pattern is a
 /// valid value (only integers and floats): the same properties iceoryx2's zero-copy transport
 /// and the ros1msg recording schemas rely on.
-unsafe trait Bytes: Copy {
+pub unsafe trait Bytes: Copy {
     fn as_bytes(&self) -> &[u8] {
         // SAFETY: Self is padding-free plain data (trait contract), so all size_of bytes are initialised.
         unsafe { std::slice::from_raw_parts(self as *const Self as *const u8, std::mem::size_of::<Self>()) }
