@@ -187,6 +187,9 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     // keeps our waits timing out, so it still trips after `watchdog_ticks` periods.
     let watchdog_wait_ns: u64 = if realtime { cfg.pipeline.watchdog_ticks.max(1) as u64 * period_ns } else { 1 };
     let mut silent_ns: u64 = 0;
+    // what the waits behind `silent_ns` overran their credit by: our own stalls, which the
+    // watchdog does not count as the controller's silence (reported when it trips)
+    let mut stalled_ns: u64 = 0;
     // The frame watchdog (realtime): DAQ frames keep coming but the commands for them do not,
     // so the controller is dead or hung, not the machine stalled; trips once
     // `pipeline.watchdog_frames` frames newer than the last complete tick are out (the first
@@ -239,7 +242,10 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
         if !cmd_in.wait_until(&mut timer, deadline) {
             // at most what it asked for and a fine step: a wait that ended later was a stall of ours
             let step_ns = deadline.saturating_sub(t_wait);
-            silent_ns = silent_ns.saturating_add((ipc::now_ns() - t_wait).min(step_ns + fine_ns));
+            let waited = ipc::now_ns() - t_wait;
+            let credited = waited.min(step_ns + fine_ns);
+            silent_ns = silent_ns.saturating_add(credited);
+            stalled_ns = stalled_ns.saturating_add(waited - credited);
         }
         // each command is read where it lies in shared memory (no copy on the path to the write)
         while let Some(cmd) = cmd_in.take_ref().map_err(|e| e.to_string())? {
@@ -324,6 +330,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                 last_apply_ns = t_apply;
                 last_applied_seq = Some(seq);
                 silent_ns = 0;
+                stalled_ns = 0;
                 h_cs.saturating_record(cur_recv.saturating_sub(cur_ctrl_pub).max(1));
                 h_sa.saturating_record(t_apply.saturating_sub(cur_recv).max(1));
                 h_e2e.saturating_record(t_apply.saturating_sub(cur_t_sample).max(1));
@@ -391,6 +398,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
             if cleared != 0 {
                 resets_cleared += 1;
                 silent_ns = 0;
+                stalled_ns = 0;
             }
             if refused != 0 {
                 resets_refused += 1;
@@ -433,9 +441,10 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                 trips += 1;
                 outputs.zero();
                 eprintln!(
-                    "supply-proc: watchdog: no complete command for {:.1} ms after tick {}: every output at 0 A, fault latched",
+                    "supply-proc: watchdog: no complete command for {:.1} ms after tick {} ({:.2} ms of it stalls of supply-proc itself, not counted as silence): every output at 0 A, fault latched",
                     (now - last_apply_ns) as f64 / 1e6,
-                    cur_seq.map(|s| s as i64).unwrap_or(-1)
+                    cur_seq.map(|s| s as i64).unwrap_or(-1),
+                    stalled_ns as f64 / 1e6
                 );
             }
         }
