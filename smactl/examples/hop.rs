@@ -56,12 +56,13 @@ fn cpu_of(receiver: bool) -> usize {
     }
 }
 
-fn rt(priority: u8, mlock: bool) -> RtConfig {
-    let cpu = cpu_of(priority > 80);
+/// SCHED_FIFO on its CPU for the sender or the receiver (above the sender, so that a
+/// notification switches to it at once); `mlock` for a whole process.
+fn rt(receiver: bool, mlock: bool) -> RtConfig {
     RtConfig {
         enabled: true,
-        priority,
-        cpus: vec![cpu],
+        priority: if receiver { 85 } else { 80 },
+        cpus: vec![cpu_of(receiver)],
         mlockall: mlock,
         prefault_stack_kb: if mlock { 256 } else { 0 },
         cpu_dma_latency_us: if mlock { 0 } else { -1 },
@@ -229,7 +230,7 @@ fn run_case(t: Transport, processes: bool, n: u64, touch: &mut [u8], dir: &Path,
     } else {
         let (tag2, sock2) = (tag.clone(), sock.clone());
         let h = std::thread::spawn(move || {
-            report(shared::rt::apply(&rt(85, false), "hop receiver")?);
+            report(shared::rt::apply(&rt(true, false), "hop receiver")?);
             receive(t, &tag2, &sock2, n)
         });
         send(t, &tag, &sock, n, touch)?;
@@ -237,8 +238,8 @@ fn run_case(t: Transport, processes: bool, n: u64, touch: &mut [u8], dir: &Path,
     };
     let _ = std::fs::remove_file(&sock);
     let _ = std::fs::remove_file(&out);
+    // its /dev/shm files and its root directory
     ipc_config(&tag).remove_leftovers();
-    let _ = std::fs::remove_dir_all(format!("/tmp/smahop{tag}"));
     Ok(lat)
 }
 
@@ -253,7 +254,7 @@ fn main() {
         // the receiver process: --recv TRANSPORT TAG SOCK N OUT
         let t = if args[2] == "iox" { Transport::Iox } else { Transport::Uds };
         let n: u64 = args[5].parse().unwrap_or(1000);
-        let r = shared::rt::apply(&rt(85, true), "hop receiver").and_then(|st| {
+        let r = shared::rt::apply(&rt(true, true), "hop receiver").and_then(|st| {
             report(st);
             receive(t, &args[3], Path::new(&args[4]), n)
         });
@@ -271,7 +272,7 @@ fn main() {
     }
     let n: u64 = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(20_000);
     let touch_kb: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(512);
-    match shared::rt::apply(&rt(80, true), "hop sender") {
+    match shared::rt::apply(&rt(false, true), "hop sender") {
         Ok(st) => report(st),
         Err(e) => eprintln!("hop: {e}"),
     }

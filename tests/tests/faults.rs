@@ -226,14 +226,14 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
             gap as f64 / 1e6
         ));
         // ctrl-proc dead or hung: the frame watchdog (pipeline.watchdog_frames = 2: frames
-        // arrive, commands do not), 2.05-2.3 ticks measured; the bound is 3 ticks.
+        // arrive, commands do not), 2.05-2.3 ticks measured; the bound is 3 ticks,
+        // plus how long the sampling itself stood still beyond a period in the meantime (the
+        // VM stopping CPU 1, where every stage runs: no frame, no trip; a 5.88 ms gap once
+        // made 6.31 ticks), measured from the recording's frames.
         // daq-proc dead: the time watchdog (watchdog_ticks = 5 periods, plus the wake-up that
         // notices), 5.1-5.8 ticks measured, plus what supply-proc itself stood still in the
         // meantime: its own stalls do not count as the controller's silence, and it names
-        // them in the trip's message (a 1.5 ms stall of the VM once made 7.28 ticks)
-        // ctrl-proc dead or hung: plus how long the sampling itself stood still beyond a
-        // period in the meantime (the VM stopping CPU 1, where every stage runs: no frame, no
-        // trip; a 5.88 ms gap once made 6.31 ticks), measured from the recording's frames
+        // them in the trip's message (a 1.5 ms stall of the VM once made 7.28 ticks).
         let bound = if what.contains("daq") {
             7.0 + own_stalls_ms(&supply_log) / (period as f64 / 1e6)
         } else {

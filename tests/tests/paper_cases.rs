@@ -60,8 +60,9 @@ fn fig8_and_fig10_steps_settle_within_5_percent_of_the_step() {
 /// beta x2, below the 310-324 A^2 at which this wire starts to contract in 0.415 m/s water
 /// (held 400 s: no stroke at 17.6 A, 0.2 mm at 18.0 A, full at 19.1 A; the `fall_probe`
 /// example), so y never leaves martensite (86 %). On Table 1's own figures (533 A^2 for
-/// full stroke at 0.347 m/s) the ceiling would be half the full-stroke power as well. alpha x2 and beta x0.5 double the loop gain at 100 Hz beside
-/// the supply's 24.5 ms lag and chatter the current: 54 % and 50 %, against 17.9 % calibrated.
+/// full stroke at 0.347 m/s) the ceiling would be half the full-stroke power as well.
+/// alpha x2 and beta x0.5 double the loop gain at 100 Hz beside the supply's 24.5 ms lag
+/// and chatter the current: 54 % and 50 %, against 17.9 % calibrated.
 /// The product's answer is the next test. Kept so the claim stays measured.
 #[test]
 #[ignore = "open: fails on the paper-matched rig, see the doc comment"]
