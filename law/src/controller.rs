@@ -245,8 +245,7 @@ impl ChannelController {
             y_gains: p.comp.feedback_gains_at(p.dt),
             harm: [(0.0, 0.0, 0.0); 2],
         };
-        c.y_hat = c.kp.update(c.t_hat);
-        c.ff = c.kp.regressor_norm();
+        (c.y_hat, c.ff) = c.kp.update_with_norm(c.t_hat);
         Ok(c)
     }
 
@@ -290,8 +289,7 @@ impl ChannelController {
     #[inline]
     fn propagate(&mut self, u: f64) {
         self.t_hat = self.ad * self.t_hat + self.bd * u;
-        self.y_hat = self.kp.update(self.t_hat);
-        self.ff = self.kp.regressor_norm();
+        (self.y_hat, self.ff) = self.kp.update_with_norm(self.t_hat);
     }
 
     /// One tick from a measured displacement `y` (m) and the reference `r` (m) alone: no

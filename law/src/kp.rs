@@ -63,6 +63,18 @@ impl OperatorRange {
     }
 }
 
+/// `x.clamp(lo, hi)` for `lo <= hi`, which callers guarantee (no assertion on the tick path).
+#[inline(always)]
+fn clamp_ordered(x: f64, lo: f64, hi: f64) -> f64 {
+    if x < lo {
+        lo
+    } else if x > hi {
+        hi
+    } else {
+        x
+    }
+}
+
 /// What [`KpModel::inverse`] needs of the memory before it looks at its target.
 struct Cells {
     rise: [f64; K_MAX],
@@ -270,24 +282,43 @@ impl KpModel {
 
     /// Apply input `t` (clamped to `[s_min, s_max]`), update the memory, return the output.
     pub fn update(&mut self, t: f64) -> f64 {
+        self.update_with_norm(t).0
+    }
+
+    /// [`KpModel::update`], returning also `F^T F` of the new memory (what
+    /// [`KpModel::regressor_norm`] gives after it), both in the one pass over the memory.
+    pub fn update_with_norm(&mut self, t: f64) -> (f64, f64) {
         let t = t.clamp(self.s_min, self.s_max);
-        let span = self.range.span();
+        let range = self.range;
+        let span = range.span();
         let mut y = self.bias;
-        let lo_phi = self.range.phi(0.0);
+        let lo_phi = range.phi(0.0);
         let mut sum_w = 0.0;
-        // ramp(T - s) at each grid point: operator n's ridge is clamped between the ramp at
-        // its rising threshold (col) and the one at its falling threshold (row)
+        let mut ff = 0.0;
+        // ramp(T - s) at each grid point: operator (i, j)'s ridge is clamped between the ramp
+        // at its rising threshold (column j) and the one at its falling threshold (row i).
+        // Row by row is Eq. 6 order, so every sum runs in the order of the operators.
         let ramps = self.ramps(t);
-        for (((p, w), &i), &j) in self.p.iter_mut().zip(&self.weights).zip(&self.row).zip(&self.col) {
-            let lo = ramps[j as usize];
-            let hi = ramps[i as usize];
-            let q = p.clamp(lo, hi);
-            *p = q;
-            y += w * q * span;
-            sum_w += w;
+        let k = self.k;
+        let mut n0 = 0;
+        for i in 0..k {
+            let len = k - i;
+            let hi = ramps[i];
+            let lo = &ramps[i..k];
+            let p = &mut self.p[n0..n0 + len];
+            let w = &self.weights[n0..n0 + len];
+            for ((p, &w), &lo) in p.iter_mut().zip(w).zip(lo) {
+                let q = clamp_ordered(*p, lo, hi);
+                *p = q;
+                y += w * q * span;
+                sum_w += w;
+                let phi = range.phi(q);
+                ff += phi * phi;
+            }
+            n0 += len;
         }
         self.last_input = t;
-        y + lo_phi * sum_w
+        (y + lo_phi * sum_w, ff)
     }
 
     /// Operator outputs `phi_k` of the current memory (the regressor F of the adaptation law),
@@ -364,18 +395,33 @@ impl KpModel {
     /// The current memory's output at s_min and its rise across each grid cell.
     fn cells(&self) -> Cells {
         let span = self.range.span();
+        let phi0 = self.range.phi(0.0);
         // Rise of H_mem across each cell c = [s_c, s_c + a]; cells 0..K-1 lie inside the range
-        // (cell K-1 starts at s_max and is outside).
+        // (cell K-1 starts at s_max and is outside). Operator (i, j) adds its falling part
+        // (0 to p) to cell i and its rising part (p to 1) to cell j. Row by row, cell c
+        // receives its parts in Eq. 6 order of the operators, as one pass by operator would
+        // add them: the rising parts of rows i < c, then row c's own.
         let mut rise = [0.0f64; K_MAX];
         let mut y_lo = self.bias;
-        for n in 0..self.p.len() {
-            let w = self.weights[n];
-            let p = self.p[n];
-            y_lo += w * self.range.phi(0.0);
-            // falling part inside the s1 cell: from 0 to p
-            rise[self.row[n] as usize] += w * span * p;
-            // rising part inside the s2 cell: from p to 1
-            rise[self.col[n] as usize] += w * span * (1.0 - p);
+        let k = self.k;
+        let mut n0 = 0;
+        for i in 0..k {
+            let len = k - i;
+            let w = &self.weights[n0..n0 + len];
+            let p = &self.p[n0..n0 + len];
+            let (own, right) = rise[i..k].split_first_mut().expect("i < k");
+            // the diagonal operator (i, i): both parts in cell i
+            let mut acc = *own;
+            y_lo += w[0] * phi0;
+            acc += w[0] * span * p[0];
+            acc += w[0] * span * (1.0 - p[0]);
+            for ((r, &w), &p) in right.iter_mut().zip(&w[1..]).zip(&p[1..]) {
+                y_lo += w * phi0;
+                acc += w * span * p;
+                *r += w * span * (1.0 - p);
+            }
+            *own = acc;
+            n0 += len;
         }
         Cells { rise, y_lo }
     }
@@ -401,9 +447,10 @@ impl KpModel {
         }
         // Inside the cell: g(tau) = sum_col w*span*max(0, tau - a*p)/a + sum_row w*span*min(tau, a*p)/a.
         // Breakpoints at a*p with slope change +w*span/a (column op starts rising) or
-        // -w*span/a (row op stops its falling-branch contribution).
-        let mut bp = [(0.0f64, 0.0f64); 2 * K_MAX];
-        let mut nb = 0usize;
+        // -w*span/a (row op stops its falling-branch contribution). At most K + 1 of them (the
+        // K - cell operators of the row, the cell + 1 of the column), so no push fails; the
+        // list is not zeroed first (the tick runs this twice).
+        let mut bp: heapless::Vec<(f64, f64), { K_MAX + 1 }> = heapless::Vec::new();
         let mut slope = 0.0;
         let inv_a = 1.0 / self.a;
         // row `cell`: operators (cell, j), j >= cell, contiguous in Eq. 6 order
@@ -414,8 +461,7 @@ impl KpModel {
             if w != 0.0 && ap > 0.0 {
                 // contributes slope w*span/a on [0, ap)
                 slope += w * span * inv_a;
-                bp[nb] = (ap, -w * span * inv_a);
-                nb += 1;
+                let _ = bp.push((ap, -w * span * inv_a));
             }
         }
         // column `cell`: operators (i, cell), i <= cell
@@ -425,11 +471,11 @@ impl KpModel {
             let ap = self.a * self.p[n];
             if w != 0.0 && ap < self.a {
                 // contributes slope w*span/a on [ap, a)
-                bp[nb] = (ap, w * span * inv_a);
-                nb += 1;
+                let _ = bp.push((ap, w * span * inv_a));
             }
         }
-        // insertion sort by position (nb <= 2K)
+        // insertion sort by position
+        let nb = bp.len();
         for x in 1..nb {
             let mut y = x;
             while y > 0 && bp[y - 1].0 > bp[y].0 {
@@ -498,6 +544,70 @@ mod tests {
 
     fn model(k: usize) -> KpModel {
         KpModel::uniform(-10.0, 60.0, k, OperatorRange::Unit, 1.0).unwrap()
+    }
+
+    /// The definitions by operator, in Eq. 6 order, that the row-by-row passes replace.
+    fn update_by_operator(m: &mut KpModel, t: f64) -> (f64, f64) {
+        let t = t.clamp(m.s_min, m.s_max);
+        let span = m.range.span();
+        let (mut y, mut sum_w) = (m.bias, 0.0);
+        let ramps = m.ramps(t);
+        for n in 0..m.p.len() {
+            let q = m.p[n].clamp(ramps[m.col[n] as usize], ramps[m.row[n] as usize]);
+            m.p[n] = q;
+            y += m.weights[n] * q * span;
+            sum_w += m.weights[n];
+        }
+        m.last_input = t;
+        let mut ff = 0.0;
+        for p in &m.p {
+            let phi = m.range.phi(*p);
+            ff += phi * phi;
+        }
+        (y + m.range.phi(0.0) * sum_w, ff)
+    }
+
+    fn cells_by_operator(m: &KpModel) -> Cells {
+        let span = m.range.span();
+        let mut rise = [0.0f64; K_MAX];
+        let mut y_lo = m.bias;
+        for n in 0..m.p.len() {
+            let (w, p) = (m.weights[n], m.p[n]);
+            y_lo += w * m.range.phi(0.0);
+            rise[m.row[n] as usize] += w * span * p;
+            rise[m.col[n] as usize] += w * span * (1.0 - p);
+        }
+        Cells { rise, y_lo }
+    }
+
+    #[test]
+    fn row_by_row_passes_equal_the_definition_by_operator_bit_for_bit() {
+        // xorshift: uneven weights (some zero) and an input wandering with reversals
+        let mut s = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for (k, range) in [(13, OperatorRange::Unit), (13, OperatorRange::Signed), (2, OperatorRange::Unit), (40, OperatorRange::Signed)] {
+            let n = n_operators(k);
+            let weights: Vec<f64> = (0..n).map(|_| if next() < 0.2 { 0.0 } else { next() * 3e-4 }).collect();
+            let mut fast = KpModel::with_weights(20.0, 90.0, k, range, 1e-3, weights).unwrap();
+            let mut slow = fast.clone();
+            let mut t = 40.0;
+            for step in 0..4000 {
+                t += (next() - 0.5) * if step % 300 < 150 { 3.0 } else { 0.4 } + if step % 1000 < 500 { 0.05 } else { -0.05 };
+                let t_in = if step % 97 == 0 { t + 80.0 } else { t }; // some inputs beyond s_max
+                let a = fast.update_with_norm(t_in);
+                let b = update_by_operator(&mut slow, t_in);
+                assert_eq!((a.0.to_bits(), a.1.to_bits()), (b.0.to_bits(), b.1.to_bits()), "k {k}, step {step}");
+                assert_eq!(fast.p, slow.p);
+                let (c, d) = (fast.cells(), cells_by_operator(&slow));
+                assert_eq!(c.y_lo.to_bits(), d.y_lo.to_bits(), "k {k}, step {step}");
+                assert_eq!(c.rise.map(f64::to_bits), d.rise.map(f64::to_bits), "k {k}, step {step}");
+            }
+        }
     }
 
     #[test]
