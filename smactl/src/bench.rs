@@ -122,6 +122,109 @@ pub struct SweepRow {
     pub p50_us: f64,
 }
 
+/// One pair of adjacent segments: the iceoryx2 pipeline and the socket chain run back to back
+/// (which went first alternates from pair to pair, so a machine that drifts favours neither).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SegmentPair {
+    /// iceoryx2 end-to-end p50 (µs).
+    pub iceoryx2_p50_us: f64,
+    /// iceoryx2 end-to-end p99 (µs).
+    pub iceoryx2_p99_us: f64,
+    /// Socket chain end-to-end p50 (µs).
+    pub uds_p50_us: f64,
+    /// Socket chain end-to-end p99 (µs).
+    pub uds_p99_us: f64,
+    /// The control work's p99 in the iceoryx2 segment (µs): the same code in both chains, so
+    /// its difference between the two is the machine's, not the transport's.
+    pub iceoryx2_compute_p99_us: f64,
+    /// The control work's p99 in the socket segment (µs).
+    pub uds_compute_p99_us: f64,
+    /// End to end less the control work, p99, in the iceoryx2 segment (µs): the pipeline's
+    /// own cost, without the noise the same control code brings to both.
+    #[serde(default)]
+    pub iceoryx2_transport_p99_us: f64,
+    /// The same in the socket segment (µs).
+    #[serde(default)]
+    pub uds_transport_p99_us: f64,
+    /// The socket chain ran first in this pair.
+    pub uds_first: bool,
+}
+
+/// What the segment pairs say about the p99 comparison.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct PairSummary {
+    /// Pairs measured.
+    pub pairs: usize,
+    /// Pairs whose iceoryx2 segment had the lower end-to-end p99.
+    pub iceoryx2_p99_lower: usize,
+    /// Median over the pairs of uds p99 / iceoryx2 p99.
+    pub median_uds_over_iceoryx2_p99: f64,
+    /// Smallest and largest of those ratios.
+    pub range_uds_over_iceoryx2_p99: (f64, f64),
+    /// Median over the pairs of the control work's p99, socket segment over iceoryx2 segment
+    /// (the same code: how far the machine alone moved the two apart).
+    pub median_compute_p99_ratio: f64,
+    /// Two-sided sign-test p-value of "neither chain is ahead at p99" over the pairs.
+    pub sign_test_p: f64,
+    /// Pairs whose iceoryx2 segment had the lower p99 of end to end less the control work.
+    #[serde(default)]
+    pub iceoryx2_transport_p99_lower: usize,
+    /// Median over the pairs of that p99, uds over iceoryx2.
+    #[serde(default)]
+    pub median_uds_over_iceoryx2_transport_p99: f64,
+    /// Sign-test p-value for the transport comparison.
+    #[serde(default)]
+    pub transport_sign_test_p: f64,
+}
+
+impl PairSummary {
+    /// The summary of `pairs` (None without pairs).
+    pub fn of(pairs: &[SegmentPair]) -> Option<PairSummary> {
+        if pairs.is_empty() {
+            return None;
+        }
+        let median = |mut v: Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            let n = v.len();
+            if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+        };
+        let ratios: Vec<f64> = pairs.iter().map(|p| p.uds_p99_us / p.iceoryx2_p99_us).collect();
+        let lo = ratios.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = ratios.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let lower = pairs.iter().filter(|p| p.iceoryx2_p99_us < p.uds_p99_us).count();
+        // ties (equal p99 to the histogram's resolution) count for neither side
+        let decided = pairs.iter().filter(|p| p.iceoryx2_p99_us != p.uds_p99_us).count();
+        let t_lower = pairs.iter().filter(|p| p.iceoryx2_transport_p99_us < p.uds_transport_p99_us).count();
+        let t_decided = pairs.iter().filter(|p| p.iceoryx2_transport_p99_us != p.uds_transport_p99_us).count();
+        Some(PairSummary {
+            pairs: pairs.len(),
+            iceoryx2_p99_lower: lower,
+            median_uds_over_iceoryx2_p99: median(ratios),
+            range_uds_over_iceoryx2_p99: (lo, hi),
+            median_compute_p99_ratio: median(pairs.iter().map(|p| p.uds_compute_p99_us / p.iceoryx2_compute_p99_us).collect()),
+            sign_test_p: sign_test(lower, decided),
+            iceoryx2_transport_p99_lower: t_lower,
+            median_uds_over_iceoryx2_transport_p99: median(
+                pairs.iter().map(|p| p.uds_transport_p99_us / p.iceoryx2_transport_p99_us).collect(),
+            ),
+            transport_sign_test_p: sign_test(t_lower, t_decided),
+        })
+    }
+}
+
+/// Two-sided sign test: the probability, with each of `n` pairs a fair coin, of a split at
+/// least as uneven as `k` of `n`.
+pub fn sign_test(k: usize, n: usize) -> f64 {
+    if n == 0 {
+        return 1.0;
+    }
+    let extreme = k.min(n - k);
+    // P(X <= extreme) for X ~ Binomial(n, 1/2), summed in logs (n can be large)
+    let ln_choose = |n: usize, r: usize| -> f64 { (1..=r).map(|i| ((n - r + i) as f64 / i as f64).ln()).sum() };
+    let tail: f64 = (0..=extreme).map(|r| (ln_choose(n, r) - n as f64 * std::f64::consts::LN_2).exp()).sum();
+    (2.0 * tail).min(1.0)
+}
+
 /// The verdicts the benchmark states about itself.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Checks {
@@ -169,6 +272,12 @@ pub struct BenchReport {
     pub compute: Percentiles,
     /// Verdicts.
     pub checks: Checks,
+    /// The adjacent iceoryx2 and socket segments, pair by pair (with `segments` > 1).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub pairs: Vec<SegmentPair>,
+    /// What the pairs say about the p99 comparison.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pair_summary: Option<PairSummary>,
     /// Rate sweep (with --sweep).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub sweep: Vec<SweepRow>,
@@ -179,7 +288,7 @@ fn one() -> usize {
 }
 
 /// The shortest segment `--segments` cuts a path into (s).
-pub const MIN_SEGMENT_S: f64 = 5.0;
+pub const MIN_SEGMENT_S: f64 = 1.0;
 
 /// The configuration every path runs: the realtime pipeline on the simulated rig.
 pub fn bench_config(a: &BenchArgs) -> anyhow::Result<Config> {
@@ -381,7 +490,7 @@ fn run_iceoryx2(
         }
     }
     f.deadline_misses += n_ticks.saturating_sub(applied);
-    for k in ["hop_daq_publish", "hop_ctrl_receive", "hop_ctrl_compute", "hop_supply_receive", "hop_apply"] {
+    for k in ["hop_daq_publish", "hop_ctrl_receive", "hop_ctrl_compute", "hop_supply_receive", "hop_apply", "hop_transport"] {
         if let Ok(h) = serde_json::from_value::<Percentiles>(sup[k].clone()) {
             f.hops.insert(k.trim_start_matches("hop_").to_string(), h);
         }
@@ -432,7 +541,7 @@ fn run_uds(cfg_path: &Path, cfg: &Config, dir: &Path) -> anyhow::Result<(PathFig
         }
     }
     f.deadline_misses += n_ticks.saturating_sub(u(&s, &["applied"]));
-    for k in ["daq_publish", "ctrl_receive", "ctrl_compute", "supply_receive", "apply"] {
+    for k in ["daq_publish", "ctrl_receive", "ctrl_compute", "supply_receive", "apply", "transport"] {
         if let Ok(h) = serde_json::from_value::<Percentiles>(s["hops"][k].clone()) {
             f.hops.insert(k.to_string(), h);
         }
@@ -505,6 +614,7 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
     };
     let with_uds = !a.skip_uds;
     let (mut iox_parts, mut uds_parts) = (Vec::new(), Vec::new());
+    let mut pairs = Vec::new();
     for i in 0..segments {
         if ipc::stop_requested() {
             break;
@@ -516,13 +626,42 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
                 step(what)
             }
         };
-        seg("iceoryx2 pipeline, real-time on");
-        iox_parts.push(run_iceoryx2(&seg_path, &seg_cfg, &a.workdir.join(format!("iceoryx2-{i}")), false, None, None)?);
-        if with_uds && !ipc::stop_requested() {
+        // which chain goes first alternates (iceoryx2 first in even pairs): a machine that
+        // speeds up or slows down through the run favours neither
+        let uds_first = with_uds && i % 2 == 1;
+        let run_uds_segment = |uds_parts: &mut Vec<(PathFigures, Hists)>| -> anyhow::Result<()> {
             seg("Unix-domain-socket chain, real-time on");
             let d = a.workdir.join(format!("uds-{i}"));
             std::fs::create_dir_all(&d)?;
             uds_parts.push(run_uds(&seg_path, &seg_cfg, &d)?);
+            Ok(())
+        };
+        if uds_first {
+            run_uds_segment(&mut uds_parts)?;
+        }
+        if ipc::stop_requested() {
+            break;
+        }
+        seg("iceoryx2 pipeline, real-time on");
+        iox_parts.push(run_iceoryx2(&seg_path, &seg_cfg, &a.workdir.join(format!("iceoryx2-{i}")), false, None, None)?);
+        if with_uds && !uds_first && !ipc::stop_requested() {
+            run_uds_segment(&mut uds_parts)?;
+        }
+        if let (Some((x, _)), Some((y, _))) = (iox_parts.last(), uds_parts.last()) {
+            if iox_parts.len() == uds_parts.len() {
+                let hop_p99 = |f: &PathFigures, k: &str| f.hops.get(k).map_or(f64::NAN, |h| h.p99_us);
+                pairs.push(SegmentPair {
+                    iceoryx2_p50_us: x.p50_us,
+                    iceoryx2_p99_us: x.p99_us,
+                    uds_p50_us: y.p50_us,
+                    uds_p99_us: y.p99_us,
+                    iceoryx2_compute_p99_us: hop_p99(x, "ctrl_compute"),
+                    uds_compute_p99_us: hop_p99(y, "ctrl_compute"),
+                    iceoryx2_transport_p99_us: hop_p99(x, "transport"),
+                    uds_transport_p99_us: hop_p99(y, "transport"),
+                    uds_first,
+                });
+            }
         }
     }
     if iox_parts.is_empty() {
@@ -579,6 +718,8 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
         segments,
         compute,
         checks,
+        pair_summary: if pairs.len() > 1 { PairSummary::of(&pairs) } else { None },
+        pairs: if pairs.len() > 1 { pairs } else { Vec::new() },
         sweep,
     })
 }
@@ -626,7 +767,7 @@ pub fn print(r: &BenchReport) {
     );
     for (name, f) in [("iceoryx2", Some(&r.iceoryx2)), ("uds", r.uds.as_ref())] {
         if let Some(f) = f {
-            let parts: Vec<String> = ["daq_publish", "ctrl_receive", "ctrl_compute", "supply_receive", "apply"]
+            let parts: Vec<String> = ["daq_publish", "ctrl_receive", "ctrl_compute", "supply_receive", "apply", "transport"]
                 .iter()
                 .filter_map(|k| f.hops.get(*k).map(|h| format!("{k} {:.1}/{:.1}", h.p50_us, h.p99_us)))
                 .collect();
@@ -641,6 +782,22 @@ pub fn print(r: &BenchReport) {
             r.iceoryx2.p99_us,
             if b { "<" } else { ">=" },
             r.uds.as_ref().map(|u| u.p99_us).unwrap_or(0.0)
+        );
+    }
+    if let Some(ps) = &r.pair_summary {
+        println!(
+            "segment pairs: iceoryx2 p99 lower in {} of {} (sign test p = {:.2}); uds/iceoryx2 at p99 per pair: median {:.2} ({:.2} .. {:.2}); the control work's p99, uds/iceoryx2 segment: median {:.2}",
+            ps.iceoryx2_p99_lower,
+            ps.pairs,
+            ps.sign_test_p,
+            ps.median_uds_over_iceoryx2_p99,
+            ps.range_uds_over_iceoryx2_p99.0,
+            ps.range_uds_over_iceoryx2_p99.1,
+            ps.median_compute_p99_ratio
+        );
+        println!(
+            "segment pairs, end to end less the control work: iceoryx2 p99 lower in {} of {} (sign test p = {:.2}); uds/iceoryx2 median {:.2}",
+            ps.iceoryx2_transport_p99_lower, ps.pairs, ps.transport_sign_test_p, ps.median_uds_over_iceoryx2_transport_p99
         );
     }
     println!(
@@ -924,7 +1081,8 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path) -> anyhow:
             let mut dac = SimDac::zeroed();
             let mut merged = [0.0f64; MAX_CHANNELS];
             let mut rej = Rejections::default();
-            let (mut h_e2e, mut h_dp, mut h_cr, mut h_cc, mut h_cs, mut h_ap) = (
+            let (mut h_e2e, mut h_dp, mut h_cr, mut h_cc, mut h_cs, mut h_ap, mut h_tr) = (
+                latency_histogram(),
                 latency_histogram(),
                 latency_histogram(),
                 latency_histogram(),
@@ -959,6 +1117,8 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path) -> anyhow:
                 h_cc.saturating_record(cmd.t_ctrl_publish_ns.saturating_sub(cmd.t_ctrl_recv_ns).max(1));
                 h_cs.saturating_record(recv.saturating_sub(cmd.t_ctrl_publish_ns).max(1));
                 h_ap.saturating_record(t_apply.saturating_sub(recv).max(1));
+                let compute = cmd.t_ctrl_publish_ns.saturating_sub(cmd.t_ctrl_recv_ns);
+                h_tr.saturating_record(t_apply.saturating_sub(cmd.t_sample_ns).saturating_sub(compute).max(1));
                 if t_apply > cmd.t_sample_ns + period_ns {
                     out.deadline_misses += 1;
                 }
@@ -968,7 +1128,7 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path) -> anyhow:
             out.end_to_end = Percentiles::of(&h_e2e);
             out.ccdf = ccdf(&h_e2e);
             for (k, h) in
-                [("daq_publish", &h_dp), ("ctrl_receive", &h_cr), ("ctrl_compute", &h_cc), ("supply_receive", &h_cs), ("apply", &h_ap)]
+                [("daq_publish", &h_dp), ("ctrl_receive", &h_cr), ("ctrl_compute", &h_cc), ("supply_receive", &h_cs), ("apply", &h_ap), ("transport", &h_tr)]
             {
                 out.hops.insert(k.to_string(), Percentiles::of(h));
                 out.histograms.insert(k.to_string(), shared::tick::counts(h));
@@ -1013,5 +1173,47 @@ mod tests {
         // one segment is returned as measured
         let one = pool(vec![part(&quiet, 2)]);
         assert_eq!((one.samples, one.deadline_misses), (900, 2));
+    }
+
+    #[test]
+    fn the_sign_test_gives_the_binomial_tails() {
+        assert_eq!(sign_test(6, 12), 1.0);
+        // 0 of 12: 2 x 1/4096; 2 of 12: 2 x (1 + 12 + 66)/4096
+        assert!((sign_test(0, 12) - 2.0 / 4096.0).abs() < 1e-12);
+        assert!((sign_test(2, 12) - 2.0 * 79.0 / 4096.0).abs() < 1e-12);
+        assert_eq!(sign_test(10, 12), sign_test(2, 12));
+        assert_eq!(sign_test(0, 0), 1.0);
+        assert!(sign_test(0, 400) < 1e-100 && sign_test(0, 400) >= 0.0);
+    }
+
+    #[test]
+    fn the_pair_summary_counts_wins_and_takes_medians() {
+        // the transport p99 (end to end less the control work) in each pair
+        let pair = |iox: f64, uds: f64, ci: f64, cu: f64| SegmentPair {
+            iceoryx2_p50_us: 1.0,
+            iceoryx2_p99_us: iox,
+            uds_p50_us: 1.0,
+            uds_p99_us: uds,
+            iceoryx2_compute_p99_us: ci,
+            uds_compute_p99_us: cu,
+            iceoryx2_transport_p99_us: iox - ci,
+            uds_transport_p99_us: uds - cu,
+            uds_first: false,
+        };
+        let s = PairSummary::of(&[pair(100.0, 120.0, 50.0, 50.0), pair(200.0, 180.0, 80.0, 40.0), pair(100.0, 110.0, 10.0, 30.0), pair(100.0, 100.0, 1.0, 1.0)])
+            .unwrap();
+        assert_eq!((s.pairs, s.iceoryx2_p99_lower), (4, 2));
+        // ratios 1.2, 0.9, 1.1, 1.0: median 1.05
+        assert!((s.median_uds_over_iceoryx2_p99 - 1.05).abs() < 1e-12);
+        assert_eq!(s.range_uds_over_iceoryx2_p99, (0.9, 1.2));
+        // compute ratios 1, 0.5, 3, 1: median 1
+        assert_eq!(s.median_compute_p99_ratio, 1.0);
+        // the tie counts for neither side: 2 of 3 decided
+        assert_eq!(s.sign_test_p, sign_test(2, 3));
+        // transport 50/70, 120/140, 90/80, 99/99: iceoryx2 lower in 2, ratios 1.4, 1.17, 0.89, 1
+        assert_eq!(s.iceoryx2_transport_p99_lower, 2);
+        assert!((s.median_uds_over_iceoryx2_transport_p99 - (140.0 / 120.0 + 1.0) / 2.0).abs() < 1e-12);
+        assert_eq!(s.transport_sign_test_p, sign_test(2, 3));
+        assert!(PairSummary::of(&[]).is_none());
     }
 }

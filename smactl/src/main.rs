@@ -100,7 +100,8 @@ enum Cmd {
         #[arg(long)]
         no_uds: bool,
         /// Run the iceoryx2 and socket chains in this many alternating segments of the
-        /// duration (each at least 5 s), so that a noisy stretch of the machine lands on both.
+        /// duration (each at least 1 s), so that a noisy stretch of the machine lands on both;
+        /// the report compares them pair by pair as well as pooled.
         #[arg(long, default_value_t = 12)]
         segments: usize,
         /// Write the report as JSON.

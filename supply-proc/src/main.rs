@@ -61,6 +61,9 @@ struct Summary {
     hop_supply_receive: Percentiles,
     /// supply-proc has the commands -> output written (validation, merge, write)
     hop_apply: Percentiles,
+    /// t_sample -> output written, less the control work of the command the output waited
+    /// for: what the pipeline itself costs (wake-ups, transport, sampling, write)
+    hop_transport: Percentiles,
     /// The histograms behind these figures, as (ns, count) pairs (`smactl bench` pools runs)
     histograms: std::collections::BTreeMap<&'static str, Vec<(u64, u64)>>,
     rt: shared::rt::RtStatus,
@@ -157,6 +160,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
 
     let hist = latency_histogram;
     let (mut h_e2e, mut h_dp, mut h_cr, mut h_cc, mut h_cs, mut h_sa) = (hist(), hist(), hist(), hist(), hist(), hist());
+    let mut h_tr = hist();
     let mut stats = LoopStats::default();
     let mut merged = [0.0f64; MAX_CHANNELS];
     let mut have = vec![false; n_inst];
@@ -165,6 +169,8 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
     let mut cur_t_sample = 0u64;
     let mut cur_recv;
     let mut cur_ctrl_pub = 0u64;
+    // the control work of the command that left last (the one the output waited for)
+    let mut cur_compute = 0u64;
     let mut state = SupplyState::zeroed();
     state.n_channels = n as u32;
     let mut rej = Rejections::default();
@@ -282,6 +288,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                     have.iter_mut().for_each(|h| *h = false);
                     cur_t_sample = cmd.t_sample_ns;
                     cur_ctrl_pub = 0;
+                    cur_compute = 0;
                 }
             }
             let [b, e] = ranges[inst];
@@ -317,7 +324,10 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
             }
             have[inst] = true;
             cur_recv = recv;
-            cur_ctrl_pub = cur_ctrl_pub.max(cmd.t_ctrl_publish_ns);
+            if cmd.t_ctrl_publish_ns >= cur_ctrl_pub {
+                cur_ctrl_pub = cmd.t_ctrl_publish_ns;
+                cur_compute = cmd.t_ctrl_publish_ns.saturating_sub(cmd.t_ctrl_recv_ns);
+            }
             if have.iter().all(|h| *h) {
                 let seq = cur_seq.unwrap_or(0);
                 let t_apply = if fault_bits != 0 {
@@ -334,6 +344,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
                 h_cs.saturating_record(cur_recv.saturating_sub(cur_ctrl_pub).max(1));
                 h_sa.saturating_record(t_apply.saturating_sub(cur_recv).max(1));
                 h_e2e.saturating_record(t_apply.saturating_sub(cur_t_sample).max(1));
+                h_tr.saturating_record(t_apply.saturating_sub(cur_t_sample).saturating_sub(cur_compute).max(1));
                 if realtime && t_apply > cur_t_sample + period_ns {
                     stats.deadline_misses += 1;
                 }
@@ -487,6 +498,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
         hop_ctrl_compute: Percentiles::of(&h_cc),
         hop_supply_receive: Percentiles::of(&h_cs),
         hop_apply: Percentiles::of(&h_sa),
+        hop_transport: Percentiles::of(&h_tr),
         histograms: [
             ("end_to_end", &h_e2e),
             ("daq_publish", &h_dp),
@@ -494,6 +506,7 @@ fn run(args: &Args, outputs_slot: &mut Option<Outputs>) -> Result<(), String> {
             ("ctrl_compute", &h_cc),
             ("supply_receive", &h_cs),
             ("apply", &h_sa),
+            ("transport", &h_tr),
         ]
         .into_iter()
         .map(|(k, h)| (k, shared::tick::counts(h)))

@@ -45,10 +45,24 @@ fn bench_measures_every_path_and_leaves_nothing_behind() {
     }
     for path in ["iceoryx2", "uds"] {
         assert_eq!(v[path]["gaps"].as_u64(), Some(0), "{path} lost samples: {text}");
-        for hop in ["daq_publish", "ctrl_receive", "ctrl_compute", "supply_receive", "apply"] {
+        for hop in ["daq_publish", "ctrl_receive", "ctrl_compute", "supply_receive", "apply", "transport"] {
             assert!(v[path]["hops"][hop]["p50_us"].is_number(), "{path} hop {hop}: {text}");
         }
     }
+    // 2 s: two pairs of 1 s segments, the socket chain first in the second
+    assert_eq!(v["segments"].as_u64(), Some(2), "{text}");
+    let pairs = v["pairs"].as_array().unwrap();
+    assert_eq!(pairs.len(), 2);
+    assert_eq!(pairs.iter().map(|p| p["uds_first"].as_bool()).collect::<Vec<_>>(), [Some(false), Some(true)]);
+    for p in pairs {
+        for k in ["iceoryx2_p99_us", "uds_p99_us", "iceoryx2_transport_p99_us", "uds_transport_p99_us"] {
+            assert!(p[k].as_f64().is_some_and(|x| x > 0.0), "pair {k}: {text}");
+        }
+        // the transport is end to end less the control work, so below end to end
+        assert!(p["iceoryx2_transport_p99_us"].as_f64() < p["iceoryx2_p99_us"].as_f64(), "{text}");
+    }
+    assert_eq!(v["pair_summary"]["pairs"].as_u64(), Some(2));
+    assert!(text.contains("segment pairs: iceoryx2 p99 lower in"), "{text}");
     assert!(v["compute"]["p50_us"].as_f64().unwrap() > 0.0);
     assert_eq!(v["rate_hz"].as_f64(), Some(1000.0));
     assert_eq!(v["channels"].as_u64(), Some(8));
