@@ -186,7 +186,11 @@ impl PairSummary {
         let median = |mut v: Vec<f64>| {
             v.sort_by(f64::total_cmp);
             let n = v.len();
-            if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+            if n % 2 == 1 {
+                v[n / 2]
+            } else {
+                0.5 * (v[n / 2 - 1] + v[n / 2])
+            }
         };
         let ratios: Vec<f64> = pairs.iter().map(|p| p.uds_p99_us / p.iceoryx2_p99_us).collect();
         let lo = ratios.iter().copied().fold(f64::INFINITY, f64::min);
@@ -1127,9 +1131,14 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path) -> anyhow:
             out.send_drops = link.drops;
             out.end_to_end = Percentiles::of(&h_e2e);
             out.ccdf = ccdf(&h_e2e);
-            for (k, h) in
-                [("daq_publish", &h_dp), ("ctrl_receive", &h_cr), ("ctrl_compute", &h_cc), ("supply_receive", &h_cs), ("apply", &h_ap), ("transport", &h_tr)]
-            {
+            for (k, h) in [
+                ("daq_publish", &h_dp),
+                ("ctrl_receive", &h_cr),
+                ("ctrl_compute", &h_cc),
+                ("supply_receive", &h_cs),
+                ("apply", &h_ap),
+                ("transport", &h_tr),
+            ] {
                 out.hops.insert(k.to_string(), Percentiles::of(h));
                 out.histograms.insert(k.to_string(), shared::tick::counts(h));
             }
@@ -1200,8 +1209,13 @@ mod tests {
             uds_transport_p99_us: uds - cu,
             uds_first: false,
         };
-        let s = PairSummary::of(&[pair(100.0, 120.0, 50.0, 50.0), pair(200.0, 180.0, 80.0, 40.0), pair(100.0, 110.0, 10.0, 30.0), pair(100.0, 100.0, 1.0, 1.0)])
-            .unwrap();
+        let s = PairSummary::of(&[
+            pair(100.0, 120.0, 50.0, 50.0),
+            pair(200.0, 180.0, 80.0, 40.0),
+            pair(100.0, 110.0, 10.0, 30.0),
+            pair(100.0, 100.0, 1.0, 1.0),
+        ])
+        .unwrap();
         assert_eq!((s.pairs, s.iceoryx2_p99_lower), (4, 2));
         // ratios 1.2, 0.9, 1.1, 1.0: median 1.05
         assert!((s.median_uds_over_iceoryx2_p99 - 1.05).abs() < 1e-12);
