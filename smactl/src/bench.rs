@@ -141,10 +141,8 @@ pub struct SegmentPair {
     pub uds_compute_p99_us: f64,
     /// End to end less the control work, p99, in the iceoryx2 segment (µs): the pipeline's
     /// own cost, without the noise the same control code brings to both.
-    #[serde(default)]
     pub iceoryx2_transport_p99_us: f64,
     /// The same in the socket segment (µs).
-    #[serde(default)]
     pub uds_transport_p99_us: f64,
     /// The socket chain ran first in this pair.
     pub uds_first: bool,
@@ -167,13 +165,10 @@ pub struct PairSummary {
     /// Two-sided sign-test p-value of "neither chain is ahead at p99" over the pairs.
     pub sign_test_p: f64,
     /// Pairs whose iceoryx2 segment had the lower p99 of end to end less the control work.
-    #[serde(default)]
     pub iceoryx2_transport_p99_lower: usize,
     /// Median over the pairs of that p99, uds over iceoryx2.
-    #[serde(default)]
     pub median_uds_over_iceoryx2_transport_p99: f64,
     /// Sign-test p-value for the transport comparison.
-    #[serde(default)]
     pub transport_sign_test_p: f64,
 }
 
