@@ -189,7 +189,9 @@ fn run() -> Result<(), String> {
     let mut watch = shared::proc::AllocWatch::default();
     // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
     shared::alloc::arm_pool();
-    let t0 = ipc::now_ns() + 5 * period_ns;
+    // on the grid of whole periods of CLOCK_MONOTONIC (another loop can then tick a known
+    // fraction of a period apart: smactl bench --interleave)
+    let t0 = ipc::grid_tick(ipc::now_ns() + 5 * period_ns, period_ns, 0);
     let mut ticker = ipc::Ticker::new(t0, period_ns).map_err(|e| format!("timerfd: {e}"))?;
     let mut last_dac_seq: Option<u64> = None;
     let mut prog = LoggerProgress::zeroed();

@@ -549,6 +549,16 @@ pub struct Ticker {
     period_ns: u64,
 }
 
+/// The first time at or after `earliest_ns` on the grid `phase_ns + m * period_ns` of
+/// CLOCK_MONOTONIC: where a loop's tick 0 goes, so that loops started apart tick a known
+/// fraction of a period apart (`smactl bench --interleave` runs two chains half a period
+/// apart).
+pub fn grid_tick(earliest_ns: u64, period_ns: u64, phase_ns: u64) -> u64 {
+    let period_ns = period_ns.max(1);
+    let phase = phase_ns % period_ns;
+    phase + earliest_ns.saturating_sub(phase).div_ceil(period_ns) * period_ns
+}
+
 impl Ticker {
     /// A clock whose tick `k` is due at `t0_ns + k * period_ns`.
     pub fn new(t0_ns: u64, period_ns: u64) -> std::io::Result<Ticker> {
@@ -649,5 +659,20 @@ mod tests {
         assert_eq!(queue_depth_for(10_000.0, 0.3), 4096);
         assert_eq!(queue_depth_for(1000.0, 2.0), 2048);
         assert_eq!(queue_depth_for(10_000.0, f64::NAN), 256);
+    }
+
+    #[test]
+    fn ticks_start_on_the_grid_at_or_after_the_earliest_time() {
+        // period 1000, phase 0: the next multiple, or the time itself when on the grid
+        assert_eq!(grid_tick(12_345, 1000, 0), 13_000);
+        assert_eq!(grid_tick(13_000, 1000, 0), 13_000);
+        // phase 500 (taken modulo the period): half a period off that grid
+        assert_eq!(grid_tick(12_345, 1000, 500), 12_500);
+        assert_eq!(grid_tick(12_600, 1000, 1500), 13_500);
+        // before the first grid point
+        assert_eq!(grid_tick(100, 1000, 500), 500);
+        assert_eq!(grid_tick(0, 1000, 0), 0);
+        // a zero period is taken as 1 ns, not a division by zero
+        assert_eq!(grid_tick(7, 0, 0), 7);
     }
 }

@@ -59,6 +59,9 @@ pub struct BenchArgs {
     /// Alternating segments for the iceoryx2 and socket chains (each at least
     /// [`MIN_SEGMENT_S`]; fewer when the duration is short).
     pub segments: usize,
+    /// Run the iceoryx2 and socket chains at the same time, half a period apart, instead of
+    /// in alternating segments.
+    pub interleave: bool,
     /// Where logs, summaries and sockets go.
     pub workdir: PathBuf,
 }
@@ -267,6 +270,9 @@ pub struct BenchReport {
     /// Segments the iceoryx2 and socket chains ran in, alternating (their figures pool them).
     #[serde(default = "one")]
     pub segments: usize,
+    /// The two chains ran at the same time, half a period apart (`--interleave`).
+    #[serde(default)]
+    pub interleaved: bool,
     /// The control work of one tick (all channels of one instance), in the iceoryx2 run.
     pub compute: Percentiles,
     /// Verdicts.
@@ -342,7 +348,7 @@ fn self_exe() -> anyhow::Result<PathBuf> {
     std::env::current_exe().context("cannot find smactl's own executable")
 }
 
-fn spawn_stage(role: &str, cfg_path: &Path, dir: &Path) -> anyhow::Result<(Child, PathBuf)> {
+fn spawn_stage(role: &str, cfg_path: &Path, dir: &Path, phase_ns: u64) -> anyhow::Result<(Child, PathBuf)> {
     let summary = dir.join(format!("{role}.json"));
     let _ = std::fs::remove_file(&summary);
     let log = std::fs::File::create(dir.join(format!("{role}.log")))?;
@@ -353,6 +359,8 @@ fn spawn_stage(role: &str, cfg_path: &Path, dir: &Path) -> anyhow::Result<(Child
         .arg(dir)
         .arg("--summary")
         .arg(&summary)
+        .arg("--phase-ns")
+        .arg(phase_ns.to_string())
         .stdin(Stdio::null())
         .stdout(log.try_clone()?)
         .stderr(log)
@@ -390,7 +398,7 @@ fn stage_log_tail(dir: &Path, role: &str) -> String {
 
 /// The floor: a child at the DAQ's priority and CPU sleeping to absolute deadlines.
 fn run_floor(cfg_path: &Path, cfg: &Config, dir: &Path) -> anyhow::Result<PathFigures> {
-    let (mut c, summary) = spawn_stage("floor", cfg_path, dir)?;
+    let (mut c, summary) = spawn_stage("floor", cfg_path, dir, 0)?;
     let st = wait_child(&mut c, Duration::from_secs_f64(cfg.run.duration_s + 30.0));
     if !st.is_some_and(|s| s.success()) {
         anyhow::bail!("floor measurement failed: {}", stage_log_tail(dir, "floor"));
@@ -499,14 +507,15 @@ fn run_iceoryx2(
     Ok((f, hists))
 }
 
-/// The Unix-socket chain: supply, ctrl, daq stages as child processes.
-fn run_uds(cfg_path: &Path, cfg: &Config, dir: &Path) -> anyhow::Result<(PathFigures, Hists)> {
+/// The Unix-socket chain: supply, ctrl, daq stages as child processes; the DAQ ticks
+/// `phase_ns` after the grid of whole periods that daq-proc ticks on.
+fn run_uds(cfg_path: &Path, cfg: &Config, dir: &Path, phase_ns: u64) -> anyhow::Result<(PathFigures, Hists)> {
     for s in ["uds-daq.sock", "uds-ctrl.sock", "uds-supply.sock"] {
         let _ = std::fs::remove_file(dir.join(s));
     }
-    let (mut sup, sup_sum) = spawn_stage("uds-supply", cfg_path, dir)?;
-    let (mut ctl, ctl_sum) = spawn_stage("uds-ctrl", cfg_path, dir)?;
-    let (mut daq, daq_sum) = spawn_stage("uds-daq", cfg_path, dir)?;
+    let (mut sup, sup_sum) = spawn_stage("uds-supply", cfg_path, dir, 0)?;
+    let (mut ctl, ctl_sum) = spawn_stage("uds-ctrl", cfg_path, dir, 0)?;
+    let (mut daq, daq_sum) = spawn_stage("uds-daq", cfg_path, dir, phase_ns)?;
     let st = wait_child(&mut daq, Duration::from_secs_f64(cfg.run.duration_s + cfg.pipeline.peer_timeout_s + 30.0));
     std::thread::sleep(Duration::from_millis(30));
     sigterm(&ctl);
@@ -600,7 +609,12 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
     // the two chains in alternating segments, so that a noisy stretch of a shared machine
     // lands on both (run one after the other, the same build once measured the same control
     // work 58 us at p50 in one path and 93 us in the other)
-    let segments = a.segments.clamp(1, ((cfg.run.duration_s / MIN_SEGMENT_S).floor() as usize).max(1));
+    // (with --interleave both run at once, half a period apart: one segment)
+    let with_uds = !a.skip_uds;
+    let interleave = a.interleave && with_uds;
+    let segments =
+        if interleave { 1 } else { a.segments.clamp(1, ((cfg.run.duration_s / MIN_SEGMENT_S).floor() as usize).max(1)) };
+    let period_ns = (1e9 / cfg.run.rate_hz).round() as u64;
     let (seg_path, seg_cfg) = if segments == 1 {
         (cfg_path.clone(), cfg.clone())
     } else {
@@ -611,7 +625,6 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
         std::fs::write(&p, c.to_toml())?;
         (p, c)
     };
-    let with_uds = !a.skip_uds;
     let (mut iox_parts, mut uds_parts) = (Vec::new(), Vec::new());
     let mut pairs = Vec::new();
     for i in 0..segments {
@@ -625,6 +638,23 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
                 step(what)
             }
         };
+        if interleave {
+            // daq-proc ticks on the grid of whole periods, the socket chain's DAQ half a
+            // period after it: each tick's chain runs while the other's is idle, and a noisy
+            // stretch of the machine lands on both ticks of every period. The socket chain
+            // starts first and so ends first: each runs alone for as long at one end.
+            step("iceoryx2 pipeline and Unix-domain-socket chain at once, half a period apart, real-time on");
+            let d = a.workdir.join("uds-0");
+            std::fs::create_dir_all(&d)?;
+            let (x, y) = std::thread::scope(|sc| {
+                let u = sc.spawn(|| run_uds(&seg_path, &seg_cfg, &d, period_ns / 2));
+                let x = run_iceoryx2(&seg_path, &seg_cfg, &a.workdir.join("iceoryx2-0"), false, None, None);
+                (x, u.join())
+            });
+            iox_parts.push(x?);
+            uds_parts.push(y.map_err(|_| anyhow::anyhow!("the Unix-socket chain's thread panicked"))??);
+            break;
+        }
         // which chain goes first alternates (iceoryx2 first in even pairs): a machine that
         // speeds up or slows down through the run favours neither
         let uds_first = with_uds && i % 2 == 1;
@@ -632,7 +662,7 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
             seg("Unix-domain-socket chain, real-time on");
             let d = a.workdir.join(format!("uds-{i}"));
             std::fs::create_dir_all(&d)?;
-            uds_parts.push(run_uds(&seg_path, &seg_cfg, &d)?);
+            uds_parts.push(run_uds(&seg_path, &seg_cfg, &d, 0)?);
             Ok(())
         };
         if uds_first {
@@ -715,6 +745,7 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
         iceoryx2_nort: nort,
         uds,
         segments,
+        interleaved: interleave,
         compute,
         checks,
         pair_summary: if pairs.len() > 1 { PairSummary::of(&pairs) } else { None },
@@ -962,7 +993,7 @@ struct StageSummary {
 }
 
 /// Run one benchmark stage (a child of `smactl bench`).
-pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path) -> anyhow::Result<()> {
+pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path, phase_ns: u64) -> anyhow::Result<()> {
     let cfg = Config::load(cfg_path).map_err(|e| anyhow::anyhow!("{e}"))?;
     ipc::install_signal_handlers();
     let period_ns = (1e9 / cfg.run.rate_hz).round() as u64;
@@ -1010,7 +1041,7 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path) -> anyhow:
             let mut d = SimDac::zeroed();
             let mut last_dac: Option<u64> = None;
             // daq-proc's clock, so that both chains pay the same for their timers
-            let mut ticker = ipc::Ticker::new(ipc::now_ns() + 5 * period_ns, period_ns)?;
+            let mut ticker = ipc::Ticker::new(ipc::grid_tick(ipc::now_ns() + 5 * period_ns, period_ns, phase_ns), period_ns)?;
             for k in 0..n_ticks {
                 if ipc::stop_requested() {
                     break;

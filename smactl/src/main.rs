@@ -104,6 +104,11 @@ enum Cmd {
         /// the report compares them pair by pair as well as pooled.
         #[arg(long, default_value_t = 12)]
         segments: usize,
+        /// Run the iceoryx2 pipeline and the socket chain at the same time instead, the
+        /// socket chain's ticks half a period after the pipeline's: both meet the same
+        /// machine in every period (each then shares the CPU with the other's idle time).
+        #[arg(long)]
+        interleave: bool,
         /// Write the report as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -203,6 +208,9 @@ enum Cmd {
         dir: PathBuf,
         #[arg(long)]
         summary: PathBuf,
+        /// The DAQ stage's ticks this far after the grid of whole periods (ns).
+        #[arg(long, default_value_t = 0)]
+        phase_ns: u64,
     },
     /// Run the paper's calibration procedure on the simulated rig: print alpha and beta and
     /// optionally write them into a config.
@@ -413,6 +421,7 @@ fn run() -> anyhow::Result<()> {
             no_nort,
             no_uds,
             segments,
+            interleave,
             json,
             plot,
             workdir,
@@ -429,6 +438,7 @@ fn run() -> anyhow::Result<()> {
                 skip_nort: no_nort,
                 skip_uds: no_uds,
                 segments,
+                interleave,
                 workdir: dir.clone(),
             };
             let res = smactl::bench::run(&args);
@@ -534,7 +544,7 @@ fn run() -> anyhow::Result<()> {
             let cfg = shared::Config::load(&config).map_err(|e| anyhow::anyhow!("{e}"))?;
             print!("{}", smactl::checkhw::check(&cfg)?);
         }
-        Cmd::BenchStage { role, config, dir, summary } => smactl::bench::stage(&role, &config, &dir, &summary)?,
+        Cmd::BenchStage { role, config, dir, summary, phase_ns } => smactl::bench::stage(&role, &config, &dir, &summary, phase_ns)?,
         Cmd::Up { common, json, workdir, dump_commands, record } => {
             let cfg = common.load().map_err(anyhow::Error::msg)?;
             let tmp;

@@ -86,3 +86,37 @@ fn bench_measures_every_path_and_leaves_nothing_behind() {
         .collect();
     assert!(left.is_empty(), "left in /dev/shm: {left:?}");
 }
+
+#[test]
+fn bench_interleaved_measures_both_chains_in_one_run() {
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("bench.json");
+    let out = Command::new(bin("smactl"))
+        .args(["bench", "--channels", "8", "--rate", "1000", "--duration", "2", "--interleave", "--no-nort"])
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{text}");
+    assert!(text.contains("at once, half a period apart"), "{text}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v["interleaved"].as_bool(), Some(true), "{text}");
+    assert_eq!(v["segments"].as_u64(), Some(1), "{text}");
+    assert!(v["pairs"].is_null(), "no segment pairs when interleaved: {text}");
+    for path in ["iceoryx2", "uds"] {
+        // both chains sampled every tick of the 2 s at 1 kHz, none lost
+        assert_eq!(v[path]["samples"].as_u64(), Some(2000), "{path}: {text}");
+        assert_eq!(v[path]["gaps"].as_u64(), Some(0), "{path}: {text}");
+        assert!(v[path]["hops"]["transport"]["p50_us"].as_f64().is_some_and(|x| x > 0.0), "{path}: {text}");
+    }
+    assert!(v["iceoryx2_nort"].is_null(), "{text}");
+    let left: Vec<String> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("smabench"))
+        .collect();
+    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+}
