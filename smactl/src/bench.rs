@@ -612,8 +612,7 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
     // (with --interleave both run at once, half a period apart: one segment)
     let with_uds = !a.skip_uds;
     let interleave = a.interleave && with_uds;
-    let segments =
-        if interleave { 1 } else { a.segments.clamp(1, ((cfg.run.duration_s / MIN_SEGMENT_S).floor() as usize).max(1)) };
+    let segments = if interleave { 1 } else { a.segments.clamp(1, ((cfg.run.duration_s / MIN_SEGMENT_S).floor() as usize).max(1)) };
     let period_ns = (1e9 / cfg.run.rate_hz).round() as u64;
     let (seg_path, seg_cfg) = if segments == 1 {
         (cfg_path.clone(), cfg.clone())

@@ -78,12 +78,7 @@ fn bench_measures_every_path_and_leaves_nothing_behind() {
     }
     let png_len = std::fs::metadata(&png).map(|m| m.len()).unwrap_or(0);
     assert!(png_len > 10_000, "plot written ({png_len} bytes)");
-    let left: Vec<String> = std::fs::read_dir("/dev/shm")
-        .unwrap()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with("smabench"))
-        .collect();
+    let left = left_in_shm();
     assert!(left.is_empty(), "left in /dev/shm: {left:?}");
 }
 
@@ -112,11 +107,16 @@ fn bench_interleaved_measures_both_chains_in_one_run() {
         assert!(v[path]["hops"]["transport"]["p50_us"].as_f64().is_some_and(|x| x > 0.0), "{path}: {text}");
     }
     assert!(v["iceoryx2_nort"].is_null(), "{text}");
-    let left: Vec<String> = std::fs::read_dir("/dev/shm")
+    let left = left_in_shm();
+    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+}
+
+/// The benchmark's files in /dev/shm.
+fn left_in_shm() -> Vec<String> {
+    std::fs::read_dir("/dev/shm")
         .unwrap()
         .flatten()
         .map(|e| e.file_name().to_string_lossy().into_owned())
         .filter(|n| n.starts_with("smabench"))
-        .collect();
-    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+        .collect()
 }
