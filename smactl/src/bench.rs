@@ -640,8 +640,9 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
         if interleave {
             // daq-proc ticks on the grid of whole periods, the socket chain's DAQ half a
             // period after it: each tick's chain runs while the other's is idle, and a noisy
-            // stretch of the machine lands on both ticks of every period. The socket chain
-            // starts first and so ends first: each runs alone for as long at one end.
+            // stretch of the machine lands on both ticks of every period. Both run the same
+            // number of ticks, so what one runs alone at the start the other runs alone at
+            // the end.
             step("iceoryx2 pipeline and Unix-domain-socket chain at once, half a period apart, real-time on");
             let d = a.workdir.join("uds-0");
             std::fs::create_dir_all(&d)?;
