@@ -510,6 +510,7 @@ fn run_iceoryx2(
 /// The Unix-socket chain: supply, ctrl, daq stages as child processes; the DAQ ticks
 /// `phase_ns` after the grid of whole periods that daq-proc ticks on.
 fn run_uds(cfg_path: &Path, cfg: &Config, dir: &Path, phase_ns: u64) -> anyhow::Result<(PathFigures, Hists)> {
+    std::fs::create_dir_all(dir)?;
     for s in ["uds-daq.sock", "uds-ctrl.sock", "uds-supply.sock"] {
         let _ = std::fs::remove_file(dir.join(s));
     }
@@ -645,7 +646,6 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
             // the end.
             step("iceoryx2 pipeline and Unix-domain-socket chain at once, half a period apart, real-time on");
             let d = a.workdir.join("uds-0");
-            std::fs::create_dir_all(&d)?;
             let (x, y) = std::thread::scope(|sc| {
                 let u = sc.spawn(|| run_uds(&seg_path, &seg_cfg, &d, period_ns / 2));
                 let x = run_iceoryx2(&seg_path, &seg_cfg, &a.workdir.join("iceoryx2-0"), false, None, None);
@@ -660,9 +660,7 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
         let uds_first = with_uds && i % 2 == 1;
         let run_uds_segment = |uds_parts: &mut Vec<(PathFigures, Hists)>| -> anyhow::Result<()> {
             seg("Unix-domain-socket chain, real-time on");
-            let d = a.workdir.join(format!("uds-{i}"));
-            std::fs::create_dir_all(&d)?;
-            uds_parts.push(run_uds(&seg_path, &seg_cfg, &d, 0)?);
+            uds_parts.push(run_uds(&seg_path, &seg_cfg, &a.workdir.join(format!("uds-{i}")), 0)?);
             Ok(())
         };
         if uds_first {

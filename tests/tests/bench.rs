@@ -10,30 +10,24 @@ fn bench_measures_every_path_and_leaves_nothing_behind() {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("bench.json");
     let png = dir.path().join("bench.png");
-    let out = Command::new(bin("smactl"))
-        .args([
-            "bench",
-            "--channels",
-            "8",
-            "--rate",
-            "1000",
-            "--duration",
-            "2",
-            "--sweep",
-            "--sweep-rates",
-            "200,500",
-            "--sweep-duration",
-            "1",
-        ])
-        .arg("--json")
-        .arg(&json)
-        .arg("--plot")
-        .arg(&png)
-        .output()
-        .unwrap();
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "{text}");
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let mut cmd = Command::new(bin("smactl"));
+    cmd.args([
+        "bench",
+        "--channels",
+        "8",
+        "--rate",
+        "1000",
+        "--duration",
+        "2",
+        "--sweep",
+        "--sweep-rates",
+        "200,500",
+        "--sweep-duration",
+        "1",
+    ])
+    .arg("--plot")
+    .arg(&png);
+    let (text, v) = run_bench(cmd, &json);
     for path in ["floor", "iceoryx2", "iceoryx2_nort", "uds"] {
         let p = &v[path];
         for k in ["p50_us", "p99_us", "p999_us", "p9999_us", "max_us", "samples", "deadline_misses", "gaps"] {
@@ -87,16 +81,10 @@ fn bench_interleaved_measures_both_chains_in_one_run() {
     let _g = serial();
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("bench.json");
-    let out = Command::new(bin("smactl"))
-        .args(["bench", "--channels", "8", "--rate", "1000", "--duration", "2", "--interleave", "--no-nort"])
-        .arg("--json")
-        .arg(&json)
-        .output()
-        .unwrap();
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "{text}");
+    let mut cmd = Command::new(bin("smactl"));
+    cmd.args(["bench", "--channels", "8", "--rate", "1000", "--duration", "2", "--interleave", "--no-nort"]);
+    let (text, v) = run_bench(cmd, &json);
     assert!(text.contains("at once, half a period apart"), "{text}");
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(v["interleaved"].as_bool(), Some(true), "{text}");
     assert_eq!(v["segments"].as_u64(), Some(1), "{text}");
     assert!(v["pairs"].is_null(), "no segment pairs when interleaved: {text}");
@@ -119,4 +107,14 @@ fn left_in_shm() -> Vec<String> {
         .map(|e| e.file_name().to_string_lossy().into_owned())
         .filter(|n| n.starts_with("smabench"))
         .collect()
+}
+
+/// Run `cmd` (a `smactl bench` with its options) with `--json json`: its output, checked for
+/// success, and the report.
+fn run_bench(mut cmd: Command, json: &std::path::Path) -> (String, serde_json::Value) {
+    let out = cmd.arg("--json").arg(json).output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{text}");
+    let v = serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap();
+    (text, v)
 }
