@@ -3,17 +3,18 @@
 //! library, and publishes `SupplyCmd` and `CtrlState` with the DAQ `seq` and `t_sample`.
 
 use clap::Parser;
+use ctrl_proc::tick::{ChannelFigures, CtrlTick};
 use serde::Serialize;
-use shared::config::ClockMode;
-use shared::ipc::{self, names, In, Out};
-use shared::proc::{CommonArgs, HealthPub, LoopStats};
-use shared::tick::{ChannelFigures, CtrlTick};
-use shared::wire::{role, CtrlState, DaqFrame, SupplyCmd};
+use sma_ipc::{self as ipc, In, Out};
+use sma_runtime::proc::{CommonArgs, HealthPub, LoopStats};
+use sma_settings::config::ClockMode;
+use sma_wire::names;
+use sma_wire::{role, CtrlState, DaqFrame, SupplyCmd};
 use std::process::ExitCode;
 use std::time::Duration;
 
 #[global_allocator]
-static A: shared::alloc::Counting = shared::alloc::Counting;
+static A: sma_os::alloc::Counting = sma_os::alloc::Counting;
 
 #[derive(Parser)]
 #[command(name = "ctrl-proc", about = "Per-channel adaptive controller process of the SMA pipeline")]
@@ -38,13 +39,13 @@ struct Summary {
     compute_p50_ns: u64,
     compute_max_ns: u64,
     figures: Vec<ChannelFigures>,
-    rt: shared::rt::RtStatus,
+    rt: sma_os::rt::RtStatus,
 }
 
 fn run() -> Result<(), String> {
     let args = Args::parse();
     let cfg = args.common.load()?;
-    ipc::install_signal_handlers();
+    sma_os::install_signal_handlers();
     let ranges = cfg.ctrl_ranges();
     let [b, e] = *ranges.get(args.instance).ok_or_else(|| {
         format!("--instance {}: the config has {} controller instance(s) (pipeline.ctrl_instances)", args.instance, ranges.len())
@@ -53,20 +54,20 @@ fn run() -> Result<(), String> {
     // warm start from the last checkpoint, channel by channel; a bad file is named and set
     // aside, and that channel starts as the config says
     let mut saver = None;
-    let handoff = std::sync::Arc::new(shared::checkpoint::Handoff::new(work.weight_count()));
+    let handoff = std::sync::Arc::new(ctrl_proc::checkpoint::Handoff::new(work.weight_count()));
     let saver_stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     if let Some(dir) = &args.save_models {
         std::fs::create_dir_all(dir).map_err(|e| format!("--save-models {}: {e}", dir.display()))?;
         let mut warm = Vec::new();
         for ch in b..e {
             let template = work.controllers()[ch - b].model().clone();
-            match shared::checkpoint::load(dir, ch, &template) {
-                shared::checkpoint::Saved::None => {}
-                shared::checkpoint::Saved::Model(m) => {
+            match ctrl_proc::checkpoint::load(dir, ch, &template) {
+                ctrl_proc::checkpoint::Saved::None => {}
+                ctrl_proc::checkpoint::Saved::Model(m) => {
                     work.warm_start(ch, m)?;
                     warm.push(ch);
                 }
-                shared::checkpoint::Saved::Bad(why) => {
+                ctrl_proc::checkpoint::Saved::Bad(why) => {
                     eprintln!("ctrl-proc: channel {ch}: not warm-started: {why} (moved aside to .bad)");
                 }
             }
@@ -85,7 +86,7 @@ fn run() -> Result<(), String> {
         // spawned before the real-time settings, so it runs SCHED_OTHER on any CPU
         let every = std::time::Duration::from_secs_f64(cfg.pipeline.model_save_s);
         saver = Some(
-            shared::checkpoint::spawn_saver(dir.clone(), b, templates, handoff.clone(), every, saver_stop.clone())
+            ctrl_proc::checkpoint::spawn_saver(dir.clone(), b, templates, handoff.clone(), every, saver_stop.clone())
                 .map_err(|e| format!("model saver thread: {e}"))?,
         );
     }
@@ -96,13 +97,13 @@ fn run() -> Result<(), String> {
     let daq = In::<DaqFrame>::open(&node, &cfg.ipc.service(names::DAQ), 1).map_err(|e| e.to_string())?;
     let cmd_out = Out::<SupplyCmd>::open(&node, &cfg.ipc.service(names::SUPPLY_CMD), n_inst).map_err(|e| e.to_string())?;
     let state_out = Out::<CtrlState>::open(&node, &cfg.ipc.service(names::CTRL_STATE), n_inst).map_err(|e| e.to_string())?;
-    let rt = shared::rt::apply(&cfg.rt.ctrl_of(args.instance), &name)?;
+    let rt = sma_os::rt::apply(&cfg.rt.ctrl_of(args.instance), &name)?;
     let mut health = HealthPub::open(&node, &cfg, &format!("ctrl{}", args.instance), role::CTRL, rt.fifo).map_err(|e| e.to_string())?;
 
     // supply-proc (and the logger) must hear the commands before the first frame arrives
     let want = 1 + cfg.pipeline.logger as usize;
-    if !shared::proc::wait_for(cfg.pipeline.peer_timeout_s, || cmd_out.subscribers() >= want) {
-        if ipc::stop_requested() {
+    if !sma_runtime::proc::wait_for(cfg.pipeline.peer_timeout_s, || cmd_out.subscribers() >= want) {
+        if sma_os::stop_requested() {
             return Ok(());
         }
         return Err(format!(
@@ -115,7 +116,7 @@ fn run() -> Result<(), String> {
     }
     cmd_out.update_connections();
     state_out.update_connections();
-    shared::proc::notify_ready(&format!("{name}: channels {b}..{e}, supply-proc connected"));
+    sma_runtime::proc::notify_ready(&format!("{name}: channels {b}..{e}, supply-proc connected"));
 
     let period_ns = (1e9 / cfg.run.rate_hz).round() as u64;
     let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
@@ -131,24 +132,24 @@ fn run() -> Result<(), String> {
     st.ch_end = e as u32;
     let mut stats = LoopStats::default();
     let mut last_seq: Option<u64> = None;
-    let mut compute = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).map_err(|e| e.to_string())?;
+    let mut compute = sma_runtime::stats::latency_histogram();
     let idle_limit = Duration::from_secs_f64(cfg.pipeline.peer_timeout_s);
     // a lost wake-up (iceoryx2-notes pitfall 13) must cost at most one period in realtime
     let wait_step = if realtime { Duration::from_nanos(period_ns.max(100_000)) } else { Duration::from_millis(100) };
     let mut idle = Duration::ZERO;
 
-    let mut watch = shared::proc::AllocWatch::default();
+    let mut watch = sma_runtime::proc::AllocWatch::default();
     // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
-    shared::alloc::arm_pool();
+    sma_os::alloc::arm_pool();
     let mut next_due = 0u64;
     // the waits' deadline: a timerfd that a frame's wake-up leaves armed (ipc::In::wait_until)
-    let mut timer = ipc::WaitTimer::new().map_err(|e| format!("timerfd: {e}"))?;
-    while !ipc::stop_requested() {
+    let mut timer = sma_os::WaitTimer::new().map_err(|e| format!("timerfd: {e}"))?;
+    while !sma_os::stop_requested() {
         // in realtime the wait ends half a period after the frame after next is due: never
         // in phase with a frame (a timeout there would delay the frame's wake-up), and
         // after the DAQ tick whose timer is armed, so that arming it does not reprogram the
-        // CPU's clock event (ipc::Ticker); a lost wake-up costs at most 1.5 periods
-        let now = ipc::now_ns();
+        // CPU's clock event (sma_os::Ticker); a lost wake-up costs at most 1.5 periods
+        let now = sma_os::now_ns();
         let step = if realtime && next_due > now { Duration::from_nanos(next_due - now) } else { wait_step };
         if !daq.wait_until(&mut timer, now + step.as_nanos() as u64) {
             // no frame: fall through to a receive anyway (a lost wake-up must not stall us)
@@ -158,13 +159,13 @@ fn run() -> Result<(), String> {
         while let Some(frame) = daq.take_ref().map_err(|e| e.to_string())? {
             idle = Duration::ZERO;
             watch.tick(stats.ticks, &health);
-            if stats.ticks < shared::proc::WARMUP_TICKS {
+            if stats.ticks < sma_runtime::proc::WARMUP_TICKS {
                 health.connect();
                 cmd_out.update_connections();
                 state_out.update_connections();
             }
-            let t_recv = ipc::now_ns();
-            stats.gaps += shared::tick::gap(&mut last_seq, frame.seq);
+            let t_recv = sma_os::now_ns();
+            stats.gaps += sma_runtime::stats::gap(&mut last_seq, frame.seq);
             next_due = frame.t_sample_ns + 2 * period_ns + period_ns / 2;
             // the law writes the command straight into the chunk it is sent in
             let mut t_pub = 0;
@@ -173,7 +174,7 @@ fn run() -> Result<(), String> {
                 .publish_in_place(&cmd, |c| {
                     work.step(&frame, c, &mut st);
                     c.t_ctrl_recv_ns = t_recv;
-                    t_pub = ipc::now_ns();
+                    t_pub = sma_os::now_ns();
                     c.t_ctrl_publish_ns = t_pub;
                     // working through a backlog (after a stall), only the newest command
                     // wakes supply-proc: woken for each one it took the CPU from this
@@ -192,7 +193,7 @@ fn run() -> Result<(), String> {
             st.compute_ns = c_ns;
             state_out.publish(&st, last).map_err(|e| e.to_string())?;
             compute.saturating_record(c_ns.max(1));
-            let done = ipc::now_ns();
+            let done = sma_os::now_ns();
             stats.mark(t_recv);
             stats.ticks += 1;
             stats.worst_cycle_ns = stats.worst_cycle_ns.max(done - t_recv);
@@ -217,7 +218,7 @@ fn run() -> Result<(), String> {
     // the loop is over: shutdown's own allocations (sd_notify, iceoryx2 tearing down
     // connections) are not the loop's
     watch.freeze(&health);
-    shared::proc::notify_stopping(&format!("{name}: stopping"));
+    sma_runtime::proc::notify_stopping(&format!("{name}: stopping"));
     watch.finish(&mut stats, &health);
     health.publish(&stats, watch.base(), 0);
 
@@ -228,7 +229,7 @@ fn run() -> Result<(), String> {
     if let Some(dir) = &args.save_models {
         for (i, c) in work.controllers().iter().enumerate() {
             let mf = sma_law::model_file::ModelFile::from_model(c.model());
-            shared::checkpoint::write_model(&shared::checkpoint::path(dir, b + i), &mf)?;
+            ctrl_proc::checkpoint::write_model(&ctrl_proc::checkpoint::path(dir, b + i), &mf)?;
         }
     }
     let figures = work.figures();
@@ -242,7 +243,7 @@ fn run() -> Result<(), String> {
         figures,
         rt,
     };
-    shared::proc::write_summary(args.common.summary.as_deref(), &summary);
+    sma_runtime::proc::write_summary(args.common.summary.as_deref(), &summary);
     eprintln!(
         "{name}: channels {b}..{e}, {} frames, {} gaps, {} deadline misses, compute p50 {:.1} us, {} heap allocations in the loop ({} pool blocks for {} publishes)",
         stats.ticks,
@@ -257,5 +258,5 @@ fn run() -> Result<(), String> {
 }
 
 fn main() -> ExitCode {
-    shared::proc::exit_with("ctrl-proc", run())
+    sma_runtime::proc::exit_with("ctrl-proc", run())
 }

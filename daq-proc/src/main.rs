@@ -13,73 +13,15 @@
 //!   and bit for bit the in-process simulation.
 
 use clap::Parser;
+use daq_proc::Source;
 use serde::Serialize;
-use shared::config::ClockMode;
-use shared::ipc::{self, names, In, Out};
-use shared::proc::{CommonArgs, HealthPub, LoopStats};
-use shared::wire::{role, DaqFrame, LoggerProgress, SimDac};
-use sma_plant::{Rig, Sample};
+use sma_ipc::{self as ipc, In, Out};
+use sma_runtime::proc::{CommonArgs, HealthPub, LoopStats};
+use sma_settings::config::ClockMode;
+use sma_wire::names;
+use sma_wire::{role, DaqFrame, LoggerProgress, SimDac};
 use std::process::ExitCode;
 use std::time::Duration;
-
-/// Where the samples come from.
-enum Source {
-    /// The simulated rig, driven by supply-proc's DAC values.
-    Sim { rig: Rig, samples: Vec<Sample> },
-    /// A comedi board (the supply is driven by supply-proc directly).
-    Hw { board: sma_hw::Board, y: Vec<f64>, i: Vec<f64>, yc: Vec<u32>, ic: Vec<u32> },
-}
-
-impl Source {
-    fn open(cfg: &shared::Config, n: usize) -> Result<Source, String> {
-        match cfg.hw.backend {
-            sma_hw::Backend::Sim => {
-                let rig = Rig::new(&cfg.rig, n).map_err(|e| format!("{}: rig.{e}", cfg.source))?;
-                Ok(Source::Sim { rig, samples: vec![Sample::default(); n] })
-            }
-            sma_hw::Backend::Comedi => {
-                let board = sma_hw::Board::open(&cfg.hw, |p| sma_hw::open_comedi(p, cfg.hw.calibration_file.as_deref()))
-                    .map_err(|e| format!("{}: {e}", cfg.source))?;
-                Ok(Source::Hw { board, y: vec![0.0; n], i: vec![0.0; n], yc: vec![0; n], ic: vec![0; n] })
-            }
-        }
-    }
-    /// The supply's programming voltages answered by supply-proc (simulated rig only).
-    fn set_dac(&mut self, d: &SimDac, n: usize) {
-        if let Source::Sim { rig, .. } = self {
-            for ch in 0..n {
-                rig.set_program_volts(ch, d.v_prog[ch]);
-            }
-        }
-    }
-    /// Let the simulated rig's time pass (the real rig's passes by itself).
-    fn advance(&mut self, dt: f64) {
-        if let Source::Sim { rig, .. } = self {
-            rig.advance(dt);
-        }
-    }
-    /// Sample every channel into the frame.
-    fn sample(&mut self, frame: &mut DaqFrame, k: u64, t_s: f64) -> Result<(), String> {
-        match self {
-            Source::Sim { rig, samples } => {
-                rig.sample(samples);
-                shared::tick::fill_frame(frame, samples, k, t_s);
-            }
-            Source::Hw { board, y, i, yc, ic } => {
-                board.read_all(y, i, yc, ic).map_err(|e| e.to_string())?;
-                frame.seq = k;
-                frame.t_s = t_s;
-                for ch in 0..y.len() {
-                    frame.y_m[ch] = y[ch];
-                    frame.i_meas_a[ch] = i[ch];
-                    frame.y_code[ch] = yc[ch].min(u16::MAX as u32) as u16;
-                    frame.i_code[ch] = ic[ch].min(u16::MAX as u32) as u16;
-                }
-            }
-        }
-        Ok(())
-    }
-}
 
 /// Sample tick `k` into the chunk the frame is sent in (no copy before the send:
 /// [`ipc::Out::publish_in_place`]) and notify. Returns the frame's sample and publish stamps,
@@ -95,13 +37,13 @@ fn sample_and_send(
     let mut out = Err(String::new());
     daq.publish_in_place(template, |f| {
         f.flags = flags;
-        let t_sample = ipc::now_ns();
+        let t_sample = sma_os::now_ns();
         f.t_sample_ns = t_sample;
         if let Err(e) = src.sample(f, k, t_s) {
             out = Err(e);
             return None;
         }
-        let t_publish = ipc::now_ns();
+        let t_publish = sma_os::now_ns();
         f.t_publish_ns = t_publish;
         out = Ok((t_sample, t_publish));
         Some(true)
@@ -111,7 +53,7 @@ fn sample_and_send(
 }
 
 #[global_allocator]
-static A: shared::alloc::Counting = shared::alloc::Counting;
+static A: sma_os::alloc::Counting = sma_os::alloc::Counting;
 
 #[derive(Parser)]
 #[command(name = "daq-proc", about = "DAQ sampling process of the SMA pipeline")]
@@ -126,14 +68,14 @@ struct Summary {
     clock: ClockMode,
     stats: LoopStats,
     late_commands: u64,
-    rt: shared::rt::RtStatus,
+    rt: sma_os::rt::RtStatus,
     stopped_by_signal: bool,
 }
 
 fn run() -> Result<(), String> {
     let args = Args::parse();
     let cfg = args.common.load()?;
-    ipc::install_signal_handlers();
+    sma_os::install_signal_handlers();
     let n = cfg.run.channels;
     let dt = 1.0 / cfg.run.rate_hz;
     let period_ns = (1e9 / cfg.run.rate_hz).round() as u64;
@@ -151,15 +93,15 @@ fn run() -> Result<(), String> {
     } else {
         None
     };
-    let rt = shared::rt::apply(&cfg.rt.daq, "daq-proc")?;
+    let rt = sma_os::rt::apply(&cfg.rt.daq, "daq-proc")?;
     let mut health = HealthPub::open(&node, &cfg, "daq", role::DAQ, rt.fifo).map_err(|e| e.to_string())?;
 
     // peers: every controller instance, supply-proc (its frame watchdog) and the logger
     // subscribed, supply-proc publishing
     let want_subs = n_inst + 1 + cfg.pipeline.logger as usize;
-    let ok = shared::proc::wait_for(cfg.pipeline.peer_timeout_s, || daq.subscribers() >= want_subs && dac.publishers() >= 1);
+    let ok = sma_runtime::proc::wait_for(cfg.pipeline.peer_timeout_s, || daq.subscribers() >= want_subs && dac.publishers() >= 1);
     if !ok {
-        if ipc::stop_requested() {
+        if sma_os::stop_requested() {
             return Ok(());
         }
         return Err(format!(
@@ -176,7 +118,7 @@ fn run() -> Result<(), String> {
     }
     daq.update_connections();
     std::thread::sleep(Duration::from_millis(20));
-    shared::proc::notify_ready(&format!("daq: {n} channels at {} Hz, {:?} clock, peers up", cfg.run.rate_hz, cfg.run.clock));
+    sma_runtime::proc::notify_ready(&format!("daq: {n} channels at {} Hz, {:?} clock, peers up", cfg.run.rate_hz, cfg.run.clock));
 
     // what every frame starts from; sampling fills in the rest of each (sample_and_send)
     let frame = DaqFrame { n_channels: n as u32, ..DaqFrame::zeroed() };
@@ -186,29 +128,29 @@ fn run() -> Result<(), String> {
     let lockstep_timeout = Duration::from_secs_f64(cfg.pipeline.lockstep_timeout_s);
     let mut error: Option<String> = None;
 
-    let mut watch = shared::proc::AllocWatch::default();
+    let mut watch = sma_runtime::proc::AllocWatch::default();
     // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
-    shared::alloc::arm_pool();
+    sma_os::alloc::arm_pool();
     // on the grid of whole periods of CLOCK_MONOTONIC (another loop can then tick a known
     // fraction of a period apart: smactl bench --interleave)
-    let t0 = ipc::grid_tick(ipc::now_ns() + 5 * period_ns, period_ns, 0);
-    let mut ticker = ipc::Ticker::new(t0, period_ns).map_err(|e| format!("timerfd: {e}"))?;
+    let t0 = sma_os::grid_tick(sma_os::now_ns() + 5 * period_ns, period_ns, 0);
+    let mut ticker = sma_os::Ticker::new(t0, period_ns).map_err(|e| format!("timerfd: {e}"))?;
     let mut last_dac_seq: Option<u64> = None;
     let mut prog = LoggerProgress::zeroed();
     let mut logger_seq = 0u64;
     for k in 0..n_ticks {
-        if ipc::stop_requested() {
+        if sma_os::stop_requested() {
             break;
         }
         watch.tick(k, &health);
-        if k < shared::proc::WARMUP_TICKS {
+        if k < sma_runtime::proc::WARMUP_TICKS {
             health.connect();
             daq.update_connections();
         }
         let (t_sample, t_publish): (u64, u64);
         if realtime {
             let deadline = ticker.wait(k);
-            let wake = ipc::now_ns();
+            let wake = sma_os::now_ns();
             // newest DAC answer
             while dac.take(&mut d).map_err(|e| e.to_string())? {
                 last_dac_seq = Some(d.seq);
@@ -231,7 +173,7 @@ fn run() -> Result<(), String> {
                     break;
                 }
             }
-            let end = ipc::now_ns();
+            let end = sma_os::now_ns();
             stats.worst_cycle_ns = stats.worst_cycle_ns.max(end - wake);
             // late when the frame left after its period: not when the send returned, which
             // on a shared core is after ctrl-proc and supply-proc have run (they preempt us
@@ -243,13 +185,13 @@ fn run() -> Result<(), String> {
             if let Some(p) = &progress {
                 // at most LAG frames ahead of the logger (its queues hold BUFFER)
                 const LAG: u64 = 64;
-                let give_up = ipc::now_ns() + lockstep_timeout.as_nanos() as u64;
+                let give_up = sma_os::now_ns() + lockstep_timeout.as_nanos() as u64;
                 while k > logger_seq + LAG {
                     while p.take(&mut prog).map_err(|e| e.to_string())? {
                         logger_seq = logger_seq.max(prog.daq_seq);
                     }
-                    let now = ipc::now_ns();
-                    if k <= logger_seq + LAG || now >= give_up || ipc::stop_requested() || p.publishers() == 0 {
+                    let now = sma_os::now_ns();
+                    if k <= logger_seq + LAG || now >= give_up || sma_os::stop_requested() || p.publishers() == 0 {
                         break; // a logger that stopped answering costs the recording, not the run
                     }
                     p.wait(Duration::from_nanos((give_up - now).min(10_000_000)));
@@ -265,10 +207,10 @@ fn run() -> Result<(), String> {
                         got = true;
                     }
                 }
-                if got || ipc::stop_requested() {
+                if got || sma_os::stop_requested() {
                     break;
                 }
-                let now = ipc::now_ns();
+                let now = sma_os::now_ns();
                 if now >= give_up {
                     error = Some(format!(
                         "lockstep: no answer to tick {k} on service `{}` within {} s (supply-proc or ctrl-proc stopped?)",
@@ -284,7 +226,7 @@ fn run() -> Result<(), String> {
             }
             src.set_dac(&d, n);
             src.advance(dt);
-            stats.worst_cycle_ns = stats.worst_cycle_ns.max(ipc::now_ns() - t_sample);
+            stats.worst_cycle_ns = stats.worst_cycle_ns.max(sma_os::now_ns() - t_sample);
         }
         stats.mark(t_sample);
         stats.ticks += 1;
@@ -293,11 +235,12 @@ fn run() -> Result<(), String> {
     // the loop is over: shutdown's own allocations (sd_notify, iceoryx2 tearing down
     // connections) are not the loop's
     watch.freeze(&health);
-    shared::proc::notify_stopping("daq: stopping");
+    sma_runtime::proc::notify_stopping("daq: stopping");
     watch.finish(&mut stats, &health);
     health.publish(&stats, watch.base(), 0);
-    let summary = Summary { role: "daq", clock: cfg.run.clock, stats, late_commands: late, rt, stopped_by_signal: ipc::stop_requested() };
-    shared::proc::write_summary(args.common.summary.as_deref(), &summary);
+    let summary =
+        Summary { role: "daq", clock: cfg.run.clock, stats, late_commands: late, rt, stopped_by_signal: sma_os::stop_requested() };
+    sma_runtime::proc::write_summary(args.common.summary.as_deref(), &summary);
     eprintln!(
         "daq-proc: {} ticks, {} deadline misses, {} late commands, worst cycle {:.1} us, {} heap allocations in the loop ({} pool blocks for {} publishes)",
         stats.ticks,
@@ -315,5 +258,5 @@ fn run() -> Result<(), String> {
 }
 
 fn main() -> ExitCode {
-    shared::proc::exit_with("daq-proc", run())
+    sma_runtime::proc::exit_with("daq-proc", run())
 }

@@ -6,14 +6,14 @@
 
 use clap::Parser;
 use serde::Serialize;
-use shared::ipc::{self, names, In};
-use shared::proc::{CommonArgs, HealthPub, LoopStats};
-use shared::wire::{role, CtrlState, DaqFrame, Health, LoggerProgress, SimDac, SupplyCmd, SupplyState};
+use sma_ipc::{self as ipc, names, In};
+use sma_runtime::proc::{CommonArgs, HealthPub, LoopStats};
+use sma_wire::{role, CtrlState, DaqFrame, Health, LoggerProgress, SimDac, SupplyCmd, SupplyState};
 use std::process::ExitCode;
 use std::time::Duration;
 
 #[global_allocator]
-static A: shared::alloc::Counting = shared::alloc::Counting;
+static A: sma_os::alloc::Counting = sma_os::alloc::Counting;
 
 #[derive(Parser)]
 #[command(name = "logger-proc", about = "Recorder process of the SMA pipeline")]
@@ -124,7 +124,7 @@ impl Handoff {
             }
         }
         if self.cur.is_empty() {
-            self.cur_since_ns = ipc::now_ns();
+            self.cur_since_ns = sma_os::now_ns();
         }
         self.cur.push(kind as u8);
         self.cur.push(index);
@@ -348,16 +348,16 @@ struct Summary {
 fn run() -> Result<(), String> {
     let args = Args::parse();
     let cfg = args.common.load()?;
-    ipc::install_signal_handlers();
+    sma_os::install_signal_handlers();
     let node = ipc::node(&cfg.ipc, "logger-proc").map_err(|e| e.to_string())?;
     let n_inst = cfg.ctrl_ranges().len();
     let s = |leaf: &str| cfg.ipc.service(leaf);
-    let e = |e: shared::ipc::IpcError| e.to_string();
+    let e = |e: sma_ipc::IpcError| e.to_string();
     // daq last: daq-proc starts ticking when it sees this subscriber, so every other
     // subscription must already exist by then
     // every port is polled (no waits, so no publisher wakes the logger), except the
     // DAQ frames in lockstep, where the logger keeps pace with daq-proc frame by frame
-    let lockstep = cfg.run.clock == shared::config::ClockMode::Lockstep;
+    let lockstep = cfg.run.clock == sma_settings::config::ClockMode::Lockstep;
     let cmd = In::<SupplyCmd>::open_polled(&node, &s(names::SUPPLY_CMD), n_inst).map_err(e)?;
     let st = In::<CtrlState>::open_polled(&node, &s(names::CTRL_STATE), n_inst).map_err(e)?;
     let sup = In::<SupplyState>::open_polled(&node, &s(names::SUPPLY_STATE), 1).map_err(e)?;
@@ -369,10 +369,10 @@ fn run() -> Result<(), String> {
         .map(|h| In::<Health>::open_polled(&node, &s(&format!("{}/{h}", names::HEALTH)), 1))
         .collect::<Result<_, _>>()
         .map_err(e)?;
-    let progress_out = shared::ipc::Out::<LoggerProgress>::open(&node, &s(names::LOGGER_PROGRESS), 1).map_err(e)?;
+    let progress_out = sma_ipc::Out::<LoggerProgress>::open(&node, &s(names::LOGGER_PROGRESS), 1).map_err(e)?;
     let daq = if lockstep { In::<DaqFrame>::open(&node, &s(names::DAQ), 1) } else { In::<DaqFrame>::open_polled(&node, &s(names::DAQ), 1) }
         .map_err(e)?;
-    let rt = shared::rt::apply(&cfg.rt.logger, "logger-proc")?;
+    let rt = sma_os::rt::apply(&cfg.rt.logger, "logger-proc")?;
     let mut health = HealthPub::open(&node, &cfg, "logger", role::LOGGER, rt.fifo).map_err(e)?;
 
     let health_topics: Vec<String> = health_names.iter().map(|h| format!("/health/{h}")).collect();
@@ -401,7 +401,7 @@ fn run() -> Result<(), String> {
             meta.insert("rate_hz".to_string(), cfg.run.rate_hz.to_string());
             meta.insert("clock".to_string(), format!("{:?}", cfg.run.clock).to_lowercase());
             // both clocks at once: log times are CLOCK_MONOTONIC; recovery relates them to the file's mtime
-            meta.insert("monotonic_ns_at_start".to_string(), ipc::now_ns().to_string());
+            meta.insert("monotonic_ns_at_start".to_string(), sma_os::now_ns().to_string());
             meta.insert(
                 "unix_ns_at_start".to_string(),
                 std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0).to_string(),
@@ -425,7 +425,7 @@ fn run() -> Result<(), String> {
         None => None,
     };
     let mut progress = LoggerProgress::zeroed();
-    shared::proc::notify_ready("logger: subscribed to every service");
+    sma_runtime::proc::notify_ready("logger: subscribed to every service");
     let mut acc = vec![
         Account::new(daq.name(), 1),
         Account::new(cmd.name(), n_inst),
@@ -469,35 +469,35 @@ fn run() -> Result<(), String> {
         for (i, h) in healths.iter().enumerate() {
             while h.take(&mut f_h).map_err(e)? {
                 h_acc[i] += 1;
-                ho.push(Kind::Health, i as u8, f_h.ticks, ipc::now_ns(), &f_h);
+                ho.push(Kind::Health, i as u8, f_h.ticks, sma_os::now_ns(), &f_h);
             }
         }
         Ok((got, if got > 0 { Some(progress) } else { None }))
     };
     let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
-    let mut watch = shared::proc::AllocWatch::default();
+    let mut watch = sma_runtime::proc::AllocWatch::default();
     // from here on, small allocations (iceoryx2's per-sample Rc) come from the locked pool
-    shared::alloc::arm_pool();
-    let mut next_poll = ipc::now_ns();
-    while !ipc::stop_requested() {
+    sma_os::alloc::arm_pool();
+    let mut next_poll = sma_os::now_ns();
+    while !sma_os::stop_requested() {
         if lockstep {
             daq.wait(Duration::from_millis(50));
         } else {
             // a fixed grid; a late wake-up starts it again from now (no burst of catch-up polls)
-            next_poll = (next_poll + POLL_NS).max(ipc::now_ns());
-            ipc::sleep_until_ns(next_poll);
+            next_poll = (next_poll + POLL_NS).max(sma_os::now_ns());
+            sma_os::sleep_until_ns(next_poll);
         }
         watch.tick(stats.ticks, &health);
-        if stats.ticks < shared::proc::WARMUP_TICKS {
+        if stats.ticks < sma_runtime::proc::WARMUP_TICKS {
             health.connect();
         }
         // `max dt` in the summaries: the longest time between two polls (a logger that was
         // held back for longer than its queues hold shows up here beside its gaps)
-        let t_poll = ipc::now_ns();
+        let t_poll = sma_os::now_ns();
         stats.mark(t_poll);
         let (got, prog) = drain(&mut acc, &mut h_acc, &mut handoff)?;
-        handoff.poll_done(ipc::now_ns());
-        stats.worst_cycle_ns = stats.worst_cycle_ns.max(ipc::now_ns() - t_poll);
+        handoff.poll_done(sma_os::now_ns());
+        stats.worst_cycle_ns = stats.worst_cycle_ns.max(sma_os::now_ns() - t_poll);
         stats.ticks += got;
         if stats.ticks >= n_ticks {
             // the run's last frame is in: stop counting (its peers now leave, and iceoryx2
@@ -508,12 +508,12 @@ fn run() -> Result<(), String> {
             let _ = progress_out.send(&p);
         }
         stats.gaps = acc.iter().map(|a| a.gaps).sum();
-        health.tick(ipc::now_ns(), &stats, watch.base(), 0);
+        health.tick(sma_os::now_ns(), &stats, watch.base(), 0);
     }
     // the loop is over: shutdown's own allocations (sd_notify, iceoryx2 tearing down
     // connections) are not the loop's
     watch.freeze(&health);
-    shared::proc::notify_stopping("logger: stopping");
+    sma_runtime::proc::notify_stopping("logger: stopping");
     // the last samples of the run
     std::thread::sleep(Duration::from_millis(50));
     stats.ticks += drain(&mut acc, &mut h_acc, &mut handoff)?.0;
@@ -550,7 +550,7 @@ fn run() -> Result<(), String> {
         recorded_messages: recorded,
         backlog_drops: drops,
     };
-    shared::proc::write_summary(args.common.summary.as_deref(), &summary);
+    sma_runtime::proc::write_summary(args.common.summary.as_deref(), &summary);
     let line: Vec<String> = acc.iter().take(5).map(|a| format!("{} {} samples/{} gaps", a.service, a.samples, a.gaps)).collect();
     eprintln!(
         "logger-proc: {}; {} heap allocations in the loop ({} pool blocks for {} publishes)",
@@ -563,7 +563,7 @@ fn run() -> Result<(), String> {
 }
 
 fn main() -> ExitCode {
-    shared::proc::exit_with("logger-proc", run())
+    sma_runtime::proc::exit_with("logger-proc", run())
 }
 
 #[cfg(test)]
@@ -588,10 +588,10 @@ mod tests {
         h.push(Kind::State, 0, 7, 99, &st);
         h.push(Kind::Health, 2, 11, 5, &Health::zeroed());
         // not half full and young: stays with the receive loop
-        h.poll_done(ipc::now_ns());
+        h.poll_done(sma_os::now_ns());
         assert!(rx.try_recv().is_err());
         // old enough: handed over
-        h.poll_done(ipc::now_ns() + BATCH_AGE_NS);
+        h.poll_done(sma_os::now_ns() + BATCH_AGE_NS);
         let b = rx.try_recv().expect("a batch");
         let recs: Vec<_> = records(&b).collect::<Result<_, _>>().unwrap();
         assert_eq!(recs.len(), 3);

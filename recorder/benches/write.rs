@@ -45,7 +45,7 @@ fn write_at(c: &mut Criterion) {
 }
 
 fn tick_bytes() -> usize {
-    use shared::wire::*;
+    use sma_wire::*;
     use std::mem::size_of;
     size_of::<DaqFrame>() + size_of::<SupplyCmd>() + size_of::<CtrlState>() + size_of::<SupplyState>() + size_of::<SimDac>()
 }

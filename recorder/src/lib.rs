@@ -15,7 +15,7 @@
 
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions, Writer};
-use shared::wire::{CtrlState, DaqFrame, Health, SimDac, SupplyCmd, SupplyState, MAX_CHANNELS};
+use sma_wire::{CtrlState, DaqFrame, Health, SimDac, SupplyCmd, SupplyState, MAX_CHANNELS};
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
@@ -101,7 +101,7 @@ impl Schema for Health {
 /// The bytes of a wire value.
 pub fn as_bytes<T: Schema>(v: &T) -> &[u8] {
     // SAFETY: every `Schema` type is a padding-free `#[repr(C)]` struct of integers and
-    // floats (checked by the size tests in shared::wire and below), so all its bytes are
+    // floats (checked by the size tests in sma_wire and below), so all its bytes are
     // initialised; the slice lives as long as `v`.
     unsafe { std::slice::from_raw_parts(v as *const T as *const u8, std::mem::size_of::<T>()) }
 }
@@ -238,7 +238,8 @@ pub struct Recorder {
     pub message_bytes: u64,
 }
 
-pub use shared::config::{DEFAULT_ZSTD_LEVEL, ZSTD_LEVELS};
+pub mod config;
+pub use config::{LoggerConfig, DEFAULT_ZSTD_LEVEL, ZSTD_LEVELS};
 
 impl Recorder {
     /// Create `path` and write `metadata` (e.g. the rig config, version, host) as a metadata
@@ -575,7 +576,7 @@ fn record_sane(op: u8, body: &[u8]) -> bool {
 /// Reading a recording back (replay, report, tests).
 pub mod read {
     use super::Schema;
-    use shared::wire::{DaqFrame, SimDac, SupplyCmd, SupplyState};
+    use sma_wire::{DaqFrame, SimDac, SupplyCmd, SupplyState};
     use std::collections::BTreeMap;
     use std::path::Path;
 

@@ -2,7 +2,7 @@
 
 use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
-use shared::wire::DaqFrame;
+use sma_wire::DaqFrame;
 use std::collections::BTreeMap;
 
 /// 100 000 mutations (byte overwrites, bit flips, truncations) of a small recording. The mcap

@@ -1,17 +1,11 @@
-//! The IPC contract and the configuration shared by every process: the rig configuration and
-//! its validation, built-in scenarios, (with the pipeline) the wire types, service names and
-//! real-time setup.
+//! sma-wire: the contract between the processes, and nothing else. The `#[repr(C)]` sample
+//! types, the typed fault set they carry, and the service names. No transport, no rig, no
+//! law: a reader of recordings or a new process depends on this crate alone.
 #![warn(missing_docs)]
 
-pub mod alloc;
-pub mod checkpoint;
-pub mod config;
-pub mod ipc;
-pub mod proc;
-pub mod rt;
-pub mod scenario;
-pub mod tick;
-pub mod wake;
+pub mod fault;
+pub mod names;
 pub mod wire;
 
-pub use config::{Config, ConfigError};
+pub use fault::{Fault, FaultSet};
+pub use wire::*;

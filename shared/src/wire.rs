@@ -1,23 +1,59 @@
-//! Wire types: the fixed-layout samples the processes exchange over iceoryx2 shared memory.
+//! Wire types: the fixed-layout samples the processes exchange.
 //!
 //! Every type is `#[repr(C)]`, `Copy`, free of implicit padding (explicit `_pad` fields; the
 //! tests check each size equals the sum of its fields), sized by [`MAX_CHANNELS`] with a
-//! runtime `n_channels`, and has a stable `type_name` that includes `MAX_CHANNELS`, so two
-//! binaries built with different limits refuse to connect. Every frame carries `seq` and
-//! `t_sample_ns` (CLOCK_MONOTONIC at the DAQ sample); later stages add their own stamps, so
-//! per-hop latency can be computed from a recording alone. A padding-free little-endian struct
-//! of fixed-size arrays is also a valid ROS 1 message, so the logger can copy these bytes
-//! straight into MCAP.
+//! runtime `n_channels`, and has a stable [`WireType::TYPE_NAME`] that includes
+//! `MAX_CHANNELS`, so two binaries built with different limits refuse to connect. Every frame
+//! carries `seq` and `t_sample_ns` (CLOCK_MONOTONIC at the DAQ sample); later stages add
+//! their own stamps, so per-hop latency can be computed from a recording alone. A
+//! padding-free little-endian struct of fixed-size arrays is also a valid ROS 1 message, so
+//! the logger can copy these bytes straight into MCAP.
+//!
+//! This crate knows no transport: the IPC layer (sma-ipc) makes these types sendable over
+//! iceoryx2 or Unix sockets through [`WireType`].
 
-use iceoryx2::prelude::*;
+pub use crate::fault::{Fault, FaultSet};
+
+/// A fixed-layout sample that can travel between processes as its bytes.
+///
+/// # Safety
+/// Implementors are `#[repr(C)]`, `Copy`, without padding bytes, and every bit pattern is a
+/// valid value (only integers and floats): what shared-memory transport, datagrams and the
+/// ros1msg recording schemas rely on.
+pub unsafe trait WireType: Copy + Send + Sync + core::fmt::Debug + 'static {
+    /// Stable name across processes (iceoryx2 refuses to connect two different names).
+    const TYPE_NAME: &'static str;
+
+    /// All fields zero.
+    fn zeroed() -> Self {
+        // SAFETY: plain-old-data of integers and floats (trait contract); all-zero bytes are valid.
+        unsafe { core::mem::zeroed() }
+    }
+
+    /// The value's bytes, as they lie in memory.
+    fn as_bytes(&self) -> &[u8] {
+        // SAFETY: padding-free plain data (trait contract), so every byte is initialised.
+        unsafe { core::slice::from_raw_parts(self as *const Self as *const u8, core::mem::size_of::<Self>()) }
+    }
+
+    /// Overwrite `self` from exactly `size_of::<Self>()` bytes; false (and `self` unchanged)
+    /// on a size mismatch.
+    fn set_from_bytes(&mut self, b: &[u8]) -> bool {
+        if b.len() != core::mem::size_of::<Self>() {
+            return false;
+        }
+        // SAFETY: sizes match, and any bit pattern is a valid Self (trait contract).
+        unsafe { core::ptr::copy_nonoverlapping(b.as_ptr(), self as *mut Self as *mut u8, b.len()) };
+        true
+    }
+}
 
 /// Compile-time channel limit.
 pub const MAX_CHANNELS: usize = 64;
 
 /// One DAQ sample of every channel. Published by daq-proc each tick.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("sma::DaqFrame<64>")]
+#[derive(Debug, Clone, Copy)]
 pub struct DaqFrame {
     /// Tick number (0, 1, 2, ...).
     pub seq: u64,
@@ -43,8 +79,7 @@ pub struct DaqFrame {
 
 /// Current commands of one controller instance for one tick.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("sma::SupplyCmd<64>")]
+#[derive(Debug, Clone, Copy)]
 pub struct SupplyCmd {
     /// DAQ tick this answers.
     pub seq: u64,
@@ -75,8 +110,7 @@ pub struct SupplyCmd {
 
 /// Controller telemetry of one instance for one tick.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("sma::CtrlState<64>")]
+#[derive(Debug, Clone, Copy)]
 pub struct CtrlState {
     /// DAQ tick.
     pub seq: u64,
@@ -112,8 +146,7 @@ pub struct CtrlState {
 
 /// What supply-proc applied for one tick.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("sma::SupplyState<64>")]
+#[derive(Debug, Clone, Copy)]
 pub struct SupplyState {
     /// DAQ tick.
     pub seq: u64,
@@ -125,7 +158,7 @@ pub struct SupplyState {
     pub t_apply_ns: u64,
     /// Channels in use.
     pub n_channels: u32,
-    /// Fault bits ([`fault`]); nonzero means every output is 0 A.
+    /// Fault bits ([`FaultSet::bits`]); nonzero means every output is 0 A.
     pub fault: u32,
     /// Commands rejected or clamped so far.
     pub rejected: u64,
@@ -135,46 +168,9 @@ pub struct SupplyState {
     pub v_prog: [f64; MAX_CHANNELS],
 }
 
-/// Fault bits of [`SupplyState::fault`].
-pub mod fault {
-    /// No command within the watchdog window.
-    pub const WATCHDOG: u32 = 1;
-    /// A controller stopped (its process is gone).
-    pub const PEER_LOST: u32 = 2;
-    /// A channel's estimated temperature went above `safety.t_hat_max_c`.
-    pub const OVER_TEMP: u32 = 4;
-    /// A channel's measured displacement left `[safety.y_min_m, safety.y_max_m]`.
-    pub const STROKE: u32 = 8;
-
-    const NAMES: [(u32, &str); 4] =
-        [(WATCHDOG, "watchdog"), (PEER_LOST, "peer lost"), (OVER_TEMP, "over-temperature"), (STROKE, "stroke limit")];
-
-    /// Names of the bits set in `bits`.
-    pub fn names(bits: u32) -> Vec<&'static str> {
-        NAMES.iter().filter(|(b, _)| bits & b != 0).map(|(_, n)| *n).collect()
-    }
-
-    /// The bits as a comma-separated list, without allocating (for the loop's log lines).
-    pub struct Names(pub u32);
-
-    impl core::fmt::Display for Names {
-        fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-            let mut first = true;
-            for (b, n) in NAMES {
-                if self.0 & b != 0 {
-                    write!(f, "{}{n}", if first { "" } else { ", " })?;
-                    first = false;
-                }
-            }
-            Ok(())
-        }
-    }
-}
-
 /// A request to supply-proc (`smactl reset`), and its answer on the reply service.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("sma::SupplyControl")]
+#[derive(Debug, Clone, Copy)]
 pub struct SupplyControl {
     /// Request number (the answer carries the same).
     pub seq: u64,
@@ -196,8 +192,7 @@ pub mod control {
 
 /// The simulated DAC: supply-proc's programming voltages for the rig in daq-proc.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("sma::SimDac<64>")]
+#[derive(Debug, Clone, Copy)]
 pub struct SimDac {
     /// DAQ tick the voltages answer.
     pub seq: u64,
@@ -209,8 +204,7 @@ pub struct SimDac {
 
 /// A process's health, published at 1 Hz.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("sma::Health")]
+#[derive(Debug, Clone, Copy)]
 pub struct Health {
     /// Process id.
     pub pid: u32,
@@ -238,8 +232,7 @@ pub struct Health {
 /// logger-proc's progress: the newest DAQ frame it has taken. In lockstep daq-proc waits
 /// while the logger lags (there is no deadline to protect); in realtime nothing waits for it.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("sma::LoggerProgress")]
+#[derive(Debug, Clone, Copy)]
 pub struct LoggerProgress {
     /// Newest DAQ seq taken.
     pub daq_seq: u64,
@@ -257,40 +250,86 @@ pub mod role {
     pub const LOGGER: u32 = 4;
 }
 
-impl CtrlState {
-    /// Store one channel's tick telemetry (the one mapping from the law's output to the wire).
-    #[inline]
-    pub fn set_channel(&mut self, ch: usize, o: &sma_law::TickOutput) {
-        self.r[ch] = o.r;
-        self.y[ch] = o.y;
-        self.y_hat[ch] = o.y_hat;
-        self.t_hat[ch] = o.t_hat;
-        self.t_r[ch] = o.t_r;
-        self.u[ch] = o.u;
-        self.i_cmd[ch] = o.i_cmd;
-        self.eps[ch] = o.eps;
+// SAFETY: repr(C), integers and floats only, no padding (sizes tested below).
+unsafe impl WireType for DaqFrame {
+    const TYPE_NAME: &'static str = "sma::DaqFrame<64>";
+}
+impl DaqFrame {
+    /// All fields zero.
+    pub fn zeroed() -> Self {
+        <Self as WireType>::zeroed()
     }
 }
-
-macro_rules! zeroed {
-    ($t:ty) => {
-        impl $t {
-            /// All fields zero.
-            pub fn zeroed() -> Self {
-                // SAFETY: plain-old-data of integers and floats; all-zero bytes are valid.
-                unsafe { core::mem::zeroed() }
-            }
-        }
-    };
+// SAFETY: repr(C), integers and floats only, no padding (sizes tested below).
+unsafe impl WireType for SupplyCmd {
+    const TYPE_NAME: &'static str = "sma::SupplyCmd<64>";
 }
-zeroed!(DaqFrame);
-zeroed!(SupplyCmd);
-zeroed!(CtrlState);
-zeroed!(SupplyState);
-zeroed!(SimDac);
-zeroed!(Health);
-zeroed!(LoggerProgress);
-zeroed!(SupplyControl);
+impl SupplyCmd {
+    /// All fields zero.
+    pub fn zeroed() -> Self {
+        <Self as WireType>::zeroed()
+    }
+}
+// SAFETY: repr(C), integers and floats only, no padding (sizes tested below).
+unsafe impl WireType for CtrlState {
+    const TYPE_NAME: &'static str = "sma::CtrlState<64>";
+}
+impl CtrlState {
+    /// All fields zero.
+    pub fn zeroed() -> Self {
+        <Self as WireType>::zeroed()
+    }
+}
+// SAFETY: repr(C), integers and floats only, no padding (sizes tested below).
+unsafe impl WireType for SupplyState {
+    const TYPE_NAME: &'static str = "sma::SupplyState<64>";
+}
+impl SupplyState {
+    /// All fields zero.
+    pub fn zeroed() -> Self {
+        <Self as WireType>::zeroed()
+    }
+}
+// SAFETY: repr(C), integers and floats only, no padding (sizes tested below).
+unsafe impl WireType for SupplyControl {
+    const TYPE_NAME: &'static str = "sma::SupplyControl";
+}
+impl SupplyControl {
+    /// All fields zero.
+    pub fn zeroed() -> Self {
+        <Self as WireType>::zeroed()
+    }
+}
+// SAFETY: repr(C), integers and floats only, no padding (sizes tested below).
+unsafe impl WireType for SimDac {
+    const TYPE_NAME: &'static str = "sma::SimDac<64>";
+}
+impl SimDac {
+    /// All fields zero.
+    pub fn zeroed() -> Self {
+        <Self as WireType>::zeroed()
+    }
+}
+// SAFETY: repr(C), integers and floats only, no padding (sizes tested below).
+unsafe impl WireType for Health {
+    const TYPE_NAME: &'static str = "sma::Health";
+}
+impl Health {
+    /// All fields zero.
+    pub fn zeroed() -> Self {
+        <Self as WireType>::zeroed()
+    }
+}
+// SAFETY: repr(C), integers and floats only, no padding (sizes tested below).
+unsafe impl WireType for LoggerProgress {
+    const TYPE_NAME: &'static str = "sma::LoggerProgress";
+}
+impl LoggerProgress {
+    /// All fields zero.
+    pub fn zeroed() -> Self {
+        <Self as WireType>::zeroed()
+    }
+}
 
 #[cfg(test)]
 mod tests {
@@ -322,14 +361,21 @@ mod tests {
 
     #[test]
     fn type_names_are_stable_and_carry_the_channel_limit() {
-        let n = unsafe { <DaqFrame as ZeroCopySend>::type_name() };
-        assert_eq!(n, "sma::DaqFrame<64>");
-        assert!(unsafe { <SupplyCmd as ZeroCopySend>::type_name() }.contains(&MAX_CHANNELS.to_string()));
+        assert_eq!(DaqFrame::TYPE_NAME, "sma::DaqFrame<64>");
+        for n in [SupplyCmd::TYPE_NAME, CtrlState::TYPE_NAME, SupplyState::TYPE_NAME, SimDac::TYPE_NAME] {
+            assert!(n.contains(&MAX_CHANNELS.to_string()), "{n}");
+        }
     }
 
     #[test]
-    fn max_channels_is_at_least_64() {
-        assert!(MAX_CHANNELS >= 64);
-        assert_eq!(MAX_CHANNELS, crate::config::MAX_CHANNELS);
+    fn bytes_round_trip_and_refuse_a_wrong_size() {
+        let mut f = DaqFrame::zeroed();
+        f.seq = 7;
+        f.y_m[3] = 1.5;
+        let mut g = DaqFrame::zeroed();
+        assert!(g.set_from_bytes(f.as_bytes()));
+        assert_eq!((g.seq, g.y_m[3]), (7, 1.5));
+        assert!(!g.set_from_bytes(&f.as_bytes()[1..]), "one byte short");
+        assert_eq!(g.seq, 7, "a refused copy leaves the value as it was");
     }
 }

@@ -6,8 +6,8 @@
 //! paper-matched, 1 kHz; about 30 s). HEADROOM sets `controller.kp.headroom` (default: the
 //! default mode's).
 
-use shared::config::{ControllerMode, ReferenceConfig};
-use shared::Config;
+use sma_settings::config::{ControllerMode, ReferenceConfig};
+use sma_settings::Config;
 use smactl::sweep::{self, SweepArgs};
 
 fn main() -> anyhow::Result<()> {

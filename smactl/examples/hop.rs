@@ -16,10 +16,11 @@
 //! every page the receive path touches after it costs a page walk. The difference between
 //! the two columns is what that costs each transport.
 
-use shared::ipc::{self, In, IpcConfig, Out, WaitTimer};
-use shared::rt::RtConfig;
-use shared::wire::{SupplyCmd, MAX_CHANNELS};
-use smactl::bench::Bytes;
+use sma_ipc::{self as ipc, In, IpcConfig, Out};
+use sma_os::rt::RtConfig;
+use sma_os::WaitTimer;
+use sma_wire::WireType;
+use sma_wire::{SupplyCmd, MAX_CHANNELS};
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -47,7 +48,7 @@ impl Transport {
 /// The sender's CPU (the machine's last), and the receiver's: the same unless
 /// `HOP_RECEIVER_CPU` names another (a wake-up across CPUs then).
 fn cpu_of(receiver: bool) -> usize {
-    let last = shared::rt::machine_cpus() - 1;
+    let last = sma_os::rt::machine_cpus() - 1;
     let other = std::env::var("HOP_RECEIVER_CPU").ok().and_then(|v| v.parse().ok());
     if receiver {
         other.unwrap_or(last)
@@ -102,12 +103,12 @@ fn receive(t: Transport, tag: &str, sock: &Path, n: u64) -> Result<Vec<u64>, Str
             let mut idle = 0;
             'outer: while idle < 2000 {
                 // as supply-proc: the deadline falls after the sender's next tick
-                if !rx.wait_until(&mut timer, ipc::now_ns() + PERIOD_NS * 3 / 2) {
+                if !rx.wait_until(&mut timer, sma_os::now_ns() + PERIOD_NS * 3 / 2) {
                     idle += 1;
                 }
                 while let Some(cmd) = rx.take_ref().map_err(|e| e.to_string())? {
                     idle = 0;
-                    let t_in = ipc::now_ns();
+                    let t_in = sma_os::now_ns();
                     if account(&cmd, t_in, &mut lat) {
                         break 'outer;
                     }
@@ -123,9 +124,9 @@ fn receive(t: Transport, tag: &str, sock: &Path, n: u64) -> Result<Vec<u64>, Str
             let mut idle = 0;
             while idle < 2000 {
                 match rx.recv(&mut buf) {
-                    Ok(k) if cmd.set_from(&buf[..k]) => {
+                    Ok(k) if cmd.set_from_bytes(&buf[..k]) => {
                         idle = 0;
-                        let t_in = ipc::now_ns();
+                        let t_in = sma_os::now_ns();
                         if account(&cmd, t_in, &mut lat) {
                             break;
                         }
@@ -150,14 +151,14 @@ fn send(t: Transport, tag: &str, sock: &Path, n: u64, touch: &mut [u8]) -> Resul
         Transport::Iox => {
             let node = ipc::node(&cfg, "hop_send").map_err(|e| e.to_string())?;
             let tx = Out::<SupplyCmd>::open(&node, &cfg.service(SERVICE), 1).map_err(|e| e.to_string())?;
-            if !shared::proc::wait_for(5.0, || sock.exists() && tx.subscribers() >= 1) {
+            if !sma_runtime::proc::wait_for(5.0, || sock.exists() && tx.subscribers() >= 1) {
                 return Err("the iceoryx2 receiver did not appear within 5 s".into());
             }
             tx.update_connections();
             iox = Some((node, tx));
         }
         Transport::Uds => {
-            if !shared::proc::wait_for(5.0, || sock.exists()) {
+            if !sma_runtime::proc::wait_for(5.0, || sock.exists()) {
                 return Err(format!("{} did not appear within 5 s", sock.display()));
             }
             let tx = UnixDatagram::unbound().map_err(|e| e.to_string())?;
@@ -165,7 +166,7 @@ fn send(t: Transport, tag: &str, sock: &Path, n: u64, touch: &mut [u8]) -> Resul
             uds = Some(tx);
         }
     }
-    let t0 = ipc::now_ns() + 20 * PERIOD_NS;
+    let t0 = sma_os::now_ns() + 20 * PERIOD_NS;
     // the tick's work: the memory walk, then every channel's command, estimate and stroke
     // written, as the control law writes them (into the chunk itself for iceoryx2, as
     // ctrl-proc does: Out::publish_in_place; into the value the socket copies otherwise)
@@ -179,21 +180,21 @@ fn send(t: Transport, tag: &str, sock: &Path, n: u64, touch: &mut [u8]) -> Resul
         c.seq = k;
     };
     for k in 0..n + WARMUP {
-        ipc::sleep_until_ns(t0 + k * PERIOD_NS);
+        sma_os::sleep_until_ns(t0 + k * PERIOD_NS);
         for line in touch.chunks_mut(64) {
             line[0] = line[0].wrapping_add(1);
         }
         if let Some((_, tx)) = &iox {
             tx.publish_in_place(&cmd, |c| {
                 fill(c, k);
-                c.t_ctrl_publish_ns = ipc::now_ns();
+                c.t_ctrl_publish_ns = sma_os::now_ns();
                 Some(true)
             })
             .map_err(|e| e.to_string())?;
         }
         if let Some(tx) = &uds {
             fill(&mut cmd, k);
-            cmd.t_ctrl_publish_ns = ipc::now_ns();
+            cmd.t_ctrl_publish_ns = sma_os::now_ns();
             tx.send(cmd.as_bytes()).map_err(|e| e.to_string())?;
         }
     }
@@ -201,7 +202,7 @@ fn send(t: Transport, tag: &str, sock: &Path, n: u64, touch: &mut [u8]) -> Resul
 }
 
 /// Say what of the real-time settings did not take (the figures mean little then).
-fn report(st: shared::rt::RtStatus) {
+fn report(st: sma_os::rt::RtStatus) {
     for p in &st.problems {
         eprintln!("hop: {p}");
     }
@@ -230,7 +231,7 @@ fn run_case(t: Transport, processes: bool, n: u64, touch: &mut [u8], dir: &Path,
     } else {
         let (tag2, sock2) = (tag.clone(), sock.clone());
         let h = std::thread::spawn(move || {
-            report(shared::rt::apply(&rt(true, false), "hop receiver")?);
+            report(sma_os::rt::apply(&rt(true, false), "hop receiver")?);
             receive(t, &tag2, &sock2, n)
         });
         send(t, &tag, &sock, n, touch)?;
@@ -254,7 +255,7 @@ fn main() {
         // the receiver process: --recv TRANSPORT TAG SOCK N OUT
         let t = if args[2] == "iox" { Transport::Iox } else { Transport::Uds };
         let n: u64 = args[5].parse().unwrap_or(1000);
-        let r = shared::rt::apply(&rt(true, true), "hop receiver").and_then(|st| {
+        let r = sma_os::rt::apply(&rt(true, true), "hop receiver").and_then(|st| {
             report(st);
             receive(t, &args[3], Path::new(&args[4]), n)
         });
@@ -272,7 +273,7 @@ fn main() {
     }
     let n: u64 = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(20_000);
     let touch_kb: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(512);
-    match shared::rt::apply(&rt(false, true), "hop sender") {
+    match sma_os::rt::apply(&rt(false, true), "hop sender") {
         Ok(st) => report(st),
         Err(e) => eprintln!("hop: {e}"),
     }

@@ -8,7 +8,7 @@ fn main() {
         eprintln!("usage: tick_cost CONFIG.toml");
         std::process::exit(2);
     };
-    let cfg = shared::Config::load(std::path::Path::new(&path)).unwrap_or_else(|e| {
+    let cfg = sma_settings::Config::load(std::path::Path::new(&path)).unwrap_or_else(|e| {
         eprintln!("{e}");
         std::process::exit(2)
     });

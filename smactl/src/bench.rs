@@ -10,10 +10,10 @@
 //!   pinning, no mlockall).
 //! - `uds`: the same three stages, with the same payloads (the wire structs' bytes), the same
 //!   per-tick work on the path to the output (the same rig, the same
-//!   [`shared::tick::CtrlTick`], the same validation and safety guards before the write) and
+//!   [`ctrl_proc::tick::CtrlTick`], the same validation and safety guards before the write) and
 //!   the same priorities and CPUs, over Unix datagram sockets: a blocking receive with a
 //!   timeout of one period wakes each stage, as the pipeline's futex wait
-//!   ([`shared::wake`]) does.
+//!   ([`sma_os::wake`]) does.
 //!
 //! Latency is t_sample -> t_apply (CLOCK_MONOTONIC across processes). A deadline miss is
 //! counted per stage that missed: the DAQ waking more than one period late, or a tick's
@@ -21,13 +21,16 @@
 
 use crate::up;
 use anyhow::Context;
+use ctrl_proc::tick::CtrlTick;
+use daq_proc::fill_frame;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
-use shared::config::{ClockMode, Config};
-use shared::ipc;
-use shared::proc::CommonArgs;
-use shared::tick::{ccdf, fill_frame, gap, latency_histogram, CtrlTick, Percentiles, Rejections};
-use shared::wire::{DaqFrame, SimDac, SupplyCmd, MAX_CHANNELS};
+use sma_runtime::proc::CommonArgs;
+use sma_runtime::stats::{ccdf, gap, latency_histogram, Percentiles};
+use sma_safety::Rejections;
+use sma_settings::config::{ClockMode, Config};
+use sma_wire::WireType;
+use sma_wire::{DaqFrame, SimDac, SupplyCmd, MAX_CHANNELS};
 use std::collections::BTreeMap;
 use std::os::fd::AsRawFd;
 use std::os::unix::net::UnixDatagram;
@@ -297,7 +300,7 @@ pub const MIN_SEGMENT_S: f64 = 1.0;
 
 /// The configuration every path runs: the realtime pipeline on the simulated rig.
 pub fn bench_config(a: &BenchArgs) -> anyhow::Result<Config> {
-    let mut cfg = shared::proc::resolve_config(a.config.as_deref(), if a.config.is_none() { Some("fish-wave") } else { None })
+    let mut cfg = sma_runtime::proc::resolve_config(a.config.as_deref(), if a.config.is_none() { Some("fish-wave") } else { None })
         .map_err(anyhow::Error::msg)?;
     if a.channels == 0 || a.channels > MAX_CHANNELS {
         anyhow::bail!("--channels {}: must be 1..{MAX_CHANNELS}", a.channels);
@@ -313,7 +316,7 @@ pub fn bench_config(a: &BenchArgs) -> anyhow::Result<Config> {
     cfg.run.clock = ClockMode::Realtime;
     cfg.pipeline.logger = false;
     cfg.pipeline.ctrl_instances.clear();
-    let n_cpu = shared::rt::machine_cpus();
+    let n_cpu = sma_os::rt::machine_cpus();
     let cpus = a.cpus.clone().unwrap_or_else(|| vec![n_cpu - 1]);
     for r in [&mut cfg.rt.daq, &mut cfg.rt.ctrl, &mut cfg.rt.supply] {
         r.enabled = true;
@@ -328,7 +331,7 @@ pub fn bench_config(a: &BenchArgs) -> anyhow::Result<Config> {
 fn machine() -> String {
     let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
     let model = cpuinfo.lines().find_map(|l| l.strip_prefix("model name").map(|r| r.trim_start_matches([' ', '\t', ':']).to_string()));
-    let n = shared::rt::machine_cpus();
+    let n = sma_os::rt::machine_cpus();
     let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").map(|s| s.trim().to_string()).unwrap_or_default();
     let virt = Command::new("systemd-detect-virt")
         .output()
@@ -572,7 +575,7 @@ fn pool(mut parts: Vec<(PathFigures, Hists)>) -> PathFigures {
     let mut merged: BTreeMap<String, hdrhistogram::Histogram<u64>> = BTreeMap::new();
     for (_, h) in &parts {
         for (k, c) in h {
-            shared::tick::add_counts(merged.entry(k.clone()).or_insert_with(latency_histogram), c);
+            sma_runtime::stats::add_counts(merged.entry(k.clone()).or_insert_with(latency_histogram), c);
         }
     }
     let e2e = merged.remove("end_to_end").unwrap_or_else(latency_histogram);
@@ -595,7 +598,7 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
     std::fs::create_dir_all(&a.workdir)?;
     let cfg_path = a.workdir.join("bench.toml");
     std::fs::write(&cfg_path, cfg.to_toml())?;
-    ipc::install_signal_handlers();
+    sma_os::install_signal_handlers();
     let step = |s: &str| eprintln!("bench: {s} ({} channels, {} Hz, {} s)", cfg.run.channels, cfg.run.rate_hz, cfg.run.duration_s);
 
     step("floor: timer wake-up latency");
@@ -628,7 +631,7 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
     let (mut iox_parts, mut uds_parts) = (Vec::new(), Vec::new());
     let mut pairs = Vec::new();
     for i in 0..segments {
-        if ipc::stop_requested() {
+        if sma_os::stop_requested() {
             break;
         }
         let seg = |what: &str| {
@@ -666,12 +669,12 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
         if uds_first {
             run_uds_segment(&mut uds_parts)?;
         }
-        if ipc::stop_requested() {
+        if sma_os::stop_requested() {
             break;
         }
         seg("iceoryx2 pipeline, real-time on");
         iox_parts.push(run_iceoryx2(&seg_path, &seg_cfg, &a.workdir.join(format!("iceoryx2-{i}")), false, None, None)?);
-        if with_uds && !uds_first && !ipc::stop_requested() {
+        if with_uds && !uds_first && !sma_os::stop_requested() {
             run_uds_segment(&mut uds_parts)?;
         }
         if let (Some((x, _)), Some((y, _))) = (iox_parts.last(), uds_parts.last()) {
@@ -697,7 +700,7 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
     let iox = pool(iox_parts);
     let uds = if uds_parts.is_empty() { None } else { Some(pool(uds_parts)) };
     let compute = iox.hops.get("ctrl_compute").cloned().unwrap_or_default();
-    let nort = if a.skip_nort || ipc::stop_requested() {
+    let nort = if a.skip_nort || sma_os::stop_requested() {
         None
     } else {
         step("iceoryx2 pipeline, real-time off");
@@ -705,7 +708,7 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
     };
     let mut sweep = Vec::new();
     for &r in &a.sweep {
-        if ipc::stop_requested() {
+        if sma_os::stop_requested() {
             break;
         }
         eprintln!("bench: sweep {r} Hz, {} s", a.sweep_duration_s);
@@ -894,35 +897,6 @@ pub fn plot(r: &BenchReport, path: &Path) -> anyhow::Result<()> {
 // ---------------------------------------------------------------------------------------
 // The stages (hidden subcommand `smactl bench-stage ROLE`).
 
-/// Wire structs sent as raw bytes over the sockets (the bench's socket chain, and
-/// `examples/hop`).
-///
-/// # Safety
-/// Implementors are `#[repr(C)]`, `Copy`, without padding bytes, and every bit pattern is a
-/// valid value (only integers and floats): the same properties iceoryx2's zero-copy transport
-/// and the ros1msg recording schemas rely on.
-pub unsafe trait Bytes: Copy {
-    fn as_bytes(&self) -> &[u8] {
-        // SAFETY: Self is padding-free plain data (trait contract), so all size_of bytes are initialised.
-        unsafe { std::slice::from_raw_parts(self as *const Self as *const u8, std::mem::size_of::<Self>()) }
-    }
-    /// Overwrite `self` from exactly `size_of::<Self>()` bytes; false on a size mismatch.
-    fn set_from(&mut self, b: &[u8]) -> bool {
-        if b.len() != std::mem::size_of::<Self>() {
-            return false;
-        }
-        // SAFETY: sizes match, and any bit pattern is a valid Self (trait contract).
-        unsafe { std::ptr::copy_nonoverlapping(b.as_ptr(), self as *mut Self as *mut u8, b.len()) };
-        true
-    }
-}
-// SAFETY: repr(C) plain-data wire types (see shared::wire), no padding, no invalid bit patterns.
-unsafe impl Bytes for DaqFrame {}
-// SAFETY: as above.
-unsafe impl Bytes for SupplyCmd {}
-// SAFETY: as above.
-unsafe impl Bytes for SimDac {}
-
 /// A bound datagram socket for receiving and a connected one for sending.
 struct Link {
     rx: UnixDatagram,
@@ -937,7 +911,7 @@ impl Link {
         let rx = UnixDatagram::bind(&mine).map_err(|e| format!("{}: {e}", mine.display()))?;
         rx.set_read_timeout(Some(wait)).map_err(|e| e.to_string())?;
         let theirs = dir.join(peer);
-        if !shared::proc::wait_for(timeout_s, || theirs.exists()) {
+        if !sma_runtime::proc::wait_for(timeout_s, || theirs.exists()) {
             return Err(format!("peer socket {} did not appear within {timeout_s} s", theirs.display()));
         }
         let tx = UnixDatagram::unbound().map_err(|e| e.to_string())?;
@@ -946,24 +920,24 @@ impl Link {
     }
     /// Send without blocking: a full receiver queue drops the sample (counted), as
     /// iceoryx2's safe overflow would.
-    fn send<T: Bytes>(&mut self, v: &T) {
+    fn send<T: WireType>(&mut self, v: &T) {
         use nix::sys::socket::{send, MsgFlags};
         if send(self.tx.as_raw_fd(), v.as_bytes(), MsgFlags::MSG_DONTWAIT).is_err() {
             self.drops += 1;
         }
     }
     /// Block up to the read timeout for one datagram.
-    fn recv_wait<T: Bytes>(&self, buf: &mut [u8], out: &mut T) -> bool {
+    fn recv_wait<T: WireType>(&self, buf: &mut [u8], out: &mut T) -> bool {
         match self.rx.recv(buf) {
-            Ok(n) => out.set_from(&buf[..n]),
+            Ok(n) => out.set_from_bytes(&buf[..n]),
             Err(_) => false,
         }
     }
     /// One datagram if there is one, without blocking.
-    fn recv_now<T: Bytes>(&self, buf: &mut [u8], out: &mut T) -> bool {
+    fn recv_now<T: WireType>(&self, buf: &mut [u8], out: &mut T) -> bool {
         use nix::sys::socket::{recv, MsgFlags};
         match recv(self.rx.as_raw_fd(), buf, MsgFlags::MSG_DONTWAIT) {
-            Ok(n) => out.set_from(&buf[..n]),
+            Ok(n) => out.set_from_bytes(&buf[..n]),
             Err(_) => false,
         }
     }
@@ -987,13 +961,13 @@ struct StageSummary {
     /// The histograms behind `end_to_end` and `hops`.
     #[serde(default)]
     histograms: Hists,
-    rt: shared::rt::RtStatus,
+    rt: sma_os::rt::RtStatus,
 }
 
 /// Run one benchmark stage (a child of `smactl bench`).
 pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path, phase_ns: u64) -> anyhow::Result<()> {
     let cfg = Config::load(cfg_path).map_err(|e| anyhow::anyhow!("{e}"))?;
-    ipc::install_signal_handlers();
+    sma_os::install_signal_handlers();
     let period_ns = (1e9 / cfg.run.rate_hz).round() as u64;
     let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
     let wait = Duration::from_nanos(period_ns.max(100_000));
@@ -1002,16 +976,16 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path, phase_ns: 
     let mut buf = vec![0u8; 64 * 1024];
     match role {
         "floor" => {
-            out.rt = shared::rt::apply(&cfg.rt.daq, "bench floor").map_err(anyhow::Error::msg)?;
+            out.rt = sma_os::rt::apply(&cfg.rt.daq, "bench floor").map_err(anyhow::Error::msg)?;
             let mut h = latency_histogram();
-            let t0 = ipc::now_ns() + 10 * period_ns;
+            let t0 = sma_os::now_ns() + 10 * period_ns;
             for k in 0..n_ticks {
-                if ipc::stop_requested() {
+                if sma_os::stop_requested() {
                     break;
                 }
                 let deadline = t0 + k * period_ns;
-                ipc::sleep_until_ns(deadline);
-                let lat = ipc::now_ns().saturating_sub(deadline);
+                sma_os::sleep_until_ns(deadline);
+                let lat = sma_os::now_ns().saturating_sub(deadline);
                 h.saturating_record(lat.max(1));
                 if lat > period_ns {
                     out.deadline_misses += 1;
@@ -1030,7 +1004,7 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path, phase_ns: 
             let dt = 1.0 / cfg.run.rate_hz;
             let mut rig = sma_plant::Rig::new(&cfg.rig, n).map_err(|e| anyhow::anyhow!("rig.{e}"))?;
             let mut link = Link::open(dir, "uds-daq.sock", "uds-ctrl.sock", wait, timeout).map_err(anyhow::Error::msg)?;
-            out.rt = shared::rt::apply(&cfg.rt.daq, "bench uds-daq").map_err(anyhow::Error::msg)?;
+            out.rt = sma_os::rt::apply(&cfg.rt.daq, "bench uds-daq").map_err(anyhow::Error::msg)?;
             // supply-proc's stage connects to us once our socket exists
             std::thread::sleep(Duration::from_millis(100));
             let mut samples = vec![sma_plant::Sample::default(); n];
@@ -1039,9 +1013,9 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path, phase_ns: 
             let mut d = SimDac::zeroed();
             let mut last_dac: Option<u64> = None;
             // daq-proc's clock, so that both chains pay the same for their timers
-            let mut ticker = ipc::Ticker::new(ipc::grid_tick(ipc::now_ns() + 5 * period_ns, period_ns, phase_ns), period_ns)?;
+            let mut ticker = sma_os::Ticker::new(sma_os::grid_tick(sma_os::now_ns() + 5 * period_ns, period_ns, phase_ns), period_ns)?;
             for k in 0..n_ticks {
-                if ipc::stop_requested() {
+                if sma_os::stop_requested() {
                     break;
                 }
                 let deadline = ticker.wait(k);
@@ -1059,10 +1033,10 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path, phase_ns: 
                 if k > 0 {
                     rig.advance(dt);
                 }
-                frame.t_sample_ns = ipc::now_ns();
+                frame.t_sample_ns = sma_os::now_ns();
                 rig.sample(&mut samples);
                 fill_frame(&mut frame, &samples, k, k as f64 * dt);
-                frame.t_publish_ns = ipc::now_ns();
+                frame.t_publish_ns = sma_os::now_ns();
                 link.send(&frame);
                 // as daq-proc: late when the frame left after its period
                 if frame.t_publish_ns > deadline + period_ns {
@@ -1076,22 +1050,22 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path, phase_ns: 
             let n = cfg.run.channels;
             let mut work = CtrlTick::new(&cfg, 0..n).map_err(anyhow::Error::msg)?;
             let mut link = Link::open(dir, "uds-ctrl.sock", "uds-supply.sock", wait, timeout).map_err(anyhow::Error::msg)?;
-            out.rt = shared::rt::apply(&cfg.rt.ctrl, "bench uds-ctrl").map_err(anyhow::Error::msg)?;
+            out.rt = sma_os::rt::apply(&cfg.rt.ctrl, "bench uds-ctrl").map_err(anyhow::Error::msg)?;
             let mut frame = DaqFrame::zeroed();
             let mut cmd = SupplyCmd::zeroed();
             cmd.ch_end = n as u32;
-            let mut st = shared::wire::CtrlState::zeroed();
+            let mut st = sma_wire::CtrlState::zeroed();
             st.ch_end = n as u32;
             let mut last: Option<u64> = None;
-            while !ipc::stop_requested() {
+            while !sma_os::stop_requested() {
                 if !link.recv_wait(&mut buf, &mut frame) {
                     continue;
                 }
-                let t_recv = ipc::now_ns();
+                let t_recv = sma_os::now_ns();
                 out.gaps += gap(&mut last, frame.seq);
                 work.step(&frame, &mut cmd, &mut st);
                 cmd.t_ctrl_recv_ns = t_recv;
-                cmd.t_ctrl_publish_ns = ipc::now_ns();
+                cmd.t_ctrl_publish_ns = sma_os::now_ns();
                 link.send(&cmd);
                 if cmd.t_ctrl_publish_ns > frame.t_sample_ns + period_ns {
                     out.deadline_misses += 1;
@@ -1104,69 +1078,52 @@ pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path, phase_ns: 
             let n = cfg.run.channels;
             let i_max: Vec<f64> = (0..n).map(|ch| cfg.law_params(ch).i_max.min(cfg.rig.supply.i_max)).collect();
             let mut link = Link::open(dir, "uds-supply.sock", "uds-daq.sock", wait, timeout).map_err(anyhow::Error::msg)?;
-            out.rt = shared::rt::apply(&cfg.rt.supply, "bench uds-supply").map_err(anyhow::Error::msg)?;
+            out.rt = sma_os::rt::apply(&cfg.rt.supply, "bench uds-supply").map_err(anyhow::Error::msg)?;
             let mut cmd = SupplyCmd::zeroed();
             let mut dac = SimDac::zeroed();
             let mut merged = [0.0f64; MAX_CHANNELS];
             let mut rej = Rejections::default();
-            let (mut h_e2e, mut h_dp, mut h_cr, mut h_cc, mut h_cs, mut h_ap, mut h_tr) = (
-                latency_histogram(),
-                latency_histogram(),
-                latency_histogram(),
-                latency_histogram(),
-                latency_histogram(),
-                latency_histogram(),
-                latency_histogram(),
-            );
+            // supply-proc's guards, the same core (the bench's scenario never trips them; its
+            // watchdogs are not driven here: the stage waits on the socket, not on deadlines)
+            let timing = sma_safety::Timing::new(true, cfg.run.rate_hz, cfg.run.duration_s, 5, 0, 1.0, 0);
+            let mut safety = sma_safety::SafetyCore::new(cfg.safety.clone(), timing, n, sma_os::now_ns());
+            let mut hops = sma_runtime::stats::Hops::new();
             let mut last: Option<u64> = None;
-            while !ipc::stop_requested() {
+            while !sma_os::stop_requested() {
                 if !link.recv_wait(&mut buf, &mut cmd) {
                     continue;
                 }
-                let recv = ipc::now_ns();
+                let recv = sma_os::now_ns();
                 out.gaps += gap(&mut last, cmd.seq);
                 rej.merge(&cmd, 0..n, &i_max, &mut merged);
-                // supply-proc's guards, checked before the write as there (a trip writes 0 A)
-                let safe = cfg.safety.holds(&cmd.t_hat_c[..n], &cmd.y_m[..n]);
-                if !safe {
+                if safety.check_command(cmd.seq, 0..n, &cmd.t_hat_c, &cmd.y_m).is_some() {
                     out.guard_trips += 1;
                 }
+                let allowed = safety.allows_output();
                 dac.seq = cmd.seq;
                 for ch in 0..n {
-                    dac.v_prog[ch] = if safe { merged[ch] * cfg.rig.supply.volts_per_amp } else { 0.0 };
+                    dac.v_prog[ch] = if allowed { merged[ch] * cfg.rig.supply.volts_per_amp } else { 0.0 };
                 }
-                let t_apply = ipc::now_ns();
+                let t_apply = sma_os::now_ns();
                 dac.t_apply_ns = t_apply;
                 link.send(&dac);
+                safety.applied(cmd.seq, t_apply);
                 out.applied += 1;
-                h_e2e.saturating_record(t_apply.saturating_sub(cmd.t_sample_ns).max(1));
-                h_dp.saturating_record(cmd.t_daq_publish_ns.saturating_sub(cmd.t_sample_ns).max(1));
-                h_cr.saturating_record(cmd.t_ctrl_recv_ns.saturating_sub(cmd.t_daq_publish_ns).max(1));
-                h_cc.saturating_record(cmd.t_ctrl_publish_ns.saturating_sub(cmd.t_ctrl_recv_ns).max(1));
-                h_cs.saturating_record(recv.saturating_sub(cmd.t_ctrl_publish_ns).max(1));
-                h_ap.saturating_record(t_apply.saturating_sub(recv).max(1));
                 let compute = cmd.t_ctrl_publish_ns.saturating_sub(cmd.t_ctrl_recv_ns);
-                h_tr.saturating_record(t_apply.saturating_sub(cmd.t_sample_ns).saturating_sub(compute).max(1));
+                hops.record_apply(cmd.t_sample_ns, cmd.t_ctrl_publish_ns, compute, recv, t_apply);
+                hops.record_upstream(cmd.t_sample_ns, cmd.t_daq_publish_ns, cmd.t_ctrl_recv_ns, cmd.t_ctrl_publish_ns);
                 if t_apply > cmd.t_sample_ns + period_ns {
                     out.deadline_misses += 1;
                 }
                 out.ticks += 1;
             }
             out.send_drops = link.drops;
-            out.end_to_end = Percentiles::of(&h_e2e);
-            out.ccdf = ccdf(&h_e2e);
-            for (k, h) in [
-                ("daq_publish", &h_dp),
-                ("ctrl_receive", &h_cr),
-                ("ctrl_compute", &h_cc),
-                ("supply_receive", &h_cs),
-                ("apply", &h_ap),
-                ("transport", &h_tr),
-            ] {
+            out.end_to_end = Percentiles::of(&hops.end_to_end);
+            out.ccdf = ccdf(&hops.end_to_end);
+            for (k, h) in hops.named() {
                 out.hops.insert(k.to_string(), Percentiles::of(h));
-                out.histograms.insert(k.to_string(), shared::tick::counts(h));
             }
-            out.histograms.insert("end_to_end".into(), shared::tick::counts(&h_e2e));
+            out.histograms = hops.counts().into_iter().map(|(k, v)| (k.to_string(), v)).collect();
         }
         other => anyhow::bail!("unknown bench stage `{other}` (floor, uds-daq, uds-ctrl, uds-supply)"),
     }
@@ -1186,7 +1143,7 @@ mod tests {
         let mut f = PathFigures::from_percentiles(&Percentiles::of(&h));
         f.deadline_misses = misses;
         f.stage_misses.insert("daq".into(), misses);
-        let c = shared::tick::counts(&h);
+        let c = sma_runtime::stats::counts(&h);
         (f, [("end_to_end".to_string(), c.clone()), ("apply".to_string(), c)].into_iter().collect())
     }
 

@@ -3,8 +3,8 @@
 //! maxdata), resolves every configured signal (range selection, calibration) and reads each
 //! input once. It never writes an output.
 
-use shared::Config;
 use sma_hw::{Board, Device, SubdeviceKind};
+use sma_settings::Config;
 
 fn describe(d: &dyn Device) -> String {
     let mut out = format!("{}: board {}, driver {}, {} subdevices\n", d.path(), d.board_name(), d.driver_name(), d.n_subdevices());

@@ -15,11 +15,11 @@ pub mod soak;
 pub mod sweep;
 pub mod up;
 
-use shared::Config;
+use sma_settings::Config;
 use std::path::Path;
 
 /// Resolve a `--config FILE` or `--scenario NAME` pair (fig11 when neither) into a validated
-/// configuration: `shared::proc::resolve_config`, the one the processes use.
+/// configuration: `sma_runtime::proc::resolve_config`, the one the processes use.
 pub fn resolve_config(config: Option<&Path>, scenario_name: Option<&str>) -> anyhow::Result<Config> {
-    shared::proc::resolve_config(config, scenario_name).map_err(anyhow::Error::msg)
+    sma_runtime::proc::resolve_config(config, scenario_name).map_err(anyhow::Error::msg)
 }

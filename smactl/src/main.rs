@@ -2,7 +2,7 @@
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use shared::scenario;
+use sma_settings::scenario;
 use smactl::sim::{self, CsvTrace, SimResult, TraceRow};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -51,7 +51,7 @@ enum Cmd {
     /// it with SIGTERM, print one summary.
     Up {
         #[command(flatten)]
-        common: shared::proc::CommonArgs,
+        common: sma_runtime::proc::CommonArgs,
         /// Write the combined summary as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -123,7 +123,7 @@ enum Cmd {
     /// (from the health services; exits non-zero if one is missing or a fault is latched).
     Status {
         #[command(flatten)]
-        common: shared::proc::CommonArgs,
+        common: sma_runtime::proc::CommonArgs,
         /// How long to listen (s; every process publishes its health once a second).
         #[arg(long, default_value_t = 1.5)]
         window: f64,
@@ -136,7 +136,7 @@ enum Cmd {
     /// no sample is lost.
     Soak {
         #[command(flatten)]
-        common: shared::proc::CommonArgs,
+        common: sma_runtime::proc::CommonArgs,
         /// Length (minutes).
         #[arg(long, default_value_t = 10.0)]
         minutes: f64,
@@ -188,7 +188,7 @@ enum Cmd {
     /// displacement within the stroke limits). Exits non-zero if any fault stays latched.
     Reset {
         #[command(flatten)]
-        common: shared::proc::CommonArgs,
+        common: sma_runtime::proc::CommonArgs,
     },
     /// Dry run of the hardware backend: open the configured comedi devices, print what they
     /// are (board, channels, ranges, maxdata) and read each configured input once, without
@@ -533,7 +533,7 @@ fn run() -> anyhow::Result<()> {
         Cmd::Reset { common } => {
             let cfg = common.load().map_err(anyhow::Error::msg)?;
             let a = smactl::ops::reset(&cfg, std::time::Duration::from_secs(2))?;
-            let names = |b: u32| shared::wire::fault::names(b).join(", ");
+            let names = |b: u32| sma_wire::FaultSet::from_bits(b).to_string();
             if a.fault == 0 {
                 println!("reset: no fault latched; outputs follow the controllers again");
             } else {
@@ -541,7 +541,7 @@ fn run() -> anyhow::Result<()> {
             }
         }
         Cmd::CheckHw { config } => {
-            let cfg = shared::Config::load(&config).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let cfg = sma_settings::Config::load(&config).map_err(|e| anyhow::anyhow!("{e}"))?;
             print!("{}", smactl::checkhw::check(&cfg)?);
         }
         Cmd::BenchStage { role, config, dir, summary, phase_ns } => smactl::bench::stage(&role, &config, &dir, &summary, phase_ns)?,
@@ -688,12 +688,12 @@ fn run() -> anyhow::Result<()> {
         Cmd::Replay { file, config, json } => {
             let rec = sma_recorder::read::Recording::open(&file).map_err(anyhow::Error::msg)?;
             let cfg = match &config {
-                Some(p) => shared::Config::load(p)?,
+                Some(p) => sma_settings::Config::load(p)?,
                 None => {
                     let text = rec.config_toml().ok_or_else(|| {
                         anyhow::anyhow!("{}: no recorded configuration (metadata `recording.config_toml`); give --config", file.display())
                     })?;
-                    shared::Config::parse(text, &format!("{} (recorded config)", file.display()), std::path::Path::new("."))?
+                    sma_settings::Config::parse(text, &format!("{} (recorded config)", file.display()), std::path::Path::new("."))?
                 }
             };
             let r = smactl::replay::replay(&rec, &cfg)?;

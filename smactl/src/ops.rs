@@ -2,9 +2,9 @@
 //! faults, from the health services) and `smactl reset` (ask supply-proc to clear the faults
 //! whose cause is gone).
 
-use shared::ipc::{self, names, In, Out};
-use shared::wire::{control, fault, Health, SupplyControl};
-use shared::Config;
+use sma_ipc::{self as ipc, names, In, Out};
+use sma_settings::Config;
+use sma_wire::{control, FaultSet, Health, SupplyControl};
 use std::time::{Duration, Instant};
 
 /// What `smactl status` found for one process.
@@ -71,7 +71,7 @@ pub fn status(cfg: &Config, window: Duration) -> anyhow::Result<Vec<ProcStatus>>
             max_interval_ms: h.map(|h| h.max_interval_ns as f64 / 1e6),
             loop_allocs: h.map(|h| h.loop_allocs),
             realtime: h.map(|h| h.realtime != 0),
-            faults: h.map(|h| fault::names(h.fault)).unwrap_or_default(),
+            faults: h.map(|h| FaultSet::from_bits(h.fault).iter().map(|f| f.name()).collect()).unwrap_or_default(),
         })
         .collect())
 }
@@ -106,12 +106,12 @@ pub fn reset(cfg: &Config, timeout: Duration) -> anyhow::Result<SupplyControl> {
     let node = ipc::node(&cfg.ipc, &format!("smactl-reset-{}", std::process::id())).map_err(|e| anyhow::anyhow!("{e}"))?;
     let reply = In::<SupplyControl>::open(&node, &cfg.ipc.service(names::SUPPLY_CONTROL_REPLY), 1).map_err(|e| anyhow::anyhow!("{e}"))?;
     let req_out = Out::<SupplyControl>::open(&node, &cfg.ipc.service(names::SUPPLY_CONTROL), 4).map_err(|e| anyhow::anyhow!("{e}"))?;
-    if !shared::proc::wait_for(timeout.as_secs_f64(), || req_out.subscribers() >= 1 && reply.publishers() >= 1) {
+    if !sma_runtime::proc::wait_for(timeout.as_secs_f64(), || req_out.subscribers() >= 1 && reply.publishers() >= 1) {
         anyhow::bail!("supply-proc is not running (nobody listens on `{}` with prefix {})", req_out.name(), cfg.ipc.prefix);
     }
     // let supply-proc's reply publisher see our subscriber
     std::thread::sleep(Duration::from_millis(50));
-    let seq = (ipc::now_ns() & 0xffff_ffff) | 1;
+    let seq = (sma_os::now_ns() & 0xffff_ffff) | 1;
     let req = SupplyControl { seq, command: control::RESET, fault: 0, refused: 0, answered: 0 };
     req_out.send(&req).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut ans = SupplyControl::zeroed();

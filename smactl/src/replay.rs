@@ -4,9 +4,9 @@
 //! give the same outputs.
 
 use serde::Serialize;
-use shared::Config;
 use sma_law::ChannelController;
 use sma_recorder::read::Recording;
+use sma_settings::Config;
 
 /// The comparison.
 #[derive(Debug, Clone, Serialize)]
@@ -37,7 +37,7 @@ pub fn replay(rec: &Recording, cfg: &Config) -> anyhow::Result<ReplayReport> {
     let ranges = cfg.ctrl_ranges();
     // recorded commands by tick, merged over the controller instances
     let max_seq = rec.daq.iter().map(|f| f.seq).max().unwrap_or(0) as usize;
-    let mut recorded = vec![[f64::NAN; shared::wire::MAX_CHANNELS]; max_seq + 1];
+    let mut recorded = vec![[f64::NAN; sma_wire::MAX_CHANNELS]; max_seq + 1];
     let mut have = vec![0usize; max_seq + 1];
     for c in &rec.cmd {
         let s = c.seq as usize;

@@ -12,12 +12,12 @@
 //! what the pictures show.
 
 use crate::plot::{draw_lines, ensure_font, Axes, Line};
+use ctrl_proc::tick::ChannelFigures;
 use plotters::prelude::*;
 use serde::Serialize;
-use shared::tick::ChannelFigures;
-use shared::wire::{CtrlState, SupplyState};
-use shared::Config;
 use sma_law::score::StreamScore;
+use sma_settings::Config;
+use sma_wire::{CtrlState, SupplyState};
 use std::path::Path;
 
 /// Points per plotted series, at most.
@@ -37,7 +37,7 @@ pub struct Metrics {
     /// Ticks in the recording.
     pub ticks: u64,
     /// End-to-end latency percentiles (pipeline recordings).
-    pub end_to_end: Option<shared::tick::Percentiles>,
+    pub end_to_end: Option<sma_runtime::stats::Percentiles>,
     /// Per channel.
     pub channels: Vec<ChannelFigures>,
 }
@@ -135,7 +135,7 @@ pub fn report(file: &Path, out: &Path, only: Option<&[usize]>) -> anyhow::Result
     let mut series = vec![Series::default(); n];
     let mut scores: Vec<StreamScore> = (0..n).map(|_| StreamScore::new(reference.fundamental())).collect();
     let mut max_i = vec![0.0f64; n];
-    let mut lat = shared::tick::latency_histogram();
+    let mut lat = sma_runtime::stats::latency_histogram();
     let mut ticks = 0u64;
     let decode = |data: &[u8], size: usize, topic: &str| -> anyhow::Result<()> {
         if data.len() != size {
@@ -318,9 +318,9 @@ pub fn report(file: &Path, out: &Path, only: Option<&[usize]>) -> anyhow::Result
         }
         root.present().map_err(|e| anyhow::anyhow!("overview.png: {e}"))?;
     }
-    let end_to_end = if lat.is_empty() { None } else { Some(shared::tick::Percentiles::of(&lat)) };
+    let end_to_end = if lat.is_empty() { None } else { Some(sma_runtime::stats::Percentiles::of(&lat)) };
     if !lat.is_empty() {
-        let c = shared::tick::ccdf(&lat);
+        let c = sma_runtime::stats::ccdf(&lat);
         let min_y = (1.0 / lat.len() as f64).max(1e-7) * 0.5;
         let pts: Vec<(f64, f64)> = c.iter().map(|&(x, y)| (x, y.max(min_y))).collect();
         let xr = (pts.first().map(|p| p.0).unwrap_or(1.0).max(0.1) * 0.8, pts.last().map(|p| p.0).unwrap_or(10.0) * 1.5);

@@ -4,10 +4,10 @@
 //! on the supplies, advance the rig by one control period.
 
 use serde::Serialize;
-use shared::Config;
 use sma_law::score;
 use sma_law::{ChannelController, KpModel, Reference, TickOutput};
 use sma_plant::{Rig, Sample, Truth};
+use sma_settings::Config;
 use std::io::Write;
 use std::time::Instant;
 
@@ -138,17 +138,17 @@ pub struct SimRecorder {
     rec: sma_recorder::Recorder,
     ch: [u16; 5],
     overview: sma_recorder::OverviewTopics,
-    daq: shared::wire::DaqFrame,
-    cmd: shared::wire::SupplyCmd,
-    st: shared::wire::CtrlState,
-    sup: shared::wire::SupplyState,
-    dac: shared::wire::SimDac,
+    daq: sma_wire::DaqFrame,
+    cmd: sma_wire::SupplyCmd,
+    st: sma_wire::CtrlState,
+    sup: sma_wire::SupplyState,
+    dac: sma_wire::SimDac,
 }
 
 impl SimRecorder {
     /// Create `path` with the run's configuration as metadata.
     pub fn create(path: &std::path::Path, cfg: &Config) -> anyhow::Result<Self> {
-        use shared::wire::*;
+        use sma_wire::*;
         let mut meta = std::collections::BTreeMap::new();
         meta.insert("config_toml".to_string(), cfg.to_toml());
         meta.insert("config_source".to_string(), cfg.source.clone());
@@ -185,7 +185,7 @@ impl SimRecorder {
     fn tick(&mut self, k: u64, t: f64, samples: &[Sample], outs: &[TickOutput], volts_per_amp: f64) -> anyhow::Result<()> {
         let ns = (t * 1e9).round() as u64;
         let seq = k as u32;
-        shared::tick::fill_frame(&mut self.daq, samples, k, t);
+        daq_proc::fill_frame(&mut self.daq, samples, k, t);
         self.daq.t_sample_ns = ns;
         self.daq.t_publish_ns = ns;
         self.cmd.seq = k;
@@ -200,7 +200,7 @@ impl SimRecorder {
             self.cmd.i_cmd_a[c] = o.i_cmd;
             self.cmd.t_hat_c[c] = o.t_hat;
             self.cmd.y_m[c] = samples[c].y;
-            self.st.set_channel(c, o);
+            ctrl_proc::tick::set_channel(&mut self.st, c, o);
             self.sup.i_applied_a[c] = o.i_cmd;
             self.sup.v_prog[c] = o.i_cmd * volts_per_amp;
             self.dac.v_prog[c] = o.i_cmd * volts_per_amp;
@@ -452,5 +452,5 @@ pub fn step_settling(times: &[f64], values: &[f64], r: &[f64], y: &[f64], dt: f6
 
 /// Load a MODEL.json file.
 pub fn load_model(path: &std::path::Path) -> anyhow::Result<KpModel> {
-    shared::config::load_model(path).map_err(anyhow::Error::msg)
+    sma_settings::config::load_model(path).map_err(anyhow::Error::msg)
 }

@@ -2,7 +2,7 @@
 //! resident memory once a second, to show that memory stays flat and no sample is lost.
 
 use serde::Serialize;
-use shared::proc::CommonArgs;
+use sma_runtime::proc::CommonArgs;
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -51,7 +51,7 @@ fn rss_kb(pid: u32) -> Option<u64> {
 pub fn soak(common: &CommonArgs, minutes: f64, workdir: &Path, growth_limit_kb: u64) -> anyhow::Result<SoakReport> {
     let mut common = common.clone();
     common.duration = Some(minutes * 60.0);
-    common.clock = Some(shared::config::ClockMode::Realtime);
+    common.clock = Some(sma_settings::config::ClockMode::Realtime);
     let cfg_run = common.load().map_err(anyhow::Error::msg)?;
     let start = Instant::now();
     let warm = Duration::from_secs_f64((5.0f64).min(minutes * 60.0 * 0.2));

@@ -15,9 +15,9 @@
 
 use crate::sim;
 use serde::Serialize;
-use shared::config::{ControllerMode, ReferenceConfig, Units};
-use shared::Config;
 use sma_plant::{Medium, Rig, Sample, Variant};
+use sma_settings::config::{ControllerMode, ReferenceConfig, Units};
+use sma_settings::Config;
 
 /// Sweep settings.
 #[derive(Debug, Clone)]
@@ -133,7 +133,7 @@ pub struct Sweep {
 
 /// The base config of `paper` or `default` on the sweep's rig.
 pub fn base_config(a: &SweepArgs, mode: ControllerMode) -> Config {
-    let mut c = shared::scenario::find("fig11").expect("built-in fig11").config();
+    let mut c = sma_settings::scenario::find("fig11").expect("built-in fig11").config();
     c.rig.medium = a.medium;
     c.rig.variant = a.variant;
     c.controller.mode = mode;

@@ -8,9 +8,8 @@
 //! on every output as it exits; the logger last so it sees everything.
 
 use serde_json::Value;
-use shared::ipc;
-use shared::proc::CommonArgs;
-use shared::Config;
+use sma_runtime::proc::CommonArgs;
+use sma_settings::Config;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -128,7 +127,7 @@ pub fn up_with(
             anyhow::bail!("{} not found beside smactl (build the workspace: cargo build --release)", bins.join(b).display());
         }
     }
-    ipc::install_signal_handlers();
+    sma_os::install_signal_handlers();
     std::fs::create_dir_all(workdir)?;
     let base_args = common.to_args();
     let mut procs: Vec<Proc> = Vec::new();
@@ -176,7 +175,7 @@ pub fn up_with(
         std::thread::sleep(Duration::from_millis(5));
         let running: Vec<(String, u32)> = procs.iter().filter(|p| p.status.is_none()).map(|p| (p.name.clone(), p.child.id())).collect();
         monitor(&running);
-        if ipc::stop_requested() {
+        if sma_os::stop_requested() {
             interrupted = true;
             break;
         }
@@ -340,7 +339,7 @@ pub fn print(report: &UpReport, cfg: &Config) {
 pub fn warnings(p: &serde_json::Map<String, Value>, cfg: &Config) -> Vec<String> {
     let mut w = Vec::new();
     let period_us = 1e6 / cfg.run.rate_hz;
-    if cfg.run.clock == shared::config::ClockMode::Realtime {
+    if cfg.run.clock == sma_settings::config::ClockMode::Realtime {
         for (name, v) in p.iter().filter(|(k, _)| k.starts_with("ctrl")) {
             let c_us = v["compute_p50_ns"].as_f64().unwrap_or(0.0) / 1e3;
             let ticks = v["stats"]["ticks"].as_f64().unwrap_or(0.0);
@@ -373,7 +372,7 @@ mod tests {
     fn a_controller_over_its_period_and_a_watchdog_trip_are_named() {
         let mut cfg = Config::default();
         cfg.run.rate_hz = 10_000.0;
-        cfg.run.clock = shared::config::ClockMode::Realtime;
+        cfg.run.clock = sma_settings::config::ClockMode::Realtime;
         let p: serde_json::Map<String, Value> = serde_json::from_str(
             r#"{"ctrl0": {"compute_p50_ns": 127000, "channels": [0, 64], "stats": {"ticks": 1000, "deadline_misses": 440}},
                 "ctrl1": {"compute_p50_ns": 30000, "channels": [64, 64], "stats": {"ticks": 1000, "deadline_misses": 0}},

@@ -80,6 +80,6 @@ fn calibrate_writes_alpha_and_beta_into_a_config() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("alpha =") && text.contains("beta ="), "{text}");
-    let cfg = shared::Config::load(&out_cfg).unwrap();
+    let cfg = sma_settings::Config::load(&out_cfg).unwrap();
     assert!((cfg.controller.alpha - 30.76).abs() / 30.76 < 0.1, "alpha {}", cfg.controller.alpha);
 }

@@ -58,8 +58,8 @@ impl Isolated {
         Isolated { prefix, root }
     }
     /// The IPC config these name.
-    pub fn ipc(&self) -> shared::ipc::IpcConfig {
-        shared::ipc::IpcConfig { prefix: self.prefix.clone(), root: self.root.clone(), service_root: "sma".into(), ..Default::default() }
+    pub fn ipc(&self) -> sma_ipc::IpcConfig {
+        sma_ipc::IpcConfig { prefix: self.prefix.clone(), root: self.root.clone(), service_root: "sma".into(), ..Default::default() }
     }
     /// `--ipc-prefix P --ipc-root R`.
     pub fn args(&self) -> Vec<String> {

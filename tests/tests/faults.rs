@@ -6,8 +6,8 @@
 
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
-use shared::wire::{fault, SimDac};
 use sma_tests::{bin, Isolated};
+use sma_wire::{Fault, SimDac};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
@@ -63,7 +63,7 @@ fn zero_after(dac: &[SimDac], t_ns: u64, period_ns: u64) -> Option<(f64, u64, u6
 
 /// The DAQ frames sampled between two times, and the longest gap between consecutive
 /// samples there (ns): a gap well over a period is the machine stalling, not the pipeline.
-fn frames_between(daq: &[shared::wire::DaqFrame], t0: u64, t1: u64) -> (usize, u64) {
+fn frames_between(daq: &[sma_wire::DaqFrame], t0: u64, t1: u64) -> (usize, u64) {
     let ts: Vec<u64> = daq.iter().map(|f| f.t_sample_ns).filter(|t| *t > t0 && *t < t1).collect();
     let gap = ts.windows(2).map(|w| w[1] - w[0]).max().unwrap_or(0).max(ts.first().map(|t| t - t0).unwrap_or(0));
     (ts.len(), gap)
@@ -96,7 +96,7 @@ fn a_trip_message_gives_supply_procs_own_stalls() {
 /// - daq-proc's longest time between two samples covers the watchdog's ticks.
 ///
 /// Any other fault, or a trip while daq-proc sampled on time, fails.
-fn healthy_but_for_stalls(phase: &str, cfg: &shared::Config, cfg_path: &Path, iso: &Isolated, supply_log: &Path) {
+fn healthy_but_for_stalls(phase: &str, cfg: &sma_settings::Config, cfg_path: &Path, iso: &Isolated, supply_log: &Path) {
     let json = supply_log.with_file_name("status.json");
     let json_s = json.display().to_string();
     let (ok, st) = smactl(&["status", "--json", &json_s], cfg_path, iso);
@@ -138,11 +138,11 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
     let _serial = sma_tests::serial();
     let iso = Isolated::new("faults");
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = shared::scenario::find("fish-wave").unwrap().config();
-    cfg.run.clock = shared::config::ClockMode::Realtime;
+    let mut cfg = sma_settings::scenario::find("fish-wave").unwrap().config();
+    cfg.run.clock = sma_settings::config::ClockMode::Realtime;
     for r in [&mut cfg.rt.daq, &mut cfg.rt.ctrl, &mut cfg.rt.supply] {
         r.enabled = true;
-        r.cpus = vec![shared::rt::machine_cpus() - 1];
+        r.cpus = vec![sma_os::rt::machine_cpus() - 1];
     }
     cfg.ipc = iso.ipc();
     cfg.pipeline.model_save_s = 1.0;
@@ -164,7 +164,7 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
     healthy_but_for_stalls("before the kill", &cfg, &cfg_path, &iso, &log("supply"));
 
     // 1. kill -9 of the controller
-    let t_kill = shared::ipc::now_ns();
+    let t_kill = sma_os::now_ns();
     signal(&procs.0[ctrl], Signal::SIGKILL);
     let _ = procs.0[ctrl].wait();
     std::thread::sleep(Duration::from_millis(500));
@@ -175,7 +175,7 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
     // the killed controller left its checkpoints (saved every second, adapted weights)
     let w0 = cfg.controller.kp.w0;
     for ch in 0..64 {
-        let m = shared::config::load_model(&shared::checkpoint::path(&models, ch))
+        let m = sma_settings::config::load_model(&ctrl_proc::checkpoint::path(&models, ch))
             .unwrap_or_else(|e| panic!("checkpoint of channel {ch}: {e}"));
         assert!(m.weights().iter().any(|w| (w - w0).abs() > 1e-9), "channel {ch}: checkpoint holds adapted weights");
     }
@@ -184,12 +184,12 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
     std::thread::sleep(Duration::from_secs(2));
     let (ok, out) = smactl(&["reset"], &cfg_path, &iso);
     assert!(ok, "reset with the controller back: {out}");
-    let t_reset = shared::ipc::now_ns();
+    let t_reset = sma_os::now_ns();
     std::thread::sleep(Duration::from_secs(2));
     healthy_but_for_stalls("before the hang", &cfg, &cfg_path, &iso, &log("supply"));
 
     // 2. SIGSTOP of the controller (a hang)
-    let t_stop = shared::ipc::now_ns();
+    let t_stop = sma_os::now_ns();
     signal(&procs.0[ctrl], Signal::SIGSTOP);
     std::thread::sleep(Duration::from_millis(500));
     signal(&procs.0[ctrl], Signal::SIGCONT);
@@ -200,7 +200,7 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
     healthy_but_for_stalls("before daq-proc's kill", &cfg, &cfg_path, &iso, &log("supply"));
 
     // 3. kill -9 of daq-proc
-    let t_daq = shared::ipc::now_ns();
+    let t_daq = sma_os::now_ns();
     signal(&procs.0[daq], Signal::SIGKILL);
     let _ = procs.0[daq].wait();
     std::thread::sleep(Duration::from_millis(500));
@@ -246,7 +246,7 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
         }
     }
     // while latched every applied output is 0 A; after the reset outputs follow the controller again
-    let latched: Vec<_> = r.supply.iter().filter(|s| s.fault & fault::WATCHDOG != 0).collect();
+    let latched: Vec<_> = r.supply.iter().filter(|s| s.fault & Fault::Watchdog.bit() != 0).collect();
     assert!(!latched.is_empty(), "ticks applied while the fault was latched (the new controller before the reset)");
     assert!(latched.iter().all(|s| s.i_applied_a[..64].iter().all(|a| *a == 0.0)), "a latched fault writes 0 A only");
     let resumed: Vec<_> = r.supply.iter().filter(|s| s.t_apply_ns > t_reset && s.t_apply_ns < t_stop && s.fault == 0).collect();

@@ -1,10 +1,10 @@
 //! The paper's experiments on the paper-matched presets, with the paper's law exactly as
 //! design.md section 4 gives it, from a clean start (uniform weights, no prior knowledge).
 
-use shared::scenario;
+use sma_settings::scenario;
 use smactl::sim::{self, SimResult, TraceRow};
 
-fn run(name: &str, edit: impl FnOnce(&mut shared::Config)) -> SimResult {
+fn run(name: &str, edit: impl FnOnce(&mut sma_settings::Config)) -> SimResult {
     let mut cfg = scenario::find(name).unwrap().config();
     edit(&mut cfg);
     cfg.validate().unwrap();
@@ -75,7 +75,7 @@ fn fig11_is_robust_to_alpha_and_beta_halved_and_doubled() {
 
 /// fig11 after `setup`, calibrated and with alpha and beta each halved and doubled: the
 /// calibrated RMS (% of p-p) and each mis-set case as (parameter, factor, RMS).
-fn misset_alpha_beta(label: &str, setup: impl Fn(&mut shared::Config)) -> (f64, [(&'static str, f64, f64); 4]) {
+fn misset_alpha_beta(label: &str, setup: impl Fn(&mut sma_settings::Config)) -> (f64, [(&'static str, f64, f64); 4]) {
     let base = run("fig11", &setup).channels[0].rms_error_pct_pp;
     println!("{label}: rms {base:.2} %pp calibrated");
     let cases = [("alpha", 0.5), ("alpha", 2.0), ("beta", 0.5), ("beta", 2.0)].map(|(which, f)| {
@@ -106,7 +106,7 @@ fn misset_alpha_beta(label: &str, setup: impl Fn(&mut shared::Config)) -> (f64, 
 fn the_default_controller_tracks_fig11_with_alpha_and_beta_halved_and_doubled() {
     for rate in [1000.0, 100.0] {
         let (base, cases) = misset_alpha_beta(&format!("fig11, default controller at {rate} Hz"), |c| {
-            c.controller.mode = shared::config::ControllerMode::Default;
+            c.controller.mode = sma_settings::config::ControllerMode::Default;
             c.run.rate_hz = rate;
         });
         // better than the paper's law (17.9 % at 100 Hz)
@@ -118,7 +118,7 @@ fn the_default_controller_tracks_fig11_with_alpha_and_beta_halved_and_doubled() 
     // the headroom is what holds the halved alpha: without it the wire stays short of the
     // reference
     let capped = run("fig11", |c| {
-        c.controller.mode = shared::config::ControllerMode::Default;
+        c.controller.mode = sma_settings::config::ControllerMode::Default;
         c.run.rate_hz = 1000.0;
         c.controller.kp.headroom = Some(0.0);
         c.controller.alpha *= 0.5;

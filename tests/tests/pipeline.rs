@@ -15,7 +15,7 @@ fn smactl(args: &[&str], iso: &Isolated) -> (std::process::Output, Value) {
 }
 
 fn two_instance_fish_wave(dir: &std::path::Path) -> std::path::PathBuf {
-    let mut cfg = shared::scenario::find("fish-wave").unwrap().config();
+    let mut cfg = sma_settings::scenario::find("fish-wave").unwrap().config();
     cfg.pipeline.ctrl_instances = vec![[0, 32], [32, 64]];
     cfg.run.duration_s = 3.0;
     cfg.run.score_from_s = 1.0;
@@ -150,7 +150,7 @@ fn a_missing_peer_fails_with_a_message_naming_the_service() {
     let _serial = sma_tests::serial();
     let iso = Isolated::new("peer");
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = shared::scenario::find("fig11").unwrap().config();
+    let mut cfg = sma_settings::scenario::find("fig11").unwrap().config();
     cfg.pipeline.peer_timeout_s = 0.5;
     let p = dir.path().join("c.toml");
     std::fs::write(&p, cfg.to_toml()).unwrap();
@@ -211,7 +211,7 @@ fn overlapping_controller_ranges_are_refused_before_anything_starts() {
     let _serial = sma_tests::serial();
     let iso = Isolated::new("ovl");
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = shared::scenario::find("fish-wave").unwrap().config();
+    let mut cfg = sma_settings::scenario::find("fish-wave").unwrap().config();
     cfg.pipeline.ctrl_instances = vec![[0, 40], [32, 64]];
     let text = cfg.to_toml();
     let p = dir.path().join("ovl.toml");

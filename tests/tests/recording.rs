@@ -91,7 +91,7 @@ fn replay_reproduces_a_fig11_recording_exactly_and_reports_a_changed_gamma() {
     assert_eq!(r["compared"].as_u64(), Some(3500));
     assert_eq!(r["differing"].as_u64(), Some(0));
     // a changed controller
-    let mut cfg = shared::scenario::find("fig11").unwrap().config();
+    let mut cfg = sma_settings::scenario::find("fig11").unwrap().config();
     cfg.controller.gamma = 30.0;
     let changed = dir.path().join("gamma30.toml");
     std::fs::write(&changed, cfg.to_toml()).unwrap();
@@ -124,7 +124,7 @@ fn kill_9_of_the_logger_costs_the_loop_nothing_and_recover_keeps_all_but_the_las
     std::thread::sleep(std::time::Duration::from_millis(3500));
     let pg = Command::new("pgrep").args(["-f", &format!("logger-proc.*{}", iso.prefix)]).output().unwrap();
     let pid: i32 = String::from_utf8_lossy(&pg.stdout).lines().next().expect("logger running").trim().parse().unwrap();
-    let t_kill = shared::ipc::now_ns();
+    let t_kill = sma_os::now_ns();
     nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid), nix::sys::signal::Signal::SIGKILL).unwrap();
     let _ = child.wait_with_output().unwrap();
     let up: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();

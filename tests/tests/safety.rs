@@ -1,9 +1,9 @@
 //! Safety of the command path: whatever a controller (or an impostor) publishes, supply-proc
 //! never lets a bad command reach an output.
 
-use shared::ipc::{self, names, In, Out};
-use shared::wire::{SimDac, SupplyCmd};
+use sma_ipc::{self as ipc, names, In, Out};
 use sma_tests::{bin, Isolated};
+use sma_wire::{SimDac, SupplyCmd};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -12,12 +12,12 @@ fn a_rogue_publisher_never_reaches_the_outputs() {
     let _serial = sma_tests::serial();
     let iso = Isolated::new("rogue");
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = shared::scenario::find("fig11").unwrap().config();
+    let mut cfg = sma_settings::scenario::find("fig11").unwrap().config();
     cfg.run.channels = 4;
     cfg.pipeline.ctrl_instances = vec![[0, 2], [2, 4]];
     cfg.pipeline.logger = false;
     cfg.controller.i_max = 20.0;
-    cfg.run.clock = shared::config::ClockMode::Realtime;
+    cfg.run.clock = sma_settings::config::ClockMode::Realtime;
     cfg.ipc = iso.ipc();
     let p = dir.path().join("rogue.toml");
     std::fs::write(&p, cfg.to_toml()).unwrap();
@@ -96,11 +96,11 @@ fn a_rogue_publisher_never_reaches_the_outputs() {
 
 /// fig11 through the pipeline with a guard limit the run crosses: the guard trips once,
 /// latches, and every later output is 0 A (lockstep, so the tick of the trip is exact).
-fn guarded_run(tag: &str, edit: impl Fn(&mut shared::Config)) -> (serde_json::Value, Vec<f64>) {
+fn guarded_run(tag: &str, edit: impl Fn(&mut sma_settings::Config)) -> (serde_json::Value, Vec<f64>) {
     let _serial = sma_tests::serial();
     let iso = Isolated::new(tag);
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = shared::scenario::find("fig11").unwrap().config();
+    let mut cfg = sma_settings::scenario::find("fig11").unwrap().config();
     cfg.pipeline.logger = false;
     edit(&mut cfg);
     let p = dir.path().join("guard.toml");
@@ -127,7 +127,7 @@ fn guarded_run(tag: &str, edit: impl Fn(&mut shared::Config)) -> (serde_json::Va
 fn the_over_temperature_guard_latches_zero_amps() {
     let (sup, amps) = guarded_run("overtemp", |c| c.safety.t_hat_max_c = 35.0);
     assert_eq!(sup["over_temp_trips"].as_u64(), Some(1), "{sup}");
-    assert_eq!(sup["fault"].as_u64(), Some(shared::wire::fault::OVER_TEMP as u64), "latched to the end: {sup}");
+    assert_eq!(sup["fault"].as_u64(), Some(sma_wire::Fault::OverTemp.bit() as u64), "latched to the end: {sup}");
     let first_zero_run = amps.iter().position(|a| *a > 0.0).expect("current flowed before the trip");
     let trip = amps[first_zero_run..].iter().position(|a| *a == 0.0).unwrap() + first_zero_run;
     assert!(trip < 3000, "fig11's estimate passes 35 C early (trip at tick {trip})");
@@ -138,7 +138,7 @@ fn the_over_temperature_guard_latches_zero_amps() {
 fn the_stroke_guard_latches_zero_amps() {
     let (sup, amps) = guarded_run("stroke", |c| c.safety.y_max_m = 0.008);
     assert_eq!(sup["stroke_trips"].as_u64(), Some(1), "{sup}");
-    assert_eq!(sup["fault"].as_u64(), Some(shared::wire::fault::STROKE as u64), "{sup}");
+    assert_eq!(sup["fault"].as_u64(), Some(sma_wire::Fault::Stroke.bit() as u64), "{sup}");
     let last_on = amps.iter().rposition(|a| *a > 0.0).unwrap();
     assert!(last_on < 1000, "no current after the trip near the start (last nonzero at tick {last_on})");
 }

@@ -5,7 +5,7 @@
 
 use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
-use shared::wire::{CtrlState, DaqFrame, SimDac, SupplyCmd, SupplyState, MAX_CHANNELS};
+use sma_wire::{CtrlState, DaqFrame, SimDac, SupplyCmd, SupplyState, MAX_CHANNELS};
 
 /// The five full-rate messages of one tick.
 pub struct Tick {

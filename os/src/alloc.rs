@@ -115,7 +115,7 @@ pub fn arm_pool() {
     }
 }
 
-/// The allocator: `#[global_allocator] static A: shared::alloc::Counting = shared::alloc::Counting;`
+/// The allocator: `#[global_allocator] static A: sma_os::alloc::Counting = sma_os::alloc::Counting;`
 pub struct Counting;
 
 #[inline]

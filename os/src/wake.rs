@@ -13,7 +13,7 @@
 //! Nothing allocates after [`Wake::open`].
 //!
 //! The file is `/dev/shm/<prefix><service, '/' as '.'>.wake`, so that
-//! [`crate::ipc::IpcConfig::remove_leftovers`] finds it. Every opener holds a shared
+//! `sma_ipc::IpcConfig::remove_leftovers` finds it. Every opener holds a shared
 //! `flock` on it; the last one to close takes the lock exclusively and removes the file. An
 //! opener checks, under its lock, that the name still leads to the file it opened (else a
 //! closer removed it in between, and it opens again): all ports of a service always share
@@ -205,7 +205,7 @@ mod tests {
     use super::*;
 
     fn now() -> u64 {
-        crate::ipc::now_ns()
+        crate::time::now_ns()
     }
 
     #[test]

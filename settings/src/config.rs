@@ -384,82 +384,6 @@ pub struct ChannelOverride {
     pub comp: Option<CompConfig>,
 }
 
-/// `[safety]`: supply-proc's guards. Each trip forces every output to 0 A and latches a
-/// fault, logged once; `smactl reset` clears it only when the cause is gone.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SafetyConfig {
-    /// Highest estimated wire temperature (the observer's T_hat) a command may come with.
-    pub t_hat_max_c: f64,
-    /// How far below `t_hat_max_c` every channel must be before a reset clears the fault.
-    pub reset_margin_c: f64,
-    /// Lowest measured displacement (m) before the stroke guard trips.
-    pub y_min_m: f64,
-    /// Highest measured displacement (m) before the stroke guard trips. The default is the
-    /// simulated rig's full stroke (lever 4 x 4 % strain x 200 mm = 32 mm), which only a
-    /// wrong reading exceeds; set your rig's safe stroke here.
-    pub y_max_m: f64,
-}
-
-impl Default for SafetyConfig {
-    fn default() -> Self {
-        SafetyConfig { t_hat_max_c: 120.0, reset_margin_c: 10.0, y_min_m: -0.003, y_max_m: 0.032 }
-    }
-}
-
-impl SafetyConfig {
-    /// Whether every channel's estimated temperature and measured displacement are inside the
-    /// guards' bounds (false for a NaN): the check a supply stage makes before it writes. No
-    /// early exit, so that the sweep compiles to straight vector compares.
-    pub fn holds(&self, t_hat_c: &[f64], y_m: &[f64]) -> bool {
-        t_hat_c.iter().zip(y_m).fold(true, |ok, (&t, &y)| ok & (t <= self.t_hat_max_c) & (y >= self.y_min_m) & (y <= self.y_max_m))
-    }
-}
-
-/// The zstd level recordings are written at unless configured (`[logger] zstd_level`).
-///
-/// zstd's negative ("fast") levels trade a little ratio for speed. On the development VM,
-/// one core:
-/// - rewriting a real 64-channel 10 kHz `smactl sim` recording (100 000 messages): level 1
-///   wrote 157 000-191 000 messages/s at a ratio of 1.96, level -3 324 000-370 000 at 1.85;
-/// - `cargo bench -p sma-recorder` (synthetic traffic that compresses worse): level 1
-///   114 000 messages/s at 1.53, level -3 150 000 at 1.44 (1.31x the baseline).
-///
-/// At 10 kHz x 64 the logger needs 50 000 messages/s, 88 MB/s of message data, on a
-/// machine whose loops already use most of both cores.
-pub const DEFAULT_ZSTD_LEVEL: i32 = -3;
-
-/// The zstd levels a recording may be written at: zstd's fast levels down to -50, and 1-19
-/// (0 is zstd's default, level 3).
-pub const ZSTD_LEVELS: std::ops::RangeInclusive<i32> = -50..=19;
-
-/// `[logger]`: how logger-proc records.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct LoggerConfig {
-    /// Start a new file after this much message data (MB before compression; the file is
-    /// smaller by zstd's ratio: 1.85-1.96x for a 64-channel 10 kHz run; 0: never).
-    pub rotate_mb: f64,
-    /// Start a new file after this long (s; 0: never).
-    pub rotate_s: f64,
-    /// Rate of the decimated per-channel overview topics `/overview/chNN` (Hz; 0: none).
-    pub overview_hz: f64,
-    /// zstd level of the chunks: -50 to -1 are zstd's fast levels, 1 to 19 the usual ones
-    /// (0: zstd's default, 3). Every level reads back the same; lower is faster and bigger.
-    pub zstd_level: i32,
-    /// Memory for samples on their way to the MCAP writer (MiB, at least 4): what lets the
-    /// recording ride out a writer that falls behind (a busy CPU, a slow disk) without
-    /// dropping samples. Allocated and touched at start. 64 MiB hold at least 0.36 s of a
-    /// 64-channel 10 kHz run (88 MB/s of message data), ten times that at 1 kHz.
-    pub buffer_mb: usize,
-}
-
-impl Default for LoggerConfig {
-    fn default() -> Self {
-        LoggerConfig { rotate_mb: 0.0, rotate_s: 0.0, overview_hz: 20.0, zstd_level: DEFAULT_ZSTD_LEVEL, buffer_mb: 64 }
-    }
-}
-
 /// `[pipeline]`: how the processes share the work.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -509,13 +433,13 @@ impl Default for PipelineConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct RtSection {
     /// daq-proc.
-    pub daq: crate::rt::RtConfig,
+    pub daq: sma_os::rt::RtConfig,
     /// ctrl-proc (every instance).
-    pub ctrl: crate::rt::RtConfig,
+    pub ctrl: sma_os::rt::RtConfig,
     /// supply-proc.
-    pub supply: crate::rt::RtConfig,
+    pub supply: sma_os::rt::RtConfig,
     /// logger-proc (normally off: the logger must never compete with the loop).
-    pub logger: crate::rt::RtConfig,
+    pub logger: sma_os::rt::RtConfig,
     /// CPUs of each ctrl-proc instance, in `pipeline.ctrl_instances` order, in place of
     /// `rt.ctrl.cpus` (e.g. `[[1], [0]]` spreads two instances over two cores); empty: every
     /// instance uses `rt.ctrl.cpus`.
@@ -524,7 +448,7 @@ pub struct RtSection {
 
 impl RtSection {
     /// The real-time settings of ctrl-proc instance `instance`.
-    pub fn ctrl_of(&self, instance: usize) -> crate::rt::RtConfig {
+    pub fn ctrl_of(&self, instance: usize) -> sma_os::rt::RtConfig {
         let mut c = self.ctrl.clone();
         if let Some(cpus) = self.ctrl_instance_cpus.get(instance) {
             c.cpus = cpus.clone();
@@ -535,8 +459,8 @@ impl RtSection {
 
 impl Default for RtSection {
     fn default() -> Self {
-        let at = |priority| crate::rt::RtConfig { priority, ..crate::rt::RtConfig::default() };
-        RtSection { daq: at(78), ctrl: at(79), supply: at(80), logger: crate::rt::RtConfig::default(), ctrl_instance_cpus: Vec::new() }
+        let at = |priority| sma_os::rt::RtConfig { priority, ..sma_os::rt::RtConfig::default() };
+        RtSection { daq: at(78), ctrl: at(79), supply: at(80), logger: sma_os::rt::RtConfig::default(), ctrl_instance_cpus: Vec::new() }
     }
 }
 
@@ -559,11 +483,11 @@ pub struct Config {
     /// `[pipeline]`.
     pub pipeline: PipelineConfig,
     /// `[logger]`.
-    pub logger: LoggerConfig,
+    pub logger: sma_recorder::LoggerConfig,
     /// `[safety]`.
-    pub safety: SafetyConfig,
+    pub safety: sma_safety::SafetyConfig,
     /// `[ipc]`.
-    pub ipc: crate::ipc::IpcConfig,
+    pub ipc: sma_ipc::IpcConfig,
     /// `[rt]`.
     pub rt: RtSection,
     /// `[hw]`: the hardware backend (`backend = "sim"` by default: the simulated rig).
@@ -576,8 +500,8 @@ pub struct Config {
     pub source: String,
 }
 
-/// Upper bound on channels (the wire types' MAX_CHANNELS).
-pub const MAX_CHANNELS: usize = 64;
+/// Upper bound on channels (the wire types' limit).
+pub use sma_wire::MAX_CHANNELS;
 
 fn err(file: &str, key: impl Into<String>, problem: impl Into<String>) -> ConfigError {
     ConfigError { file: file.to_string(), key: key.into(), problem: problem.into() }
@@ -731,28 +655,8 @@ impl Config {
         if let Some(ch) = owner.iter().position(Option::is_none) {
             return Err(err(f, "pipeline.ctrl_instances", format!("channel {ch} has no controller instance")));
         }
-        for (k, v) in [("rotate_mb", self.logger.rotate_mb), ("rotate_s", self.logger.rotate_s), ("overview_hz", self.logger.overview_hz)] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(err(f, format!("logger.{k}"), "must be 0 (off) or a positive number"));
-            }
-        }
-        if !ZSTD_LEVELS.contains(&self.logger.zstd_level) {
-            return Err(err(
-                f,
-                "logger.zstd_level",
-                format!("{} is not a zstd level: use {ZSTD_LEVELS:?} ({DEFAULT_ZSTD_LEVEL} by default)", self.logger.zstd_level),
-            ));
-        }
-        if !(4..=65536).contains(&self.logger.buffer_mb) {
-            return Err(err(f, "logger.buffer_mb", format!("{} MiB: use 4 to 65536 (64 by default)", self.logger.buffer_mb)));
-        }
-        let sf = &self.safety;
-        if !(sf.t_hat_max_c.is_finite() && sf.reset_margin_c.is_finite() && sf.reset_margin_c >= 0.0) {
-            return Err(err(f, "safety.t_hat_max_c", "t_hat_max_c and reset_margin_c must be numbers (reset_margin_c >= 0)"));
-        }
-        if !(sf.y_min_m.is_finite() && sf.y_max_m.is_finite() && sf.y_min_m < sf.y_max_m) {
-            return Err(err(f, "safety.y_max_m", "the stroke limits must be numbers with y_min_m < y_max_m"));
-        }
+        self.logger.validate().map_err(|(k, m)| err(f, format!("logger.{k}"), m))?;
+        self.safety.validate().map_err(|(k, m)| err(f, format!("safety.{k}"), m))?;
         if !(pl.model_save_s.is_finite() && pl.model_save_s >= 0.0) {
             return Err(err(f, "pipeline.model_save_s", "must be 0 (only at stop) or a positive number of seconds"));
         }
@@ -770,7 +674,7 @@ impl Config {
                 return Err(err(f, format!("rt.{n}.cpu_dma_latency_us"), "must be -1 (leave alone) or a latency in us >= 0"));
             }
         }
-        let n_cpu = crate::rt::machine_cpus();
+        let n_cpu = sma_os::rt::machine_cpus();
         let ci = &self.rt.ctrl_instance_cpus;
         if !ci.is_empty() && ci.len() != inst.len() {
             return Err(err(
@@ -1080,27 +984,6 @@ mod tests {
         let e = parse("[controller.kp]\nheadroom = -5.0\n").unwrap_err();
         assert_eq!(e.key, "controller.kp.headroom");
         assert!(e.problem.contains("-5"), "{e}");
-    }
-
-    #[test]
-    fn the_guards_sweep_flags_any_channel_out_of_bounds_or_nan() {
-        let s = SafetyConfig::default();
-        let t = [40.0; 64];
-        let y = [0.01; 64];
-        assert!(s.holds(&t, &y));
-        assert!(s.holds(&[], &[]));
-        for (ch, tv, yv) in [(0, 121.0, 0.01), (63, 40.0, 0.033), (17, 40.0, -0.004), (5, f64::NAN, 0.01), (40, 40.0, f64::NAN)] {
-            let (mut t2, mut y2) = (t, y);
-            t2[ch] = tv;
-            y2[ch] = yv;
-            assert!(!s.holds(&t2, &y2), "channel {ch}: T_hat {tv}, y {yv}");
-        }
-        // the bounds themselves are inside
-        let (mut t3, mut y3) = (t, y);
-        t3[3] = s.t_hat_max_c;
-        y3[4] = s.y_max_m;
-        y3[5] = s.y_min_m;
-        assert!(s.holds(&t3, &y3));
     }
 
     #[test]

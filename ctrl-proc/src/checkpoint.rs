@@ -102,7 +102,7 @@ pub fn load(dir: &Path, ch: usize, template: &KpModel) -> Saved {
     if !p.exists() {
         return Saved::None;
     }
-    let why = match crate::config::load_model(&p) {
+    let why = match sma_settings::config::load_model(&p) {
         Ok(m)
             if m.k() == template.k() && m.range() == template.range() && m.s_min() == template.s_min() && m.s_max() == template.s_max() =>
         {
@@ -136,7 +136,7 @@ pub fn spawn_saver(
     stop: Arc<AtomicBool>,
 ) -> std::io::Result<std::thread::JoinHandle<()>> {
     std::thread::Builder::new().name("model-saver".into()).spawn(move || {
-        crate::alloc::exempt_this_thread();
+        sma_os::alloc::exempt_this_thread();
         let mut last = std::time::Instant::now();
         let mut reported = false;
         while !stop.load(Ordering::Relaxed) {

@@ -1,11 +1,11 @@
 //! iceoryx2 plumbing shared by the processes: isolated configs, service names, ports that pair
-//! each publish-subscribe service with its wake-up word ([`crate::wake`]), open errors that
+//! each publish-subscribe service with its wake-up word ([`sma_os::wake`]), open errors that
 //! name the service and the cause, a blocking receive with a deadline, and signal handling.
 //!
 //! Nothing here allocates after the ports are built: sending copies into a loaned sample or
 //! lets the caller write it in place ([`Out::publish_in_place`]), receiving copies out of one
 //! or lends it in place ([`In::take_ref`]), waiting is a futex wait with an absolute
-//! deadline. (iceoryx2's own event services are not used: see [`crate::wake`] for why; nor is
+//! deadline. (iceoryx2's own event services are not used: see [`sma_os::wake`] for why; nor is
 //! the WaitSet, whose `wait_and_process_once_with_timeout` builds a `Vec` of triggered
 //! descriptors on every call.)
 
@@ -14,11 +14,28 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use std::fmt::Debug;
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::Duration;
 
-use crate::wake::{Wake, Woken};
+use sma_os::wake::{Wake, Woken};
+use sma_os::{now_ns, WaitTimer};
+use sma_wire::WireType;
+
+pub use sma_wire::names;
+
+/// A wire type as iceoryx2 carries it: the same bytes (`repr(transparent)`), under the
+/// type's own stable name, so that sma-wire itself needs no iceoryx2.
+#[repr(transparent)]
+#[derive(Debug, Clone, Copy)]
+pub struct Payload<T: WireType>(pub T);
+
+// SAFETY: T is repr(C) plain data without pointers and with a stable name (WireType's
+// contract); Payload adds no bytes. (iceoryx2 derives TypeName from this impl.)
+unsafe impl<T: WireType> ZeroCopySend for Payload<T> {
+    unsafe fn type_name() -> &'static str {
+        T::TYPE_NAME
+    }
+}
 
 /// The iceoryx2 service variant used everywhere.
 pub type Svc = ipc::Service;
@@ -102,28 +119,6 @@ impl IpcConfig {
     }
 }
 
-/// Service names of the pipeline.
-pub mod names {
-    /// DAQ frames.
-    pub const DAQ: &str = "daq";
-    /// Supply commands.
-    pub const SUPPLY_CMD: &str = "supply/cmd";
-    /// Controller telemetry.
-    pub const CTRL_STATE: &str = "ctrl/state";
-    /// Applied outputs.
-    pub const SUPPLY_STATE: &str = "supply/state";
-    /// Simulated DAC (supply-proc -> the rig in daq-proc).
-    pub const SIM_DAC: &str = "sim/dac";
-    /// Health of one process: `health/<name>`.
-    pub const HEALTH: &str = "health";
-    /// Commands to supply-proc (fault reset).
-    pub const SUPPLY_CONTROL: &str = "supply/control";
-    /// supply-proc's answers to [`SUPPLY_CONTROL`] requests.
-    pub const SUPPLY_CONTROL_REPLY: &str = "supply/control/reply";
-    /// logger-proc's progress (lockstep flow control).
-    pub const LOGGER_PROGRESS: &str = "logger/progress";
-}
-
 /// Create a node for `name` with our own signal handling (see [`install_signal_handlers`]).
 pub fn node(cfg: &IpcConfig, name: &str) -> Result<Node<Svc>, IpcError> {
     let ic = cfg.iceoryx()?;
@@ -161,7 +156,7 @@ pub fn queue_depth_for(rate_hz: f64, queue_s: f64) -> usize {
 pub const MAX_QUEUE: usize = 16384;
 
 /// Set the queue depth of every service this process opens from now on (every process of a
-/// run must use the same: [`crate::proc::CommonArgs::load`] sets it from the run's rate).
+/// run must use the same: `sma_runtime::CommonArgs::load` sets it from the run's rate).
 pub fn set_queue_depth(n: usize) {
     QUEUE_DEPTH.store(n.max(1), Ordering::Relaxed);
 }
@@ -184,45 +179,45 @@ fn explain_open<E: Debug>(e: E) -> String {
     }
 }
 
-/// A publisher with its service's wake-up word ([`crate::wake`]).
-pub struct Out<T: ZeroCopySend + Debug + Copy + 'static> {
+/// A publisher with its service's wake-up word ([`sma_os::wake`]).
+pub struct Out<T: WireType> {
     name: String,
-    factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>,
+    factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, Payload<T>, ()>,
     /// The next sample's chunk, loaned after the previous send (see [`Out::publish`]);
     /// before the publisher, so that it is dropped first.
     spare: std::cell::RefCell<Option<Spare<T>>>,
-    publisher: Publisher<Svc, T, ()>,
+    publisher: Publisher<Svc, Payload<T>, ()>,
     wake: Wake,
 }
 
 /// A chunk loaned ahead of its send: blank for [`Out::publish`], which copies the whole
 /// value in, or holding a template for [`Out::publish_in_place`], whose caller writes the
 /// rest into it.
-enum Spare<T: ZeroCopySend + Debug + Copy + 'static> {
-    Blank(iceoryx2::sample_mut_uninit::SampleMutUninit<Svc, std::mem::MaybeUninit<T>, ()>),
-    Filled(iceoryx2::sample_mut::SampleMut<Svc, T, ()>),
+enum Spare<T: WireType> {
+    Blank(iceoryx2::sample_mut_uninit::SampleMutUninit<Svc, std::mem::MaybeUninit<Payload<T>>, ()>),
+    Filled(iceoryx2::sample_mut::SampleMut<Svc, Payload<T>, ()>),
 }
 
-/// A subscriber with its service's wake-up word ([`crate::wake`]).
-pub struct In<T: ZeroCopySend + Debug + Copy + 'static> {
+/// A subscriber with its service's wake-up word ([`sma_os::wake`]).
+pub struct In<T: WireType> {
     name: String,
-    factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>,
+    factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, Payload<T>, ()>,
     /// The sample last taken, released by the next wait or take (see [`In::take`]); before
     /// the subscriber, so that it is dropped first.
-    held: std::cell::RefCell<Option<iceoryx2::sample::Sample<Svc, T, ()>>>,
-    subscriber: Subscriber<Svc, T, ()>,
+    held: std::cell::RefCell<Option<iceoryx2::sample::Sample<Svc, Payload<T>, ()>>>,
+    subscriber: Subscriber<Svc, Payload<T>, ()>,
     /// None for a polled port ([`In::open_polled`]).
     wake: Option<Wake>,
 }
 
-fn pubsub<T: ZeroCopySend + Debug + Copy + 'static>(
+fn pubsub<T: WireType>(
     node: &Node<Svc>,
     name: &str,
     max_publishers: usize,
-) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>, IpcError> {
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, Payload<T>, ()>, IpcError> {
     let sn: ServiceName = name.try_into().map_err(|e| ipc_err(name, format!("bad service name: {e:?}")))?;
     node.service_builder(&sn)
-        .publish_subscribe::<T>()
+        .publish_subscribe::<Payload<T>>()
         .max_publishers(max_publishers)
         .max_subscribers(8)
         .subscriber_max_buffer_size(queue_depth())
@@ -237,7 +232,7 @@ fn wake(node: &Node<Svc>, name: &str) -> Result<Wake, IpcError> {
     Wake::open(&node.config().global.prefix.to_string(), name).map_err(|e| ipc_err(name, e))
 }
 
-impl<T: ZeroCopySend + Debug + Copy + 'static> Out<T> {
+impl<T: WireType> Out<T> {
     /// Open (or create) service `name` and a publisher on it. `max_publishers` is the most
     /// publishers the service will ever have (e.g. the number of controller instances).
     pub fn open(node: &Node<Svc>, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
@@ -269,12 +264,12 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Out<T> {
     /// woken stage has taken the CPU and given it back. The first publish loans twice.
     pub fn publish(&self, value: &T, notify: bool) -> Result<usize, IpcError> {
         let sample = match self.spare.borrow_mut().take() {
-            Some(Spare::Blank(s)) => s.write_payload(*value),
+            Some(Spare::Blank(s)) => s.write_payload(Payload(*value)),
             Some(Spare::Filled(mut s)) => {
-                *s.payload_mut() = *value;
+                s.payload_mut().0 = *value;
                 s
             }
-            None => self.loan()?.write_payload(*value),
+            None => self.loan()?.write_payload(Payload(*value)),
         };
         let n = self.send_sample(sample, notify)?;
         // a loan that fails now is retried, and reported, by the next publish
@@ -296,10 +291,10 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Out<T> {
     pub fn publish_in_place(&self, template: &T, write: impl FnOnce(&mut T) -> Option<bool>) -> Result<usize, IpcError> {
         let mut sample = match self.spare.borrow_mut().take() {
             Some(Spare::Filled(s)) => s,
-            Some(Spare::Blank(s)) => s.write_payload(*template),
-            None => self.loan()?.write_payload(*template),
+            Some(Spare::Blank(s)) => s.write_payload(Payload(*template)),
+            None => self.loan()?.write_payload(Payload(*template)),
         };
-        let n = match write(sample.payload_mut()) {
+        let n = match write(&mut sample.payload_mut().0) {
             Some(notify) => self.send_sample(sample, notify)?,
             None => {
                 drop(sample);
@@ -307,15 +302,15 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Out<T> {
             }
         };
         // a loan that fails now is retried, and reported, by the next publish
-        *self.spare.borrow_mut() = self.loan().ok().map(|s| Spare::Filled(s.write_payload(*template)));
+        *self.spare.borrow_mut() = self.loan().ok().map(|s| Spare::Filled(s.write_payload(Payload(*template))));
         Ok(n)
     }
 
-    fn loan(&self) -> Result<iceoryx2::sample_mut_uninit::SampleMutUninit<Svc, std::mem::MaybeUninit<T>, ()>, IpcError> {
+    fn loan(&self) -> Result<iceoryx2::sample_mut_uninit::SampleMutUninit<Svc, std::mem::MaybeUninit<Payload<T>>, ()>, IpcError> {
         self.publisher.loan_uninit().map_err(|e| ipc_err(&self.name, format!("loan failed: {e:?}")))
     }
 
-    fn send_sample(&self, sample: iceoryx2::sample_mut::SampleMut<Svc, T, ()>, notify: bool) -> Result<usize, IpcError> {
+    fn send_sample(&self, sample: iceoryx2::sample_mut::SampleMut<Svc, Payload<T>, ()>, notify: bool) -> Result<usize, IpcError> {
         let n = sample.send().map_err(|e| ipc_err(&self.name, format!("send failed: {e:?}")))?;
         SENDS.fetch_add(1, Ordering::Relaxed);
         if notify {
@@ -336,7 +331,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Out<T> {
     }
 }
 
-impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
+impl<T: WireType> In<T> {
     /// Open (or create) service `name` and a subscriber on it.
     pub fn open(node: &Node<Svc>, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
         let ps = pubsub::<T>(node, name, max_publishers)?;
@@ -389,7 +384,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
         match self.subscriber.receive().map_err(|e| ipc_err(&self.name, format!("receive failed: {e:?}")))? {
             Some(s) => {
                 *self.held.borrow_mut() = Some(s);
-                Ok(std::cell::Ref::filter_map(self.held.borrow(), |h| h.as_ref().map(|s| s.payload())).ok())
+                Ok(std::cell::Ref::filter_map(self.held.borrow(), |h| h.as_ref().map(|s| &s.payload().0)).ok())
             }
             None => Ok(None),
         }
@@ -459,191 +454,11 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> In<T> {
     }
 }
 
-/// The deadline of [`In::wait_until`]: a CLOCK_MONOTONIC timerfd, armed at an absolute time,
-/// re-armed only when the deadline changes or after it fired.
-pub struct WaitTimer {
-    fd: OwnedFd,
-    /// The deadline armed (ns), 0 when none is pending.
-    armed_ns: u64,
-}
-
-impl WaitTimer {
-    /// A new, unarmed timer (one per waiting loop, made before the loop: the wait itself
-    /// makes no allocation).
-    pub fn new() -> std::io::Result<WaitTimer> {
-        // SAFETY: timerfd_create takes no pointers; a non-negative result is a descriptor
-        // we own from here on.
-        let fd = unsafe { nix::libc::timerfd_create(nix::libc::CLOCK_MONOTONIC, nix::libc::TFD_NONBLOCK | nix::libc::TFD_CLOEXEC) };
-        if fd < 0 {
-            return Err(std::io::Error::last_os_error());
-        }
-        // SAFETY: `fd` was just created and nothing else owns it.
-        Ok(WaitTimer { fd: unsafe { OwnedFd::from_raw_fd(fd) }, armed_ns: 0 })
-    }
-
-    /// Arm for `deadline_ns` unless already armed for it; false when the kernel refused.
-    ///
-    /// Cost on the development VM: 0.26 us, or 12 us when the timer becomes (or stops being)
-    /// the CPU's earliest, which reprograms the clock event (a VM exit). Loops on a shared
-    /// core therefore arm their timeouts for after the next DAQ tick, whose timer is
-    /// already armed ([`Ticker`]).
-    pub fn arm(&mut self, deadline_ns: u64) -> bool {
-        // 0 would disarm the timer; a deadline in the past fires at once
-        let deadline_ns = deadline_ns.max(1);
-        if deadline_ns == self.armed_ns {
-            return true;
-        }
-        let its = nix::libc::itimerspec {
-            it_interval: nix::libc::timespec { tv_sec: 0, tv_nsec: 0 },
-            it_value: nix::libc::timespec { tv_sec: (deadline_ns / 1_000_000_000) as _, tv_nsec: (deadline_ns % 1_000_000_000) as _ },
-        };
-        // SAFETY: our descriptor, an itimerspec we own, no old value wanted.
-        let r = unsafe { nix::libc::timerfd_settime(self.fd.as_raw_fd(), nix::libc::TFD_TIMER_ABSTIME, &its, std::ptr::null_mut()) };
-        self.armed_ns = if r == 0 { deadline_ns } else { 0 };
-        r == 0
-    }
-
-    /// Sleep until `deadline_ns` (CLOCK_MONOTONIC), on this timer: returns when it fired or
-    /// a stop was requested; a timer the kernel refuses falls back to `clock_nanosleep`.
-    pub fn sleep_until(&mut self, deadline_ns: u64) {
-        if !self.arm(deadline_ns) {
-            sleep_until_ns(deadline_ns);
-            return;
-        }
-        let mut pfd = [nix::libc::pollfd { fd: self.fd.as_raw_fd(), events: nix::libc::POLLIN, revents: 0 }];
-        loop {
-            // SAFETY: one pollfd we own, no timeout (the timer is armed), no signal mask change.
-            let r = unsafe { nix::libc::ppoll(pfd.as_mut_ptr(), 1, std::ptr::null(), std::ptr::null()) };
-            if r > 0 || stop_requested() {
-                break;
-            }
-        }
-        self.consume();
-    }
-
-    /// The armed deadline has passed (the timer fired, unread).
-    fn expired(&mut self) {
-        self.armed_ns = 0;
-    }
-
-    fn consume(&mut self) {
-        let mut n = 0u64;
-        // SAFETY: reads 8 bytes into a u64 we own; non-blocking.
-        unsafe { nix::libc::read(self.fd.as_raw_fd(), (&mut n as *mut u64).cast(), 8) };
-        self.armed_ns = 0;
-    }
-}
-
-/// The DAQ tick's clock: wakes at `t0 + k * period` on two timerfds taking turns, each armed
-/// two ticks ahead as soon as it has fired.
-///
-/// A one-shot sleep (`clock_nanosleep`) arms the next tick's timer at the end of a tick,
-/// after ctrl-proc and supply-proc have armed their timeouts for after that tick: the sleep
-/// then becomes the CPU's earliest timer and reprograms the clock event, and so does each of
-/// their re-arms, which moved the earliest timer (ftrace on the development VM: about 10 us
-/// each, four per tick with the timer interrupt). Here the next tick's timer is always
-/// armed, so the only reprogram per tick is the timer interrupt's own.
-pub struct Ticker {
-    timers: [WaitTimer; 2],
-    t0_ns: u64,
-    period_ns: u64,
-}
-
-/// The first time at or after `earliest_ns` on the grid `phase_ns + m * period_ns` of
-/// CLOCK_MONOTONIC: where a loop's tick 0 goes, so that loops started apart tick a known
-/// fraction of a period apart (`smactl bench --interleave` runs two chains half a period
-/// apart).
-pub fn grid_tick(earliest_ns: u64, period_ns: u64, phase_ns: u64) -> u64 {
-    let period_ns = period_ns.max(1);
-    let phase = phase_ns % period_ns;
-    phase + earliest_ns.saturating_sub(phase).div_ceil(period_ns) * period_ns
-}
-
-impl Ticker {
-    /// A clock whose tick `k` is due at `t0_ns + k * period_ns`.
-    pub fn new(t0_ns: u64, period_ns: u64) -> std::io::Result<Ticker> {
-        let mut t = Ticker { timers: [WaitTimer::new()?, WaitTimer::new()?], t0_ns, period_ns };
-        t.timers[0].arm(t0_ns);
-        t.timers[1].arm(t0_ns + period_ns);
-        Ok(t)
-    }
-
-    /// When tick `k` is due (ns).
-    pub fn due(&self, k: u64) -> u64 {
-        self.t0_ns + k * self.period_ns
-    }
-
-    /// Sleep until tick `k` is due (at once when it is past), then arm tick `k + 2` on the
-    /// timer that fired. Returns the due time.
-    pub fn wait(&mut self, k: u64) -> u64 {
-        let due = self.due(k);
-        let t = &mut self.timers[(k % 2) as usize];
-        t.sleep_until(due);
-        t.arm(due + 2 * self.period_ns);
-        due
-    }
-}
-
-static STOP: AtomicBool = AtomicBool::new(false);
 static SENDS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 
 /// Samples sent by this process so far (every [`Out::send`]).
 pub fn sends() -> u64 {
     SENDS.load(Ordering::Relaxed)
-}
-
-extern "C" fn on_signal(_: i32) {
-    STOP.store(true, Ordering::SeqCst);
-}
-
-/// Install SIGINT/SIGTERM handlers that set the stop flag (without SA_RESTART, so a blocked
-/// wait returns early).
-pub fn install_signal_handlers() {
-    use nix::sys::signal::{sigaction, SaFlags, SigAction, SigHandler, SigSet, Signal};
-    let sa = SigAction::new(SigHandler::Handler(on_signal), SaFlags::empty(), SigSet::empty());
-    for s in [Signal::SIGINT, Signal::SIGTERM] {
-        // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-        unsafe {
-            let _ = sigaction(s, &sa);
-        }
-    }
-}
-
-/// Whether a stop was requested.
-pub fn stop_requested() -> bool {
-    STOP.load(Ordering::Relaxed)
-}
-
-/// Request a stop (tests, internal fatal paths).
-pub fn request_stop() {
-    STOP.store(true, Ordering::SeqCst);
-}
-
-/// CLOCK_MONOTONIC in nanoseconds.
-#[inline]
-pub fn now_ns() -> u64 {
-    let mut ts = libc_timespec();
-    // SAFETY: clock_gettime writes into the timespec we own.
-    unsafe {
-        nix::libc::clock_gettime(nix::libc::CLOCK_MONOTONIC, &mut ts);
-    }
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
-
-fn libc_timespec() -> nix::libc::timespec {
-    nix::libc::timespec { tv_sec: 0, tv_nsec: 0 }
-}
-
-/// Sleep until the absolute CLOCK_MONOTONIC time `t_ns` (clock_nanosleep, TIMER_ABSTIME).
-pub fn sleep_until_ns(t_ns: u64) {
-    let ts = nix::libc::timespec { tv_sec: (t_ns / 1_000_000_000) as _, tv_nsec: (t_ns % 1_000_000_000) as _ };
-    loop {
-        // SAFETY: plain syscall with a timespec we own.
-        let r = unsafe { nix::libc::clock_nanosleep(nix::libc::CLOCK_MONOTONIC, nix::libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
-        if r != nix::libc::EINTR || stop_requested() {
-            break;
-        }
-    }
 }
 
 #[cfg(test)]
@@ -659,20 +474,5 @@ mod tests {
         assert_eq!(queue_depth_for(10_000.0, 0.3), 4096);
         assert_eq!(queue_depth_for(1000.0, 2.0), 2048);
         assert_eq!(queue_depth_for(10_000.0, f64::NAN), 256);
-    }
-
-    #[test]
-    fn ticks_start_on_the_grid_at_or_after_the_earliest_time() {
-        // period 1000, phase 0: the next multiple, or the time itself when on the grid
-        assert_eq!(grid_tick(12_345, 1000, 0), 13_000);
-        assert_eq!(grid_tick(13_000, 1000, 0), 13_000);
-        // phase 500 (taken modulo the period): half a period off that grid
-        assert_eq!(grid_tick(12_345, 1000, 500), 12_500);
-        assert_eq!(grid_tick(12_600, 1000, 1500), 13_500);
-        // before the first grid point
-        assert_eq!(grid_tick(100, 1000, 500), 500);
-        assert_eq!(grid_tick(0, 1000, 0), 0);
-        // a zero period is taken as 1 ns, not a division by zero
-        assert_eq!(grid_tick(7, 0, 0), 7);
     }
 }

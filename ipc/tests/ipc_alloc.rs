@@ -2,8 +2,8 @@
 //! a tick loop == samples published) rests on these facts; an iceoryx2 upgrade that changes
 //! them fails here first.
 
-use shared::ipc::{In, IpcConfig, Out};
-use shared::wire::DaqFrame;
+use sma_ipc::{In, IpcConfig, Out, Payload};
+use sma_wire::DaqFrame;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
@@ -50,7 +50,7 @@ fn our_send_allocates_once_for_iceoryx2s_loan_and_wait_and_take_never() {
     let cfg = isolated("probe", "p");
     let _cleanup = Cleanup(cfg.clone());
     {
-        let node = shared::ipc::node(&cfg, "probe").unwrap();
+        let node = sma_ipc::node(&cfg, "probe").unwrap();
         let out = Out::<DaqFrame>::open(&node, "p/daq", 1).unwrap();
         let inp = In::<DaqFrame>::open(&node, "p/daq", 1).unwrap();
         let mut f = DaqFrame::zeroed();
@@ -63,7 +63,7 @@ fn our_send_allocates_once_for_iceoryx2s_loan_and_wait_and_take_never() {
         let (_, a_wait) = count(|| inp.wait(Duration::from_millis(1)));
         let (_, a_take) = count(|| inp.take(&mut f).unwrap());
         let (_, a_wait_empty) = count(|| inp.wait(Duration::from_millis(1)));
-        let (_, a_now) = count(shared::ipc::now_ns);
+        let (_, a_now) = count(sma_os::now_ns);
         let (_, a_subs) = count(|| out.subscribers());
         eprintln!("allocations: send {a_send}, wait {a_wait}, take {a_take}, wait-empty {a_wait_empty}, now {a_now}, subscribers {a_subs}");
         assert_eq!(a_send, 1, "Out::send: exactly iceoryx2's per-loan allocation");
@@ -76,15 +76,16 @@ fn the_one_allocation_of_a_send_is_iceoryx2s_loan() {
     let cfg = isolated("probe2", "p");
     let _cleanup = Cleanup(cfg.clone());
     {
-        let node = shared::ipc::node(&cfg, "probe2").unwrap();
+        let node = sma_ipc::node(&cfg, "probe2").unwrap();
         let sn: ServiceName = "p/x".try_into().unwrap();
-        let ps = node.service_builder(&sn).publish_subscribe::<DaqFrame>().subscriber_max_buffer_size(256).open_or_create().unwrap();
+        let ps =
+            node.service_builder(&sn).publish_subscribe::<Payload<DaqFrame>>().subscriber_max_buffer_size(256).open_or_create().unwrap();
         let publisher = ps.publisher_builder().create().unwrap();
         let sub = ps.subscriber_builder().buffer_size(256).create().unwrap();
         let ev = node.service_builder(&sn).event().open_or_create().unwrap();
         let notifier = ev.notifier_builder().create().unwrap();
         let _listener = ev.listener_builder().create().unwrap();
-        let f = DaqFrame::zeroed();
+        let f = Payload(DaqFrame::zeroed());
         for _ in 0..3 {
             publisher.loan_uninit().unwrap().write_payload(f).send().unwrap();
             notifier.notify().unwrap();
@@ -107,22 +108,24 @@ fn the_one_allocation_of_a_send_is_iceoryx2s_loan() {
 }
 
 fn a_peer_with_another_wire_layout_is_refused_naming_the_service() {
-    use iceoryx2::prelude::*;
     // same type name as DaqFrame, different size: what a binary built with another
     // MAX_CHANNELS would bring
     #[repr(C)]
-    #[derive(Debug, Clone, Copy, ZeroCopySend)]
-    #[type_name("sma::DaqFrame<64>")]
+    #[derive(Debug, Clone, Copy)]
     struct Other {
         seq: u64,
         y: [f64; 32],
     }
+    // SAFETY: repr(C) plain data without padding.
+    unsafe impl sma_wire::WireType for Other {
+        const TYPE_NAME: &'static str = "sma::DaqFrame<64>";
+    }
     let cfg = isolated("wt", "sma");
     let _cleanup = Cleanup(cfg.clone());
     {
-        let node = shared::ipc::node(&cfg, "a").unwrap();
+        let node = sma_ipc::node(&cfg, "a").unwrap();
         let _ok = Out::<DaqFrame>::open(&node, "sma/daq", 1).unwrap();
-        let node2 = shared::ipc::node(&cfg, "b").unwrap();
+        let node2 = sma_ipc::node(&cfg, "b").unwrap();
         let e = In::<Other>::open(&node2, "sma/daq", 1).err().expect("must refuse");
         let msg = e.to_string();
         assert!(msg.contains("sma/daq") && msg.contains("incompatible wire type"), "{msg}");
@@ -131,13 +134,13 @@ fn a_peer_with_another_wire_layout_is_refused_naming_the_service() {
 
 /// A publisher and a subscriber of DaqFrames on one isolated service, and the wait timer
 /// and frame a test drives them with (bound in this order, the files go last).
-fn loopback(tag: &str) -> (Cleanup, iceoryx2::node::Node<shared::ipc::Svc>, Out<DaqFrame>, In<DaqFrame>, shared::ipc::WaitTimer, DaqFrame) {
+fn loopback(tag: &str) -> (Cleanup, iceoryx2::node::Node<sma_ipc::Svc>, Out<DaqFrame>, In<DaqFrame>, sma_os::WaitTimer, DaqFrame) {
     let cfg = isolated(tag, "p");
     let cleanup = Cleanup(cfg.clone());
-    let node = shared::ipc::node(&cfg, tag).unwrap();
+    let node = sma_ipc::node(&cfg, tag).unwrap();
     let out = Out::<DaqFrame>::open(&node, "p/daq", 1).unwrap();
     let inp = In::<DaqFrame>::open(&node, "p/daq", 1).unwrap();
-    (cleanup, node, out, inp, shared::ipc::WaitTimer::new().unwrap(), DaqFrame::zeroed())
+    (cleanup, node, out, inp, sma_os::WaitTimer::new().unwrap(), DaqFrame::zeroed())
 }
 
 fn wait_until_ends_on_a_notification_or_its_deadline_and_allocates_nothing() {
@@ -145,24 +148,24 @@ fn wait_until_ends_on_a_notification_or_its_deadline_and_allocates_nothing() {
     for _ in 0..3 {
         out.send(&f).unwrap();
         inp.take(&mut f).unwrap();
-        inp.wait_until(&mut t, shared::ipc::now_ns() + 1_000_000);
+        inp.wait_until(&mut t, sma_os::now_ns() + 1_000_000);
     }
     // no notification: false, not before the deadline
-    let t0 = shared::ipc::now_ns();
+    let t0 = sma_os::now_ns();
     let deadline = t0 + 5_000_000;
     let (got, a_timeout) = count(|| inp.wait_until(&mut t, deadline));
-    let t1 = shared::ipc::now_ns();
+    let t1 = sma_os::now_ns();
     assert!(!got && t1 >= deadline, "timed out at +{} us", (t1 - t0) / 1000);
     // the same deadline again, now past: returns at once instead of blocking for ever
     assert!(!inp.wait_until(&mut t, deadline));
-    assert!(shared::ipc::now_ns() - t1 < 1_000_000_000, "a past deadline does not block");
+    assert!(sma_os::now_ns() - t1 < 1_000_000_000, "a past deadline does not block");
     // a notification ends a long wait, and the deadline armed stays for the next call
     out.send(&f).unwrap();
-    let far = shared::ipc::now_ns() + 10_000_000_000;
+    let far = sma_os::now_ns() + 10_000_000_000;
     let (got, a_notified) = count(|| inp.wait_until(&mut t, far));
-    assert!(got && shared::ipc::now_ns() < far);
+    assert!(got && sma_os::now_ns() < far);
     assert!(inp.take(&mut f).unwrap());
-    let near = shared::ipc::now_ns() + 2_000_000;
+    let near = sma_os::now_ns() + 2_000_000;
     assert!(!inp.wait_until(&mut t, near), "re-armed to the nearer deadline");
     assert_eq!((a_timeout, a_notified), (0, 0), "wait_until allocates nothing");
 }
@@ -170,7 +173,7 @@ fn wait_until_ends_on_a_notification_or_its_deadline_and_allocates_nothing() {
 fn a_quiet_publish_delivers_without_waking_and_a_waiting_sample_ends_a_wait() {
     let (_cleanup, node, out, inp, mut t, mut f) = loopback("qp");
     // a second handle on the service's wake-up word, to see every notification
-    let probe = shared::wake::Wake::open(&node.config().global.prefix.to_string(), "p/daq").unwrap();
+    let probe = sma_os::wake::Wake::open(&node.config().global.prefix.to_string(), "p/daq").unwrap();
     let mut last = probe.seq();
     let mut notified = || {
         let moved = probe.seq() != last;
@@ -188,8 +191,8 @@ fn a_quiet_publish_delivers_without_waking_and_a_waiting_sample_ends_a_wait() {
     out.publish(&f, true).unwrap();
     assert!(notified(), "the last one notifies");
     // a sample waiting ends a wait at once, however far its deadline
-    let far = shared::ipc::now_ns() + 10_000_000_000;
-    assert!(inp.wait_until(&mut t, far) && shared::ipc::now_ns() < far);
+    let far = sma_os::now_ns() + 10_000_000_000;
+    assert!(inp.wait_until(&mut t, far) && sma_os::now_ns() < far);
     let mut got = vec![];
     while inp.take(&mut f).unwrap() {
         got.push(f.seq);
@@ -197,7 +200,7 @@ fn a_quiet_publish_delivers_without_waking_and_a_waiting_sample_ends_a_wait() {
     assert_eq!(got, [1, 2, 3, 4], "every sample, in order");
     assert!(!inp.pending());
     // every sample taken: the next wait sleeps to its deadline, whatever came before it
-    assert!(!inp.wait_until(&mut t, shared::ipc::now_ns() + 2_000_000), "no stale wake-up");
+    assert!(!inp.wait_until(&mut t, sma_os::now_ns() + 2_000_000), "no stale wake-up");
 }
 
 /// The line of /proc/self/maps whose range holds `addr` (empty when none does).
@@ -218,7 +221,7 @@ fn take_ref_lends_each_sample_in_place_in_order_allocating_nothing_and_gives_it_
     let (_cleanup, _node, out, inp, _t, mut f) = loopback("tr");
     // more samples than the publisher may have out at once (queue depth plus its loans),
     // so that a chunk never given back would end the publishes with an error
-    let n = 4 * shared::ipc::queue_depth() as u64;
+    let n = 4 * sma_ipc::queue_depth() as u64;
     let mut seen = 0u64;
     for seq in 0..n {
         f.seq = seq;
@@ -240,13 +243,13 @@ fn take_ref_lends_each_sample_in_place_in_order_allocating_nothing_and_gives_it_
 
 fn publish_in_place_sends_the_template_with_what_was_written_and_a_discard_sends_nothing() {
     let (_cleanup, node, out, inp, _t, _f) = loopback("ip");
-    let probe = shared::wake::Wake::open(&node.config().global.prefix.to_string(), "p/daq").unwrap();
+    let probe = sma_os::wake::Wake::open(&node.config().global.prefix.to_string(), "p/daq").unwrap();
     let mut template = DaqFrame::zeroed();
     template.n_channels = 7;
     template.y_m[40] = -1.0; // a field no write touches
                              // more samples than the publisher may have out at once, a quarter of them discarded:
                              // every chunk, sent or not, must come back
-    let n = 4 * shared::ipc::queue_depth() as u64;
+    let n = 4 * sma_ipc::queue_depth() as u64;
     let mut got = vec![];
     let mut allocs_after_warmup = 0;
     for seq in 0..n {
@@ -283,12 +286,12 @@ fn publish_in_place_sends_the_template_with_what_was_written_and_a_discard_sends
 
 fn the_ticker_wakes_on_its_grid_catches_up_when_late_and_allocates_nothing() {
     let period = 50_000_000u64;
-    let t0 = shared::ipc::now_ns() + period;
-    let mut tk = shared::ipc::Ticker::new(t0, period).unwrap();
+    let t0 = sma_os::now_ns() + period;
+    let mut tk = sma_os::Ticker::new(t0, period).unwrap();
     // on time: never before the tick is due
     for k in 0..5 {
         let (due, a) = count(|| tk.wait(k));
-        let now = shared::ipc::now_ns();
+        let now = sma_os::now_ns();
         assert_eq!(due, t0 + k * period);
         assert!(now >= due, "tick {k} woke {} us early", (due - now) / 1000);
         assert_eq!(a, 0, "Ticker::wait allocates nothing");
@@ -296,14 +299,14 @@ fn the_ticker_wakes_on_its_grid_catches_up_when_late_and_allocates_nothing() {
     // three ticks late: ticks 5, 6 and 7 are due already and come at once, one per call
     // (every tick is produced, none skipped), then tick 8 waits for its time again
     std::thread::sleep(std::time::Duration::from_nanos(3 * period + period / 2));
-    let t_late = shared::ipc::now_ns();
+    let t_late = sma_os::now_ns();
     for k in 5..8 {
         tk.wait(k);
     }
     // (a period of slack: the VM here has stalled for up to 35 ms)
-    assert!(shared::ipc::now_ns() - t_late < period, "past ticks do not block");
+    assert!(sma_os::now_ns() - t_late < period, "past ticks do not block");
     tk.wait(8);
-    assert!(shared::ipc::now_ns() >= t0 + 8 * period);
+    assert!(sma_os::now_ns() >= t0 + 8 * period);
 }
 
 /// One test, run in sequence: the allocation counter is process-wide, so parallel test

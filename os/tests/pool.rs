@@ -1,9 +1,9 @@
 //! The real-time pool behind the counting allocator.
 
-use shared::alloc::{allocations, arm_pool, pool_allocations, BLOCKS};
+use sma_os::alloc::{allocations, arm_pool, pool_allocations, BLOCKS};
 
 #[global_allocator]
-static A: shared::alloc::Counting = shared::alloc::Counting;
+static A: sma_os::alloc::Counting = sma_os::alloc::Counting;
 
 #[test]
 fn small_allocations_come_from_the_pool_and_large_ones_from_the_heap() {

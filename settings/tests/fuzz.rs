@@ -39,7 +39,7 @@ pub fn mutate(rng: &mut Xoshiro256PlusPlus, base: &[u8], tokens: &[&[u8]]) -> Ve
 
 #[test]
 fn config_parser_survives_100k_mutated_configs() {
-    let base = shared::scenario::find("fish-wave").unwrap().config().to_toml();
+    let base = sma_settings::scenario::find("fish-wave").unwrap().config().to_toml();
     let tokens: &[&[u8]] =
         &[b"nan", b"inf", b"-1", b"1e308", b"[[channel]]\nindex = 99\n", b"\"", b"[", b"=", b"\n[rig]\n", b"0", b"k = 1", b"-9e9"];
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(7);
@@ -47,7 +47,7 @@ fn config_parser_survives_100k_mutated_configs() {
     for _ in 0..100_000 {
         let m = mutate(&mut rng, base.as_bytes(), tokens);
         let text = String::from_utf8_lossy(&m);
-        let r = std::panic::catch_unwind(|| shared::Config::parse(&text, "fuzz.toml", std::path::Path::new("/nonexistent")));
+        let r = std::panic::catch_unwind(|| sma_settings::Config::parse(&text, "fuzz.toml", std::path::Path::new("/nonexistent")));
         match r {
             Ok(Ok(c)) => {
                 ok += 1;

@@ -1,10 +1,10 @@
 //! What every pipeline process shares: command-line arguments, config resolution, the
 //! health publisher, and the JSON summary each writes when it stops.
 
-use crate::config::{ClockMode, Config};
-use crate::ipc::{self, IpcError, Out, Svc};
-use crate::wire::Health;
 use serde::Serialize;
+use sma_ipc::{self as ipc, IpcError, Out, Svc};
+use sma_settings::config::{ClockMode, Config};
+use sma_wire::Health;
 use std::path::PathBuf;
 
 /// Arguments common to the four processes.
@@ -52,7 +52,7 @@ fn parse_clock(s: &str) -> Result<ClockMode, String> {
 
 /// Resolve `--config FILE` or `--scenario NAME` (fig11 when neither) into a validated config.
 pub fn resolve_config(config: Option<&std::path::Path>, scenario_name: Option<&str>) -> Result<Config, String> {
-    use crate::scenario;
+    use sma_settings::scenario;
     match (config, scenario_name) {
         (Some(_), Some(_)) => Err("give either --config or --scenario, not both".into()),
         (Some(p), None) => Config::load(p).map_err(|e| e.to_string()),
@@ -98,7 +98,7 @@ impl CommonArgs {
         cfg.validate().map_err(|e| e.to_string())?;
         // every process of the run loads the same config and rate, so they all open the
         // services with the same queue depth (iceoryx2 refuses a mismatch)
-        crate::ipc::set_queue_depth(crate::ipc::queue_depth_for(cfg.run.rate_hz, cfg.ipc.queue_s));
+        sma_ipc::set_queue_depth(sma_ipc::queue_depth_for(cfg.run.rate_hz, cfg.ipc.queue_s));
         Ok(cfg)
     }
 
@@ -150,7 +150,7 @@ pub struct LoopStats {
     /// Calls into the system allocator inside the loop after the warm-up ticks (must be 0).
     pub loop_allocs: u64,
     /// Blocks the real-time pool handed out inside the loop (iceoryx2 0.10 takes one per
-    /// published sample for its per-sample `Rc`, and a few on receive; see [`crate::alloc`]).
+    /// published sample for its per-sample `Rc`, and a few on receive; see [`sma_os::alloc`]).
     pub loop_pool_allocs: u64,
     /// Samples published inside the loop after the warm-up ticks.
     pub loop_publishes: u64,
@@ -196,8 +196,8 @@ impl AllocWatch {
     pub fn tick(&mut self, ticks: u64, health: &HealthPub) {
         if !self.armed && ticks >= WARMUP_TICKS {
             self.armed = true;
-            self.alloc_base = crate::alloc::allocations();
-            self.pool_base = crate::alloc::pool_allocations();
+            self.alloc_base = sma_os::alloc::allocations();
+            self.pool_base = sma_os::alloc::pool_allocations();
             self.send_base = ipc::sends();
             self.health_base = health.allocs();
         }
@@ -215,8 +215,8 @@ impl AllocWatch {
     pub fn freeze(&mut self, health: &HealthPub) {
         if self.armed && self.frozen.is_none() {
             self.frozen = Some((
-                crate::alloc::allocations() - self.alloc_base,
-                crate::alloc::pool_allocations() - self.pool_base,
+                sma_os::alloc::allocations() - self.alloc_base,
+                sma_os::alloc::pool_allocations() - self.pool_base,
                 ipc::sends() - self.send_base,
                 health.allocs() - self.health_base,
             ));
@@ -227,8 +227,8 @@ impl AllocWatch {
         let (a, q, p, h) = match self.frozen {
             Some(f) => f,
             None if self.armed => (
-                crate::alloc::allocations() - self.alloc_base,
-                crate::alloc::pool_allocations() - self.pool_base,
+                sma_os::alloc::allocations() - self.alloc_base,
+                sma_os::alloc::pool_allocations() - self.pool_base,
                 ipc::sends() - self.send_base,
                 health.allocs() - self.health_base,
             ),
@@ -304,13 +304,13 @@ impl HealthPub {
 
     /// Publish now.
     pub fn publish(&mut self, s: &LoopStats, alloc_base: u64, fault: u32) {
-        let a0 = crate::alloc::allocations();
+        let a0 = sma_os::alloc::allocations();
         self.h.ticks = s.ticks;
         self.h.deadline_misses = s.deadline_misses;
         self.h.worst_cycle_ns = s.worst_cycle_ns;
         self.h.gaps = s.gaps;
         self.h.max_interval_ns = s.max_interval_ns;
-        self.h.loop_allocs = if alloc_base == 0 { 0 } else { crate::alloc::allocations().saturating_sub(alloc_base) };
+        self.h.loop_allocs = if alloc_base == 0 { 0 } else { sma_os::alloc::allocations().saturating_sub(alloc_base) };
         self.h.fault = fault;
         let _ = self.out.send(&self.h);
         if self.systemd {
@@ -326,7 +326,7 @@ impl HealthPub {
             );
             let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Watchdog, sd_notify::NotifyState::Status(&status)]);
         }
-        self.allocs += crate::alloc::allocations() - a0;
+        self.allocs += sma_os::alloc::allocations() - a0;
     }
 }
 
@@ -351,7 +351,7 @@ pub fn wait_for(timeout_s: f64, mut cond: impl FnMut() -> bool) -> bool {
         if cond() {
             return true;
         }
-        if ipc::stop_requested() {
+        if sma_os::stop_requested() {
             return false;
         }
         std::thread::sleep(std::time::Duration::from_millis(2));

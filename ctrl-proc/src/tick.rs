@@ -1,0 +1,133 @@
+//! The control work of one tick for one controller instance's channels, independent of the
+//! transport that carries the frames and commands.
+
+use serde::Serialize;
+use sma_law::score::StreamScore;
+use sma_law::{ChannelController, Reference};
+use sma_settings::Config;
+use sma_wire::{CtrlState, DaqFrame, SupplyCmd};
+use std::ops::Range;
+
+/// Tracking figures of one channel, as `smactl sim --json` reports them.
+#[derive(Debug, Clone, Serialize)]
+pub struct ChannelFigures {
+    /// Channel.
+    pub channel: usize,
+    /// RMS tracking error over the scored window (% of the reference's peak-to-peak).
+    pub rms_error_pct_pp: f64,
+    /// Phase lag at the reference's fundamental (deg), periodic references only.
+    pub phase_lag_deg: Option<f64>,
+    /// Amplitude ratio at the fundamental, periodic references only.
+    pub amplitude_ratio: Option<f64>,
+    /// Largest commanded current (A).
+    pub max_current_a: f64,
+    /// Ticks scored.
+    pub scored_samples: u64,
+}
+
+/// One controller instance's channels: the control law, the reference and the running scores.
+pub struct CtrlTick {
+    begin: usize,
+    ctrls: Vec<ChannelController>,
+    reference: Reference,
+    scores: Vec<StreamScore>,
+    max_i: Vec<f64>,
+    score_from: f64,
+}
+
+impl CtrlTick {
+    /// Controllers for `range` (warm-started as the config says).
+    pub fn new(cfg: &Config, range: Range<usize>) -> Result<CtrlTick, String> {
+        let reference = cfg.reference().map_err(|e| e.to_string())?;
+        let ctrls = cfg.controllers(range.clone()).map_err(|e| e.to_string())?;
+        let scores = range.clone().map(|_| StreamScore::new(reference.fundamental())).collect();
+        Ok(CtrlTick { begin: range.start, max_i: vec![0.0; range.len()], ctrls, reference, scores, score_from: cfg.run.score_from_s })
+    }
+
+    /// Run the control law of every owned channel on `frame`, writing the commands into
+    /// `cmd` and the telemetry into `st`. Allocation-free.
+    pub fn step(&mut self, frame: &DaqFrame, cmd: &mut SupplyCmd, st: &mut CtrlState) {
+        let scored = frame.t_s >= self.score_from - 1e-12;
+        for (i, c) in self.ctrls.iter_mut().enumerate() {
+            let ch = self.begin + i;
+            let o = c.tick(frame.y_m[ch], frame.i_meas_a[ch], &self.reference, frame.t_s, ch);
+            cmd.i_cmd_a[ch] = o.i_cmd;
+            cmd.t_hat_c[ch] = o.t_hat;
+            cmd.y_m[ch] = frame.y_m[ch];
+            set_channel(st, ch, &o);
+            if scored {
+                self.scores[i].add(frame.t_s, o.r, o.y);
+            }
+            if o.i_cmd > self.max_i[i] {
+                self.max_i[i] = o.i_cmd;
+            }
+        }
+        cmd.seq = frame.seq;
+        cmd.t_sample_ns = frame.t_sample_ns;
+        cmd.t_daq_publish_ns = frame.t_publish_ns;
+        st.seq = frame.seq;
+        st.t_sample_ns = frame.t_sample_ns;
+    }
+
+    /// The controllers (for saving their models).
+    pub fn controllers(&self) -> &[ChannelController] {
+        &self.ctrls
+    }
+
+    /// Restart owned channel `ch` (absolute index) from `model`'s weights (a warm start).
+    pub fn warm_start(&mut self, ch: usize, model: sma_law::KpModel) -> Result<(), String> {
+        let i = ch.checked_sub(self.begin).filter(|i| *i < self.ctrls.len()).ok_or_else(|| format!("channel {ch} is not owned"))?;
+        let p = *self.ctrls[i].params();
+        self.ctrls[i] = ChannelController::with_model(p, model).map_err(|e| format!("channel {ch}: {e}"))?;
+        Ok(())
+    }
+
+    /// Number of weights of all owned channels together.
+    pub fn weight_count(&self) -> usize {
+        self.ctrls.iter().map(|c| c.model().n()).sum()
+    }
+
+    /// Copy every owned channel's weights, channel after channel, into `out`
+    /// (`weight_count()` long). Allocation-free.
+    #[inline]
+    pub fn weights_into(&self, out: &mut [f64]) {
+        let mut off = 0;
+        for c in &self.ctrls {
+            let w = c.model().weights();
+            out[off..off + w.len()].copy_from_slice(w);
+            off += w.len();
+        }
+    }
+
+    /// Per-channel tracking figures so far.
+    pub fn figures(&self) -> Vec<ChannelFigures> {
+        self.scores
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let ap = s.amplitude_phase();
+                ChannelFigures {
+                    channel: self.begin + i,
+                    rms_error_pct_pp: s.rms_error_pct_pp(),
+                    phase_lag_deg: ap.map(|x| x.1),
+                    amplitude_ratio: ap.map(|x| x.0),
+                    max_current_a: self.max_i[i],
+                    scored_samples: s.count(),
+                }
+            })
+            .collect()
+    }
+}
+
+/// Store one channel's tick telemetry (the one mapping from the law's output to the wire).
+#[inline]
+pub fn set_channel(st: &mut CtrlState, ch: usize, o: &sma_law::TickOutput) {
+    st.r[ch] = o.r;
+    st.y[ch] = o.y;
+    st.y_hat[ch] = o.y_hat;
+    st.t_hat[ch] = o.t_hat;
+    st.t_r[ch] = o.t_r;
+    st.u[ch] = o.u;
+    st.i_cmd[ch] = o.i_cmd;
+    st.eps[ch] = o.eps;
+}

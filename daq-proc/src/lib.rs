@@ -1,0 +1,76 @@
+//! daq-proc's sampling, independent of the transport its frames travel on: the ADC source
+//! (the simulated rig, or a comedi board) and how one tick's samples fill a [`DaqFrame`].
+
+use sma_plant::{Rig, Sample};
+use sma_wire::{DaqFrame, SimDac};
+
+/// Where the samples come from.
+pub enum Source {
+    /// The simulated rig, driven by supply-proc's DAC values.
+    Sim { rig: Rig, samples: Vec<Sample> },
+    /// A comedi board (the supply is driven by supply-proc directly).
+    Hw { board: sma_hw::Board, y: Vec<f64>, i: Vec<f64>, yc: Vec<u32>, ic: Vec<u32> },
+}
+
+impl Source {
+    pub fn open(cfg: &sma_settings::Config, n: usize) -> Result<Source, String> {
+        match cfg.hw.backend {
+            sma_hw::Backend::Sim => {
+                let rig = Rig::new(&cfg.rig, n).map_err(|e| format!("{}: rig.{e}", cfg.source))?;
+                Ok(Source::Sim { rig, samples: vec![Sample::default(); n] })
+            }
+            sma_hw::Backend::Comedi => {
+                let board = sma_hw::Board::open(&cfg.hw, |p| sma_hw::open_comedi(p, cfg.hw.calibration_file.as_deref()))
+                    .map_err(|e| format!("{}: {e}", cfg.source))?;
+                Ok(Source::Hw { board, y: vec![0.0; n], i: vec![0.0; n], yc: vec![0; n], ic: vec![0; n] })
+            }
+        }
+    }
+    /// The supply's programming voltages answered by supply-proc (simulated rig only).
+    pub fn set_dac(&mut self, d: &SimDac, n: usize) {
+        if let Source::Sim { rig, .. } = self {
+            for ch in 0..n {
+                rig.set_program_volts(ch, d.v_prog[ch]);
+            }
+        }
+    }
+    /// Let the simulated rig's time pass (the real rig's passes by itself).
+    pub fn advance(&mut self, dt: f64) {
+        if let Source::Sim { rig, .. } = self {
+            rig.advance(dt);
+        }
+    }
+    /// Sample every channel into the frame.
+    pub fn sample(&mut self, frame: &mut DaqFrame, k: u64, t_s: f64) -> Result<(), String> {
+        match self {
+            Source::Sim { rig, samples } => {
+                rig.sample(samples);
+                fill_frame(frame, samples, k, t_s);
+            }
+            Source::Hw { board, y, i, yc, ic } => {
+                board.read_all(y, i, yc, ic).map_err(|e| e.to_string())?;
+                frame.seq = k;
+                frame.t_s = t_s;
+                for ch in 0..y.len() {
+                    frame.y_m[ch] = y[ch];
+                    frame.i_meas_a[ch] = i[ch];
+                    frame.y_code[ch] = yc[ch].min(u16::MAX as u32) as u16;
+                    frame.i_code[ch] = ic[ch].min(u16::MAX as u32) as u16;
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Copy one tick's samples into a DAQ frame.
+pub fn fill_frame(frame: &mut DaqFrame, samples: &[Sample], k: u64, t_s: f64) {
+    frame.seq = k;
+    frame.t_s = t_s;
+    for (ch, s) in samples.iter().enumerate() {
+        frame.y_m[ch] = s.y;
+        frame.i_meas_a[ch] = s.i;
+        frame.y_code[ch] = s.y_code;
+        frame.i_code[ch] = s.i_code;
+    }
+}
