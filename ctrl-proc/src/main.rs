@@ -134,7 +134,7 @@ fn run() -> Result<(), String> {
     let mut last_seq: Option<u64> = None;
     let mut compute = sma_runtime::stats::latency_histogram();
     let idle_limit = Duration::from_secs_f64(cfg.pipeline.peer_timeout_s);
-    // a lost wake-up (iceoryx2-notes pitfall 13) must cost at most one period in realtime
+    // a lost wake-up must cost at most one period in realtime
     let wait_step = if realtime { Duration::from_nanos(period_ns.max(100_000)) } else { Duration::from_millis(100) };
     let mut idle = Duration::ZERO;
 
@@ -178,11 +178,10 @@ fn run() -> Result<(), String> {
                     c.t_ctrl_publish_ns = t_pub;
                     // working through a backlog (after a stall), only the newest command
                     // wakes supply-proc: woken for each one it took the CPU from this
-                    // catch-up (at 10 kHz on the development VM the backlog then never
-                    // cleared); it takes and applies every command in order when it wakes.
+                    // catch-up, and at 10 kHz the backlog then never cleared; it takes and applies every command in order when it wakes.
                     // A frame sampled less than half a period ago has no successor yet
-                    // (daq-proc samples once per period), so the backlog probe (0.2 us of the
-                    // command's path on the development VM) is skipped for it; a wrong guess
+                    // (daq-proc samples once per period), so the backlog probe (on the
+                    // command's path) is skipped for it; a wrong guess
                     // costs supply-proc one early wake-up, no command
                     let fresh = realtime && t_pub < frame.t_sample_ns + period_ns / 2;
                     last = fresh || !daq.pending();

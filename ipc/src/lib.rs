@@ -142,10 +142,9 @@ static QUEUE_DEPTH: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUs
 /// (`ipc.queue_s`, 0.1 s by default): a power of two, at least [`BUFFER`], at most
 /// [`MAX_QUEUE`].
 ///
-/// At 10 kHz, 0.1 s is 1024: the development VM stopped a vCPU for up to 39 ms inside a
-/// control tick, and 256 samples (25 ms) then overflowed into gaps. The shared memory grows
-/// with the depth (10 kHz x 64, RSS of ctrl-proc: 26 MB at 256, 70 MB at 1024, 247 MB at
-/// 4096).
+/// Sized in time, not samples, because what a queue must ride out is a stall of its
+/// reader (a VM that stops a vCPU for tens of ms): at 10 kHz, 256 samples are only 25 ms.
+/// The shared memory grows with the depth.
 pub fn queue_depth_for(rate_hz: f64, queue_s: f64) -> usize {
     let ok = |v: f64| v.is_finite() && v > 0.0;
     let n = if ok(rate_hz) && ok(queue_s) { (rate_hz * queue_s).ceil().min(MAX_QUEUE as f64) as usize } else { 0 };
@@ -258,10 +257,10 @@ impl<T: WireType> Out<T> {
     /// per sample, no syscall.
     ///
     /// The chunk written is the one loaned after the previous send: a loan (iceoryx2's
-    /// chunk allocation and its bookkeeping allocation) cost 0.84 us at p50 and 2.9 us at
-    /// p99 inside ctrl-proc's publish on the development VM, between the command's time
-    /// stamp and supply-proc's wake-up. Loaned after the notification, it runs once the
-    /// woken stage has taken the CPU and given it back. The first publish loans twice.
+    /// chunk allocation and its bookkeeping) would otherwise sit between the command's time
+    /// stamp and the next stage's wake-up. Loaned after the notification, it runs once the
+    /// woken stage has taken the CPU and given it back (docs/performance.md). The first
+    /// publish loans twice.
     pub fn publish(&self, value: &T, notify: bool) -> Result<usize, IpcError> {
         let sample = match self.spare.borrow_mut().take() {
             Some(Spare::Blank(s)) => s.write_payload(Payload(*value)),
@@ -285,9 +284,8 @@ impl<T: WireType> Out<T> {
     ///
     /// Nothing is copied between `write` and the send. [`Out::publish`] copies the whole
     /// value into a chunk that a tick's work has pushed out of the cache; here that copy
-    /// (the template's) happens after the notification, when the next chunk is set up. On
-    /// the development VM supply-proc's receive hop came 0.4-1.4 us closer to the socket
-    /// chain's at p50 (1.6 KB commands; `smactl bench`, builds alternating, README).
+    /// (the template's) happens after the notification, when the next chunk is set up
+    /// (docs/performance.md).
     pub fn publish_in_place(&self, template: &T, write: impl FnOnce(&mut T) -> Option<bool>) -> Result<usize, IpcError> {
         let mut sample = match self.spare.borrow_mut().take() {
             Some(Spare::Filled(s)) => s,
@@ -411,10 +409,9 @@ impl<T: WireType> In<T> {
     ///
     /// The wait's own deadline is the futex's timer, which the kernel arms at the wait and
     /// cancels at the wake-up. `timer`, armed for the same time and left armed by a
-    /// wake-up, keeps that from costing anything: on the development VM cancelling the
-    /// CPU's earliest timer reprograms its clock event, a VM exit of about 10 us (ftrace:
-    /// supply-proc's ppoll took 11 us from the switch to its return), and the futex's timer,
-    /// queued after `timer`'s, is never the earliest. The timerfd is never read: the
+    /// wake-up, keeps that from costing anything: cancelling the CPU's earliest timer
+    /// reprograms its clock event (a VM exit on a virtual machine, docs/performance.md), and
+    /// the futex's timer, queued after `timer`'s, is never the earliest. The timerfd is never read: the
     /// deadline itself does not depend on it. Re-arming happens on the next call, after
     /// the tick's work.
     pub fn wait_until(&self, timer: &mut WaitTimer, deadline_ns: u64) -> bool {

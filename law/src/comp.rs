@@ -61,7 +61,7 @@ pub struct SupplyModel {
 }
 
 impl Default for SupplyModel {
-    /// The simulated rig's HP 6268B (plant-model.md section 6): 24.5 ms, 370 A/s.
+    /// The simulated rig's HP 6268B (docs/plant.md section 6): 24.5 ms, 370 A/s.
     fn default() -> Self {
         SupplyModel { tau_s: 0.0245, slew_a_per_s: 370.0, tau_c_s: 0.008, use_measured_current: true }
     }

@@ -1,4 +1,4 @@
-//! One channel's adaptive controller (design.md section 4, the paper's law with its typos
+//! One channel's adaptive controller (docs/design.md section 4, the paper's law with its typos
 //! corrected). Pure: no I/O, no clock, no allocation after [`ChannelController::new`].
 //!
 //! Per tick, given the displacement `y` measured at the tick and the reference `r`:
@@ -13,7 +13,7 @@
 //!    applied (clamped) `u`;
 //! 5. model output `y_hat = H(T_hat)` and regressor `F` for the next tick's adaptation.
 //!
-//! This is the listed order of design.md (inverse, law, observer, model output, adaptation)
+//! This is the listed order of docs/design.md section 4 (inverse, law, observer, model output, adaptation)
 //! with the adaptation of step 6 carried to the start of the next tick, where the measurement
 //! that belongs to the new `T_hat` is available.
 

@@ -1,5 +1,5 @@
 //! The per-channel adaptive control law of Webb, Wilson, Lagoudas and Rediniotis
-//! (AIAA J. 38(2), 2000), as corrected in design.md section 4.
+//! (AIAA J. 38(2), 2000), as corrected in docs/design.md section 4.
 //!
 //! Everything here is pure: no I/O, no clock, no locks, and no allocation after a controller
 //! is built, so the same code runs in-process ([`controller::ChannelController`] driven by

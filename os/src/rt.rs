@@ -22,8 +22,7 @@ pub struct RtConfig {
     pub required: bool,
     /// Hold this PM QoS CPU wake-up latency (µs) in /dev/cpu_dma_latency while the process
     /// runs, as cyclictest does: 0 keeps the CPUs out of deep idle states, whose exit latency
-    /// otherwise lands on every wake-up (on the development VM: timer wake-up p50 90 us
-    /// without, 24 us with). -1 leaves the kernel's setting alone.
+    /// otherwise lands on every wake-up (docs/performance.md). -1 leaves the kernel's setting alone.
     pub cpu_dma_latency_us: i32,
 }
 
@@ -132,9 +131,9 @@ fn set_this_thread_normal() {
 /// Start the process's teardown thread: a SCHED_OTHER thread pinned to `cpus` that only
 /// sleeps. The kernel frees a killed process's memory in the context of its last exiting
 /// thread; on the loop's core a SCHED_OTHER thread always exits after the SCHED_FIFO loop
-/// thread, so that work (3 ms measured for a killed ctrl-proc on the development VM, whose
-/// kernel is not preemptible) runs below every real-time task instead of at the loop's
-/// priority, where it held off daq-proc's next sample and so the frame watchdog.
+/// thread, so that work runs below every real-time task instead of at the loop's priority,
+/// where it would hold off daq-proc's next sample and so the frame watchdog
+/// (docs/safety.md).
 fn spawn_teardown_thread(cpus: Vec<usize>) -> std::io::Result<()> {
     std::thread::Builder::new().name("teardown".into()).stack_size(64 * 1024).spawn(move || {
         crate::alloc::exempt_this_thread();

@@ -56,10 +56,10 @@ impl WaitTimer {
 
     /// Arm for `deadline_ns` unless already armed for it; false when the kernel refused.
     ///
-    /// Cost on the development VM: 0.26 us, or 12 us when the timer becomes (or stops being)
-    /// the CPU's earliest, which reprograms the clock event (a VM exit). Loops on a shared
-    /// core therefore arm their timeouts for after the next DAQ tick, whose timer is
-    /// already armed ([`Ticker`]).
+    /// Cheap, unless the timer becomes (or stops being) the CPU's earliest, which
+    /// reprograms the clock event (a VM exit on a virtual machine; docs/performance.md).
+    /// Loops on a shared core therefore arm their timeouts for after the next DAQ tick,
+    /// whose timer is already armed ([`Ticker`]).
     pub fn arm(&mut self, deadline_ns: u64) -> bool {
         // 0 would disarm the timer; a deadline in the past fires at once
         let deadline_ns = deadline_ns.max(1);
@@ -113,8 +113,8 @@ impl WaitTimer {
 /// A one-shot sleep (`clock_nanosleep`) arms the next tick's timer at the end of a tick,
 /// after ctrl-proc and supply-proc have armed their timeouts for after that tick: the sleep
 /// then becomes the CPU's earliest timer and reprograms the clock event, and so does each of
-/// their re-arms, which moved the earliest timer (ftrace on the development VM: about 10 us
-/// each, four per tick with the timer interrupt). Here the next tick's timer is always
+/// their re-arms, which moved the earliest timer (four reprograms per tick with the timer
+/// interrupt). Here the next tick's timer is always
 /// armed, so the only reprogram per tick is the timer interrupt's own.
 pub struct Ticker {
     timers: [WaitTimer; 2],

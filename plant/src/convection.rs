@@ -1,5 +1,5 @@
 //! Convective (and radiative) heat transfer from a thin wire in cross-flow or still air
-//! (plant-model.md section 5). Fluid properties are interpolated from Incropera's tables at
+//! (docs/plant.md section 5). Fluid properties are interpolated from Incropera's tables at
 //! the film temperature, so h changes with the wire's own temperature: the controller's
 //! constant alpha meets a state-dependent plant.
 
@@ -124,7 +124,7 @@ mod tests {
 
     #[test]
     fn water_at_0347_matches_the_note() {
-        // plant-model.md section 5: 19 900 W/m^2K at a 310-K film for d = 0.508 mm
+        // docs/plant.md section 5: 19 900 W/m^2K at a 310-K film for d = 0.508 mm
         let c = Convection { fluid: Fluid::Water, speed: 0.347, factor: 1.0, emissivity: 0.0 };
         // a wire at 40 C in 20 C water has a 303 K film; use 54.7/20 for 310 K
         let h = c.h(0.508e-3, 53.7, 20.0);

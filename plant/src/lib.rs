@@ -1,4 +1,4 @@
-//! The simulated SMA rig (plant-model.md): physically based and structurally different from
+//! The simulated SMA rig (docs/plant.md): physically based and structurally different from
 //! the controller's own model. No KP operators, no constant alpha or beta, no instantaneous
 //! current: latent heat, stress-dependent transformation temperatures, reversal-memory
 //! Liang-Rogers kinetics with minor loops, a x4 lever against a bias spring, a first-order

@@ -1,6 +1,6 @@
 //! The simulated rig: many channels of supply + wire + lever + sensor, sub-stepped at a fixed
 //! internal step under the control period with zero-order hold on the command
-//! (plant-model.md section 8). True temperature, phase fraction and current are available
+//! (docs/plant.md section 8). True temperature, phase fraction and current are available
 //! through [`Rig::truth`] for scoring, never through [`Rig::sample`].
 
 use crate::convection::{Convection, Fluid};
@@ -75,7 +75,7 @@ impl Medium {
 
     /// The paper-matched multiplier on the convection correlation: the factor for which the
     /// paper's calibration procedure, run on this rig (`smactl calibrate`), returns Table 1's
-    /// alpha (plant-model.md's definition of the paper-matched presets). Derived by the
+    /// alpha (docs/plant.md's definition of the paper-matched presets). Derived by the
     /// ignored test `derive_paper_factors` in smactl's calibrate module (secant search,
     /// 1 kHz); at 0.415 m/s the 0.347 m/s factor is held, as the note prescribes outside the
     /// paper's two speeds.
@@ -105,7 +105,7 @@ pub enum Variant {
     Physics,
 }
 
-/// Which transformation temperatures (plant-model.md section 4.2).
+/// Which transformation temperatures (docs/plant.md section 4.2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum Temperatures {
@@ -442,7 +442,7 @@ mod tests {
 
     #[test]
     fn water_0347_30a_pulse_strokes_in_about_a_tenth_of_a_second() {
-        // plant-model.md section 8: 90 % stroke in about 0.11 s, relaxation to 10 % in about 0.10 s
+        // docs/plant.md section 8: 90 % stroke in about 0.11 s, relaxation to 10 % in about 0.10 s
         let mut r = rig(Medium::Water0347, Variant::Paper);
         let y0 = r.truth(0).y;
         r.set_current(0, 30.0);
@@ -517,7 +517,14 @@ mod tests {
         let (a, _) = p.wire_for(0);
         let (b, _) = p.wire_for(1);
         assert_ne!(a.a_s, b.a_s);
-        assert_eq!(p.wire_for(5), p.wire_for(5));
+        // reproducible: a second rig from the same params (a fresh parameter set, as another
+        // process would build it) gives channel 5 the same wire; another seed does not
+        let again = RigParams { spread: Spread { enabled: true, ..Spread::default() }, ..RigParams::default() };
+        assert_eq!(p.wire_for(5), again.wire_for(5));
+        let other = RigParams { seed: p.seed + 1, ..again.clone() };
+        assert_ne!(p.wire_for(5).0.a_s, other.wire_for(5).0.a_s);
+        let spread_k = p.spread.temps_k;
+        assert!((p.wire_for(5).0.a_s - 68.0).abs() <= spread_k + 1e-9, "within the configured spread");
         let (c, hc) = RigParams::default().wire_for(3);
         assert_eq!(c.a_s, 68.0);
         assert_eq!(hc, 1.0);

@@ -1,4 +1,4 @@
-//! The measurement chain (plant-model.md section 7): string pot quantisation, pot gain, white
+//! The measurement chain (docs/plant.md section 7): string pot quantisation, pot gain, white
 //! noise, Ornstein-Uhlenbeck drift, 60 Hz pickup, and a 16-bit ADC with range and saturation;
 //! plus the current shunt on a second ADC channel.
 

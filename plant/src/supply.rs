@@ -1,4 +1,4 @@
-//! The HP 6268B in remote constant-current programming (plant-model.md section 6):
+//! The HP 6268B in remote constant-current programming (docs/plant.md section 6):
 //! programming input in volts (16.7 mV/A), clamp to [0, min(30 A, V_max/R)], exact first-order
 //! lag (separate up/down time constants; it cannot sink current), slew limit, 120 Hz ripple,
 //! and 60 Hz pickup at the programming input.

@@ -1,4 +1,4 @@
-//! One NiTi wire against a bias spring through a x4 lever (plant-model.md sections 2.8, 3, 8).
+//! One NiTi wire against a bias spring through a x4 lever (docs/plant.md sections 2, 3, 8).
 //!
 //! State: specific enthalpy `e = c T - H xi` (J/kg), martensite fraction `xi`, effective
 //! temperature `x = T - sigma/C`, and the reversal references `(xi_rA, x_rA)`, `(xi_rM, x_rM)`.
@@ -55,7 +55,7 @@ pub struct WireParams {
 }
 
 impl Default for WireParams {
-    /// plant-model.md section 8: Flexinol LT 0.020 in, Option A temperatures.
+    /// docs/plant.md section 8: Flexinol LT 0.020 in, Option A temperatures.
     fn default() -> Self {
         WireParams {
             d: 0.508e-3,
@@ -494,7 +494,7 @@ mod tests {
 
     #[test]
     fn still_air_steady_state_follows_the_lumped_balance() {
-        // 2 A held continuously in still air overheats to ~260 C (plant-model.md section 8)
+        // 2 A held continuously in still air overheats to ~260 C (docs/plant.md section 8)
         let air = Convection { fluid: Fluid::Air, speed: 0.0, factor: 1.0, emissivity: 0.5 };
         let mut w = Wire::new(WireParams::default(), air, 20.0);
         for _ in 0..(300.0 / 0.01) as usize {

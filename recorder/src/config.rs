@@ -4,15 +4,10 @@ use serde::{Deserialize, Serialize};
 
 /// The zstd level recordings are written at unless configured (`[logger] zstd_level`).
 ///
-/// zstd's negative ("fast") levels trade a little ratio for speed. On the development VM,
-/// one core:
-/// - rewriting a real 64-channel 10 kHz `smactl sim` recording (100 000 messages): level 1
-///   wrote 157 000-191 000 messages/s at a ratio of 1.96, level -3 324 000-370 000 at 1.85;
-/// - `cargo bench -p sma-recorder` (synthetic traffic that compresses worse): level 1
-///   114 000 messages/s at 1.53, level -3 150 000 at 1.44 (1.31x the baseline).
-///
-/// At 10 kHz x 64 the logger needs 50 000 messages/s, 88 MB/s of message data, on a
-/// machine whose loops already use most of both cores.
+/// zstd's negative ("fast") levels trade a little ratio for speed, and at 10 kHz x 64 the
+/// logger needs 50 000 messages/s (88 MB/s of message data) on a machine whose loops already
+/// use most of both cores; `cargo bench -p sma-recorder` measures the levels against level
+/// 1 (docs/recordings.md).
 pub const DEFAULT_ZSTD_LEVEL: i32 = -3;
 
 /// The zstd levels a recording may be written at: zstd's fast levels down to -50, and 1-19

@@ -6,7 +6,7 @@
 //! the Python `mcap-ros1-support` decoder and the JS decoders all read and plot it, e.g.
 //! `/daq.y_m[3]` or `/ctrl/state.t_hat[0]`.
 //!
-//! Writer settings follow mcap-notes.md: zstd on the writer's own thread
+//! Writer settings (docs/recordings.md): zstd on the writer's own thread
 //! (`compression_threads(0)`) at a fast negative level by default ([`DEFAULT_ZSTD_LEVEL`]),
 //! 4 MiB chunks, message indexes and CRCs on, a 1 MiB
 //! buffered file, a flush (closing the current chunk) about once a second with `sync_data` on

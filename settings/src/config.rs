@@ -427,8 +427,7 @@ impl Default for PipelineConfig {
 /// core, a SCHED_FIFO task that wakes a higher-priority one is preempted at once, so each
 /// stage's publish hands the CPU straight to the next stage, and the producer's bookkeeping
 /// after its publish waits until the tick's output is written. With the opposite order the
-/// woken stage waits for the producer to block; on the 2-vCPU development VM that order cost
-/// 175 us end-to-end p50 against 127 us with the rising order (1 kHz x 64 channels, 10 s).
+/// woken stage waits for the producer to block (measured in docs/performance.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RtSection {

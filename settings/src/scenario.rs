@@ -1,4 +1,4 @@
-//! Built-in scenarios: the paper's experiments (design.md section 4's table) and a 64-channel
+//! Built-in scenarios: the paper's experiments (docs/design.md section 5) and a 64-channel
 //! fish body wave. Each is an ordinary [`Config`]; `smactl scenarios --show NAME` prints it
 //! as TOML, a starting point for a user's own file.
 

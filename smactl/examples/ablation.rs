@@ -1,6 +1,6 @@
 //! The default controller's parts, each switched off alone, on the fig11 case (Eq. 27 at
 //! 2 Hz, 35 s, the last 10 s scored) and on 60 s of a 10 Hz sine at half the amplitude the
-//! rig can reach there: the table in the README's "Beyond the paper" and in `sma_law::comp`.
+//! rig can reach there: the table in docs/controller.md and in `sma_law::comp`.
 //!
 //! `cargo run --release -p smactl --example ablation [HEADROOM]` (water 0.415 m/s,
 //! paper-matched, 1 kHz; about 30 s). HEADROOM sets `controller.kp.headroom` (default: the

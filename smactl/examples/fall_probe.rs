@@ -1,5 +1,5 @@
 //! What the calibration's cut-and-fall sees on one wire of the simulated rig, beside the
-//! lumped alpha = 4h/(rho c d) at the hot end (README, Known limits).
+//! lumped alpha = 4h/(rho c d) at the hot end (docs/controller.md, Known limits).
 //!
 //! `cargo run --release -p smactl --example fall_probe -- MEDIUM [paper|physics] AMPS`
 //! holds AMPS for 400 s, prints the state and the film coefficient there, cuts the current and

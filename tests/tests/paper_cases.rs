@@ -1,5 +1,5 @@
 //! The paper's experiments on the paper-matched presets, with the paper's law exactly as
-//! design.md section 4 gives it, from a clean start (uniform weights, no prior knowledge).
+//! docs/design.md section 4 gives it, from a clean start (uniform weights, no prior knowledge).
 
 use sma_settings::scenario;
 use smactl::sim::{self, SimResult, TraceRow};
@@ -35,20 +35,28 @@ fn fig11_2hz_in_water_tracks_within_25_percent_over_the_last_10_s() {
     assert_eq!(r.score_from_s, 25.0);
     assert_eq!(r.rate_hz, 100.0);
     assert!(c.rms_error_pct_pp <= 25.0, "fig11 RMS {:.2} % of p-p", c.rms_error_pct_pp);
-    // a faithful rig: the paper's law overshoots after every reversal (design.md section 7)
+    // the rig as it stands: the paper's law overshoots after every reversal and lags
+    // (docs/controller.md; whether NiTi does this is the rig-fidelity question)
     assert!(c.amplitude_ratio.unwrap() > 1.0);
     assert!(c.phase_lag_deg.unwrap() > 0.0);
 }
 
 #[test]
 fn fig8_and_fig10_steps_settle_within_5_percent_of_the_step() {
-    for name in ["fig8", "fig10"] {
+    // docs/controller.md gives 3.2-4.0 s (fig8) and 0.6-6.9 s (fig10); the rig is seeded,
+    // so these hold to the step, with a margin for a change in the last digit of the law
+    for (name, settle_max_s) in [("fig8", 4.5), ("fig10", 7.5)] {
         let r = run(name, |_| {});
         let steps = &r.channels[0].steps;
         assert!(steps.len() >= 4, "{name}: {} steps", steps.len());
         for s in steps {
             println!("{name}: step at {} s: settles in {:?} s, final {:.1} %", s.t_step, s.settle_s, s.final_error_pct);
-            assert!(s.settle_s.is_some(), "{name}: the step at {} s never settles within 5 %", s.t_step);
+            let settle = s.settle_s.unwrap_or_else(|| panic!("{name}: the step at {} s never settles within 5 %", s.t_step));
+            assert!(
+                settle <= settle_max_s,
+                "{name}: the step at {} s settles in {settle:.2} s (documented at most {settle_max_s})",
+                s.t_step
+            );
             assert!(s.final_error_pct <= 5.0);
         }
     }
@@ -139,15 +147,16 @@ fn calibration_on_paper_matched_presets_reproduces_table1_alpha() {
         let r = calibrate(&mut io, CalSettings::default()).unwrap();
         println!("{}: alpha {:.3} (Table 1 {a1}), beta {:.3} (Table 1 {b1})", m.name(), r.alpha, r.beta);
         assert!((r.alpha / a1 - 1.0).abs() <= 0.25, "{}: alpha {:.3} vs {a1}", m.name(), r.alpha);
-        // beta is set by the 0.508 mm wire's heating power, 1.6-3.4x Table 1's here (README,
-        // Known limits); this only guards against a calibration gone wild
+        // beta is set by the 0.508 mm wire's heating power, 1.6-3.4x Table 1's here (docs/controller.md,
+        // calibration); this only guards against a calibration gone wild
         assert!(r.beta > 0.5 * b1 && r.beta < 4.0 * b1, "{}: beta {:.3} vs {b1}", m.name(), r.beta);
     }
 }
 
 #[test]
 fn physics_preset_calibration_matches_the_design_study() {
-    // design.md section 7: the procedure on the physics preset at 0.347 m/s gives ~39 / ~4.8
+    // an independent simulation of the same design (a Python model of the rig) read about
+    // 39 / 4.8 with the same procedure on the physics preset at 0.347 m/s
     use sma_plant::{Medium, RigParams, Variant};
     use smactl::calibrate::{calibrate, CalSettings, SimCal};
     let mut io = SimCal::new(&RigParams { medium: Medium::Water0347, variant: Variant::Physics, ..RigParams::default() }, 1000.0).unwrap();

@@ -202,8 +202,13 @@ fn realtime_64_channels_at_1_khz_runs_without_gaps() {
     for s in v["processes"]["logger"]["services"].as_array().unwrap().iter().take(5) {
         assert_eq!(s["gaps"].as_u64(), Some(0), "{s}");
     }
-    // deadline misses are counted and reported (a shared 2-core machine may miss some)
-    assert!(v["processes"]["daq"]["stats"]["deadline_misses"].is_u64());
+    // deadline misses are counted per stage: a loaded 2-core machine without real-time
+    // settings misses some, but a pipeline that keeps up answers most ticks within a period
+    let ticks = sup["applied_ticks"].as_u64().unwrap();
+    for stage in ["daq", "supply"] {
+        let misses = v["processes"][stage]["stats"]["deadline_misses"].as_u64().expect("misses reported");
+        assert!(misses <= ticks / 4, "{stage}: {misses} of {ticks} ticks late");
+    }
 }
 
 #[test]

@@ -1,5 +1,5 @@
 //! The short version of `smactl soak`: a realtime run of the pipeline whose memory stays flat
-//! and loses no sample (the 10-minute version is run by hand; see README).
+//! and loses no sample (the 10-minute version is run by hand: `smactl soak --minutes 10`).
 
 use sma_tests::{bin, serial, Isolated};
 use std::process::Command;
