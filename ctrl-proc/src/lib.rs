@@ -2,4 +2,5 @@
 //! instance's channels ([`tick::CtrlTick`]) and the checkpoints of its adapted models.
 
 pub mod checkpoint;
+pub mod stage;
 pub mod tick;

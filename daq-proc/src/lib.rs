@@ -4,6 +4,8 @@
 use sma_plant::{Rig, Sample};
 use sma_wire::{DaqFrame, SimDac};
 
+pub mod stage;
+
 /// Where the samples come from.
 pub enum Source {
     /// The simulated rig, driven by supply-proc's DAC values.

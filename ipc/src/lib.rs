@@ -10,8 +10,8 @@
 //! descriptors on every call.)
 
 use iceoryx2::config::Config as IoxConfig;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::publisher::Publisher as IoxPublisher;
+use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
 use iceoryx2::prelude::*;
 use std::fmt::Debug;
 use std::sync::atomic::Ordering;
@@ -22,6 +22,12 @@ use sma_os::{now_ns, WaitTimer};
 use sma_wire::WireType;
 
 pub use sma_wire::names;
+
+pub mod transport;
+pub mod uds;
+
+pub use transport::{Iox, Publisher, Subscriber, Transport, TransportKind};
+pub use uds::Uds;
 
 /// A wire type as iceoryx2 carries it: the same bytes (`repr(transparent)`), under the
 /// type's own stable name, so that sma-wire itself needs no iceoryx2.
@@ -62,30 +68,116 @@ impl Default for IpcConfig {
     }
 }
 
-/// An error opening the IPC, naming the service and the cause.
-#[derive(Debug, Clone, thiserror::Error)]
-#[error("service `{service}`: {cause}")]
-pub struct IpcError {
-    /// Service name.
-    pub service: String,
-    /// What went wrong.
-    pub cause: String,
-}
-
-fn ipc_err(service: &str, cause: impl Into<String>) -> IpcError {
-    IpcError { service: service.to_string(), cause: cause.into() }
+/// What went wrong with a port, naming the service.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    /// An `[ipc]` setting iceoryx2 cannot use.
+    #[error("ipc.{key} `{value}` is not valid: {why}")]
+    Config {
+        /// The key under `ipc.`.
+        key: &'static str,
+        /// Its value.
+        value: String,
+        /// iceoryx2's reason.
+        why: String,
+    },
+    /// A node or service name iceoryx2 refuses.
+    #[error("service `{service}`: bad name: {why}")]
+    Name {
+        /// The name.
+        service: String,
+        /// iceoryx2's reason.
+        why: String,
+    },
+    /// The peer was built with another layout of the wire type (another MAX_CHANNELS).
+    #[error("service `{service}`: incompatible wire type: the peer was built with a different layout (e.g. another MAX_CHANNELS) or version; rebuild every process from one tree")]
+    IncompatibleType {
+        /// The service.
+        service: String,
+    },
+    /// The service has no room for another port.
+    #[error(
+        "service `{service}`: too many ports on the service ({why}): is another instance of this process running with the same ipc.prefix?"
+    )]
+    TooManyPorts {
+        /// The service.
+        service: String,
+        /// iceoryx2's error.
+        why: String,
+    },
+    /// The service exists with other settings.
+    #[error("service `{service}`: incompatible service settings ({why}): the peer was built from another version")]
+    IncompatibleSettings {
+        /// The service.
+        service: String,
+        /// iceoryx2's error.
+        why: String,
+    },
+    /// Any other failure to open a node, service or port.
+    #[error("service `{service}`: cannot open: {why}")]
+    Open {
+        /// The service (or node).
+        service: String,
+        /// iceoryx2's error.
+        why: String,
+    },
+    /// A wake-up word could not be opened.
+    #[error("service `{service}`: {source}")]
+    Wake {
+        /// The service.
+        service: String,
+        /// Why.
+        #[source]
+        source: sma_os::wake::WakeError,
+    },
+    /// A loan, send or receive failed.
+    #[error("service `{service}`: {op} failed: {why}")]
+    Io {
+        /// The service.
+        service: String,
+        /// `loan`, `send` or `receive`.
+        op: &'static str,
+        /// iceoryx2's error.
+        why: String,
+    },
+    /// A system call of the socket transport failed.
+    #[error("service `{service}`: {what}: {source}")]
+    Os {
+        /// The service.
+        service: String,
+        /// What was being done.
+        what: String,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A sample of the wrong size arrived.
+    #[error("service `{service}`: a sample of {got} bytes, expected {want}: the peer was built with another layout; rebuild every process from one tree")]
+    WrongSize {
+        /// The service.
+        service: String,
+        /// Bytes received.
+        got: usize,
+        /// Bytes of the wire type.
+        want: usize,
+    },
 }
 
 impl IpcConfig {
     /// The iceoryx2 config: defaults (no config file lookup) with this prefix and root.
     pub fn iceoryx(&self) -> Result<IoxConfig, IpcError> {
         let mut cfg = IoxConfig::default();
-        cfg.global.prefix = FileName::new(self.prefix.as_bytes())
-            .map_err(|e| ipc_err("(config)", format!("ipc.prefix `{}` is not a valid file name: {e:?}", self.prefix)))?;
+        cfg.global.prefix = FileName::new(self.prefix.as_bytes()).map_err(|e| IpcError::Config {
+            key: "prefix",
+            value: self.prefix.clone(),
+            why: format!("not a valid file name: {e:?}"),
+        })?;
         let root = if self.root.ends_with('/') { self.root.clone() } else { format!("{}/", self.root) };
-        cfg.global.set_root_path(
-            &Path::new(root.as_bytes()).map_err(|e| ipc_err("(config)", format!("ipc.root `{root}` is not a valid path: {e:?}")))?,
-        );
+        cfg.global.set_root_path(&Path::new(root.as_bytes()).map_err(|e| IpcError::Config {
+            key: "root",
+            value: root.clone(),
+            why: format!("not a valid path: {e:?}"),
+        })?);
         Ok(cfg)
     }
 
@@ -122,13 +214,13 @@ impl IpcConfig {
 /// Create a node for `name` with our own signal handling (see [`install_signal_handlers`]).
 pub fn node(cfg: &IpcConfig, name: &str) -> Result<Node<Svc>, IpcError> {
     let ic = cfg.iceoryx()?;
-    let nn: NodeName = name.try_into().map_err(|e| ipc_err(name, format!("bad node name: {e:?}")))?;
+    let nn: NodeName = name.try_into().map_err(|e| IpcError::Name { service: name.to_string(), why: format!("{e:?}") })?;
     NodeBuilder::new()
         .name(&nn)
         .config(&ic)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Svc>()
-        .map_err(|e| ipc_err(name, format!("cannot create the iceoryx2 node: {e:?}")))
+        .map_err(|e| IpcError::Open { service: name.to_string(), why: format!("cannot create the iceoryx2 node: {e:?}") })
 }
 
 /// Queue depth of every subscriber at rates up to 2.56 kHz: a subscriber (the logger, or a
@@ -165,16 +257,17 @@ pub fn queue_depth() -> usize {
     QUEUE_DEPTH.load(Ordering::Relaxed)
 }
 
-fn explain_open<E: Debug>(e: E) -> String {
-    let s = format!("{e:?}");
-    if s.contains("IncompatibleTypes") {
-        "incompatible wire type: the peer was built with a different layout (e.g. another MAX_CHANNELS) or version; rebuild every process from one tree".into()
-    } else if s.contains("DoesNotSupportRequestedAmountOf") || s.contains("ExceedsMax") {
-        format!("too many ports on the service ({s}): is another instance of this process running with the same ipc.prefix?")
-    } else if s.contains("IncompatibleOverflowBehavior") {
-        format!("incompatible service settings ({s}): the peer was built from another version")
+fn explain_open<E: Debug>(service: &str, e: E) -> IpcError {
+    let why = format!("{e:?}");
+    let service = service.to_string();
+    if why.contains("IncompatibleTypes") {
+        IpcError::IncompatibleType { service }
+    } else if why.contains("DoesNotSupportRequestedAmountOf") || why.contains("ExceedsMax") {
+        IpcError::TooManyPorts { service, why }
+    } else if why.contains("IncompatibleOverflowBehavior") {
+        IpcError::IncompatibleSettings { service, why }
     } else {
-        format!("cannot open: {s}")
+        IpcError::Open { service, why }
     }
 }
 
@@ -185,7 +278,7 @@ pub struct Out<T: WireType> {
     /// The next sample's chunk, loaned after the previous send (see [`Out::publish`]);
     /// before the publisher, so that it is dropped first.
     spare: std::cell::RefCell<Option<Spare<T>>>,
-    publisher: Publisher<Svc, Payload<T>, ()>,
+    publisher: IoxPublisher<Svc, Payload<T>, ()>,
     wake: Wake,
 }
 
@@ -204,7 +297,7 @@ pub struct In<T: WireType> {
     /// The sample last taken, released by the next wait or take (see [`In::take`]); before
     /// the subscriber, so that it is dropped first.
     held: std::cell::RefCell<Option<iceoryx2::sample::Sample<Svc, Payload<T>, ()>>>,
-    subscriber: Subscriber<Svc, Payload<T>, ()>,
+    subscriber: IoxSubscriber<Svc, Payload<T>, ()>,
     /// None for a polled port ([`In::open_polled`]).
     wake: Option<Wake>,
 }
@@ -214,7 +307,7 @@ fn pubsub<T: WireType>(
     name: &str,
     max_publishers: usize,
 ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, Payload<T>, ()>, IpcError> {
-    let sn: ServiceName = name.try_into().map_err(|e| ipc_err(name, format!("bad service name: {e:?}")))?;
+    let sn: ServiceName = name.try_into().map_err(|e| IpcError::Name { service: name.to_string(), why: format!("{e:?}") })?;
     node.service_builder(&sn)
         .publish_subscribe::<Payload<T>>()
         .max_publishers(max_publishers)
@@ -224,11 +317,11 @@ fn pubsub<T: WireType>(
         .history_size(0)
         .enable_safe_overflow(true)
         .open_or_create()
-        .map_err(|e| ipc_err(name, explain_open(e)))
+        .map_err(|e| explain_open(name, e))
 }
 
 fn wake(node: &Node<Svc>, name: &str) -> Result<Wake, IpcError> {
-    Wake::open(&node.config().global.prefix.to_string(), name).map_err(|e| ipc_err(name, e))
+    Wake::open(&node.config().global.prefix.to_string(), name).map_err(|e| IpcError::Wake { service: name.to_string(), source: e })
 }
 
 impl<T: WireType> Out<T> {
@@ -236,7 +329,7 @@ impl<T: WireType> Out<T> {
     /// publishers the service will ever have (e.g. the number of controller instances).
     pub fn open(node: &Node<Svc>, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
         let ps = pubsub::<T>(node, name, max_publishers)?;
-        let publisher = ps.publisher_builder().max_loaned_samples(2).create().map_err(|e| ipc_err(name, explain_open(e)))?;
+        let publisher = ps.publisher_builder().max_loaned_samples(2).create().map_err(|e| explain_open(name, e))?;
         let wake = wake(node, name)?;
         Ok(Out { name: name.to_string(), factory: ps, spare: std::cell::RefCell::new(None), publisher, wake })
     }
@@ -305,11 +398,11 @@ impl<T: WireType> Out<T> {
     }
 
     fn loan(&self) -> Result<iceoryx2::sample_mut_uninit::SampleMutUninit<Svc, std::mem::MaybeUninit<Payload<T>>, ()>, IpcError> {
-        self.publisher.loan_uninit().map_err(|e| ipc_err(&self.name, format!("loan failed: {e:?}")))
+        self.publisher.loan_uninit().map_err(|e| IpcError::Io { service: self.name.clone(), op: "loan", why: format!("{e:?}") })
     }
 
     fn send_sample(&self, sample: iceoryx2::sample_mut::SampleMut<Svc, Payload<T>, ()>, notify: bool) -> Result<usize, IpcError> {
-        let n = sample.send().map_err(|e| ipc_err(&self.name, format!("send failed: {e:?}")))?;
+        let n = sample.send().map_err(|e| IpcError::Io { service: self.name.clone(), op: "send", why: format!("{e:?}") })?;
         SENDS.fetch_add(1, Ordering::Relaxed);
         if notify {
             self.wake.notify();
@@ -333,7 +426,7 @@ impl<T: WireType> In<T> {
     /// Open (or create) service `name` and a subscriber on it.
     pub fn open(node: &Node<Svc>, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
         let ps = pubsub::<T>(node, name, max_publishers)?;
-        let subscriber = ps.subscriber_builder().buffer_size(queue_depth()).create().map_err(|e| ipc_err(name, explain_open(e)))?;
+        let subscriber = ps.subscriber_builder().buffer_size(queue_depth()).create().map_err(|e| explain_open(name, e))?;
         let wake = wake(node, name)?;
         Ok(In { name: name.to_string(), factory: ps, subscriber, wake: Some(wake), held: std::cell::RefCell::new(None) })
     }
@@ -344,7 +437,7 @@ impl<T: WireType> In<T> {
     /// on its account.)
     pub fn open_polled(node: &Node<Svc>, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
         let ps = pubsub::<T>(node, name, max_publishers)?;
-        let subscriber = ps.subscriber_builder().buffer_size(queue_depth()).create().map_err(|e| ipc_err(name, explain_open(e)))?;
+        let subscriber = ps.subscriber_builder().buffer_size(queue_depth()).create().map_err(|e| explain_open(name, e))?;
         Ok(In { name: name.to_string(), factory: ps, subscriber, wake: None, held: std::cell::RefCell::new(None) })
     }
 
@@ -379,7 +472,7 @@ impl<T: WireType> In<T> {
     /// does), or that call panics.
     pub fn take_ref(&self) -> Result<Option<std::cell::Ref<'_, T>>, IpcError> {
         self.release();
-        match self.subscriber.receive().map_err(|e| ipc_err(&self.name, format!("receive failed: {e:?}")))? {
+        match self.subscriber.receive().map_err(|e| IpcError::Io { service: self.name.clone(), op: "receive", why: format!("{e:?}") })? {
             Some(s) => {
                 *self.held.borrow_mut() = Some(s);
                 Ok(std::cell::Ref::filter_map(self.held.borrow(), |h| h.as_ref().map(|s| &s.payload().0)).ok())
@@ -451,7 +544,7 @@ impl<T: WireType> In<T> {
     }
 }
 
-static SENDS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+pub(crate) static SENDS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 
 /// Samples sent by this process so far (every [`Out::send`]).
 pub fn sends() -> u64 {

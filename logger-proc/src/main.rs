@@ -349,7 +349,8 @@ fn run() -> Result<(), String> {
     let args = Args::parse();
     let cfg = args.common.load()?;
     sma_os::install_signal_handlers();
-    let node = ipc::node(&cfg.ipc, "logger-proc").map_err(|e| e.to_string())?;
+    let tp = ipc::Iox::open(&cfg.ipc, "logger-proc").map_err(|e| e.to_string())?;
+    let node = tp.node();
     let n_inst = cfg.ctrl_ranges().len();
     let s = |leaf: &str| cfg.ipc.service(leaf);
     let e = |e: sma_ipc::IpcError| e.to_string();
@@ -372,8 +373,8 @@ fn run() -> Result<(), String> {
     let progress_out = sma_ipc::Out::<LoggerProgress>::open(&node, &s(names::LOGGER_PROGRESS), 1).map_err(e)?;
     let daq = if lockstep { In::<DaqFrame>::open(&node, &s(names::DAQ), 1) } else { In::<DaqFrame>::open_polled(&node, &s(names::DAQ), 1) }
         .map_err(e)?;
-    let rt = sma_os::rt::apply(&cfg.rt.logger, "logger-proc")?;
-    let mut health = HealthPub::open(&node, &cfg, "logger", role::LOGGER, rt.fifo).map_err(e)?;
+    let rt = sma_os::rt::apply(&cfg.rt.logger, "logger-proc").map_err(|e| e.to_string())?;
+    let mut health = HealthPub::open(&tp, &cfg, "logger", role::LOGGER, rt.fifo).map_err(e)?;
 
     let health_topics: Vec<String> = health_names.iter().map(|h| format!("/health/{h}")).collect();
     // lockstep has no deadline to protect: the hand-off to the writer may wait

@@ -148,10 +148,31 @@ fn spawn_teardown_thread(cpus: Vec<usize>) -> std::io::Result<()> {
     Ok(())
 }
 
+/// Real-time setup refused where the config requires it (`required = true`).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RtError {
+    /// Something could not be applied; each line says what and how to grant it.
+    #[error("{process}: real-time setup incomplete (rt.required = true): {}", problems.join("; "))]
+    Incomplete {
+        /// The process.
+        process: String,
+        /// What failed, one line each.
+        problems: Vec<String>,
+    },
+    /// A priority SCHED_FIFO does not have.
+    #[error("{process}: SCHED_FIFO priority {priority} is out of range (1..99)")]
+    Priority {
+        /// The process.
+        process: String,
+        /// The configured priority.
+        priority: u8,
+    },
+}
+
 /// Apply `cfg` to the calling thread/process. `name` is the process name for messages.
 /// Threads the calling thread starts afterwards inherit its SCHED_FIFO policy: start helper
 /// threads meant to stay SCHED_OTHER before calling it.
-pub fn apply(cfg: &RtConfig, name: &str) -> Result<RtStatus, String> {
+pub fn apply(cfg: &RtConfig, name: &str) -> Result<RtStatus, RtError> {
     let mut st = RtStatus::default();
     if !cfg.enabled {
         return Ok(st);
@@ -184,18 +205,19 @@ pub fn apply(cfg: &RtConfig, name: &str) -> Result<RtStatus, String> {
     if cfg.priority > 0 {
         use thread_priority::unix::{set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy, ThreadSchedulePolicy};
         use thread_priority::ThreadPriority;
-        let prio = ThreadPriority::Crossplatform(cfg.priority.min(99).try_into().map_err(|e| format!("priority {}: {e:?}", cfg.priority))?);
+        let prio = ThreadPriority::Crossplatform(
+            cfg.priority.min(99).try_into().map_err(|_| RtError::Priority { process: name.to_string(), priority: cfg.priority })?,
+        );
         match set_thread_priority_and_policy(thread_native_id(), prio, ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo)) {
             Ok(()) => st.fifo = true,
             Err(e) => st.problems.push(format!("SCHED_FIFO priority {} refused ({e:?}): run as root or raise LimitRTPRIO", cfg.priority)),
         }
     }
     if !st.problems.is_empty() {
-        let msg = format!("{name}: real-time setup incomplete: {}", st.problems.join("; "));
         if cfg.required {
-            return Err(msg);
+            return Err(RtError::Incomplete { process: name.to_string(), problems: st.problems });
         }
-        eprintln!("warning: {msg}; continuing without it");
+        eprintln!("warning: {name}: real-time setup incomplete: {}; continuing without it", st.problems.join("; "));
     }
     Ok(st)
 }

@@ -107,6 +107,14 @@ impl WaitTimer {
     }
 }
 
+impl AsRawFd for WaitTimer {
+    /// The timerfd (readable once the armed deadline has passed), for waits that poll it
+    /// beside another descriptor.
+    fn as_raw_fd(&self) -> std::os::fd::RawFd {
+        self.fd.as_raw_fd()
+    }
+}
+
 /// The DAQ tick's clock: wakes at `t0 + k * period` on two timerfds taking turns, each armed
 /// two ticks ahead as soon as it has fired.
 ///

@@ -64,8 +64,21 @@ pub enum Woken {
     Interrupted,
 }
 
-fn os_err(what: &str, path: &str) -> String {
-    format!("{what} {path}: {}", std::io::Error::last_os_error())
+/// A wake-up word that could not be set up: what failed, on which file, and the OS's reason.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot {what} the wake-up word {path}: {source}")]
+pub struct WakeError {
+    /// `open`, `lock`, `size` or `map`.
+    pub what: &'static str,
+    /// The file under /dev/shm.
+    pub path: String,
+    /// The OS error.
+    #[source]
+    pub source: std::io::Error,
+}
+
+fn os_err(what: &'static str, path: &str) -> WakeError {
+    WakeError { what, path: path.to_string(), source: std::io::Error::last_os_error() }
 }
 
 /// The file name (under /dev/shm) of `service`'s word with iceoryx2 prefix `prefix`.
@@ -75,21 +88,25 @@ pub fn file_name(prefix: &str, service: &str) -> String {
 
 impl Wake {
     /// Open (or create) the word of `service` (its full iceoryx2 name) under `prefix`.
-    pub fn open(prefix: &str, service: &str) -> Result<Wake, String> {
+    pub fn open(prefix: &str, service: &str) -> Result<Wake, WakeError> {
         let file = file_name(prefix, service);
         let path = format!("/dev/shm/{file}");
-        let name = CString::new(format!("/{file}")).map_err(|_| format!("service name `{service}` holds a NUL byte"))?;
+        let name = CString::new(format!("/{file}")).map_err(|_| WakeError {
+            what: "name",
+            path: file.clone(),
+            source: std::io::Error::new(std::io::ErrorKind::InvalidInput, "the service name holds a NUL byte"),
+        })?;
         for _ in 0..100 {
             // SAFETY: a NUL-terminated name we own; the result is checked.
             let raw = unsafe { libc::shm_open(name.as_ptr(), libc::O_CREAT | libc::O_RDWR | libc::O_CLOEXEC, 0o600) };
             if raw < 0 {
-                return Err(os_err("cannot open the wake-up word", &path));
+                return Err(os_err("open", &path));
             }
             // SAFETY: a descriptor just returned to us, owned by nothing else.
             let fd = unsafe { OwnedFd::from_raw_fd(raw) };
             // SAFETY: our descriptor; blocks only while a closer holds the lock exclusively.
             if unsafe { libc::flock(fd.as_raw_fd(), libc::LOCK_SH) } != 0 {
-                return Err(os_err("cannot lock the wake-up word", &path));
+                return Err(os_err("lock", &path));
             }
             if !same_file(&fd, &path) {
                 continue; // removed by its last closer after our open: open the new one
@@ -97,18 +114,22 @@ impl Wake {
             // growing to SIZE zero-fills; a file of that size already keeps its words
             // SAFETY: our descriptor.
             if unsafe { libc::ftruncate(fd.as_raw_fd(), SIZE as libc::off_t) } != 0 {
-                return Err(os_err("cannot size the wake-up word", &path));
+                return Err(os_err("size", &path));
             }
             // SAFETY: a fresh shared mapping of SIZE bytes of our descriptor; checked.
             let p =
                 unsafe { libc::mmap(std::ptr::null_mut(), SIZE, libc::PROT_READ | libc::PROT_WRITE, libc::MAP_SHARED, fd.as_raw_fd(), 0) };
             if p == libc::MAP_FAILED {
-                return Err(os_err("cannot map the wake-up word", &path));
+                return Err(os_err("map", &path));
             }
-            let words = NonNull::new(p.cast::<Words>()).ok_or_else(|| format!("mmap of {path} returned null"))?;
+            let words = NonNull::new(p.cast::<Words>()).ok_or_else(|| WakeError {
+                what: "map",
+                path: path.clone(),
+                source: std::io::Error::other("mmap returned null"),
+            })?;
             return Ok(Wake { words, fd, name, path });
         }
-        Err(format!("{path} kept being removed while it was being opened"))
+        Err(WakeError { what: "open", path, source: std::io::Error::other("the file kept being removed while it was being opened") })
     }
 
     fn words(&self) -> &Words {

@@ -4,6 +4,8 @@
 #![warn(missing_docs)]
 
 pub mod proc;
+pub mod stage;
 pub mod stats;
 
 pub use proc::{AllocWatch, CommonArgs, HealthPub, LoopStats, WARMUP_TICKS};
+pub use stage::{Process, Stage, StageError, Tick, Timing, Turn};

@@ -2,7 +2,7 @@
 //! health publisher, and the JSON summary each writes when it stops.
 
 use serde::Serialize;
-use sma_ipc::{self as ipc, IpcError, Out, Svc};
+use sma_ipc::{self as ipc, IpcError, Publisher, Transport, TransportKind};
 use sma_settings::config::{ClockMode, Config};
 use sma_wire::Health;
 use std::path::PathBuf;
@@ -40,6 +40,14 @@ pub struct CommonArgs {
     /// Write a JSON summary here when the process stops.
     #[arg(long)]
     pub summary: Option<PathBuf>,
+    /// What carries the samples: iceoryx2 (the pipeline) or uds (Unix datagram sockets,
+    /// what `smactl bench` compares it with).
+    #[arg(long, value_parser = TransportKind::parse, default_value = "iceoryx2")]
+    pub transport: TransportKind,
+    /// daq-proc's first tick lands this far (ns) after a whole period of CLOCK_MONOTONIC
+    /// (`smactl bench --interleave` runs two chains half a period apart).
+    #[arg(long, default_value_t = 0, hide = true)]
+    pub tick_phase_ns: u64,
 }
 
 fn parse_clock(s: &str) -> Result<ClockMode, String> {
@@ -96,6 +104,12 @@ impl CommonArgs {
             }
         }
         cfg.validate().map_err(|e| e.to_string())?;
+        if self.transport == TransportKind::Uds && cfg.pipeline.logger {
+            return Err(format!(
+                "{}: pipeline.logger: logger-proc records over iceoryx2 only; with --transport uds set pipeline.logger = false",
+                cfg.source
+            ));
+        }
         // every process of the run loads the same config and rate, so they all open the
         // services with the same queue depth (iceoryx2 refuses a mismatch)
         sma_ipc::set_queue_depth(sma_ipc::queue_depth_for(cfg.run.rate_hz, cfg.ipc.queue_s));
@@ -131,6 +145,12 @@ impl CommonArgs {
         }
         if self.until_stopped {
             v.push("--until-stopped".to_string());
+        }
+        if self.transport != TransportKind::Iox {
+            v.extend(["--transport".to_string(), self.transport.name().to_string()]);
+        }
+        if self.tick_phase_ns != 0 {
+            v.extend(["--tick-phase-ns".to_string(), self.tick_phase_ns.to_string()]);
         }
         v
     }
@@ -193,7 +213,7 @@ pub struct AllocWatch {
 impl AllocWatch {
     /// Call once per tick with the tick count; arms itself after [`WARMUP_TICKS`].
     #[inline]
-    pub fn tick(&mut self, ticks: u64, health: &HealthPub) {
+    pub fn tick<P: Publisher<Health>>(&mut self, ticks: u64, health: &HealthPub<P>) {
         if !self.armed && ticks >= WARMUP_TICKS {
             self.armed = true;
             self.alloc_base = sma_os::alloc::allocations();
@@ -212,7 +232,7 @@ impl AllocWatch {
     }
     /// Stop counting (at the run's last tick: what follows is shutdown, e.g. iceoryx2
     /// tearing down the connections of peers that exit).
-    pub fn freeze(&mut self, health: &HealthPub) {
+    pub fn freeze<P: Publisher<Health>>(&mut self, health: &HealthPub<P>) {
         if self.armed && self.frozen.is_none() {
             self.frozen = Some((
                 sma_os::alloc::allocations() - self.alloc_base,
@@ -223,7 +243,7 @@ impl AllocWatch {
         }
     }
     /// Write the counts into `s`.
-    pub fn finish(&self, s: &mut LoopStats, health: &HealthPub) {
+    pub fn finish<P: Publisher<Health>>(&self, s: &mut LoopStats, health: &HealthPub<P>) {
         let (a, q, p, h) = match self.frozen {
             Some(f) => f,
             None if self.armed => (
@@ -242,8 +262,8 @@ impl AllocWatch {
 }
 
 /// Publishes [`Health`] at 1 Hz.
-pub struct HealthPub {
-    out: Out<Health>,
+pub struct HealthPub<P: Publisher<Health>> {
+    out: P,
     next_ns: u64,
     h: Health,
     allocs: u64,
@@ -270,10 +290,10 @@ pub fn notify_stopping(status: &str) {
     }
 }
 
-impl HealthPub {
+impl<P: Publisher<Health>> HealthPub<P> {
     /// Open `health/<name>`.
-    pub fn open(node: &iceoryx2::prelude::Node<Svc>, cfg: &Config, name: &str, role: u32, realtime: bool) -> Result<Self, IpcError> {
-        let out = Out::<Health>::open(node, &cfg.ipc.service(&format!("{}/{name}", ipc::names::HEALTH)), 1)?;
+    pub fn open<T: Transport<Pub<Health> = P>>(tp: &T, cfg: &Config, name: &str, role: u32, realtime: bool) -> Result<Self, IpcError> {
+        let out = tp.publisher::<Health>(&cfg.ipc.service(&format!("{}/{name}", ipc::names::HEALTH)), 1)?;
         let mut h = Health::zeroed();
         h.pid = std::process::id();
         h.role = role;

@@ -231,7 +231,7 @@ fn run_case(t: Transport, processes: bool, n: u64, touch: &mut [u8], dir: &Path,
     } else {
         let (tag2, sock2) = (tag.clone(), sock.clone());
         let h = std::thread::spawn(move || {
-            report(sma_os::rt::apply(&rt(true, false), "hop receiver")?);
+            report(sma_os::rt::apply(&rt(true, false), "hop receiver").map_err(|e| e.to_string())?);
             receive(t, &tag2, &sock2, n)
         });
         send(t, &tag, &sock, n, touch)?;
@@ -255,7 +255,7 @@ fn main() {
         // the receiver process: --recv TRANSPORT TAG SOCK N OUT
         let t = if args[2] == "iox" { Transport::Iox } else { Transport::Uds };
         let n: u64 = args[5].parse().unwrap_or(1000);
-        let r = sma_os::rt::apply(&rt(true, true), "hop receiver").and_then(|st| {
+        let r = sma_os::rt::apply(&rt(true, true), "hop receiver").map_err(|e| e.to_string()).and_then(|st| {
             report(st);
             receive(t, &args[3], Path::new(&args[4]), n)
         });

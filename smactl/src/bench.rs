@@ -21,19 +21,14 @@
 
 use crate::up;
 use anyhow::Context;
-use ctrl_proc::tick::CtrlTick;
-use daq_proc::fill_frame;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
+use sma_ipc::TransportKind;
 use sma_runtime::proc::CommonArgs;
-use sma_runtime::stats::{ccdf, gap, latency_histogram, Percentiles};
-use sma_safety::Rejections;
+use sma_runtime::stats::{ccdf, latency_histogram, Percentiles};
 use sma_settings::config::{ClockMode, Config};
-use sma_wire::WireType;
-use sma_wire::{DaqFrame, SimDac, SupplyCmd, MAX_CHANNELS};
+use sma_wire::MAX_CHANNELS;
 use std::collections::BTreeMap;
-use std::os::fd::AsRawFd;
-use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -386,10 +381,6 @@ fn wait_child(c: &mut Child, within: Duration) -> Option<std::process::ExitStatu
     }
 }
 
-fn sigterm(c: &Child) {
-    let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(c.id() as i32), nix::sys::signal::Signal::SIGTERM);
-}
-
 fn read_json(p: &Path) -> anyhow::Result<Value> {
     let t = std::fs::read_to_string(p).with_context(|| format!("no summary at {}", p.display()))?;
     Ok(serde_json::from_str(&t)?)
@@ -470,19 +461,46 @@ fn run_iceoryx2(
     rate: Option<f64>,
     duration: Option<f64>,
 ) -> anyhow::Result<(PathFigures, Hists)> {
+    run_chain(cfg_path, cfg, dir, TransportKind::Iox, 0, no_rt, rate, duration)
+}
+
+/// The Unix-socket chain: the same three processes, the same stage code, over Unix
+/// datagram sockets (`--transport uds`); daq-proc's ticks `phase_ns` after the grid of
+/// whole periods.
+fn run_uds(cfg_path: &Path, cfg: &Config, dir: &Path, phase_ns: u64) -> anyhow::Result<(PathFigures, Hists)> {
+    // a prefix of its own: with --interleave both chains run at once
+    let mut c = cfg.clone();
+    c.ipc.prefix = format!("{}u", cfg.ipc.prefix);
+    run_chain(cfg_path, &c, dir, TransportKind::Uds, phase_ns, false, None, None)
+}
+
+/// One chain through `smactl up`, over `transport`.
+#[allow(clippy::too_many_arguments)]
+fn run_chain(
+    cfg_path: &Path,
+    cfg: &Config,
+    dir: &Path,
+    transport: TransportKind,
+    tick_phase_ns: u64,
+    no_rt: bool,
+    rate: Option<f64>,
+    duration: Option<f64>,
+) -> anyhow::Result<(PathFigures, Hists)> {
     let common = CommonArgs {
         config: Some(cfg_path.to_path_buf()),
         no_rt,
         rate,
         duration,
         ipc_prefix: Some(cfg.ipc.prefix.clone()),
+        transport,
+        tick_phase_ns,
         ..CommonArgs::default()
     };
     let run_cfg = common.load().map_err(anyhow::Error::msg)?;
     let report = up::up(&common, &run_cfg, dir, None, None)?;
     if !report.failures.is_empty() {
         let f: Vec<String> = report.failures.iter().map(|(n, s, l)| format!("{n}: {s}: {l}")).collect();
-        anyhow::bail!("pipeline run failed: {}", f.join("; "));
+        anyhow::bail!("{} chain failed: {}", transport.name(), f.join("; "));
     }
     let p = &report.processes;
     let sup = p.get("supply").ok_or_else(|| anyhow::anyhow!("no supply-proc summary"))?;
@@ -507,59 +525,6 @@ fn run_iceoryx2(
     }
     f.ccdf = serde_json::from_value(sup["end_to_end_ccdf"].clone()).unwrap_or_default();
     let hists = serde_json::from_value(sup["histograms"].clone()).unwrap_or_default();
-    Ok((f, hists))
-}
-
-/// The Unix-socket chain: supply, ctrl, daq stages as child processes; the DAQ ticks
-/// `phase_ns` after the grid of whole periods that daq-proc ticks on.
-fn run_uds(cfg_path: &Path, cfg: &Config, dir: &Path, phase_ns: u64) -> anyhow::Result<(PathFigures, Hists)> {
-    std::fs::create_dir_all(dir)?;
-    for s in ["uds-daq.sock", "uds-ctrl.sock", "uds-supply.sock"] {
-        let _ = std::fs::remove_file(dir.join(s));
-    }
-    let (mut sup, sup_sum) = spawn_stage("uds-supply", cfg_path, dir, 0)?;
-    let (mut ctl, ctl_sum) = spawn_stage("uds-ctrl", cfg_path, dir, 0)?;
-    let (mut daq, daq_sum) = spawn_stage("uds-daq", cfg_path, dir, phase_ns)?;
-    let st = wait_child(&mut daq, Duration::from_secs_f64(cfg.run.duration_s + cfg.pipeline.peer_timeout_s + 30.0));
-    std::thread::sleep(Duration::from_millis(30));
-    sigterm(&ctl);
-    sigterm(&sup);
-    let st_c = wait_child(&mut ctl, Duration::from_secs(5));
-    let st_s = wait_child(&mut sup, Duration::from_secs(5));
-    for s in ["uds-daq.sock", "uds-ctrl.sock", "uds-supply.sock"] {
-        let _ = std::fs::remove_file(dir.join(s));
-    }
-    for (role, st) in [("uds-daq", st), ("uds-ctrl", st_c), ("uds-supply", st_s)] {
-        if !st.is_some_and(|s| s.success()) {
-            anyhow::bail!("Unix-socket chain: {role} failed: {}", stage_log_tail(dir, role));
-        }
-    }
-    let s = read_json(&sup_sum)?;
-    let c = read_json(&ctl_sum)?;
-    let d = read_json(&daq_sum)?;
-    let e2e: Percentiles = serde_json::from_value(s["end_to_end"].clone())?;
-    let mut f = PathFigures::from_percentiles(&e2e);
-    let trips = u(&s, &["guard_trips"]);
-    if trips > 0 {
-        eprintln!("bench: the Unix-socket chain's supply stage answered {trips} commands with 0 A (safety guards)");
-    }
-    let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
-    f.gaps = u(&s, &["gaps"]) + u(&c, &["gaps"]);
-    for (name, v) in [("daq", &d), ("ctrl0", &c), ("supply", &s)] {
-        let m = u(v, &["deadline_misses"]);
-        f.stage_misses.insert(name.into(), m);
-        if name != "ctrl0" {
-            f.deadline_misses += m;
-        }
-    }
-    f.deadline_misses += n_ticks.saturating_sub(u(&s, &["applied"]));
-    for k in ["daq_publish", "ctrl_receive", "ctrl_compute", "supply_receive", "apply", "transport"] {
-        if let Ok(h) = serde_json::from_value::<Percentiles>(s["hops"][k].clone()) {
-            f.hops.insert(k.to_string(), h);
-        }
-    }
-    f.ccdf = serde_json::from_value(s["ccdf"].clone()).unwrap_or_default();
-    let hists = serde_json::from_value(s["histograms"].clone()).unwrap_or_default();
     Ok((f, hists))
 }
 
@@ -895,239 +860,38 @@ pub fn plot(r: &BenchReport, path: &Path) -> anyhow::Result<()> {
 }
 
 // ---------------------------------------------------------------------------------------
-// The stages (hidden subcommand `smactl bench-stage ROLE`).
+// The floor (hidden subcommand `smactl bench-stage floor`): a process of its own, so that
+// it runs with the same real-time settings as the stages, on their CPU.
 
-/// A bound datagram socket for receiving and a connected one for sending.
-struct Link {
-    rx: UnixDatagram,
-    tx: UnixDatagram,
-    drops: u64,
-}
-
-impl Link {
-    fn open(dir: &Path, me: &str, peer: &str, wait: Duration, timeout_s: f64) -> Result<Link, String> {
-        let mine = dir.join(me);
-        let _ = std::fs::remove_file(&mine);
-        let rx = UnixDatagram::bind(&mine).map_err(|e| format!("{}: {e}", mine.display()))?;
-        rx.set_read_timeout(Some(wait)).map_err(|e| e.to_string())?;
-        let theirs = dir.join(peer);
-        if !sma_runtime::proc::wait_for(timeout_s, || theirs.exists()) {
-            return Err(format!("peer socket {} did not appear within {timeout_s} s", theirs.display()));
-        }
-        let tx = UnixDatagram::unbound().map_err(|e| e.to_string())?;
-        tx.connect(&theirs).map_err(|e| format!("{}: {e}", theirs.display()))?;
-        Ok(Link { rx, tx, drops: 0 })
+/// Run one benchmark stage (a child of `smactl bench`): `floor`, the timer loop.
+pub fn stage(role: &str, cfg_path: &Path, _dir: &Path, summary: &Path, _phase_ns: u64) -> anyhow::Result<()> {
+    if role != "floor" {
+        anyhow::bail!("unknown bench stage `{role}` (floor; the chains run the pipeline's own processes)");
     }
-    /// Send without blocking: a full receiver queue drops the sample (counted), as
-    /// iceoryx2's safe overflow would.
-    fn send<T: WireType>(&mut self, v: &T) {
-        use nix::sys::socket::{send, MsgFlags};
-        if send(self.tx.as_raw_fd(), v.as_bytes(), MsgFlags::MSG_DONTWAIT).is_err() {
-            self.drops += 1;
-        }
-    }
-    /// Block up to the read timeout for one datagram.
-    fn recv_wait<T: WireType>(&self, buf: &mut [u8], out: &mut T) -> bool {
-        match self.rx.recv(buf) {
-            Ok(n) => out.set_from_bytes(&buf[..n]),
-            Err(_) => false,
-        }
-    }
-    /// One datagram if there is one, without blocking.
-    fn recv_now<T: WireType>(&self, buf: &mut [u8], out: &mut T) -> bool {
-        use nix::sys::socket::{recv, MsgFlags};
-        match recv(self.rx.as_raw_fd(), buf, MsgFlags::MSG_DONTWAIT) {
-            Ok(n) => out.set_from_bytes(&buf[..n]),
-            Err(_) => false,
-        }
-    }
-}
-
-#[derive(Serialize, Deserialize, Default)]
-struct StageSummary {
-    role: String,
-    ticks: u64,
-    deadline_misses: u64,
-    gaps: u64,
-    send_drops: u64,
-    applied: u64,
-    /// Commands the supply stage's guards answered with 0 A (none on the bench's scenario).
-    #[serde(default)]
-    guard_trips: u64,
-    late_commands: u64,
-    end_to_end: Percentiles,
-    hops: BTreeMap<String, Percentiles>,
-    ccdf: Vec<(f64, f64)>,
-    /// The histograms behind `end_to_end` and `hops`.
-    #[serde(default)]
-    histograms: Hists,
-    rt: sma_os::rt::RtStatus,
-}
-
-/// Run one benchmark stage (a child of `smactl bench`).
-pub fn stage(role: &str, cfg_path: &Path, dir: &Path, summary: &Path, phase_ns: u64) -> anyhow::Result<()> {
     let cfg = Config::load(cfg_path).map_err(|e| anyhow::anyhow!("{e}"))?;
     sma_os::install_signal_handlers();
     let period_ns = (1e9 / cfg.run.rate_hz).round() as u64;
     let n_ticks = (cfg.run.duration_s * cfg.run.rate_hz).round() as u64;
-    let wait = Duration::from_nanos(period_ns.max(100_000));
-    let timeout = cfg.pipeline.peer_timeout_s;
-    let mut out = StageSummary { role: role.to_string(), ..StageSummary::default() };
-    let mut buf = vec![0u8; 64 * 1024];
-    match role {
-        "floor" => {
-            out.rt = sma_os::rt::apply(&cfg.rt.daq, "bench floor").map_err(anyhow::Error::msg)?;
-            let mut h = latency_histogram();
-            let t0 = sma_os::now_ns() + 10 * period_ns;
-            for k in 0..n_ticks {
-                if sma_os::stop_requested() {
-                    break;
-                }
-                let deadline = t0 + k * period_ns;
-                sma_os::sleep_until_ns(deadline);
-                let lat = sma_os::now_ns().saturating_sub(deadline);
-                h.saturating_record(lat.max(1));
-                if lat > period_ns {
-                    out.deadline_misses += 1;
-                }
-                out.ticks += 1;
-            }
-            let p = Percentiles::of(&h);
-            let mut f = PathFigures::from_percentiles(&p);
-            f.deadline_misses = out.deadline_misses;
-            f.ccdf = ccdf(&h);
-            std::fs::write(summary, serde_json::to_string_pretty(&f)?)?;
-            return Ok(());
+    sma_os::rt::apply(&cfg.rt.daq, "bench floor")?;
+    let mut h = latency_histogram();
+    let mut misses = 0;
+    let t0 = sma_os::now_ns() + 10 * period_ns;
+    for k in 0..n_ticks {
+        if sma_os::stop_requested() {
+            break;
         }
-        "uds-daq" => {
-            let n = cfg.run.channels;
-            let dt = 1.0 / cfg.run.rate_hz;
-            let mut rig = sma_plant::Rig::new(&cfg.rig, n).map_err(|e| anyhow::anyhow!("rig.{e}"))?;
-            let mut link = Link::open(dir, "uds-daq.sock", "uds-ctrl.sock", wait, timeout).map_err(anyhow::Error::msg)?;
-            out.rt = sma_os::rt::apply(&cfg.rt.daq, "bench uds-daq").map_err(anyhow::Error::msg)?;
-            // supply-proc's stage connects to us once our socket exists
-            std::thread::sleep(Duration::from_millis(100));
-            let mut samples = vec![sma_plant::Sample::default(); n];
-            let mut frame = DaqFrame::zeroed();
-            frame.n_channels = n as u32;
-            let mut d = SimDac::zeroed();
-            let mut last_dac: Option<u64> = None;
-            // daq-proc's clock, so that both chains pay the same for their timers
-            let mut ticker = sma_os::Ticker::new(sma_os::grid_tick(sma_os::now_ns() + 5 * period_ns, period_ns, phase_ns), period_ns)?;
-            for k in 0..n_ticks {
-                if sma_os::stop_requested() {
-                    break;
-                }
-                let deadline = ticker.wait(k);
-                while link.recv_now(&mut buf, &mut d) {
-                    last_dac = Some(d.seq);
-                    for ch in 0..n {
-                        rig.set_program_volts(ch, d.v_prog[ch]);
-                    }
-                }
-                frame.flags = 0;
-                if k > 0 && last_dac != Some(k - 1) {
-                    out.late_commands += 1;
-                    frame.flags = 1;
-                }
-                if k > 0 {
-                    rig.advance(dt);
-                }
-                frame.t_sample_ns = sma_os::now_ns();
-                rig.sample(&mut samples);
-                fill_frame(&mut frame, &samples, k, k as f64 * dt);
-                frame.t_publish_ns = sma_os::now_ns();
-                link.send(&frame);
-                // as daq-proc: late when the frame left after its period
-                if frame.t_publish_ns > deadline + period_ns {
-                    out.deadline_misses += 1;
-                }
-                out.ticks += 1;
-            }
-            out.send_drops = link.drops;
+        let deadline = t0 + k * period_ns;
+        sma_os::sleep_until_ns(deadline);
+        let lat = sma_os::now_ns().saturating_sub(deadline);
+        h.saturating_record(lat.max(1));
+        if lat > period_ns {
+            misses += 1;
         }
-        "uds-ctrl" => {
-            let n = cfg.run.channels;
-            let mut work = CtrlTick::new(&cfg, 0..n).map_err(anyhow::Error::msg)?;
-            let mut link = Link::open(dir, "uds-ctrl.sock", "uds-supply.sock", wait, timeout).map_err(anyhow::Error::msg)?;
-            out.rt = sma_os::rt::apply(&cfg.rt.ctrl, "bench uds-ctrl").map_err(anyhow::Error::msg)?;
-            let mut frame = DaqFrame::zeroed();
-            let mut cmd = SupplyCmd::zeroed();
-            cmd.ch_end = n as u32;
-            let mut st = sma_wire::CtrlState::zeroed();
-            st.ch_end = n as u32;
-            let mut last: Option<u64> = None;
-            while !sma_os::stop_requested() {
-                if !link.recv_wait(&mut buf, &mut frame) {
-                    continue;
-                }
-                let t_recv = sma_os::now_ns();
-                out.gaps += gap(&mut last, frame.seq);
-                work.step(&frame, &mut cmd, &mut st);
-                cmd.t_ctrl_recv_ns = t_recv;
-                cmd.t_ctrl_publish_ns = sma_os::now_ns();
-                link.send(&cmd);
-                if cmd.t_ctrl_publish_ns > frame.t_sample_ns + period_ns {
-                    out.deadline_misses += 1;
-                }
-                out.ticks += 1;
-            }
-            out.send_drops = link.drops;
-        }
-        "uds-supply" => {
-            let n = cfg.run.channels;
-            let i_max: Vec<f64> = (0..n).map(|ch| cfg.law_params(ch).i_max.min(cfg.rig.supply.i_max)).collect();
-            let mut link = Link::open(dir, "uds-supply.sock", "uds-daq.sock", wait, timeout).map_err(anyhow::Error::msg)?;
-            out.rt = sma_os::rt::apply(&cfg.rt.supply, "bench uds-supply").map_err(anyhow::Error::msg)?;
-            let mut cmd = SupplyCmd::zeroed();
-            let mut dac = SimDac::zeroed();
-            let mut merged = [0.0f64; MAX_CHANNELS];
-            let mut rej = Rejections::default();
-            // supply-proc's guards, the same core (the bench's scenario never trips them; its
-            // watchdogs are not driven here: the stage waits on the socket, not on deadlines)
-            let timing = sma_safety::Timing::new(true, cfg.run.rate_hz, cfg.run.duration_s, 5, 0, 1.0, 0);
-            let mut safety = sma_safety::SafetyCore::new(cfg.safety.clone(), timing, n, sma_os::now_ns());
-            let mut hops = sma_runtime::stats::Hops::new();
-            let mut last: Option<u64> = None;
-            while !sma_os::stop_requested() {
-                if !link.recv_wait(&mut buf, &mut cmd) {
-                    continue;
-                }
-                let recv = sma_os::now_ns();
-                out.gaps += gap(&mut last, cmd.seq);
-                rej.merge(&cmd, 0..n, &i_max, &mut merged);
-                if safety.check_command(cmd.seq, 0..n, &cmd.t_hat_c, &cmd.y_m).is_some() {
-                    out.guard_trips += 1;
-                }
-                let allowed = safety.allows_output();
-                dac.seq = cmd.seq;
-                for ch in 0..n {
-                    dac.v_prog[ch] = if allowed { merged[ch] * cfg.rig.supply.volts_per_amp } else { 0.0 };
-                }
-                let t_apply = sma_os::now_ns();
-                dac.t_apply_ns = t_apply;
-                link.send(&dac);
-                safety.applied(cmd.seq, t_apply);
-                out.applied += 1;
-                let compute = cmd.t_ctrl_publish_ns.saturating_sub(cmd.t_ctrl_recv_ns);
-                hops.record_apply(cmd.t_sample_ns, cmd.t_ctrl_publish_ns, compute, recv, t_apply);
-                hops.record_upstream(cmd.t_sample_ns, cmd.t_daq_publish_ns, cmd.t_ctrl_recv_ns, cmd.t_ctrl_publish_ns);
-                if t_apply > cmd.t_sample_ns + period_ns {
-                    out.deadline_misses += 1;
-                }
-                out.ticks += 1;
-            }
-            out.send_drops = link.drops;
-            out.end_to_end = Percentiles::of(&hops.end_to_end);
-            out.ccdf = ccdf(&hops.end_to_end);
-            for (k, h) in hops.named() {
-                out.hops.insert(k.to_string(), Percentiles::of(h));
-            }
-            out.histograms = hops.counts().into_iter().map(|(k, v)| (k.to_string(), v)).collect();
-        }
-        other => anyhow::bail!("unknown bench stage `{other}` (floor, uds-daq, uds-ctrl, uds-supply)"),
     }
-    std::fs::write(summary, serde_json::to_string_pretty(&out)?)?;
+    let mut f = PathFigures::from_percentiles(&Percentiles::of(&h));
+    f.deadline_misses = misses;
+    f.ccdf = ccdf(&h);
+    std::fs::write(summary, serde_json::to_string_pretty(&f)?)?;
     Ok(())
 }
 

@@ -73,6 +73,34 @@ fn lockstep_fish_wave_with_two_controllers_reproduces_the_simulation_bit_for_bit
     assert_eq!(v["processes"]["ctrl1"]["channels"], serde_json::json!([32, 64]));
 }
 
+#[test]
+fn the_same_stages_over_iceoryx2_and_unix_sockets_apply_the_same_commands_bit_for_bit() {
+    let _serial = sma_tests::serial();
+    let iso = Isolated::new("bxtr");
+    let dir = tempfile::tempdir().unwrap();
+    // two controller instances, without the logger (it records over iceoryx2 only)
+    let mut cfg = sma_settings::Config::load(&two_instance_fish_wave(dir.path())).unwrap();
+    cfg.pipeline.logger = false;
+    let p = dir.path().join("fish2-nolog.toml");
+    std::fs::write(&p, cfg.to_toml()).unwrap();
+    let c = p.display().to_string();
+    let (iox, v_iox) = up_commands(&["--config", &c], &iso);
+    let (uds, v_uds) = up_commands(&["--config", &c, "--transport", "uds"], &iso);
+    assert_eq!(iox.len(), 3000 * 64 * 8);
+    assert!(iox == uds, "the same stages applied different commands over the two transports");
+    let sim = sim_commands(&["--config", &c]);
+    assert!(iox == sim, "and both equal the in-process simulation");
+    for v in [&v_iox, &v_uds] {
+        assert_eq!(v["processes"]["supply"]["applied_ticks"].as_u64(), Some(3000));
+        assert_eq!(v["processes"]["supply"]["stats"]["gaps"].as_u64(), Some(0));
+    }
+    // the socket transport takes nothing from the heap in the loop either
+    for p in ["daq", "ctrl0", "ctrl1", "supply"] {
+        assert_eq!(v_uds["processes"][p]["stats"]["loop_allocs"].as_u64(), Some(0), "{p} over uds: {}", v_uds["processes"][p]["stats"]);
+    }
+    assert!(iso.shm_files().is_empty(), "{:?}", iso.shm_files());
+}
+
 fn assert_no_heap_allocation_in_loops(v: &Value, procs: &[&str]) {
     for p in procs {
         let s = &v["processes"][p]["stats"];
