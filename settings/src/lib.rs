@@ -7,6 +7,8 @@
 #![warn(missing_docs)]
 
 pub mod config;
+pub mod controller;
+pub mod reference;
 pub mod scenario;
 
 pub use config::{ClockMode, Config, ConfigError};
