@@ -238,6 +238,7 @@ pub struct Recorder {
     pub message_bytes: u64,
 }
 
+pub mod batch;
 pub mod config;
 pub use config::{LoggerConfig, DEFAULT_ZSTD_LEVEL, ZSTD_LEVELS};
 

@@ -1,0 +1,370 @@
+//! logger-proc: subscribes to every service and records it to MCAP, never holding the loop
+//! back. In realtime it polls its subscribers every few milliseconds (no publisher wakes
+//! it) and copies the samples into batches a writer thread compresses and writes
+//! (`sma_recorder::batch`); a writer that falls behind costs counted drops, never
+//! back-pressure. In lockstep it keeps pace with daq-proc frame by frame and publishes its
+//! progress, so daq-proc never runs more than the queues hold ahead of it. Every sample is
+//! accounted for by `seq`.
+
+use serde::Serialize;
+use sma_ipc::{Publisher, Subscriber, Transport};
+use sma_os::rt::{RtConfig, RtStatus};
+use sma_recorder::batch::{self, Handoff, Kind, WriterEnds, WriterSettings};
+use sma_runtime::{LoopStats, Process, Stage, StageError, Tick, Turn};
+use sma_settings::{ClockMode, Config};
+use sma_wire::{names, role, CtrlState, DaqFrame, Health, LoggerProgress, SimDac, SupplyCmd, SupplyState};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// How often the realtime receive loop drains its subscribers. Their queues hold
+/// `ipc.queue_s` of samples (0.1 s by default) and at least 256 (`ipc::queue_depth_for`),
+/// so 5 ms leaves a 20x margin by default; waking on every
+/// DAQ frame instead cost the logger about 40 % of a core at 10 kHz (top, 64 channels).
+const POLL_NS: u64 = 5_000_000;
+
+/// Sample and gap counts of one service, per publishing instance.
+#[derive(Debug, Clone, Serialize)]
+pub struct Account {
+    service: String,
+    samples: u64,
+    gaps: u64,
+    #[serde(skip)]
+    last: Vec<Option<u64>>,
+}
+
+impl Account {
+    fn new(service: &str, publishers: usize) -> Self {
+        Account { service: service.to_string(), samples: 0, gaps: 0, last: vec![None; publishers.max(1)] }
+    }
+    #[inline]
+    fn see(&mut self, publisher: usize, seq: u64) {
+        self.samples += 1;
+        if seq == u64::MAX {
+            return; // a write that answers no tick (supply-proc's 0 A writes)
+        }
+        let idx = publisher.min(self.last.len() - 1);
+        let slot = &mut self.last[idx];
+        match *slot {
+            Some(l) if seq > l + 1 => self.gaps += seq - l - 1,
+            None => self.gaps += seq, // ticks 0..seq never arrived
+            _ => {}
+        }
+        *slot = Some(seq);
+    }
+}
+
+/// What logger-proc reports when it stops.
+#[derive(Serialize)]
+pub struct Summary {
+    role: &'static str,
+    stats: LoopStats,
+    services: Vec<Account>,
+    record: Option<String>,
+    /// Files written (more than one with logger.rotate_mb / rotate_s).
+    segments: u32,
+    recorded_messages: u64,
+    backlog_drops: u64,
+}
+
+/// logger-proc, as the runtime starts it.
+pub struct LoggerProcess {
+    /// Record every sample of every service to this MCAP file.
+    pub record: Option<PathBuf>,
+}
+
+type Writer = std::thread::JoinHandle<Result<(sma_recorder::Recorder, u64, u32), String>>;
+
+/// The recording stage over transport `T`.
+pub struct LoggerStage<T: Transport> {
+    lockstep: bool,
+    rt: RtConfig,
+    n_ticks: u64,
+    daq: T::Sub<DaqFrame>,
+    cmd: T::Sub<SupplyCmd>,
+    st: T::Sub<CtrlState>,
+    sup: T::Sub<SupplyState>,
+    dac: T::Sub<SimDac>,
+    healths: Vec<T::Sub<Health>>,
+    health_services: Vec<String>,
+    progress_out: T::Pub<LoggerProgress>,
+    progress: LoggerProgress,
+    acc: Vec<Account>,
+    h_acc: Vec<u64>,
+    f_daq: DaqFrame,
+    f_cmd: SupplyCmd,
+    f_st: CtrlState,
+    f_sup: SupplyState,
+    f_dac: SimDac,
+    f_h: Health,
+    handoff: Option<Handoff>,
+    /// The writer's settings until its thread starts (at the first turn, after the
+    /// real-time setup, so it shares the logger's CPUs but never its priority).
+    pending_writer: Option<(PathBuf, BTreeMap<String, String>, Vec<String>, WriterSettings, WriterEnds)>,
+    writer: Option<Writer>,
+    record_path: Option<PathBuf>,
+    next_poll: u64,
+}
+
+/// A restarted logger never overwrites the recording of the run before: it starts a new
+/// file beside it (the old one stays readable; `smactl recover` mends it if it was cut).
+fn fresh_path(p: &std::path::Path) -> PathBuf {
+    if !p.exists() {
+        return p.to_path_buf();
+    }
+    let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let ext = p.extension().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "mcap".into());
+    let fresh = (1..).map(|n| p.with_file_name(format!("{stem}-r{n}.{ext}"))).find(|c| !c.exists()).expect("a free name");
+    eprintln!("logger-proc: {} exists: recording to {}", p.display(), fresh.display());
+    fresh
+}
+
+/// The recording's metadata: the config, software, host, and both clocks at the start (log
+/// times are CLOCK_MONOTONIC; recovery relates them to the file's mtime).
+fn metadata(cfg: &Config) -> BTreeMap<String, String> {
+    let mut meta = BTreeMap::new();
+    meta.insert("config_toml".to_string(), cfg.to_toml());
+    meta.insert("config_source".to_string(), cfg.source.clone());
+    meta.insert("software".to_string(), format!("sma-control {}", env!("CARGO_PKG_VERSION")));
+    meta.insert("host".to_string(), nix::unistd::gethostname().map(|h| h.to_string_lossy().into_owned()).unwrap_or_default());
+    meta.insert("channels".to_string(), cfg.run.channels.to_string());
+    meta.insert("rate_hz".to_string(), cfg.run.rate_hz.to_string());
+    meta.insert("clock".to_string(), format!("{:?}", cfg.run.clock).to_lowercase());
+    meta.insert("monotonic_ns_at_start".to_string(), sma_os::now_ns().to_string());
+    let unix = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+    meta.insert("unix_ns_at_start".to_string(), unix.to_string());
+    meta
+}
+
+impl Process for LoggerProcess {
+    type Stage<T: Transport> = LoggerStage<T>;
+
+    fn node_name(&self) -> String {
+        "logger-proc".into()
+    }
+
+    fn open<T: Transport>(self, cfg: &Config, tp: &T) -> Result<LoggerStage<T>, StageError> {
+        let n_inst = cfg.ctrl_ranges().len();
+        let s = |leaf: &str| cfg.ipc.service(leaf);
+        // every port is polled (no waits, so no publisher wakes the logger), except the
+        // DAQ frames in lockstep, where the logger keeps pace with daq-proc frame by frame
+        let lockstep = cfg.run.clock == ClockMode::Lockstep;
+        let cmd = tp.polled_subscriber::<SupplyCmd>(&s(names::SUPPLY_CMD), n_inst)?;
+        let st = tp.polled_subscriber::<CtrlState>(&s(names::CTRL_STATE), n_inst)?;
+        let sup = tp.polled_subscriber::<SupplyState>(&s(names::SUPPLY_STATE), 1)?;
+        let dac = tp.polled_subscriber::<SimDac>(&s(names::SIM_DAC), 1)?;
+        let mut health_names: Vec<String> = vec!["daq".into(), "supply".into()];
+        health_names.extend((0..n_inst).map(|i| format!("ctrl{i}")));
+        let health_services: Vec<String> = health_names.iter().map(|h| s(&format!("{}/{h}", names::HEALTH))).collect();
+        let healths = health_services.iter().map(|h| tp.polled_subscriber::<Health>(h, 1)).collect::<Result<Vec<_>, _>>()?;
+        let progress_out = tp.publisher::<LoggerProgress>(&s(names::LOGGER_PROGRESS), 1)?;
+        // daq last: daq-proc starts ticking when it sees this subscriber, so every other
+        // subscription must already exist by then
+        let daq =
+            if lockstep { tp.subscriber::<DaqFrame>(&s(names::DAQ), 1)? } else { tp.polled_subscriber::<DaqFrame>(&s(names::DAQ), 1)? };
+        let record_path = self.record.as_deref().map(fresh_path);
+        // lockstep has no deadline to protect: the hand-off to the writer may wait
+        let (handoff, ends) = Handoff::new(record_path.as_ref().map(|_| cfg.logger.buffer_mb), lockstep);
+        let pending_writer = record_path.as_ref().map(|p| {
+            let ws = WriterSettings {
+                channels: cfg.run.channels,
+                rate_hz: cfg.run.rate_hz,
+                overview_hz: cfg.logger.overview_hz,
+                rotate_bytes: (cfg.logger.rotate_mb * 1e6) as u64,
+                rotate_s: cfg.logger.rotate_s,
+                zstd_level: cfg.logger.zstd_level,
+            };
+            (p.clone(), metadata(cfg), health_names.iter().map(|h| format!("/health/{h}")).collect(), ws, ends)
+        });
+        let acc = vec![
+            Account::new(daq.name(), 1),
+            Account::new(cmd.name(), n_inst),
+            Account::new(st.name(), n_inst),
+            Account::new(sup.name(), 1),
+            Account::new(dac.name(), 1),
+        ];
+        Ok(LoggerStage {
+            lockstep,
+            rt: cfg.rt.logger.clone(),
+            n_ticks: (cfg.run.duration_s * cfg.run.rate_hz).round() as u64,
+            h_acc: vec![0; healths.len()],
+            daq,
+            cmd,
+            st,
+            sup,
+            dac,
+            healths,
+            health_services,
+            progress_out,
+            progress: LoggerProgress::zeroed(),
+            acc,
+            f_daq: DaqFrame::zeroed(),
+            f_cmd: SupplyCmd::zeroed(),
+            f_st: CtrlState::zeroed(),
+            f_sup: SupplyState::zeroed(),
+            f_dac: SimDac::zeroed(),
+            f_h: Health::zeroed(),
+            handoff: Some(handoff),
+            pending_writer,
+            writer: None,
+            record_path,
+            next_poll: 0,
+        })
+    }
+}
+
+impl<T: Transport> LoggerStage<T> {
+    /// Drain every topic into the batches; returns the DAQ frames taken.
+    fn drain(&mut self) -> Result<u64, StageError> {
+        let Some(ho) = self.handoff.as_mut() else { return Ok(0) };
+        let mut got = 0;
+        while self.daq.take(&mut self.f_daq)? {
+            self.acc[0].see(0, self.f_daq.seq);
+            ho.push(Kind::Daq, 0, self.f_daq.seq, self.f_daq.t_sample_ns, &self.f_daq);
+            got += 1;
+        }
+        if got > 0 {
+            self.progress.daq_seq = self.f_daq.seq;
+        }
+        while self.cmd.take(&mut self.f_cmd)? {
+            self.acc[1].see(self.f_cmd.instance as usize, self.f_cmd.seq);
+            ho.push(Kind::Cmd, 0, self.f_cmd.seq, self.f_cmd.t_sample_ns, &self.f_cmd);
+        }
+        while self.st.take(&mut self.f_st)? {
+            self.acc[2].see(self.f_st.instance as usize, self.f_st.seq);
+            ho.push(Kind::State, 0, self.f_st.seq, self.f_st.t_sample_ns, &self.f_st);
+        }
+        while self.sup.take(&mut self.f_sup)? {
+            self.acc[3].see(0, self.f_sup.seq);
+            ho.push(Kind::Sup, 0, self.f_sup.seq, self.f_sup.t_sample_ns, &self.f_sup);
+        }
+        while self.dac.take(&mut self.f_dac)? {
+            self.acc[4].see(0, self.f_dac.seq);
+            ho.push(Kind::Dac, 0, self.f_dac.seq, self.f_dac.t_apply_ns, &self.f_dac);
+        }
+        for (i, h) in self.healths.iter().enumerate() {
+            while h.take(&mut self.f_h)? {
+                self.h_acc[i] += 1;
+                ho.push(Kind::Health, i as u8, self.f_h.ticks, sma_os::now_ns(), &self.f_h);
+            }
+        }
+        Ok(got)
+    }
+}
+
+impl<T: Transport> Stage<T> for LoggerStage<T> {
+    type Summary = Summary;
+
+    fn name(&self) -> String {
+        "logger-proc".into()
+    }
+
+    fn health_id(&self) -> (String, u32) {
+        ("logger".into(), role::LOGGER)
+    }
+
+    fn rt_config(&self, _cfg: &Config) -> RtConfig {
+        self.rt.clone()
+    }
+
+    fn connected(&mut self) -> String {
+        "logger: subscribed to every service".into()
+    }
+
+    fn turn(&mut self, t: &mut Tick<'_, T>) -> Result<Turn, StageError> {
+        if let Some((p, meta, ht, ws, ends)) = self.pending_writer.take() {
+            let w = std::thread::Builder::new()
+                .name("mcap-writer".into())
+                .spawn(move || {
+                    // the receive loop must win the CPU against compression: lag here lands in the batches
+                    // (and, past the pool, in counted drops), never in lost samples upstream. The writer
+                    // never runs under SCHED_FIFO, even when `[rt.logger]` gives the receive loop a priority
+                    // (it computes for as long as there is data: it must not hold a core).
+                    // SAFETY: sched_setscheduler and setpriority on our own thread id, with a param we own.
+                    unsafe {
+                        let tid = nix::libc::syscall(nix::libc::SYS_gettid) as nix::libc::pid_t;
+                        let param = nix::libc::sched_param { sched_priority: 0 };
+                        nix::libc::sched_setscheduler(tid, nix::libc::SCHED_OTHER, &param);
+                        nix::libc::setpriority(nix::libc::PRIO_PROCESS, tid as nix::libc::id_t, 10);
+                    }
+                    batch::write_batches(p, meta, ht, ws, ends)
+                })
+                .map_err(|e| StageError::Stage(format!("the MCAP writer thread: {e}")))?;
+            self.writer = Some(w);
+        }
+        if self.lockstep {
+            self.daq.wait_until(t.timer, sma_os::now_ns() + 50_000_000);
+        } else {
+            // a fixed grid; a late wake-up starts it again from now (no burst of catch-up polls)
+            self.next_poll = (self.next_poll + POLL_NS).max(sma_os::now_ns());
+            sma_os::sleep_until_ns(self.next_poll);
+        }
+        t.warm_up();
+        // `max dt` in the summaries: the longest time between two polls (a logger that was
+        // held back for longer than its queues hold shows up here beside its gaps)
+        let t_poll = sma_os::now_ns();
+        t.stats.mark(t_poll);
+        let got = self.drain()?;
+        if let Some(ho) = self.handoff.as_mut() {
+            ho.poll_done(sma_os::now_ns());
+        }
+        t.stats.worst_cycle_ns = t.stats.worst_cycle_ns.max(sma_os::now_ns() - t_poll);
+        t.stats.ticks += got;
+        if t.stats.ticks >= self.n_ticks {
+            // the run's last frame is in: stop counting (its peers now leave, and iceoryx2
+            // allocates to rebuild its connection lists)
+            t.freeze();
+        }
+        if got > 0 {
+            let _ = self.progress_out.send(&self.progress);
+        }
+        t.stats.gaps = self.acc.iter().map(|a| a.gaps).sum();
+        t.health(sma_os::now_ns(), 0);
+        Ok(Turn::Go)
+    }
+
+    fn finish(&mut self, mut stats: LoopStats, _rt: RtStatus) -> Result<Summary, StageError> {
+        // the last samples of the run
+        std::thread::sleep(Duration::from_millis(50));
+        stats.ticks += self.drain()?;
+        stats.gaps = self.acc.iter().map(|a| a.gaps).sum();
+        let mut acc = self.acc.clone();
+        for (svc, c) in self.health_services.iter().zip(&self.h_acc) {
+            acc.push(Account { service: svc.clone(), samples: *c, gaps: 0, last: vec![] });
+        }
+        // the rest goes to the writer, which then sees its input close
+        let drops = self.handoff.take().map(Handoff::finish).unwrap_or(0);
+        let (mut recorded, mut segments) = (0, 0u32);
+        if let Some(w) = self.writer.take() {
+            let (mut rec, n, segs) =
+                w.join().map_err(|_| StageError::Stage("the MCAP writer thread panicked".into()))?.map_err(StageError::Stage)?;
+            (recorded, segments) = (n, segs);
+            // the logger's accounting goes into the file too
+            let mut m = BTreeMap::new();
+            for a in &acc {
+                m.insert(format!("{} samples", a.service), a.samples.to_string());
+                m.insert(format!("{} gaps", a.service), a.gaps.to_string());
+            }
+            m.insert("backlog drops".to_string(), drops.to_string());
+            rec.metadata("logger_accounts", m).map_err(|e| StageError::Stage(e.to_string()))?;
+            rec.finish().map_err(|e| StageError::Stage(e.to_string()))?;
+        }
+        let line: Vec<String> = acc.iter().take(5).map(|a| format!("{} {} samples/{} gaps", a.service, a.samples, a.gaps)).collect();
+        eprintln!(
+            "logger-proc: {}; {} heap allocations in the loop ({} pool blocks for {} publishes)",
+            line.join(", "),
+            stats.loop_allocs,
+            stats.loop_pool_allocs,
+            stats.loop_publishes
+        );
+        Ok(Summary {
+            role: "logger",
+            stats,
+            services: acc,
+            record: self.record_path.as_ref().map(|p| p.display().to_string()),
+            segments,
+            recorded_messages: recorded,
+            backlog_drops: drops,
+        })
+    }
+}
