@@ -11,8 +11,10 @@
 use crate::convection::{Convection, HTable};
 use serde::{Deserialize, Serialize};
 
-/// Physical parameters of a wire and its load.
+/// Physical parameters of a wire and its load. Every key has its default (the 0.508 mm
+/// Flexinol LT wire), so `[rig.wire]` names only what differs.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct WireParams {
     /// Diameter (m).
     pub d: f64,

@@ -516,8 +516,7 @@ fn toml_error(file: &str, text: &str, e: &toml::de::Error) -> ConfigError {
     let (line, key) = match e.span() {
         Some(sp) => {
             let line = text[..sp.start.min(text.len())].matches('\n').count() + 1;
-            let snippet = text[sp.clone()].trim();
-            (Some(line), key_at(text, sp.start, snippet))
+            (Some(line), key_at(text, sp.start, &msg))
         }
         None => (None, String::from("(document)")),
     };
@@ -528,25 +527,89 @@ fn toml_error(file: &str, text: &str, e: &toml::de::Error) -> ConfigError {
     err(file, key, problem)
 }
 
-/// Best-effort dotted key of the item at byte offset `at`: the enclosing [table] plus the
-/// key on that line.
-fn key_at(text: &str, at: usize, snippet: &str) -> String {
-    let before = &text[..at.min(text.len())];
+/// A table header's dotted path and whether it is an array of tables (`[[x]]`).
+fn header(line: &str) -> Option<(&str, bool)> {
+    let t = line.split('#').next().unwrap_or("").trim();
+    if let Some(inner) = t.strip_prefix("[[").and_then(|r| r.strip_suffix("]]")) {
+        return Some((inner.trim(), true));
+    }
+    t.strip_prefix('[').and_then(|r| r.strip_suffix(']')).map(|inner| (inner.trim(), false))
+}
+
+/// The dotted key of the item at byte offset `at`, as a user finds it in the file: the
+/// enclosing table with the index of an array-of-tables entry (`channel[2]`), then the key
+/// on that line, or the field serde names when the error points at a table header.
+fn key_at(text: &str, at: usize, msg: &str) -> String {
+    let at = at.min(text.len());
+    let line_start = text[..at].rfind('\n').map(|i| i + 1).unwrap_or(0);
+    let line = text[line_start..].lines().next().unwrap_or("");
+    // the table the line is in, counting the entries of arrays of tables
     let mut table = String::new();
-    for l in before.lines() {
-        let t = l.trim();
-        if t.starts_with('[') {
-            table = t.trim_matches(|c| c == '[' || c == ']').trim().to_string();
+    let mut entries: std::collections::BTreeMap<String, usize> = std::collections::BTreeMap::new();
+    let mut path_of = |h: &str, array: bool| -> String {
+        if array {
+            let n = entries.entry(h.to_string()).and_modify(|n| *n += 1).or_insert(0);
+            format!("{h}[{n}]")
+        } else {
+            h.to_string()
+        }
+    };
+    for l in text[..line_start].lines() {
+        if let Some((h, array)) = header(l) {
+            table = path_of(h, array);
         }
     }
-    let line_start = before.rfind('\n').map(|i| i + 1).unwrap_or(0);
-    let line = text[line_start..].lines().next().unwrap_or("");
-    let key = line.split('=').next().unwrap_or("").trim();
-    let key = if key.starts_with('[') || key.is_empty() { snippet.split('=').next().unwrap_or("").trim() } else { key };
-    match (table.is_empty(), key.is_empty() || key.starts_with('[')) {
-        (true, _) => key.to_string(),
-        (false, true) => table,
-        (false, false) => format!("{table}.{key}"),
+    let field = ["unknown field `", "missing field `", "unknown variant `"]
+        .iter()
+        .find_map(|p| msg.split_once(p).and_then(|(_, r)| r.split_once('`')).map(|(f, _)| f.to_string()));
+    let join = |t: &str, k: &str| if t.is_empty() { k.to_string() } else { format!("{t}.{k}") };
+    if let Some((h, array)) = header(line) {
+        // an error at a header: a field of the parent table that does not exist
+        // (`[[rig.event]]` with no such field: `rig.event`), or one missing in this table
+        return match (&field, msg.starts_with("unknown field")) {
+            (Some(f), true) if h == f || h.ends_with(&format!(".{f}")) => h.to_string(),
+            (Some(f), false) if msg.starts_with("missing field") => join(&path_of(h, array), f),
+            _ => path_of(h, array),
+        };
+    }
+    let key = line.split('=').next().unwrap_or("").trim().trim_matches('"');
+    match (&field, key.is_empty()) {
+        (Some(f), _) if msg.starts_with("missing field") => join(&table, f),
+        (_, false) => join(&table, key),
+        (Some(f), true) => join(&table, f),
+        (None, true) => {
+            if table.is_empty() {
+                "(document)".into()
+            } else {
+                table
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod key_tests {
+    use super::*;
+
+    #[test]
+    fn errors_name_the_key_as_it_stands_in_the_file() {
+        let text = "[run]\nchannels = 1\n\n[[channel]]\nindex = 0\n\n[[channel]]\nindex = 1\nbogus = 2\n\n[[rig.event]]\nat_s = 1.0\n";
+        let at = |needle: &str| text.find(needle).unwrap();
+        assert_eq!(key_at(text, at("bogus"), "unknown field `bogus`, expected ..."), "channel[1].bogus");
+        assert_eq!(key_at(text, at("[[rig.event]]"), "unknown field `event`, expected one of `medium`"), "rig.event");
+        assert_eq!(key_at(text, at("channels"), "invalid type"), "run.channels");
+        // a missing field is named inside its table
+        let t2 = "[rig.wire]\nd = 0.5\n";
+        assert_eq!(key_at(t2, 0, "missing field `l_a`"), "rig.wire.l_a");
+    }
+
+    #[test]
+    fn an_unknown_array_of_tables_names_its_path_not_a_doubled_dot() {
+        let mut text = Config::default().to_toml();
+        text.push_str("\n[[rig.event]]\nat_s = 1.0\n");
+        let e = Config::parse(&text, "ev.toml", Path::new(".")).unwrap_err();
+        assert_eq!(e.key, "rig.event", "{e}");
+        assert!(!e.to_string().contains(".."), "{e}");
     }
 }
 

@@ -138,3 +138,13 @@ fn nothing_in_the_repository_cites_notes_outside_it() {
     let hits = String::from_utf8_lossy(&out.stdout);
     assert!(hits.trim().is_empty(), "citations of notes that are not in the repository:\n{hits}");
 }
+
+#[test]
+fn the_readme_configuration_example_is_a_valid_config() {
+    let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
+    let start = readme.find("```toml\n").expect("a TOML example in the README") + 8;
+    let end = start + readme[start..].find("```").unwrap();
+    let cfg = sma_settings::Config::parse(&readme[start..end], "README.md", &root()).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(cfg.run.channels, 4);
+    assert_eq!(cfg.controller.mode, sma_settings::config::ControllerMode::Default);
+}
