@@ -18,7 +18,7 @@ impl Source {
     pub fn open(cfg: &sma_settings::Config, n: usize) -> Result<Source, String> {
         match cfg.hw.backend {
             sma_hw::Backend::Sim => {
-                let rig = Rig::new(&cfg.rig, n).map_err(|e| format!("{}: rig.{e}", cfg.source))?;
+                let rig = Rig::new(&cfg.rig, n).map_err(|e| format!("{}: {e}", cfg.source))?;
                 Ok(Source::Sim { rig, samples: vec![Sample::default(); n] })
             }
             sma_hw::Backend::Comedi => {

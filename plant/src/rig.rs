@@ -186,23 +186,44 @@ impl Default for RigParams {
     }
 }
 
+/// A rig parameter that is not valid: its key under `rig.` and what is wrong.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RigError {
+    /// Dotted key under `rig.`, e.g. `wire.d` or `spread.h_frac`.
+    pub key: String,
+    /// What is wrong with it.
+    pub problem: &'static str,
+}
+
+impl std::fmt::Display for RigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "rig.{}: {}", self.key, self.problem)
+    }
+}
+
+impl std::error::Error for RigError {}
+
+fn rig_err(key: impl Into<String>, problem: &'static str) -> RigError {
+    RigError { key: key.into(), problem }
+}
+
 impl RigParams {
-    /// Names the first bad field (as a dotted key).
-    pub fn validate(&self) -> Result<(), String> {
+    /// Check every value; the error names the first bad key.
+    pub fn validate(&self) -> Result<(), RigError> {
         if !(self.t_inf.is_finite() && (-5.0..=60.0).contains(&self.t_inf)) {
-            return Err("t_inf: must be a temperature between -5 and 60 deg C".into());
+            return Err(rig_err("t_inf", "must be a temperature between -5 and 60 deg C"));
         }
         if let Some(f) = self.convection_factor {
             if !(f.is_finite() && f > 0.0) {
-                return Err("convection_factor: must be a positive number".into());
+                return Err(rig_err("convection_factor", "must be a positive number"));
             }
         }
         if !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= 1e-3) {
-            return Err("dt: internal step must be in (0, 1 ms]".into());
+            return Err(rig_err("dt", "internal step must be in (0, 1 ms]"));
         }
-        self.wire.validate().map_err(|f| format!("wire.{f}: not a valid value"))?;
-        self.supply.validate().map_err(|f| format!("supply.{f}: not a valid value"))?;
-        self.sensor.validate().map_err(|f| format!("sensor.{f}: not a valid value"))?;
+        self.wire.validate().map_err(|f| rig_err(format!("wire.{f}"), "not a valid value"))?;
+        self.supply.validate().map_err(|f| rig_err(format!("supply.{f}"), "not a valid value"))?;
+        self.sensor.validate().map_err(|f| rig_err(format!("sensor.{f}"), "not a valid value"))?;
         for (n, v) in [
             ("temps_k", self.spread.temps_k),
             ("h_frac", self.spread.h_frac),
@@ -210,7 +231,7 @@ impl RigParams {
             ("eps_l_frac", self.spread.eps_l_frac),
         ] {
             if !(v.is_finite() && v >= 0.0 && (n == "temps_k" || v < 0.9)) {
-                return Err(format!("spread.{n}: not a valid value"));
+                return Err(rig_err(format!("spread.{n}"), "not a valid value"));
             }
         }
         Ok(())
@@ -313,7 +334,7 @@ pub struct Rig {
 
 impl Rig {
     /// A rig of `n` channels, every wire in full martensite at ambient, every supply at 0 A.
-    pub fn new(params: &RigParams, n: usize) -> Result<Rig, String> {
+    pub fn new(params: &RigParams, n: usize) -> Result<Rig, RigError> {
         params.validate()?;
         let base = params.convection();
         let mut master = Xoshiro256PlusPlus::seed_from_u64(params.seed);

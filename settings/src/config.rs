@@ -253,10 +253,7 @@ impl Config {
         if !(r.score_from_s >= 0.0 && r.score_from_s < r.duration_s) {
             return Err(err(f, "run.score_from_s", "must be at least 0 and below run.duration_s"));
         }
-        self.rig.validate().map_err(|m| {
-            let (k, p) = m.split_once(": ").unwrap_or(("", m.as_str()));
-            err(f, format!("rig.{k}"), p)
-        })?;
+        self.rig.validate().map_err(|e| err(f, format!("rig.{}", e.key), e.problem))?;
         let c = &self.controller;
         if c.kp.k < 2 || c.kp.k > sma_law::kp::K_MAX {
             return Err(err(f, "controller.kp.k", format!("must be between 2 and {} (got {})", sma_law::kp::K_MAX, c.kp.k)));

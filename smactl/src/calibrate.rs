@@ -232,7 +232,7 @@ pub struct SimCal {
 impl SimCal {
     /// One channel of the given rig at `rate_hz`.
     pub fn new(p: &sma_plant::RigParams, rate_hz: f64) -> Result<Self, String> {
-        Ok(SimCal { rig: sma_plant::Rig::new(p, 1)?, dt: 1.0 / rate_hz, buf: [sma_plant::Sample::default()] })
+        Ok(SimCal { rig: sma_plant::Rig::new(p, 1).map_err(|e| e.to_string())?, dt: 1.0 / rate_hz, buf: [sma_plant::Sample::default()] })
     }
 }
 

@@ -312,7 +312,7 @@ fn run() -> anyhow::Result<()> {
                 for m in Medium::ALL {
                     for v in [Variant::Paper, Variant::Physics] {
                         let p = RigParams { medium: m, variant: v, ..cfg.rig.clone() };
-                        let mut io = SimCal::new(&p, rate).map_err(|e| anyhow::anyhow!("rig.{e}"))?;
+                        let mut io = SimCal::new(&p, rate).map_err(anyhow::Error::msg)?;
                         let r = calibrate(&mut io, settings)?;
                         let t1 = m.table1();
                         let pct =
@@ -339,7 +339,7 @@ fn run() -> anyhow::Result<()> {
                     std::fs::write(&p, serde_json::to_string_pretty(&rows)?)?;
                 }
             } else {
-                let mut io = SimCal::new(&cfg.rig, rate).map_err(|e| anyhow::anyhow!("rig.{e}"))?;
+                let mut io = SimCal::new(&cfg.rig, rate).map_err(anyhow::Error::msg)?;
                 let r = calibrate(&mut io, settings)?;
                 println!(
                     "calibrated {} ({:?}): alpha = {:.3} 1/s, beta = {:.3}  (y_max {:.2} mm, u_max {:.1} A^2 = {:.2} A, fall {:.3} s, {:.0} s of rig time)",

@@ -243,7 +243,7 @@ impl Loop {
     pub fn new(cfg: &Config) -> anyhow::Result<Loop> {
         let reference = cfg.reference()?;
         let n = cfg.run.channels;
-        let rig = Rig::new(&cfg.rig, n).map_err(|e| anyhow::anyhow!("{}: rig.{e}", cfg.source))?;
+        let rig = Rig::new(&cfg.rig, n).map_err(|e| anyhow::anyhow!("{}: {e}", cfg.source))?;
         let ctrls = cfg.controllers(0..n)?;
         Ok(Loop {
             cfg: cfg.clone(),

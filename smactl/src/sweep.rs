@@ -185,7 +185,7 @@ pub fn sine(cfg: &mut Config, offset_m: f64, amplitude_m: f64, freq: f64, durati
 pub fn limit(cfg: &Config, freq: f64, mid: f64, duration_s: f64, score_last_s: f64) -> anyhow::Result<(f64, f64, f64)> {
     let dt = 1e-4;
     let i_max = cfg.rig.supply.i_max;
-    let mut rig = Rig::new(&cfg.rig, 1).map_err(|e| anyhow::anyhow!("rig.{e}"))?;
+    let mut rig = Rig::new(&cfg.rig, 1).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut s = [Sample::default()];
     let n = (duration_s / dt).round() as u64;
     let from = (duration_s - score_last_s).max(0.0);
@@ -234,7 +234,7 @@ const LIMIT_SCORED_S: f64 = 5.0;
 /// Mid-stroke: the middle of the full stroke a slow square wave covers.
 pub fn mid_stroke(cfg: &Config) -> anyhow::Result<f64> {
     let dt = 1e-3;
-    let mut rig = Rig::new(&cfg.rig, 1).map_err(|e| anyhow::anyhow!("rig.{e}"))?;
+    let mut rig = Rig::new(&cfg.rig, 1).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut s = [Sample::default()];
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for i in 0..8000 {
