@@ -265,9 +265,7 @@ impl<T: WireType> Subscriber<T> for UdsIn<T> {
         if !self.waits {
             return false;
         }
-        if self.pending() {
-            return true;
-        }
+        // no peek first: ppoll reports a waiting datagram at once, one system call fewer
         let _ = timer.arm(deadline_ns);
         let mut fds = [
             nix::libc::pollfd { fd: self.rx.as_raw_fd(), events: nix::libc::POLLIN, revents: 0 },
