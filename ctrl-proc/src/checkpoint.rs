@@ -74,13 +74,35 @@ pub fn path(dir: &Path, ch: usize) -> PathBuf {
     dir.join(format!("model-{ch}.json"))
 }
 
+/// A checkpoint that could not be written: which file, and the OS's reason.
+#[derive(Debug)]
+pub struct CheckpointError {
+    /// The file being written (the temporary one until the rename).
+    pub path: PathBuf,
+    /// Why.
+    pub source: std::io::Error,
+}
+
+impl std::fmt::Display for CheckpointError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "checkpoint {}: {}", self.path.display(), self.source)
+    }
+}
+
+impl std::error::Error for CheckpointError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        Some(&self.source)
+    }
+}
+
 /// Write `mf` to `path` atomically (temporary file, fsync, rename).
-pub fn write_model(path: &Path, mf: &ModelFile) -> Result<(), String> {
+pub fn write_model(path: &Path, mf: &ModelFile) -> Result<(), CheckpointError> {
     let tmp = path.with_extension("json.tmp");
-    let text = serde_json::to_string_pretty(mf).map_err(|e| e.to_string())?;
-    let mut f = std::fs::File::create(&tmp).map_err(|e| format!("{}: {e}", tmp.display()))?;
-    f.write_all(text.as_bytes()).and_then(|_| f.sync_all()).map_err(|e| format!("{}: {e}", tmp.display()))?;
-    std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
+    let at = |p: &Path, source| CheckpointError { path: p.to_path_buf(), source };
+    let text = serde_json::to_string_pretty(mf).map_err(|e| at(&tmp, std::io::Error::other(e)))?;
+    let mut f = std::fs::File::create(&tmp).map_err(|e| at(&tmp, e))?;
+    f.write_all(text.as_bytes()).and_then(|_| f.sync_all()).map_err(|e| at(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| at(path, e))
 }
 
 /// What start-up found for one channel.
@@ -118,7 +140,7 @@ pub fn load(dir: &Path, ch: usize, template: &KpModel) -> Saved {
             template.s_min(),
             template.s_max()
         ),
-        Err(e) => e,
+        Err(e) => e.to_string(),
     };
     let _ = std::fs::rename(&p, p.with_extension("json.bad"));
     Saved::Bad(why)
@@ -160,7 +182,7 @@ pub fn spawn_saver(
 }
 
 /// Write every channel's file from a flat weight snapshot.
-pub fn save_all(dir: &Path, first: usize, templates: &[ModelFile], weights: &[f64]) -> Result<(), String> {
+pub fn save_all(dir: &Path, first: usize, templates: &[ModelFile], weights: &[f64]) -> Result<(), CheckpointError> {
     let mut off = 0;
     for (i, t) in templates.iter().enumerate() {
         let n = t.weights.len();

@@ -77,7 +77,7 @@ impl Process for CtrlProcess {
                 ranges.len()
             ))
         })?;
-        let mut work = CtrlTick::new(cfg, b..e)?;
+        let mut work = CtrlTick::new(cfg, b..e).map_err(|e| StageError::Config(e.to_string()))?;
         // warm start from the last checkpoint, channel by channel; a bad file is named and
         // set aside, and that channel starts as the config says
         let handoff = Arc::new(Handoff::new(work.weight_count()));
@@ -91,7 +91,7 @@ impl Process for CtrlProcess {
                 match checkpoint::load(dir, ch, &template) {
                     Saved::None => {}
                     Saved::Model(m) => {
-                        work.warm_start(ch, m)?;
+                        work.warm_start(ch, m).map_err(|e| StageError::Stage(e.to_string()))?;
                         warm.push(ch);
                     }
                     Saved::Bad(why) => eprintln!("ctrl-proc: channel {ch}: not warm-started: {why} (moved aside to .bad)"),
@@ -263,7 +263,7 @@ impl<T: Transport> Stage<T> for CtrlStage<T> {
         if let Some(dir) = &self.save_models {
             for (i, c) in self.work.controllers().iter().enumerate() {
                 let mf = sma_law::model_file::ModelFile::from_model(c.model());
-                checkpoint::write_model(&checkpoint::path(dir, b + i), &mf)?;
+                checkpoint::write_model(&checkpoint::path(dir, b + i), &mf).map_err(|e| StageError::Stage(e.to_string()))?;
             }
         }
         eprintln!(

@@ -8,6 +8,34 @@ use sma_settings::Config;
 use sma_wire::{CtrlState, DaqFrame, SupplyCmd};
 use std::ops::Range;
 
+/// A warm start that could not be made.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum WarmStartError {
+    /// The channel is not this instance's.
+    NotOwned {
+        /// The channel.
+        channel: usize,
+    },
+    /// The law refused the model (another grid).
+    Law {
+        /// The channel.
+        channel: usize,
+        /// Why.
+        why: sma_law::controller::LawBuildError,
+    },
+}
+
+impl std::fmt::Display for WarmStartError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            WarmStartError::NotOwned { channel } => write!(f, "channel {channel} is not owned by this instance"),
+            WarmStartError::Law { channel, why } => write!(f, "channel {channel}: {why}"),
+        }
+    }
+}
+
+impl std::error::Error for WarmStartError {}
+
 /// Tracking figures of one channel, as `smactl sim --json` reports them.
 #[derive(Debug, Clone, Serialize)]
 pub struct ChannelFigures {
@@ -37,9 +65,9 @@ pub struct CtrlTick {
 
 impl CtrlTick {
     /// Controllers for `range` (warm-started as the config says).
-    pub fn new(cfg: &Config, range: Range<usize>) -> Result<CtrlTick, String> {
-        let reference = cfg.reference().map_err(|e| e.to_string())?;
-        let ctrls = cfg.controllers(range.clone()).map_err(|e| e.to_string())?;
+    pub fn new(cfg: &Config, range: Range<usize>) -> Result<CtrlTick, sma_settings::ConfigError> {
+        let reference = cfg.reference()?;
+        let ctrls = cfg.controllers(range.clone())?;
         let scores = range.clone().map(|_| StreamScore::new(reference.fundamental())).collect();
         Ok(CtrlTick { begin: range.start, max_i: vec![0.0; range.len()], ctrls, reference, scores, score_from: cfg.run.score_from_s })
     }
@@ -75,10 +103,10 @@ impl CtrlTick {
     }
 
     /// Restart owned channel `ch` (absolute index) from `model`'s weights (a warm start).
-    pub fn warm_start(&mut self, ch: usize, model: sma_law::KpModel) -> Result<(), String> {
-        let i = ch.checked_sub(self.begin).filter(|i| *i < self.ctrls.len()).ok_or_else(|| format!("channel {ch} is not owned"))?;
+    pub fn warm_start(&mut self, ch: usize, model: sma_law::KpModel) -> Result<(), WarmStartError> {
+        let i = ch.checked_sub(self.begin).filter(|i| *i < self.ctrls.len()).ok_or(WarmStartError::NotOwned { channel: ch })?;
         let p = *self.ctrls[i].params();
-        self.ctrls[i] = ChannelController::with_model(p, model).map_err(|e| format!("channel {ch}: {e}"))?;
+        self.ctrls[i] = ChannelController::with_model(p, model).map_err(|e| WarmStartError::Law { channel: ch, why: e })?;
         Ok(())
     }
 

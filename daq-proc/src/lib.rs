@@ -14,16 +14,48 @@ pub enum Source {
     Hw { board: sma_hw::Board, y: Vec<f64>, i: Vec<f64>, yc: Vec<u32>, ic: Vec<u32> },
 }
 
+/// A sampling source that could not be opened or read, naming the config it came from.
+#[derive(Debug)]
+pub enum SourceError {
+    /// The simulated rig's parameters.
+    Rig {
+        /// The config file.
+        source: String,
+        /// The bad key.
+        why: sma_plant::RigError,
+    },
+    /// The DAQ board.
+    Board {
+        /// The config file (empty for a read in the loop).
+        source: String,
+        /// The board's error.
+        why: sma_hw::HwError,
+    },
+}
+
+impl std::fmt::Display for SourceError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SourceError::Rig { source, why } => write!(f, "{source}: {why}"),
+            SourceError::Board { source, why } if source.is_empty() => write!(f, "{why}"),
+            SourceError::Board { source, why } => write!(f, "{source}: {why}"),
+        }
+    }
+}
+
+impl std::error::Error for SourceError {}
+
 impl Source {
-    pub fn open(cfg: &sma_settings::Config, n: usize) -> Result<Source, String> {
+    /// The source `cfg.hw.backend` names, for `n` channels.
+    pub fn open(cfg: &sma_settings::Config, n: usize) -> Result<Source, SourceError> {
         match cfg.hw.backend {
             sma_hw::Backend::Sim => {
-                let rig = Rig::new(&cfg.rig, n).map_err(|e| format!("{}: {e}", cfg.source))?;
+                let rig = Rig::new(&cfg.rig, n).map_err(|why| SourceError::Rig { source: cfg.source.clone(), why })?;
                 Ok(Source::Sim { rig, samples: vec![Sample::default(); n] })
             }
             sma_hw::Backend::Comedi => {
                 let board = sma_hw::Board::open(&cfg.hw, |p| sma_hw::open_comedi(p, cfg.hw.calibration_file.as_deref()))
-                    .map_err(|e| format!("{}: {e}", cfg.source))?;
+                    .map_err(|why| SourceError::Board { source: cfg.source.clone(), why })?;
                 Ok(Source::Hw { board, y: vec![0.0; n], i: vec![0.0; n], yc: vec![0; n], ic: vec![0; n] })
             }
         }
@@ -43,14 +75,14 @@ impl Source {
         }
     }
     /// Sample every channel into the frame.
-    pub fn sample(&mut self, frame: &mut DaqFrame, k: u64, t_s: f64) -> Result<(), String> {
+    pub fn sample(&mut self, frame: &mut DaqFrame, k: u64, t_s: f64) -> Result<(), SourceError> {
         match self {
             Source::Sim { rig, samples } => {
                 rig.sample(samples);
                 fill_frame(frame, samples, k, t_s);
             }
             Source::Hw { board, y, i, yc, ic } => {
-                board.read_all(y, i, yc, ic).map_err(|e| e.to_string())?;
+                board.read_all(y, i, yc, ic).map_err(|why| SourceError::Board { source: String::new(), why })?;
                 frame.seq = k;
                 frame.t_s = t_s;
                 for ch in 0..y.len() {

@@ -71,7 +71,7 @@ impl Process for DaqProcess {
 
     fn open<T: Transport>(self, cfg: &Config, tp: &T) -> Result<DaqStage<T>, StageError> {
         let n = cfg.run.channels;
-        let src = Source::open(cfg, n)?;
+        let src = Source::open(cfg, n).map_err(|e| StageError::Stage(e.to_string()))?;
         let svc = |leaf| cfg.ipc.service(leaf);
         let daq = tp.publisher::<DaqFrame>(&svc(names::DAQ), 1)?;
         let dac = tp.subscriber::<SimDac>(&svc(names::SIM_DAC), 1)?;
@@ -117,8 +117,8 @@ fn sample_and_send<P: Publisher<DaqFrame>>(
     k: u64,
     t_s: f64,
     flags: u32,
-) -> Result<Result<(u64, u64), String>, StageError> {
-    let mut out = Err(String::new());
+) -> Result<Result<(u64, u64), crate::SourceError>, StageError> {
+    let mut out = Ok((0, 0));
     daq.publish_in_place(template, |f| {
         f.flags = flags;
         let t_sample = sma_os::now_ns();

@@ -17,4 +17,4 @@ pub mod score;
 pub use comp::{Compensation, SupplyModel};
 pub use controller::{ChannelController, KpSettings, LawParams, TickInput, TickOutput};
 pub use kp::{KpModel, OperatorRange};
-pub use reference::Reference;
+pub use reference::{Reference, ReferenceError};

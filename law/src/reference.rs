@@ -31,6 +31,58 @@ pub enum Reference {
     Wave { offset: f64, amplitude: f64, freq_hz: f64, phase_step_rad: f64 },
 }
 
+/// A reference that cannot be tracked as given.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ReferenceError {
+    /// A value is NaN or infinite (`index` for lists and table rows).
+    NotFinite {
+        /// Which value.
+        name: &'static str,
+        /// Its position, where it is one of many.
+        index: Option<usize>,
+    },
+    /// A frequency or duration that must be positive.
+    NotPositive {
+        /// Which.
+        name: &'static str,
+    },
+    /// Lists of different lengths, or empty.
+    Lengths {
+        /// What must match.
+        what: &'static str,
+    },
+    /// Times going backwards at `index`.
+    NotSorted {
+        /// Which list.
+        name: &'static str,
+        /// Where.
+        index: usize,
+    },
+    /// A CSV line that is not `time,value`.
+    CsvLine {
+        /// 1-based line.
+        line: usize,
+        /// The line, when it had two fields that are not numbers.
+        text: Option<String>,
+    },
+}
+
+impl core::fmt::Display for ReferenceError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            ReferenceError::NotFinite { name, index: Some(i) } => write!(f, "{name}[{i}] is not finite"),
+            ReferenceError::NotFinite { name, index: None } => write!(f, "{name} is not finite"),
+            ReferenceError::NotPositive { name } => write!(f, "{name} must be a positive number"),
+            ReferenceError::Lengths { what } => write!(f, "{what}, at least one"),
+            ReferenceError::NotSorted { name, index } => write!(f, "{name} must be non-decreasing (at {index})"),
+            ReferenceError::CsvLine { line, text: None } => write!(f, "line {line}: expected `time,value`"),
+            ReferenceError::CsvLine { line, text: Some(t) } => write!(f, "line {line}: `{t}` is not two numbers"),
+        }
+    }
+}
+
+impl std::error::Error for ReferenceError {}
+
 impl Reference {
     /// The reference of `channel` at time `t`.
     pub fn value(&self, t: f64, channel: usize) -> f64 {
@@ -84,76 +136,64 @@ impl Reference {
     }
 
     /// Check the reference for use: finite numbers, sorted tables, matching lengths.
-    pub fn validate(&self) -> Result<(), String> {
-        let fin = |name: &str, v: f64| if v.is_finite() { Ok(()) } else { Err(format!("{name} is not finite")) };
+    pub fn validate(&self) -> Result<(), ReferenceError> {
+        use ReferenceError as E;
+        let fin = |name: &'static str, index: Option<usize>, v: f64| if v.is_finite() { Ok(()) } else { Err(E::NotFinite { name, index }) };
+        let positive = |name: &'static str, v: f64| if v.is_finite() && v > 0.0 { Ok(()) } else { Err(E::NotPositive { name }) };
         match self {
-            Reference::Constant { value } => fin("value", *value),
+            Reference::Constant { value } => fin("value", None, *value),
             Reference::Steps { times, values } => {
                 if values.is_empty() || times.len() != values.len() {
-                    return Err("steps need equally many `times` and `values`, at least one".into());
+                    return Err(E::Lengths { what: "steps need equally many `times` and `values`" });
                 }
                 for (k, (t, v)) in times.iter().zip(values).enumerate() {
-                    fin(&format!("times[{k}]"), *t)?;
-                    fin(&format!("values[{k}]"), *v)?;
+                    fin("times", Some(k), *t)?;
+                    fin("values", Some(k), *v)?;
                 }
-                if times.windows(2).any(|w| w[1] < w[0]) {
-                    return Err("step `times` must be non-decreasing".into());
+                match times.windows(2).position(|w| w[1] < w[0]) {
+                    Some(k) => Err(E::NotSorted { name: "times", index: k + 1 }),
+                    None => Ok(()),
                 }
-                Ok(())
             }
             Reference::Sine { offset, amplitude, freq_hz, phase_rad } => {
-                fin("offset", *offset)?;
-                fin("amplitude", *amplitude)?;
-                fin("phase", *phase_rad)?;
-                if !(freq_hz.is_finite() && *freq_hz > 0.0) {
-                    return Err("freq must be a positive number".into());
-                }
-                Ok(())
+                fin("offset", None, *offset)?;
+                fin("amplitude", None, *amplitude)?;
+                fin("phase", None, *phase_rad)?;
+                positive("freq", *freq_hz)
             }
-            Reference::Eq27 { freq_hz } => {
-                if !(freq_hz.is_finite() && *freq_hz > 0.0) {
-                    return Err("freq must be a positive number".into());
-                }
-                Ok(())
-            }
+            Reference::Eq27 { freq_hz } => positive("freq", *freq_hz),
             Reference::Chirp { offset, amplitude, f0_hz, f1_hz, duration_s } => {
-                fin("offset", *offset)?;
-                fin("amplitude", *amplitude)?;
-                for (n, v) in [("f0", f0_hz), ("f1", f1_hz), ("duration", duration_s)] {
-                    if !(v.is_finite() && *v > 0.0) {
-                        return Err(format!("{n} must be a positive number"));
-                    }
-                }
-                Ok(())
+                fin("offset", None, *offset)?;
+                fin("amplitude", None, *amplitude)?;
+                positive("f0", *f0_hz)?;
+                positive("f1", *f1_hz)?;
+                positive("duration", *duration_s)
             }
             Reference::Table { t, r } => {
                 if t.is_empty() || t.len() != r.len() {
-                    return Err("a table needs equally many times and values, at least one".into());
+                    return Err(E::Lengths { what: "a table needs equally many times and values" });
                 }
                 for (k, (a, b)) in t.iter().zip(r).enumerate() {
-                    fin(&format!("row {} time", k + 1), *a)?;
-                    fin(&format!("row {} value", k + 1), *b)?;
+                    fin("row time", Some(k + 1), *a)?;
+                    fin("row value", Some(k + 1), *b)?;
                 }
-                if let Some(k) = t.windows(2).position(|w| w[1] < w[0]) {
-                    return Err(format!("table times must be non-decreasing (row {})", k + 2));
+                match t.windows(2).position(|w| w[1] < w[0]) {
+                    Some(k) => Err(E::NotSorted { name: "table times (row)", index: k + 2 }),
+                    None => Ok(()),
                 }
-                Ok(())
             }
             Reference::Wave { offset, amplitude, freq_hz, phase_step_rad } => {
-                fin("offset", *offset)?;
-                fin("amplitude", *amplitude)?;
-                fin("phase_step", *phase_step_rad)?;
-                if !(freq_hz.is_finite() && *freq_hz > 0.0) {
-                    return Err("freq must be a positive number".into());
-                }
-                Ok(())
+                fin("offset", None, *offset)?;
+                fin("amplitude", None, *amplitude)?;
+                fin("phase_step", None, *phase_step_rad)?;
+                positive("freq", *freq_hz)
             }
         }
     }
 
     /// Parse a CSV table of `time_s,value_m` rows (a header line, blank lines and `#` comments
     /// are skipped). Errors name the line.
-    pub fn table_from_csv(text: &str) -> Result<Reference, String> {
+    pub fn table_from_csv(text: &str) -> Result<Reference, ReferenceError> {
         let mut t = Vec::new();
         let mut r = Vec::new();
         for (n, line) in text.lines().enumerate() {
@@ -164,7 +204,7 @@ impl Reference {
             let mut it = line.split([',', ';', '\t', ' ']).filter(|s| !s.is_empty());
             let (a, b) = match (it.next(), it.next()) {
                 (Some(a), Some(b)) => (a, b),
-                _ => return Err(format!("line {}: expected `time,value`", n + 1)),
+                _ => return Err(ReferenceError::CsvLine { line: n + 1, text: None }),
             };
             match (a.parse::<f64>(), b.parse::<f64>()) {
                 (Ok(a), Ok(b)) => {
@@ -172,7 +212,7 @@ impl Reference {
                     r.push(b);
                 }
                 _ if t.is_empty() && n == 0 => continue, // header
-                _ => return Err(format!("line {}: `{line}` is not two numbers", n + 1)),
+                _ => return Err(ReferenceError::CsvLine { line: n + 1, text: Some(line.to_string()) }),
             }
         }
         let tab = Reference::Table { t, r };
@@ -226,8 +266,10 @@ mod tests {
         let r = Reference::table_from_csv("t,r\n0,0.001\n1,0.003\n").unwrap();
         assert!((r.value(0.5, 0) - 0.002).abs() < 1e-15);
         let e = Reference::table_from_csv("0,1\n1,x\n").unwrap_err();
-        assert!(e.contains("line 2"), "{e}");
+        assert_eq!(e, ReferenceError::CsvLine { line: 2, text: Some("1,x".into()) });
+        assert!(e.to_string().contains("line 2"), "{e}");
         let e = Reference::table_from_csv("0,1\n2,1\n1,1\n").unwrap_err();
-        assert!(e.contains("row 3"), "{e}");
+        assert_eq!(e, ReferenceError::NotSorted { name: "table times (row)", index: 3 });
+        assert!(e.to_string().contains("at 3"), "{e}");
     }
 }

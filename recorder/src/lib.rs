@@ -598,14 +598,61 @@ pub mod read {
         pub counts: BTreeMap<String, u64>,
     }
 
-    fn decode<T: Schema>(data: &[u8], topic: &str) -> Result<T, String> {
+    /// A recording that cannot be read, naming the file.
+    #[derive(Debug, thiserror::Error)]
+    pub enum ReadError {
+        /// The file could not be read.
+        #[error("{path}: {source}")]
+        Io {
+            /// The file.
+            path: std::path::PathBuf,
+            /// The OS error.
+            #[source]
+            source: std::io::Error,
+        },
+        /// A record's lengths run past the end: the writer was cut off.
+        #[error("{path}: damaged after byte {valid} of {len} (try smactl recover)")]
+        Damaged {
+            /// The file.
+            path: std::path::PathBuf,
+            /// Bytes that hold together.
+            valid: usize,
+            /// The file's length.
+            len: usize,
+        },
+        /// The MCAP reader's own error.
+        #[error("{path}: {why} (not an MCAP file, or a damaged one? try smactl recover)")]
+        Mcap {
+            /// The file.
+            path: std::path::PathBuf,
+            /// The reader's message.
+            why: String,
+        },
+        /// A message of the wrong size for its schema.
+        #[error("{path}: topic {topic}: a {got}-byte message where {schema} takes {want} bytes (recorded by another build?)")]
+        WrongSize {
+            /// The file.
+            path: std::path::PathBuf,
+            /// The topic.
+            topic: String,
+            /// The schema.
+            schema: &'static str,
+            /// Bytes in the message.
+            got: usize,
+            /// Bytes of the type.
+            want: usize,
+        },
+    }
+
+    fn decode<T: Schema>(data: &[u8], topic: &str, path: &Path) -> Result<T, ReadError> {
         if data.len() != std::mem::size_of::<T>() {
-            return Err(format!(
-                "topic {topic}: a {}-byte message where {} takes {} bytes (recorded by another build?)",
-                data.len(),
-                T::NAME,
-                std::mem::size_of::<T>()
-            ));
+            return Err(ReadError::WrongSize {
+                path: path.to_path_buf(),
+                topic: topic.to_string(),
+                schema: T::NAME,
+                got: data.len(),
+                want: std::mem::size_of::<T>(),
+            });
         }
         // SAFETY: T is a padding-free repr(C) struct of integers and floats, for which every
         // bit pattern is valid; the length was checked; read_unaligned copes with any offset.
@@ -614,32 +661,33 @@ pub mod read {
 
     impl Recording {
         /// Read `path` (a complete recording; `smactl recover` repairs a damaged one first).
-        pub fn open(path: &Path) -> Result<Recording, String> {
-            let all = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        pub fn open(path: &Path) -> Result<Recording, ReadError> {
+            let all = std::fs::read(path).map_err(|source| ReadError::Io { path: path.to_path_buf(), source })?;
             Self::from_bytes(&all, path)
         }
 
         /// Read a recording held in memory (`path` names it in errors).
-        pub fn from_bytes(all: &[u8], path: &Path) -> Result<Recording, String> {
+        pub fn from_bytes(all: &[u8], path: &Path) -> Result<Recording, ReadError> {
             let bytes = super::safe_prefix(all);
             if bytes.len() < all.len() {
-                return Err(format!("{}: damaged after byte {} of {} (try smactl recover)", path.display(), bytes.len(), all.len()));
+                return Err(ReadError::Damaged { path: path.to_path_buf(), valid: bytes.len(), len: all.len() });
             }
+            let mcap_err = |e: mcap::McapError| ReadError::Mcap { path: path.to_path_buf(), why: e.to_string() };
             let mut r = Recording::default();
-            let stream = mcap::MessageStream::new(bytes).map_err(|e| format!("{}: not an MCAP file: {e}", path.display()))?;
+            let stream = mcap::MessageStream::new(bytes).map_err(mcap_err)?;
             for m in stream {
-                let m = m.map_err(|e| format!("{}: {e} (a damaged file? try smactl recover)", path.display()))?;
+                let m = m.map_err(mcap_err)?;
                 let topic = m.channel.topic.as_str();
                 *r.counts.entry(topic.to_string()).or_default() += 1;
                 match topic {
-                    "/daq" => r.daq.push(decode(&m.data, topic)?),
-                    "/supply/cmd" => r.cmd.push(decode(&m.data, topic)?),
-                    "/supply/state" => r.supply.push(decode(&m.data, topic)?),
-                    "/sim/dac" => r.dac.push(decode(&m.data, topic)?),
+                    "/daq" => r.daq.push(decode(&m.data, topic, path)?),
+                    "/supply/cmd" => r.cmd.push(decode(&m.data, topic, path)?),
+                    "/supply/state" => r.supply.push(decode(&m.data, topic, path)?),
+                    "/sim/dac" => r.dac.push(decode(&m.data, topic, path)?),
                     _ => {}
                 }
             }
-            for rec in mcap::read::LinearReader::new(bytes).map_err(|e| format!("{}: {e}", path.display()))? {
+            for rec in mcap::read::LinearReader::new(bytes).map_err(mcap_err)? {
                 if let Ok(mcap::records::Record::Metadata(md)) = rec {
                     r.metadata.insert(md.name.clone(), md.metadata.clone());
                 }

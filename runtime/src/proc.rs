@@ -58,15 +58,40 @@ fn parse_clock(s: &str) -> Result<ClockMode, String> {
     }
 }
 
+/// Why a run's configuration could not be had from the command line.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    /// Both `--config` and `--scenario`.
+    #[error("give either --config or --scenario, not both")]
+    Both,
+    /// No built-in scenario of that name.
+    #[error("no built-in scenario `{name}` (there are: {known})")]
+    NoScenario {
+        /// The name given.
+        name: String,
+        /// The built-in ones.
+        known: String,
+    },
+    /// The file, or the file with the command line's overrides, is not valid.
+    #[error(transparent)]
+    Config(#[from] sma_settings::ConfigError),
+    /// `--transport uds` with the logger in the run.
+    #[error("{file}: pipeline.logger: logger-proc records over iceoryx2 only; with --transport uds set pipeline.logger = false")]
+    UdsWithLogger {
+        /// Where the configuration came from.
+        file: String,
+    },
+}
+
 /// Resolve `--config FILE` or `--scenario NAME` (fig11 when neither) into a validated config.
-pub fn resolve_config(config: Option<&std::path::Path>, scenario_name: Option<&str>) -> Result<Config, String> {
+pub fn resolve_config(config: Option<&std::path::Path>, scenario_name: Option<&str>) -> Result<Config, LoadError> {
     use sma_settings::scenario;
     match (config, scenario_name) {
-        (Some(_), Some(_)) => Err("give either --config or --scenario, not both".into()),
-        (Some(p), None) => Config::load(p).map_err(|e| e.to_string()),
-        (None, Some(n)) => scenario::find(n).map(|s| s.config()).ok_or_else(|| {
-            let names: Vec<_> = scenario::SCENARIOS.iter().map(|s| s.name).collect();
-            format!("no built-in scenario `{n}` (there are: {})", names.join(", "))
+        (Some(_), Some(_)) => Err(LoadError::Both),
+        (Some(p), None) => Ok(Config::load(p)?),
+        (None, Some(n)) => scenario::find(n).map(|s| s.config()).ok_or_else(|| LoadError::NoScenario {
+            name: n.to_string(),
+            known: scenario::SCENARIOS.iter().map(|s| s.name).collect::<Vec<_>>().join(", "),
         }),
         (None, None) => Ok(scenario::find("fig11").expect("fig11 is built in").config()),
     }
@@ -74,7 +99,7 @@ pub fn resolve_config(config: Option<&std::path::Path>, scenario_name: Option<&s
 
 impl CommonArgs {
     /// The configuration with the command-line overrides applied and validated.
-    pub fn load(&self) -> Result<Config, String> {
+    pub fn load(&self) -> Result<Config, LoadError> {
         let mut cfg = resolve_config(self.config.as_deref(), self.scenario.as_deref())?;
         if let Some(p) = &self.ipc_prefix {
             cfg.ipc.prefix = p.clone();
@@ -103,12 +128,9 @@ impl CommonArgs {
                 r.enabled = false;
             }
         }
-        cfg.validate().map_err(|e| e.to_string())?;
+        cfg.validate()?;
         if self.transport == TransportKind::Uds && cfg.pipeline.logger {
-            return Err(format!(
-                "{}: pipeline.logger: logger-proc records over iceoryx2 only; with --transport uds set pipeline.logger = false",
-                cfg.source
-            ));
+            return Err(LoadError::UdsWithLogger { file: cfg.source.clone() });
         }
         // every process of the run loads the same config and rate, so they all open the
         // services with the same queue depth (iceoryx2 refuses a mismatch)
@@ -377,17 +399,6 @@ pub fn wait_for(timeout_s: f64, mut cond: impl FnMut() -> bool) -> bool {
         std::thread::sleep(std::time::Duration::from_millis(2));
     }
     cond()
-}
-
-/// The end of every process's `main`: report an error on one line and exit 1.
-pub fn exit_with(name: &str, r: Result<(), String>) -> std::process::ExitCode {
-    match r {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("{name}: error: {e}");
-            std::process::ExitCode::from(1)
-        }
-    }
 }
 
 #[cfg(test)]

@@ -30,6 +30,9 @@ pub enum Turn {
 #[derive(Debug, thiserror::Error)]
 pub enum StageError {
     /// The configuration (or a command-line override) is not valid.
+    #[error(transparent)]
+    Load(#[from] crate::proc::LoadError),
+    /// The configuration does not fit this process (its arguments).
     #[error("{0}")]
     Config(String),
     /// A port could not be opened or used.
@@ -179,7 +182,7 @@ pub trait Process {
 /// Load the config, open the transport `--transport` names, build the process's stage and
 /// run it to the end.
 pub fn run<P: Process>(common: &CommonArgs, process: P) -> Result<(), StageError> {
-    let cfg = common.load().map_err(StageError::Config)?;
+    let cfg = common.load()?;
     sma_os::install_signal_handlers();
     match common.transport {
         TransportKind::Iox => {

@@ -424,7 +424,7 @@ impl Config {
     pub fn controllers(&self, range: std::ops::Range<usize>) -> Result<Vec<sma_law::ChannelController>, ConfigError> {
         let f = self.source.as_str();
         let warm = match &self.controller.kp.model {
-            Some(p) => Some(load_model(&self.base_dir.join(p)).map_err(|m| err(f, "controller.kp.model", m))?),
+            Some(p) => Some(load_model(&self.base_dir.join(p)).map_err(|m| err(f, "controller.kp.model", m.to_string()))?),
             None => None,
         };
         range
@@ -478,7 +478,7 @@ impl Config {
                 phase_step_rad: phase_step_deg.to_radians(),
             },
         };
-        r.validate().map_err(|m| err(f, "reference", m))?;
+        r.validate().map_err(|m| err(f, "reference", m.to_string()))?;
         Ok(r)
     }
 
@@ -488,12 +488,43 @@ impl Config {
     }
 }
 
+/// A saved KP model that could not be used, naming the file.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelLoadError {
+    /// The file could not be read.
+    #[error("{path}: cannot read: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file is not a model file.
+    #[error("{path}: not a KP model file: {source}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The JSON error.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// The file holds a model the law cannot build.
+    #[error("{path}: {why}")]
+    Model {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        why: String,
+    },
+}
+
 /// Read a saved KP model (MODEL.json); the error names the file.
-pub fn load_model(path: &Path) -> Result<sma_law::KpModel, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
-    let mf: sma_law::model_file::ModelFile =
-        serde_json::from_str(&text).map_err(|e| format!("{}: not a KP model file: {e}", path.display()))?;
-    mf.to_model().map_err(|e| format!("{}: {e}", path.display()))
+pub fn load_model(path: &Path) -> Result<sma_law::KpModel, ModelLoadError> {
+    let p = || path.to_path_buf();
+    let text = std::fs::read_to_string(path).map_err(|source| ModelLoadError::Read { path: p(), source })?;
+    let mf: sma_law::model_file::ModelFile = serde_json::from_str(&text).map_err(|source| ModelLoadError::Parse { path: p(), source })?;
+    mf.to_model().map_err(|e| ModelLoadError::Model { path: p(), why: e.to_string() })
 }
 
 fn override_sets(o: &ChannelOverride, name: &str) -> bool {

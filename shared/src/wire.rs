@@ -250,85 +250,31 @@ pub mod role {
     pub const LOGGER: u32 = 4;
 }
 
-// SAFETY: repr(C), integers and floats only, no padding (sizes tested below).
-unsafe impl WireType for DaqFrame {
-    const TYPE_NAME: &'static str = "sma::DaqFrame<64>";
+/// Each type's stable name, and an inherent `zeroed()` so callers need not import the trait.
+macro_rules! wire_types {
+    ($($t:ident = $name:literal),* $(,)?) => {$(
+        // SAFETY: repr(C), integers and floats only, no padding (sizes tested below).
+        unsafe impl WireType for $t {
+            const TYPE_NAME: &'static str = $name;
+        }
+        impl $t {
+            /// All fields zero.
+            pub fn zeroed() -> Self {
+                <Self as WireType>::zeroed()
+            }
+        }
+    )*};
 }
-impl DaqFrame {
-    /// All fields zero.
-    pub fn zeroed() -> Self {
-        <Self as WireType>::zeroed()
-    }
-}
-// SAFETY: repr(C), integers and floats only, no padding (sizes tested below).
-unsafe impl WireType for SupplyCmd {
-    const TYPE_NAME: &'static str = "sma::SupplyCmd<64>";
-}
-impl SupplyCmd {
-    /// All fields zero.
-    pub fn zeroed() -> Self {
-        <Self as WireType>::zeroed()
-    }
-}
-// SAFETY: repr(C), integers and floats only, no padding (sizes tested below).
-unsafe impl WireType for CtrlState {
-    const TYPE_NAME: &'static str = "sma::CtrlState<64>";
-}
-impl CtrlState {
-    /// All fields zero.
-    pub fn zeroed() -> Self {
-        <Self as WireType>::zeroed()
-    }
-}
-// SAFETY: repr(C), integers and floats only, no padding (sizes tested below).
-unsafe impl WireType for SupplyState {
-    const TYPE_NAME: &'static str = "sma::SupplyState<64>";
-}
-impl SupplyState {
-    /// All fields zero.
-    pub fn zeroed() -> Self {
-        <Self as WireType>::zeroed()
-    }
-}
-// SAFETY: repr(C), integers and floats only, no padding (sizes tested below).
-unsafe impl WireType for SupplyControl {
-    const TYPE_NAME: &'static str = "sma::SupplyControl";
-}
-impl SupplyControl {
-    /// All fields zero.
-    pub fn zeroed() -> Self {
-        <Self as WireType>::zeroed()
-    }
-}
-// SAFETY: repr(C), integers and floats only, no padding (sizes tested below).
-unsafe impl WireType for SimDac {
-    const TYPE_NAME: &'static str = "sma::SimDac<64>";
-}
-impl SimDac {
-    /// All fields zero.
-    pub fn zeroed() -> Self {
-        <Self as WireType>::zeroed()
-    }
-}
-// SAFETY: repr(C), integers and floats only, no padding (sizes tested below).
-unsafe impl WireType for Health {
-    const TYPE_NAME: &'static str = "sma::Health";
-}
-impl Health {
-    /// All fields zero.
-    pub fn zeroed() -> Self {
-        <Self as WireType>::zeroed()
-    }
-}
-// SAFETY: repr(C), integers and floats only, no padding (sizes tested below).
-unsafe impl WireType for LoggerProgress {
-    const TYPE_NAME: &'static str = "sma::LoggerProgress";
-}
-impl LoggerProgress {
-    /// All fields zero.
-    pub fn zeroed() -> Self {
-        <Self as WireType>::zeroed()
-    }
+
+wire_types! {
+    DaqFrame = "sma::DaqFrame<64>",
+    SupplyCmd = "sma::SupplyCmd<64>",
+    CtrlState = "sma::CtrlState<64>",
+    SupplyState = "sma::SupplyState<64>",
+    SupplyControl = "sma::SupplyControl",
+    SimDac = "sma::SimDac<64>",
+    Health = "sma::Health",
+    LoggerProgress = "sma::LoggerProgress",
 }
 
 #[cfg(test)]
