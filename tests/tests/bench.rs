@@ -52,8 +52,9 @@ fn bench_measures_every_path_and_leaves_nothing_behind() {
         for k in ["iceoryx2_p99_us", "uds_p99_us", "iceoryx2_transport_p99_us", "uds_transport_p99_us"] {
             assert!(p[k].as_f64().is_some_and(|x| x > 0.0), "pair {k}: {text}");
         }
-        // the transport is end to end less the control work, so below end to end
-        assert!(p["iceoryx2_transport_p99_us"].as_f64() < p["iceoryx2_p99_us"].as_f64(), "{text}");
+        // the transport is end to end less the control work, so never above it (equal at
+        // p99 when a stall of the machine, not the control work, makes the tail)
+        assert!(p["iceoryx2_transport_p99_us"].as_f64() <= p["iceoryx2_p99_us"].as_f64(), "{text}");
     }
     assert_eq!(v["pair_summary"]["pairs"].as_u64(), Some(2));
     assert!(text.contains("segment pairs: iceoryx2 p99 lower in"), "{text}");
