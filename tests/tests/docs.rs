@@ -119,23 +119,38 @@ fn the_readme_is_at_most_250_lines() {
     assert!(n <= 250, "README.md has {n} lines");
 }
 
+/// What a citation of the reference notes kept beside the repository would contain: the
+/// folder's path relative to the repository, and (where the folder is there, as on a
+/// developer's machine and in CI) the names of its notes. Built from the file system, so
+/// this test names none of them itself.
+fn outside_notes() -> Vec<String> {
+    let folder = root().parent().map(|p| p.join("shared")).filter(|p| p.is_dir());
+    let sibling = |tail: &str| format!("{}/{}", "..", tail);
+    let mut v = vec![sibling("shared")];
+    if let Some(docs) = folder.map(|p| p.join("docs")) {
+        for e in std::fs::read_dir(&docs).into_iter().flatten().flatten() {
+            let n = e.file_name().to_string_lossy().into_owned();
+            // a note whose name the repo's own docs/ also uses (design.md) is cited as the
+            // path to it, which the sibling folder catches
+            if !root().join("docs").join(&n).exists() {
+                v.push(n);
+            }
+        }
+    }
+    v
+}
+
 #[test]
 fn nothing_in_the_repository_cites_notes_outside_it() {
-    let out = std::process::Command::new("git")
-        .args([
-            "grep",
-            "-n",
-            "-I",
-            "-E",
-            r"\.\./shared|shared/docs|iceoryx2-notes|plant-model\.md|mcap-notes|rt-anchors|fidelity-notes|live-notes",
-            "--",
-            ".",
-        ])
-        .args([":!tests/tests/docs.rs"])
-        .current_dir(root())
-        .output()
-        .expect("git");
-    let hits = String::from_utf8_lossy(&out.stdout);
+    let mut hits = String::new();
+    for needle in outside_notes() {
+        let out = std::process::Command::new("git")
+            .args(["grep", "-n", "-I", "-F", &needle, "--", "."])
+            .current_dir(root())
+            .output()
+            .expect("git");
+        hits.push_str(&String::from_utf8_lossy(&out.stdout));
+    }
     assert!(hits.trim().is_empty(), "citations of notes that are not in the repository:\n{hits}");
 }
 
