@@ -38,7 +38,6 @@ pub struct CtrlProcess {
 pub struct CtrlStage<T: Transport> {
     instance: usize,
     range: [usize; 2],
-    n_inst: usize,
     logger: bool,
     rt: RtConfig,
     timing: Timing,
@@ -126,7 +125,6 @@ impl Process for CtrlProcess {
         Ok(CtrlStage {
             instance: self.instance,
             range: [b, e],
-            n_inst,
             logger: cfg.pipeline.logger,
             rt: cfg.rt.ctrl_of(self.instance),
             timing,
@@ -277,7 +275,6 @@ impl<T: Transport> Stage<T> for CtrlStage<T> {
             stats.loop_pool_allocs,
             stats.loop_publishes
         );
-        let _ = self.n_inst;
         Ok(Summary {
             role: "ctrl",
             instance: self.instance,

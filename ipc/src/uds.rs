@@ -1,8 +1,8 @@
 //! The Unix-datagram transport: each subscriber binds a socket of its own in a run's
 //! directory, each publisher sends every sample to every subscriber socket of its service
 //! (found at start-up and on `update_connections`). A sample is one datagram of the wire
-//! type's bytes; a full receiver queue drops it (counted), as iceoryx2's safe overflow
-//! would. A wait is `ppoll` on the socket and the deadline's timerfd: no busy wait.
+//! type's bytes; a full receiver queue drops it, as iceoryx2's safe overflow would, and
+//! the subscriber counts it as a gap. A wait is `ppoll` on the socket and the deadline's timerfd: no busy wait.
 //!
 //! It exists so that `smactl bench` can run the very same stages over the usual
 //! alternative to shared memory and compare the two.
@@ -15,15 +15,9 @@ use std::cell::{Ref, RefCell};
 use std::os::fd::AsRawFd;
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU32, Ordering};
 
 static PORT: AtomicU32 = AtomicU32::new(0);
-static DROPS: AtomicU64 = AtomicU64::new(0);
-
-/// Samples this process dropped because a receiver's queue was full or gone.
-pub fn drops() -> u64 {
-    DROPS.load(Ordering::Relaxed)
-}
 
 fn uerr(service: &str, what: &str, e: std::io::Error) -> IpcError {
     IpcError::Os { service: service.to_string(), what: what.to_string(), source: e }
@@ -125,9 +119,9 @@ impl<T: WireType> UdsOut<T> {
                     crate::SENDS.fetch_add(1, Ordering::Relaxed);
                     n += 1
                 }
-                _ => {
-                    DROPS.fetch_add(1, Ordering::Relaxed);
-                }
+                // a full or vanished receiver: the sample is lost, and its subscriber counts
+                // it as a gap in the sequence numbers
+                _ => {}
             }
         }
         n

@@ -30,7 +30,7 @@ impl SafetyConfig {
     /// guards' bounds (false for a NaN): the check a supply stage makes before it writes. No
     /// early exit, so that the sweep compiles to straight vector compares.
     pub fn holds(&self, t_hat_c: &[f64], y_m: &[f64]) -> bool {
-        t_hat_c.iter().zip(y_m).fold(true, |ok, (&t, &y)| ok & (t <= self.t_hat_max_c) & (y >= self.y_min_m) & (y <= self.y_max_m))
+        t_hat_c.iter().zip(y_m).fold(true, |ok, (&t, &y)| ok & self.temperature_ok(t) & self.stroke_ok(y))
     }
 
     /// Whether one estimate is within the temperature limit (false for NaN).
