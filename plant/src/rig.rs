@@ -5,7 +5,7 @@
 
 use crate::convection::{Convection, Fluid};
 use crate::sensor::{Sensor, SensorParams};
-use crate::supply::{Supply, SupplyParams};
+use crate::supply::{Supply, SupplyModel, SupplyParams};
 use crate::wire::{Wire, WireParams};
 use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -105,12 +105,27 @@ pub enum Variant {
     Physics,
 }
 
-/// Which transformation temperatures (docs/plant.md section 4.2).
+/// Which rig (docs/plant.md section 0): the one fitted to measured wires, or the one before
+/// that work, kept so a controller is tested on both.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
-pub enum Temperatures {
-    /// Flexinol LT table values taken as zero-stress values (default).
+pub enum RigModel {
+    /// Overlapping transformation bands fitted to a measured Flexinol LT wire and the
+    /// HP supply's output-capacitor structure (the default).
     #[default]
+    Measured,
+    /// Narrow, separated bands from the datasheet's table (a dead band of the whole gap after
+    /// every reversal) and a load-independent first-order supply.
+    WideBand,
+}
+
+/// Which transformation temperatures (docs/plant.md section 4.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Temperatures {
+    /// `[rig.wire]`'s own m_f, m_s, a_s, a_f and c_stress (by default the measured LT fit).
+    Wire,
+    /// Flexinol LT table values taken as zero-stress values, C = 10.3 MPa/K.
     LtA,
     /// Flexinol LT table values minus 17 K (the table read as 172 MPa values).
     LtB,
@@ -144,6 +159,8 @@ impl Default for Spread {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RigParams {
+    /// Which rig: `measured` (default) or `wide-band`.
+    pub model: RigModel,
     /// Cooling medium.
     pub medium: Medium,
     /// Paper-matched or physics film coefficient.
@@ -152,8 +169,9 @@ pub struct RigParams {
     pub t_inf: f64,
     /// Internal integration step (s).
     pub dt: f64,
-    /// Transformation temperature option.
-    pub temperatures: Temperatures,
+    /// Transformation temperature option; unset, the model decides (`wire` for `measured`,
+    /// `lt-a` for `wide-band`).
+    pub temperatures: Option<Temperatures>,
     /// Per-channel spread.
     pub spread: Spread,
     /// Seed of noise, line phase and spread.
@@ -171,11 +189,12 @@ pub struct RigParams {
 impl Default for RigParams {
     fn default() -> Self {
         RigParams {
+            model: RigModel::Measured,
             medium: Medium::Water0415,
             variant: Variant::Paper,
             t_inf: 20.0,
             dt: 2e-4,
-            temperatures: Temperatures::LtA,
+            temperatures: None,
             spread: Spread::default(),
             seed: 1,
             convection_factor: None,
@@ -237,6 +256,23 @@ impl RigParams {
         Ok(())
     }
 
+    /// The temperature option in force.
+    pub fn temperatures(&self) -> Temperatures {
+        self.temperatures.unwrap_or(match self.model {
+            RigModel::Measured => Temperatures::Wire,
+            RigModel::WideBand => Temperatures::LtA,
+        })
+    }
+
+    /// The supply parameters in force (the model's supply unless `supply.model` is set).
+    pub fn supply(&self) -> SupplyParams {
+        let model = self.supply.model.unwrap_or(match self.model {
+            RigModel::Measured => SupplyModel::Hp6268b,
+            RigModel::WideBand => SupplyModel::FirstOrder,
+        });
+        SupplyParams { model: Some(model), ..self.supply }
+    }
+
     /// The cooling model of this preset.
     pub fn convection(&self) -> Convection {
         let (fluid, speed) = self.medium.flow();
@@ -254,13 +290,19 @@ impl RigParams {
     /// Wire parameters of `channel` (temperature option and spread applied).
     pub fn wire_for(&self, channel: usize) -> (WireParams, f64) {
         let mut w = self.wire;
-        let shift = match self.temperatures {
-            Temperatures::LtA => 0.0,
-            Temperatures::LtB => -17.0,
-            Temperatures::Ht => 20.0,
+        let table = match self.temperatures() {
+            Temperatures::Wire => None,
+            Temperatures::LtA => Some(0.0),
+            Temperatures::LtB => Some(-17.0),
+            Temperatures::Ht => Some(20.0),
         };
+        if let Some(shift) = table {
+            // docs/plant.md section 4.2: the datasheet's LT table (42/52/68/78 C) as
+            // zero-stress values, with the stress rate used before the measured fit
+            (w.m_f, w.m_s, w.a_s, w.a_f, w.c_stress) = (42.0 + shift, 52.0 + shift, 68.0 + shift, 78.0 + shift, 10.3e6);
+        }
         let mut h_factor = 1.0;
-        let mut dt = shift;
+        let mut dt = 0.0;
         if self.spread.enabled {
             let mut rng = Xoshiro256PlusPlus::seed_from_u64(self.seed ^ 0x5eed_0000 ^ (channel as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
             let mut u = || 2.0 * rng.random::<f64>() - 1.0;
@@ -345,7 +387,7 @@ impl Rig {
                 let cooling = Convection { factor: base.factor * hf, ..base };
                 let ripple_phase = master.random::<f64>() * std::f64::consts::TAU;
                 RigChannel {
-                    supply: Supply::new(params.supply, line_phase, ripple_phase),
+                    supply: Supply::new(params.supply(), line_phase, ripple_phase),
                     wire: Wire::new(wp, cooling, params.t_inf),
                     sensor: Sensor::new(params.sensor, line_phase),
                     rng: Xoshiro256PlusPlus::seed_from_u64(params.seed.wrapping_add(1 + ch as u64).wrapping_mul(0xA24B_AED4_963E_E407)),

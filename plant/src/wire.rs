@@ -57,7 +57,8 @@ pub struct WireParams {
 }
 
 impl Default for WireParams {
-    /// docs/plant.md section 8: Flexinol LT 0.020 in, Option A temperatures.
+    /// docs/plant.md section 4: Flexinol LT 0.020 in with transformation bands fitted to a
+    /// measured LT wire (section 4.2).
     fn default() -> Self {
         WireParams {
             d: 0.508e-3,
@@ -67,11 +68,11 @@ impl Default for WireParams {
             latent: 24.2e3,
             rho_m: 80e-8,
             rho_a: 100e-8,
-            m_f: 42.0,
-            m_s: 52.0,
-            a_s: 68.0,
-            a_f: 78.0,
-            c_stress: 10.3e6,
+            m_f: 34.0,
+            m_s: 66.0,
+            a_s: 53.0,
+            a_f: 93.0,
+            c_stress: 8.0e6,
             e_a: 75e9,
             e_m: 28e9,
             eps_l: 0.04,
@@ -164,8 +165,9 @@ impl WireParams {
                 return Err(n);
             }
         }
-        if !(self.m_f < self.m_s && self.m_s < self.a_s && self.a_s < self.a_f) || !self.a_f.is_finite() || !self.m_f.is_finite() {
-            return Err("transformation temperatures (need m_f < m_s < a_s < a_f)");
+        let ordered = self.m_f < self.m_s && self.a_s < self.a_f && self.m_f < self.a_s && self.m_s < self.a_f;
+        if !ordered || self.m_s + self.m_f >= self.a_s + self.a_f || !self.a_f.is_finite() || !self.m_f.is_finite() {
+            return Err("transformation temperatures (need m_f < m_s, a_s < a_f, m_f < a_s, m_s < a_f and the cooling band centred below the heating band)");
         }
         Ok(())
     }
@@ -314,11 +316,16 @@ impl Wire {
         // With xi unchanged the state is explicit.
         let x0 = (self.s.e + p.latent * xi0) / p.c - p.sigma(xi0) / p.c_stress;
         let heating = x0 > x_old;
+        // Each branch is the major curve scaled through the point where the branch began
+        // (docs/plant.md section 2): with separated bands the divisor is 1 and this is the
+        // Liang-Rogers branch; with overlapping bands it keeps the branch continuous.
+        let f_ra = p.f_a(self.s.x_ra).max(1e-12);
+        let g_rm = p.g_m(self.s.x_rm).max(1e-12);
         let xi_of = |x: f64| -> f64 {
             if heating {
-                xi0.min(self.s.xi_ra * p.f_a(x))
+                xi0.min(self.s.xi_ra * (p.f_a(x) / f_ra).min(1.0))
             } else {
-                xi0.max(self.s.xi_rm + (1.0 - self.s.xi_rm) * (1.0 - p.g_m(x)))
+                xi0.max(1.0 - (1.0 - self.s.xi_rm) * (p.g_m(x) / g_rm).min(1.0))
             }
         };
         let (x, xi) = if xi_of(x0) == xi0 {
