@@ -111,11 +111,13 @@ pub enum Variant {
 #[serde(rename_all = "kebab-case")]
 pub enum RigModel {
     /// Overlapping transformation bands fitted to a measured Flexinol LT wire and the
-    /// HP supply's output-capacitor structure (the default).
-    #[default]
+    /// HP supply's output-capacitor structure.
     Measured,
     /// Narrow, separated bands from the datasheet's table (a dead band of the whole gap after
-    /// every reversal) and a load-independent first-order supply.
+    /// every reversal) and a load-independent first-order supply: the default until the
+    /// paper's fig8 case and the paper-matched film factors hold on `measured` as well
+    /// (docs/plant.md section 0).
+    #[default]
     WideBand,
 }
 
@@ -159,7 +161,7 @@ impl Default for Spread {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RigParams {
-    /// Which rig: `measured` (default) or `wide-band`.
+    /// Which rig: `wide-band` (default) or `measured`.
     pub model: RigModel,
     /// Cooling medium.
     pub medium: Medium,
@@ -189,7 +191,7 @@ pub struct RigParams {
 impl Default for RigParams {
     fn default() -> Self {
         RigParams {
-            model: RigModel::Measured,
+            model: RigModel::WideBand,
             medium: Medium::Water0415,
             variant: Variant::Paper,
             t_inf: 20.0,
@@ -297,9 +299,7 @@ impl RigParams {
             Temperatures::Ht => Some(20.0),
         };
         if let Some(shift) = table {
-            // docs/plant.md section 4.2: the datasheet's LT table (42/52/68/78 C) as
-            // zero-stress values, with the stress rate used before the measured fit
-            (w.m_f, w.m_s, w.a_s, w.a_f, w.c_stress) = (42.0 + shift, 52.0 + shift, 68.0 + shift, 78.0 + shift, 10.3e6);
+            w = w.with_lt_table(shift);
         }
         let mut h_factor = 1.0;
         let mut dt = 0.0;
@@ -588,8 +588,10 @@ mod tests {
         assert_ne!(p.wire_for(5).0.a_s, other.wire_for(5).0.a_s);
         let spread_k = p.spread.temps_k;
         assert!((p.wire_for(5).0.a_s - 68.0).abs() <= spread_k + 1e-9, "within the configured spread");
+        // without spread: the wide-band rig's datasheet value, the measured rig's fit
         let (c, hc) = RigParams::default().wire_for(3);
         assert_eq!(c.a_s, 68.0);
+        assert_eq!(RigParams { model: RigModel::Measured, ..RigParams::default() }.wire_for(3).0.a_s, 53.0);
         assert_eq!(hc, 1.0);
     }
 

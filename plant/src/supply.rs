@@ -127,7 +127,8 @@ pub struct Supply {
 }
 
 impl Supply {
-    /// A supply at 0 A; `p.model` unset means [`SupplyModel::Hp6268b`].
+    /// A supply at 0 A; `p.model` unset means [`SupplyModel::Hp6268b`] (a rig resolves it
+    /// from its own model first, [`crate::RigParams::supply`]).
     pub fn new(p: SupplyParams, line_phase: f64, ripple_phase: f64) -> Self {
         Supply {
             model: p.model.unwrap_or_default(),

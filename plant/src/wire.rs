@@ -85,6 +85,14 @@ impl Default for WireParams {
 }
 
 impl WireParams {
+    /// These parameters with the datasheet's Flexinol LT table (M_f/M_s/A_s/A_f =
+    /// 42/52/68/78 C) shifted by `shift` K as zero-stress values, with the stress rate used
+    /// with it (10.3 MPa/K): the wide-band rig's narrow, separated bands
+    /// (docs/plant.md section 4.2).
+    pub fn with_lt_table(self, shift: f64) -> Self {
+        WireParams { m_f: 42.0 + shift, m_s: 52.0 + shift, a_s: 68.0 + shift, a_f: 78.0 + shift, c_stress: 10.3e6, ..self }
+    }
+
     /// Cross-section (m^2).
     pub fn area(&self) -> f64 {
         std::f64::consts::PI * self.d * self.d / 4.0
@@ -425,11 +433,8 @@ mod tests {
         assert!(((e1 - e0) - w.s.energy_in).abs() < 1e-6 * w.s.joule, "{} vs {}", e1 - e0, w.s.energy_in);
     }
 
-    #[test]
-    fn latent_heat_stalls_the_temperature_inside_the_band() {
-        // adiabatic (no cooling), constant current: outside the band T rises at P/(m c);
-        // inside it the apparent heat capacity c + H |dxi/dT| slows it several-fold
-        let mut w = Wire::new(WireParams::default(), Convection { factor: 0.0, ..water(0.0, 0.0) }, 20.0);
+    fn adiabatic_heating_rates(p: WireParams) -> (f64, f64, Wire) {
+        let mut w = Wire::new(p, Convection { factor: 0.0, ..water(0.0, 0.0) }, 20.0);
         let dt = 1e-4;
         let (mut t_out, mut n_out, mut t_in, mut n_in) = (0.0, 0, 0.0, 0);
         for _ in 0..10_000_000 {
@@ -449,37 +454,61 @@ mod tests {
             }
         }
         let (r_out, r_in) = (t_out / n_out as f64, t_in / n_in as f64);
-        assert!(r_in < 0.5 * r_out, "in band {r_in} K/s, outside {r_out} K/s");
+        (r_out, r_in, w)
+    }
+
+    #[test]
+    fn latent_heat_stalls_the_temperature_inside_the_band() {
+        // adiabatic (no cooling), constant current: outside the band T rises at P/(m c);
+        // inside it the apparent heat capacity c + H |dxi/dT| slows it: H/c = 28.9 K spread
+        // over the measured ~40 K band is about 1.7 c, over the datasheet's 10 K band about 4 c
+        let (r_out, r_in, w) = adiabatic_heating_rates(WireParams::default());
+        assert!(r_in < 0.7 * r_out && r_in > 0.4 * r_out, "measured bands: in band {r_in} K/s, outside {r_out} K/s");
+        let (r_out_n, r_in_n, _) = adiabatic_heating_rates(WireParams::default().with_lt_table(0.0));
+        assert!(r_in_n < 0.5 * r_out_n, "datasheet bands: in band {r_in_n} K/s, outside {r_out_n} K/s");
         // and the total energy is sensible heat plus latent heat
         let e = w.s.joule / w.mass;
         let expected = w.p.c * (w.s.t - 20.0) + w.p.latent;
         assert!((e - expected).abs() < 1e-6 * expected, "{e} vs {expected}");
     }
 
-    #[test]
-    fn minor_loop_has_a_dead_band_after_reversal() {
-        let mut w = Wire::new(WireParams::default(), water(0.347, 1.0), 20.0);
+    /// Heat to half transformation, then cool at 0 A in small steps: the temperature drop
+    /// before the fraction has moved back by 0.001, and the largest change of the fraction in
+    /// one step after the reversal.
+    fn dead_band_after_reversal(p: WireParams) -> (f64, f64) {
+        let mut w = Wire::new(p, water(0.347, 1.0), 20.0);
         let dt = 2e-4;
-        // heat to half transformation
         for _ in 0..100_000 {
             if w.s.xi <= 0.5 {
                 break;
             }
             w.step(28.0, dt);
         }
-        assert!(w.s.xi <= 0.5);
-        let xi_rev = w.s.xi;
-        // cool a little: inside the hysteresis nothing changes
-        for _ in 0..30 {
-            w.step(10.0, dt);
-        }
-        assert!(w.s.t < 85.0);
-        assert_eq!(w.s.xi, xi_rev, "no transformation inside the hysteresis");
-        // cool fully: martensite returns
+        let (xi_rev, t_rev) = (w.s.xi, w.s.t);
+        let mut biggest = 0.0f64;
+        let mut drop = f64::NAN;
         for _ in 0..20_000 {
-            w.step(0.0, dt);
+            let xi0 = w.s.xi;
+            w.step(0.0, 2e-5);
+            biggest = biggest.max((w.s.xi - xi0).abs());
+            if drop.is_nan() && w.s.xi > xi_rev + 1e-3 {
+                drop = t_rev - w.s.t;
+            }
         }
-        assert!(w.s.xi > 0.999, "{}", w.s.xi);
+        assert!(w.s.xi > 0.999, "cooling fully brings martensite back: {}", w.s.xi);
+        (drop, biggest)
+    }
+
+    #[test]
+    fn after_a_reversal_the_wire_moves_back_once_the_temperature_reaches_the_other_band() {
+        // measured bands overlap: from half transformation (x = 73 C on heating) the cooling
+        // band (top 66 C) is 7 K away, plus the stress's part; the datasheet's bands leave the
+        // whole gap (73 -> 52 C)
+        let (measured, jump) = dead_band_after_reversal(WireParams::default());
+        assert!((4.0..=12.0).contains(&measured), "measured: {measured} K");
+        assert!(jump < 2e-3, "the branch is continuous at the reversal: {jump}");
+        let (datasheet, _) = dead_band_after_reversal(WireParams::default().with_lt_table(0.0));
+        assert!(datasheet > 18.0 && datasheet > 2.0 * measured, "datasheet: {datasheet} K");
     }
 
     #[test]

@@ -41,6 +41,23 @@ fn fig11_2hz_in_water_tracks_within_25_percent_over_the_last_10_s() {
     assert!(c.phase_lag_deg.unwrap() > 0.0);
 }
 
+/// The rig-fidelity work (docs/plant.md sections 0 and 10): on the measured rig (overlapping
+/// bands, the HP supply's structure) the paper's law overshoots less than on the wide-band one
+/// (1.38 against 1.72) and lags by what the paper blames on the supply (10-45 deg); it does not
+/// reach the paper's "follows the reference except for the phase lag" (ratio 0.85-1.2).
+#[test]
+fn on_the_measured_rig_the_paper_law_overshoots_less_and_lags_as_the_paper_says() {
+    let wide = run("fig11", |c| c.rig.model = sma_plant::RigModel::WideBand);
+    let measured = run("fig11", |c| c.rig.model = sma_plant::RigModel::Measured);
+    let (w, m) = (&wide.channels[0], &measured.channels[0]);
+    let (rw, rm) = (w.amplitude_ratio.unwrap(), m.amplitude_ratio.unwrap());
+    let lag = m.phase_lag_deg.unwrap();
+    println!("fig11 wide-band: rms {:.2} %, ratio {rw:.3}; measured: rms {:.2} %, ratio {rm:.3}, lag {lag:.1} deg", w.rms_error_pct_pp, m.rms_error_pct_pp);
+    assert!(rm < rw - 0.2, "ratio {rm:.3} on the measured rig vs {rw:.3}");
+    assert!((10.0..=45.0).contains(&lag), "lag {lag:.1} deg");
+    assert!(m.rms_error_pct_pp < w.rms_error_pct_pp);
+}
+
 #[test]
 fn fig8_and_fig10_steps_settle_within_5_percent_of_the_step() {
     // docs/controller.md gives 3.2-4.0 s (fig8) and 0.6-6.9 s (fig10); the rig is seeded,
