@@ -154,6 +154,9 @@ pub(crate) enum Cmd {
         /// Preset variant: paper or physics.
         #[arg(long, default_value = "paper")]
         variant: String,
+        /// Which rig: wide-band or measured (docs/plant.md section 0).
+        #[arg(long, default_value = "wide-band")]
+        model: String,
         /// Frequencies (Hz), comma-separated.
         #[arg(long, value_delimiter = ',', default_value = "0.5,1,2,3,5,7,10,14,20")]
         freqs: Vec<f64>,

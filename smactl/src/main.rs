@@ -162,7 +162,7 @@ fn run() -> anyhow::Result<()> {
                 anyhow::bail!("a fault is latched (smactl reset clears it once its cause is gone)");
             }
         }
-        Cmd::Sweep { medium, variant, freqs, amplitude_mm, offset_mm, duration, rate, no_checks, json, plot } => {
+        Cmd::Sweep { medium, variant, model, freqs, amplitude_mm, offset_mm, duration, rate, no_checks, json, plot } => {
             let medium = sma_plant::Medium::from_name(&medium).ok_or_else(|| {
                 anyhow::anyhow!("--medium {medium}: not a medium (still-air, vortex-air, water-0.167, water-0.347, water-0.415)")
             })?;
@@ -170,6 +170,11 @@ fn run() -> anyhow::Result<()> {
                 "paper" => sma_plant::Variant::Paper,
                 "physics" => sma_plant::Variant::Physics,
                 v => anyhow::bail!("--variant {v}: not a variant (paper, physics)"),
+            };
+            let model = match model.as_str() {
+                "wide-band" => sma_plant::RigModel::WideBand,
+                "measured" => sma_plant::RigModel::Measured,
+                m => anyhow::bail!("--model {m}: not a rig model (wide-band, measured)"),
             };
             if freqs.is_empty() || freqs.iter().any(|f| !(f.is_finite() && *f > 0.0)) {
                 anyhow::bail!("--freqs: every frequency must be a positive number");
@@ -180,6 +185,7 @@ fn run() -> anyhow::Result<()> {
             let a = smactl::sweep::SweepArgs {
                 medium,
                 variant,
+                model,
                 freqs,
                 amplitude_m: amplitude_mm * 1e-3,
                 offset_m: offset_mm * 1e-3,

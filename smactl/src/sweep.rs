@@ -15,7 +15,7 @@
 
 use crate::sim;
 use serde::Serialize;
-use sma_plant::{Medium, Rig, Sample, Variant};
+use sma_plant::{Medium, Rig, RigModel, Sample, Variant};
 use sma_settings::config::{ControllerMode, ReferenceConfig, Units};
 use sma_settings::Config;
 
@@ -26,6 +26,8 @@ pub struct SweepArgs {
     pub medium: Medium,
     /// Preset variant.
     pub variant: Variant,
+    /// Which rig.
+    pub model: RigModel,
     /// Frequencies (Hz).
     pub freqs: Vec<f64>,
     /// Sine amplitude (m).
@@ -47,6 +49,7 @@ impl Default for SweepArgs {
         SweepArgs {
             medium: Medium::Water0415,
             variant: Variant::Paper,
+            model: RigModel::WideBand,
             freqs: vec![0.5, 1.0, 2.0, 3.0, 5.0, 7.0, 10.0, 14.0, 20.0],
             amplitude_m: 0.1 * 0.0254,
             offset_m: 0.25 * 0.0254,
@@ -136,6 +139,7 @@ pub fn base_config(a: &SweepArgs, mode: ControllerMode) -> Config {
     let mut c = sma_settings::scenario::find("fig11").expect("built-in fig11").config();
     c.rig.medium = a.medium;
     c.rig.variant = a.variant;
+    c.rig.model = a.model;
     c.controller.mode = mode;
     if mode == ControllerMode::Default {
         c.run.rate_hz = a.rate_hz;
