@@ -84,12 +84,17 @@ impl Medium {
     /// e.g. 1.06 x Churchill-Bernstein at 0.347 m/s) because the procedure's fall time also
     /// contains the latent heat released on A -> M and, in water, the supply's 25 ms decay:
     /// on the correlation's h it reads alpha 1.25x (water 0.347 m/s) to 2.1x (still air) too high.
-    pub fn paper_factor(self) -> f64 {
-        match self {
-            Medium::StillAir => 0.4444,
-            Medium::VortexAir => 0.5145,
-            Medium::Water0167 => 0.3301,
-            Medium::Water0347 | Medium::Water0415 => 0.695,
+    /// The measured rig's factors come from the same search with `SMA_RIG_MODEL=measured`.
+    pub fn paper_factor(self, model: RigModel) -> f64 {
+        match (model, self) {
+            (RigModel::WideBand, Medium::StillAir) => 0.4444,
+            (RigModel::WideBand, Medium::VortexAir) => 0.5145,
+            (RigModel::WideBand, Medium::Water0167) => 0.3301,
+            (RigModel::WideBand, Medium::Water0347 | Medium::Water0415) => 0.695,
+            (RigModel::Measured, Medium::StillAir) => 0.5081,
+            (RigModel::Measured, Medium::VortexAir) => 0.5848,
+            (RigModel::Measured, Medium::Water0167) => 0.3853,
+            (RigModel::Measured, Medium::Water0347 | Medium::Water0415) => 0.7855,
         }
     }
 }
@@ -120,6 +125,10 @@ pub enum RigModel {
     #[default]
     WideBand,
 }
+
+/// The measured rig's local hysteresis (docs/plant.md section 2): the measured Flexinol
+/// loops' width at their tails, where only the last grains to transform are left.
+pub const LOCAL_HYSTERESIS_K: f64 = 6.0;
 
 /// Which transformation temperatures (docs/plant.md section 4.2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -285,7 +294,7 @@ impl RigParams {
         }
         match self.variant {
             Variant::Physics => physics,
-            Variant::Paper => Convection { factor: self.medium.paper_factor(), ..physics },
+            Variant::Paper => Convection { factor: self.medium.paper_factor(self.model), ..physics },
         }
     }
 
@@ -300,6 +309,9 @@ impl RigParams {
         };
         if let Some(shift) = table {
             w = w.with_lt_table(shift);
+        }
+        if self.model == RigModel::Measured && w.local_hysteresis_k.is_none() {
+            w.local_hysteresis_k = Some(LOCAL_HYSTERESIS_K);
         }
         let mut h_factor = 1.0;
         let mut dt = 0.0;

@@ -67,7 +67,7 @@ impl Default for SupplyParams {
             pickup_v: 0.3e-3,
             c_out: C_OUT_DEFAULT,
             tau_loop: 0.004,
-            prog_lsb_v: 20.0 / 4096.0,
+            prog_lsb_v: 0.5 / 2048.0,
         }
     }
 }
@@ -259,18 +259,19 @@ mod tests {
 
     #[test]
     fn the_programming_source_is_quantised() {
-        // 12 bits over +-10 V: 4.9 mV, 0.29 A of current per step at 16.7 mV/A
+        // a 12-bit +-10 V output divided down to the 0.5 V full scale: 11 bits over 0.5 V,
+        // 0.24 mV or 14.6 mA per step, so 0.1 A of commands in 1 mA steps lands on 7 levels
         let mut s = Supply::new(quiet(), 0.0, 0.0);
         let mut levels = Vec::new();
-        for k in 0..40 {
-            s.v_prog = (10.0 + 0.01 * k as f64) * 0.0167;
+        for k in 0..100 {
+            s.v_prog = (10.0 + 0.001 * k as f64) * 0.0167;
             for j in 0..50_000 {
                 s.step(j as f64 * 1e-5, 1e-5, 0.91);
             }
-            levels.push((s.i * 100.0).round() as i64);
+            levels.push((s.i * 1e4).round() as i64);
         }
         levels.dedup();
-        assert!(levels.len() <= 3, "0.4 A of commands land on at most 3 steps: {levels:?}");
+        assert!((6..=8).contains(&levels.len()), "{} levels: {levels:?}", levels.len());
     }
 
     #[test]

@@ -54,6 +54,13 @@ pub struct WireParams {
     pub sigma0: f64,
     /// Lead resistance (ohm).
     pub r_lead: f64,
+    /// Width of the local hysteresis (K): with it set, the kinetics keep every reversal
+    /// point (return-point memory, minor loops close where they began) and a branch leaves
+    /// its reversal point flat, reaching half the major curve's slope this many kelvin after
+    /// the reversal and all of it at twice that; unset, the scaled-branch kinetics without
+    /// memory (the wide-band rig). The rig's model sets it when the config does not
+    /// (docs/plant.md section 2).
+    pub local_hysteresis_k: Option<f64>,
 }
 
 impl Default for WireParams {
@@ -80,6 +87,7 @@ impl Default for WireParams {
             k_spring: 80.0,
             sigma0: 70e6,
             r_lead: 0.05,
+            local_hysteresis_k: None,
         }
     }
 }
@@ -147,6 +155,54 @@ impl WireParams {
             0.5 * (1.0 - (std::f64::consts::PI * (x - self.m_f) / (self.m_s - self.m_f)).cos())
         }
     }
+    /// The branch leaving `o` (x, xi) in the given direction towards the far end of the
+    /// major curve: the major curve scaled through `o`, entered over `2 w` kelvin (half way
+    /// at `w`).
+    fn open_branch(&self, o: (f64, f64), heating: bool, w: f64, x: f64) -> f64 {
+        let scaled = if heating {
+            let d = self.f_a(o.0);
+            if d > 1e-12 { o.1 * (self.f_a(x) / d).min(1.0) } else { o.1 }
+        } else {
+            let d = self.g_m(o.0);
+            if d > 1e-12 { 1.0 - (1.0 - o.1) * (self.g_m(x) / d).min(1.0) } else { o.1 }
+        };
+        o.1 + smoothstep((x - o.0).abs() / (2.0 * w)) * (scaled - o.1)
+    }
+
+    /// Return-point memory kinetics (docs/plant.md section 2): the fraction at effective
+    /// temperature `x` on the branch in the given direction, given the open reversal points
+    /// (oldest first; the last began the current branch). A branch heads back to the
+    /// reversal before its own and closes the minor loop exactly there; past it both points
+    /// are forgotten and the branch they interrupted continues. Returns the fraction and how
+    /// many reversal points stay open.
+    pub fn branch(&self, open: &[(f64, f64)], heating: bool, w: f64, x: f64) -> (f64, usize) {
+        let mut n = open.len();
+        let beyond = |a: f64, b: f64| if heating { a >= b } else { a <= b };
+        while n >= 2 && beyond(x, open[n - 2].0) {
+            n -= 2;
+        }
+        let xi = if n == 0 {
+            // on a major curve
+            if heating { self.f_a(x) } else { 1.0 - self.g_m(x) }
+        } else {
+            let o = open[n - 1];
+            let free = self.open_branch(o, heating, w, x);
+            if n >= 2 {
+                // head for the earlier reversal t: the open branch's shape, scaled to land on t
+                let t = open[n - 2];
+                let (u, u_t, d) = (free - o.1, self.open_branch(o, heating, w, t.0) - o.1, t.1 - o.1);
+                if u_t.abs() > 1e-12 {
+                    o.1 + d * (u / u_t).clamp(0.0, 1.0)
+                } else {
+                    o.1 + d * smoothstep((x - o.0) / (t.0 - o.0))
+                }
+            } else {
+                free
+            }
+        };
+        (xi.clamp(0.0, 1.0), n)
+    }
+
     /// Check physical sanity; names the first bad field.
     pub fn validate(&self) -> Result<(), &'static str> {
         let pos = [
@@ -168,6 +224,11 @@ impl WireParams {
                 return Err(n);
             }
         }
+        if let Some(w) = self.local_hysteresis_k {
+            if !(w.is_finite() && w > 0.0 && w < 50.0) {
+                return Err("local_hysteresis_k");
+            }
+        }
         for (n, v) in [("latent", self.latent), ("k_spring", self.k_spring), ("r_lead", self.r_lead)] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(n);
@@ -179,6 +240,16 @@ impl WireParams {
         }
         Ok(())
     }
+}
+
+/// Reversal points the return-point memory keeps; deeper nesting forgets the outermost
+/// loop (a rig never gets near it: every closed minor loop frees two).
+pub const MAX_REVERSALS: usize = 16;
+
+/// `s` in [0, 1] -> a flat start and a flat arrival.
+fn smoothstep(s: f64) -> f64 {
+    let s = s.clamp(0.0, 1.0);
+    s * s * (3.0 - 2.0 * s)
 }
 
 /// The wire's state.
@@ -204,6 +275,13 @@ pub struct WireState {
     pub xi_rm: f64,
     /// Effective temperature there.
     pub x_rm: f64,
+    /// Return-point memory: the reversal points still open, oldest first, as (x, xi); the
+    /// last is where the current branch began.
+    pub reversals: [(f64, f64); MAX_REVERSALS],
+    /// How many of `reversals` are open.
+    pub open: usize,
+    /// Whether the current branch is heating.
+    pub heating: bool,
     /// Energy delivered (J): integral of Joule heating minus losses (for the energy audit).
     pub energy_in: f64,
     /// Joule heat delivered (J).
@@ -246,6 +324,9 @@ impl Wire {
             x_ra: x,
             xi_rm: 1.0,
             x_rm: x,
+            reversals: [(0.0, 0.0); MAX_REVERSALS],
+            open: 0,
+            heating: true,
             energy_in: 0.0,
             joule: 0.0,
         };
@@ -324,16 +405,29 @@ impl Wire {
         // With xi unchanged the state is explicit.
         let x0 = (self.s.e + p.latent * xi0) / p.c - p.sigma(xi0) / p.c_stress;
         let heating = x0 > x_old;
-        // Each branch is the major curve scaled through the point where the branch began
-        // (docs/plant.md section 2): with separated bands the divisor is 1 and this is the
-        // Liang-Rogers branch; with overlapping bands it keeps the branch continuous.
+        let memory = p.local_hysteresis_k;
+        if memory.is_some() && heating != self.s.heating && x0 != x_old {
+            // a reversal: the current point opens the new branch
+            if self.s.open == MAX_REVERSALS {
+                self.s.reversals.copy_within(2.., 0);
+                self.s.open -= 2;
+            }
+            self.s.reversals[self.s.open] = (x_old, xi0);
+            self.s.open += 1;
+            self.s.heating = heating;
+        }
+        // Without memory each branch is the major curve scaled through the point where the
+        // branch began (docs/plant.md section 2): with separated bands the divisor is 1 and
+        // this is the Liang-Rogers branch; with overlapping bands it keeps the branch
+        // continuous.
         let f_ra = p.f_a(self.s.x_ra).max(1e-12);
         let g_rm = p.g_m(self.s.x_rm).max(1e-12);
+        let stack = &self.s.reversals[..self.s.open];
         let xi_of = |x: f64| -> f64 {
-            if heating {
-                xi0.min(self.s.xi_ra * (p.f_a(x) / f_ra).min(1.0))
-            } else {
-                xi0.max(1.0 - (1.0 - self.s.xi_rm) * (p.g_m(x) / g_rm).min(1.0))
+            match memory {
+                Some(w) => p.branch(stack, heating, w, x).0,
+                None if heating => xi0.min(self.s.xi_ra * (p.f_a(x) / f_ra).min(1.0)),
+                None => xi0.max(1.0 - (1.0 - self.s.xi_rm) * (p.g_m(x) / g_rm).min(1.0)),
             }
         };
         let (x, xi) = if xi_of(x0) == xi0 {
@@ -373,6 +467,11 @@ impl Wire {
             }
             (x, xi_of(x))
         };
+        // loops closed on the way are forgotten (wiping-out)
+        let still_open = memory.map(|w| p.branch(stack, heating, w, x).1);
+        if let Some(n) = still_open {
+            self.s.open = n;
+        }
         if xi != xi0 {
             if heating {
                 self.s.xi_rm = xi;
@@ -509,6 +608,82 @@ mod tests {
         assert!(jump < 2e-3, "the branch is continuous at the reversal: {jump}");
         let (datasheet, _) = dead_band_after_reversal(WireParams::default().with_lt_table(0.0));
         assert!(datasheet > 18.0 && datasheet > 2.0 * measured, "datasheet: {datasheet} K");
+    }
+
+    /// A wire with return-point memory, moved by its enthalpy alone (no current, no cooling)
+    /// so its temperature goes exactly where a test sends it.
+    fn memory_wire() -> Wire {
+        let p = WireParams { local_hysteresis_k: Some(6.0), ..WireParams::default() };
+        Wire::new(p, Convection { factor: 0.0, ..water(0.0, 0.0) }, 20.0)
+    }
+
+    /// Move the wire's effective temperature to `x` in 0.01 K steps of enthalpy.
+    fn drive_to(w: &mut Wire, x: f64) {
+        for _ in 0..1_000_000 {
+            let gap = x - w.s.x;
+            if gap.abs() < 0.01 {
+                return;
+            }
+            let e = w.s.e + w.p.c * 0.01 * gap.signum();
+            w.set_enthalpy(e);
+        }
+        panic!("could not reach x = {x}");
+    }
+
+    #[test]
+    fn with_memory_a_minor_loop_closes_where_it_began_and_the_major_curve_goes_on() {
+        let mut w = memory_wire();
+        let mut plain = memory_wire();
+        drive_to(&mut w, 73.0);
+        let (x_r, xi_r) = (w.s.x, w.s.xi);
+        assert!((0.4..0.6).contains(&xi_r), "{xi_r}");
+        // a reversal, 15 K down (into the cooling band: martensite comes back) ...
+        drive_to(&mut w, 58.0);
+        assert!(w.s.xi > xi_r + 0.01, "cooling 15 K moved the wire back: {} vs {xi_r}", w.s.xi);
+        // ... and back up: the loop closes on the reversal point
+        drive_to(&mut w, x_r);
+        assert!((w.s.xi - xi_r).abs() < 2e-3, "{} vs {xi_r}", w.s.xi);
+        // further on, the wire is where one heated straight through would be
+        drive_to(&mut w, 85.0);
+        drive_to(&mut plain, 85.0);
+        assert!((w.s.xi - plain.s.xi).abs() < 2e-3, "{} vs {}", w.s.xi, plain.s.xi);
+        assert_eq!(w.s.open, 0, "the closed loop is forgotten");
+    }
+
+    #[test]
+    fn with_memory_a_branch_leaves_its_reversal_flat() {
+        // reversed at 60 C, inside both bands: the first kelvin back moves the wire far less
+        // than the major cooling curve's slope there would
+        let mut w = memory_wire();
+        drive_to(&mut w, 60.0);
+        let xi_r = w.s.xi;
+        drive_to(&mut w, 59.0);
+        let first = w.s.xi - xi_r;
+        drive_to(&mut w, 49.0);
+        let later = (w.s.xi - xi_r) / 11.0;
+        assert!(first >= 0.0 && first < 0.1 * later, "first kelvin {first}, mean over 11 K {later}");
+    }
+
+    #[test]
+    fn with_memory_small_oscillations_do_not_ratchet() {
+        // a thousand +-0.5 K cycles (ripple, noise) around a point inside both bands
+        let mut w = memory_wire();
+        drive_to(&mut w, 62.5);
+        drive_to(&mut w, 61.5);
+        drive_to(&mut w, 62.5);
+        let xi0 = w.s.xi;
+        for _ in 0..1000 {
+            drive_to(&mut w, 61.5);
+            drive_to(&mut w, 62.5);
+        }
+        assert!((w.s.xi - xi0).abs() < 1e-6, "{} vs {xi0}", w.s.xi);
+        assert!(w.s.open <= 3, "{} open reversals", w.s.open);
+        // and nested loops deeper than the memory holds do not break it
+        for k in 0..(2 * MAX_REVERSALS) {
+            drive_to(&mut w, 62.0 + 10.0 / (k + 1) as f64);
+            drive_to(&mut w, 62.0 - 10.0 / (k + 1) as f64);
+        }
+        assert!(w.s.open <= MAX_REVERSALS && (0.0..=1.0).contains(&w.s.xi));
     }
 
     #[test]

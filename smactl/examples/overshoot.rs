@@ -41,7 +41,11 @@ fn main() -> anyhow::Result<()> {
         ("law: gamma 2", |c| c.controller.gamma = 2.0),
         ("law: gamma 200", |c| c.controller.gamma = 200.0),
         ("law: alpha_m 20", |c| c.controller.alpha_m = 20.0),
-        ("law: beta x1.6 (the rig's own)", |c| c.controller.beta *= 1.6),
+        ("law: beta the rig calibrates to", |c| {
+            // `smactl calibrate` on each rig's 0.347 m/s paper-matched preset (test
+            // calibration_on_paper_matched_presets_reproduces_table1_alpha)
+            c.controller.beta = if c.rig.model == RigModel::Measured { 3.862 } else { 5.524 };
+        }),
         ("law: beta x2", |c| c.controller.beta *= 2.0),
         ("law: KP headroom 20", |c| c.controller.kp.headroom = Some(20.0)),
         ("law: theta_max 1 mm", |c| c.controller.theta_max = 0.001),

@@ -281,14 +281,19 @@ mod tests {
 
     /// Prints the correlation multipliers that make the paper's procedure return Table 1's
     /// alpha on each medium (the paper-matched presets' factors). Slow; run by hand:
-    /// `cargo test --release -p smactl derive_paper_factors -- --ignored --nocapture`.
+    /// `cargo test --release -p smactl derive_paper_factors -- --ignored --nocapture`, on the
+    /// measured rig with `SMA_RIG_MODEL=measured` in the environment.
     #[test]
     #[ignore]
     fn derive_paper_factors() {
+        let model = match std::env::var("SMA_RIG_MODEL").as_deref() {
+            Ok("measured") => sma_plant::RigModel::Measured,
+            _ => sma_plant::RigModel::WideBand,
+        };
         for m in [Medium::StillAir, Medium::VortexAir, Medium::Water0167, Medium::Water0347] {
             let (a1, _) = m.table1().unwrap();
             let alpha_at = |f: f64| {
-                let mut p = RigParams { medium: m, variant: Variant::Physics, ..RigParams::default() };
+                let mut p = RigParams { medium: m, variant: Variant::Physics, model, ..RigParams::default() };
                 p.convection_factor = Some(f);
                 let mut io = SimCal::new(&p, 1000.0).unwrap();
                 calibrate(&mut io, CalSettings::default()).unwrap().alpha
@@ -309,7 +314,7 @@ mod tests {
                     break;
                 }
             }
-            eprintln!("{}: factor {:.4} gives alpha {:.4} (Table 1 {a1})", m.name(), f1, (g1 + a1.ln()).exp());
+            eprintln!("{:?} {}: factor {:.4} gives alpha {:.4} (Table 1 {a1})", model, m.name(), f1, (g1 + a1.ln()).exp());
         }
     }
 }

@@ -11,13 +11,18 @@ fn run(name: &str, edit: impl FnOnce(&mut sma_settings::Config)) -> SimResult {
     sim::run(&cfg, &mut |_: &TraceRow| {}).unwrap()
 }
 
+/// Both rigs (docs/plant.md section 0): the paper's cases must hold on each.
+const MODELS: [sma_plant::RigModel; 2] = [sma_plant::RigModel::WideBand, sma_plant::RigModel::Measured];
+
 #[test]
 fn fig9_wrong_alpha_beta_tracks_within_5_percent_after_20_s() {
-    let r = run("fig9", |_| {});
-    assert!(r.duration_s >= 120.0);
-    let c = &r.channels[0];
-    println!("fig9: rms {:.2} %pp, lag {:?}, ratio {:?}", c.rms_error_pct_pp, c.phase_lag_deg, c.amplitude_ratio);
-    assert!(c.rms_error_pct_pp <= 5.0, "fig9 RMS {:.2} % of p-p", c.rms_error_pct_pp);
+    for model in MODELS {
+        let r = run("fig9", |c| c.rig.model = model);
+        assert!(r.duration_s >= 120.0);
+        let c = &r.channels[0];
+        println!("fig9 {model:?}: rms {:.2} %pp, lag {:?}, ratio {:?}", c.rms_error_pct_pp, c.phase_lag_deg, c.amplitude_ratio);
+        assert!(c.rms_error_pct_pp <= 5.0, "fig9 on {model:?}: RMS {:.2} % of p-p", c.rms_error_pct_pp);
+    }
 }
 
 #[test]
@@ -42,9 +47,10 @@ fn fig11_2hz_in_water_tracks_within_25_percent_over_the_last_10_s() {
 }
 
 /// The rig-fidelity work (docs/plant.md sections 0 and 10): on the measured rig (overlapping
-/// bands, the HP supply's structure) the paper's law overshoots less than on the wide-band one
-/// (1.38 against 1.72) and lags by what the paper blames on the supply (10-45 deg); it does not
-/// reach the paper's "follows the reference except for the phase lag" (ratio 0.85-1.2).
+/// bands with return-point memory, the HP supply's structure) the paper's law overshoots less
+/// than on the wide-band one (1.37 against 1.72) and lags by what the paper blames on the
+/// supply (10-45 deg); it does not reach the paper's "follows the reference except for the
+/// phase lag" (ratio 0.85-1.2).
 #[test]
 fn on_the_measured_rig_the_paper_law_overshoots_less_and_lags_as_the_paper_says() {
     let wide = run("fig11", |c| c.rig.model = sma_plant::RigModel::WideBand);
@@ -60,21 +66,29 @@ fn on_the_measured_rig_the_paper_law_overshoots_less_and_lags_as_the_paper_says(
 
 #[test]
 fn fig8_and_fig10_steps_settle_within_5_percent_of_the_step() {
-    // docs/controller.md gives 3.2-4.0 s (fig8) and 0.6-6.9 s (fig10); the rig is seeded,
-    // so these hold to the step, with a margin for a change in the last digit of the law
-    for (name, settle_max_s) in [("fig8", 4.5), ("fig10", 7.5)] {
-        let r = run(name, |_| {});
-        let steps = &r.channels[0].steps;
-        assert!(steps.len() >= 4, "{name}: {} steps", steps.len());
-        for s in steps {
-            println!("{name}: step at {} s: settles in {:?} s, final {:.1} %", s.t_step, s.settle_s, s.final_error_pct);
-            let settle = s.settle_s.unwrap_or_else(|| panic!("{name}: the step at {} s never settles within 5 %", s.t_step));
-            assert!(
-                settle <= settle_max_s,
-                "{name}: the step at {} s settles in {settle:.2} s (documented at most {settle_max_s})",
-                s.t_step
-            );
-            assert!(s.final_error_pct <= 5.0);
+    // docs/controller.md gives 3.2-4.0 s (fig8) and 0.6-6.9 s (fig10) on the wide-band rig,
+    // 1.1-5.7 s and 1.0-8.0 s on the measured one (fig10 holds each step 10 s); the rig is
+    // seeded, so these hold to the step, with a margin for a change in the last digit of the law
+    for model in MODELS {
+        let bounds = match model {
+            sma_plant::RigModel::WideBand => [("fig8", 4.5), ("fig10", 7.5)],
+            sma_plant::RigModel::Measured => [("fig8", 6.5), ("fig10", 9.0)],
+        };
+        for (name, settle_max_s) in bounds {
+            let r = run(name, |c| c.rig.model = model);
+            let steps = &r.channels[0].steps;
+            assert!(steps.len() >= 4, "{name}: {} steps", steps.len());
+            for s in steps {
+                println!("{name} {model:?}: step at {} s: settles in {:?} s, final {:.1} %", s.t_step, s.settle_s, s.final_error_pct);
+                let settle =
+                    s.settle_s.unwrap_or_else(|| panic!("{name} on {model:?}: the step at {} s never settles within 5 %", s.t_step));
+                assert!(
+                    settle <= settle_max_s,
+                    "{name} on {model:?}: the step at {} s settles in {settle:.2} s (documented at most {settle_max_s})",
+                    s.t_step
+                );
+                assert!(s.final_error_pct <= 5.0);
+            }
         }
     }
 }
@@ -158,14 +172,15 @@ fn the_default_controller_tracks_fig11_with_alpha_and_beta_halved_and_doubled() 
 fn calibration_on_paper_matched_presets_reproduces_table1_alpha() {
     use sma_plant::{Medium, RigParams, Variant};
     use smactl::calibrate::{calibrate, CalSettings, SimCal};
-    for m in [Medium::StillAir, Medium::VortexAir, Medium::Water0167, Medium::Water0347] {
+    for (model, m) in MODELS.into_iter().flat_map(|model| [Medium::StillAir, Medium::VortexAir, Medium::Water0167, Medium::Water0347].map(|m| (model, m))) {
         let (a1, b1) = m.table1().unwrap();
-        let mut io = SimCal::new(&RigParams { medium: m, variant: Variant::Paper, ..RigParams::default() }, 1000.0).unwrap();
+        let mut io = SimCal::new(&RigParams { medium: m, variant: Variant::Paper, model, ..RigParams::default() }, 1000.0).unwrap();
         let r = calibrate(&mut io, CalSettings::default()).unwrap();
-        println!("{}: alpha {:.3} (Table 1 {a1}), beta {:.3} (Table 1 {b1})", m.name(), r.alpha, r.beta);
-        assert!((r.alpha / a1 - 1.0).abs() <= 0.25, "{}: alpha {:.3} vs {a1}", m.name(), r.alpha);
-        // beta is set by the 0.508 mm wire's heating power, 1.6-3.4x Table 1's here (docs/controller.md,
-        // calibration); this only guards against a calibration gone wild
+        println!("{model:?} {}: alpha {:.3} (Table 1 {a1}), beta {:.3} (Table 1 {b1})", m.name(), r.alpha, r.beta);
+        assert!((r.alpha / a1 - 1.0).abs() <= 0.05, "{model:?} {}: alpha {:.3} vs {a1}", m.name(), r.alpha);
+        // beta is set by the 0.508 mm wire's heating power, 1.6-3.4x Table 1's on the wide-band
+        // rig and 1.1-2.4x on the measured one (docs/controller.md, calibration); this only
+        // guards against a calibration gone wild
         assert!(r.beta > 0.5 * b1 && r.beta < 4.0 * b1, "{}: beta {:.3} vs {b1}", m.name(), r.beta);
     }
 }
@@ -176,6 +191,7 @@ fn physics_preset_calibration_matches_the_design_study() {
     // 39 / 4.8 with the same procedure on the physics preset at 0.347 m/s
     use sma_plant::{Medium, RigParams, Variant};
     use smactl::calibrate::{calibrate, CalSettings, SimCal};
+    // (the design study simulated the wide-band rig, the default)
     let mut io = SimCal::new(&RigParams { medium: Medium::Water0347, variant: Variant::Physics, ..RigParams::default() }, 1000.0).unwrap();
     let r = calibrate(&mut io, CalSettings::default()).unwrap();
     assert!((r.alpha - 39.0).abs() < 4.0, "alpha {}", r.alpha);
