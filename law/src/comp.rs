@@ -8,7 +8,7 @@
 //!   lag, the wire's heat-up).
 //! - **displacement feedback around the inverse** (`y_kp`, `y_ki`): the target the inverse
 //!   turns into a temperature is `r(t + preview) + y_kp e + y_ki int(e)`, `e = r(t) - y(t)`,
-//!   so the KP model's error (the rig's dead band after each reversal, which the 5.8 K ridges
+//!   so the KP model's error (the wide-band rig's dead band after each reversal, which the 5.8 K ridges
 //!   and the slow adaptation only chase) is corrected through the inverse, where it is
 //!   linearised by the model's slope. The integral is clamped to `y_int_max`. `y_kp` is the
 //!   gain at the loop delay it was tuned at (1 kHz with the supply inversion's 8 ms:
@@ -30,9 +30,10 @@
 //!   wave, Eq. 27's two components) a learned sinusoid per frequency is added to the target
 //!   before the inverse (adaptive feed-forward cancellation, a repetitive-control relative).
 //!
-//! Measured effect of each part, switched off alone (water 0.415 m/s paper-matched rig,
-//! 1 kHz, fig11 case / 10 Hz at half the reachable amplitude; RMS error % of p-p;
-//! `cargo run --release -p smactl --example ablation`): all on 4.3 % / 10.9 %; preview off
+//! The gains were set on the wide-band rig (docs/plant.md section 0). Measured effect of each
+//! part there, switched off alone (water 0.415 m/s paper-matched, 1 kHz, fig11 case / 10 Hz
+//! at half the reachable amplitude; RMS error % of p-p;
+//! `cargo run --release -p smactl --example ablation -- wide-band`): all on 4.3 % / 10.9 %; preview off
 //! 4.5 % / 177 %; feed-forward off 4.4 % (current step 0.75 A instead of 0.33 A) / 165 %;
 //! displacement feedback off 8.8 % / 10.8 %; supply inversion off 45.8 % (7.1 % without the
 //! KP headroom of the config's default mode) / 138 %; harmonic learning off 10.4 % (amplitude
@@ -41,8 +42,11 @@
 //! chatter 2.5-4 A RMS per tick: the target dithers across the model output, where the
 //! inverse jumps across the dead band), a one-tick difference for the feed-forward
 //! (chatter from the inverse's flat stretches; 10 ms and 20 ms horizons measured 0.54 A and
-//! 0.28 A), and `y_kp` 2-3 (4.7-6.9 % at best, 85-97 % where it limit-cycles). `smactl
-//! sweep` re-measures the all-on figures.
+//! 0.28 A), and `y_kp` 2-3 (4.7-6.9 % at best, 85-97 % where it limit-cycles). On the
+//! measured rig (the default) all on gives 1.6 % / 7.4 %, and feed-forward, the feedback and
+//! the supply inversion each cost accuracy at 10 Hz (4.2 %, 4.2 % and 5.7 % without them):
+//! their constants describe the wide-band rig (docs/controller.md). `smactl sweep`
+//! re-measures the all-on figures.
 
 use serde::{Deserialize, Serialize};
 
@@ -61,7 +65,8 @@ pub struct SupplyModel {
 }
 
 impl Default for SupplyModel {
-    /// The simulated rig's HP 6268B (docs/plant.md section 6): 24.5 ms, 370 A/s.
+    /// The wide-band rig's supply (docs/plant.md section 6): 24.5 ms, 370 A/s. The measured
+    /// rig's HP structure (a load pole behind the output capacitor) is not this model's shape.
     fn default() -> Self {
         SupplyModel { tau_s: 0.0245, slew_a_per_s: 370.0, tau_c_s: 0.008, use_measured_current: true }
     }

@@ -115,14 +115,13 @@ pub enum Variant {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum RigModel {
-    /// Overlapping transformation bands fitted to a measured Flexinol LT wire and the
-    /// HP supply's output-capacitor structure.
+    /// Overlapping transformation bands fitted to a measured Flexinol LT wire, with
+    /// return-point memory, and the HP supply's output-capacitor structure (the default).
+    #[default]
     Measured,
     /// Narrow, separated bands from the datasheet's table (a dead band of the whole gap after
-    /// every reversal) and a load-independent first-order supply: the default until the
-    /// paper's fig8 case and the paper-matched film factors hold on `measured` as well
-    /// (docs/plant.md section 0).
-    #[default]
+    /// every reversal), no memory, and a load-independent first-order supply: the rig before
+    /// the fidelity work, kept so a controller is tested on both.
     WideBand,
 }
 
@@ -170,7 +169,7 @@ impl Default for Spread {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RigParams {
-    /// Which rig: `wide-band` (default) or `measured`.
+    /// Which rig: `measured` (default) or `wide-band`.
     pub model: RigModel,
     /// Cooling medium.
     pub medium: Medium,
@@ -200,7 +199,7 @@ pub struct RigParams {
 impl Default for RigParams {
     fn default() -> Self {
         RigParams {
-            model: RigModel::WideBand,
+            model: RigModel::Measured,
             medium: Medium::Water0415,
             variant: Variant::Paper,
             t_inf: 20.0,
@@ -599,11 +598,11 @@ mod tests {
         let other = RigParams { seed: p.seed + 1, ..again.clone() };
         assert_ne!(p.wire_for(5).0.a_s, other.wire_for(5).0.a_s);
         let spread_k = p.spread.temps_k;
-        assert!((p.wire_for(5).0.a_s - 68.0).abs() <= spread_k + 1e-9, "within the configured spread");
-        // without spread: the wide-band rig's datasheet value, the measured rig's fit
+        assert!((p.wire_for(5).0.a_s - 53.0).abs() <= spread_k + 1e-9, "within the configured spread");
+        // without spread: the measured rig's fit, the wide-band rig's datasheet value
         let (c, hc) = RigParams::default().wire_for(3);
-        assert_eq!(c.a_s, 68.0);
-        assert_eq!(RigParams { model: RigModel::Measured, ..RigParams::default() }.wire_for(3).0.a_s, 53.0);
+        assert_eq!(c.a_s, 53.0);
+        assert_eq!(RigParams { model: RigModel::WideBand, ..RigParams::default() }.wire_for(3).0.a_s, 68.0);
         assert_eq!(hc, 1.0);
     }
 

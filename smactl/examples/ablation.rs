@@ -2,10 +2,10 @@
 //! 2 Hz, 35 s, the last 10 s scored) and on 60 s of a 10 Hz sine at half the amplitude the
 //! rig can reach there: the table in docs/controller.md and in `sma_law::comp`.
 //!
-//! `cargo run --release -p smactl --example ablation [HEADROOM] [measured]` (water
+//! `cargo run --release -p smactl --example ablation [HEADROOM] [wide-band]` (water
 //! 0.415 m/s, paper-matched, 1 kHz; about 30 s). HEADROOM sets `controller.kp.headroom`
-//! (default: the default mode's); `measured` runs on the measured rig instead of the
-//! wide-band one (docs/plant.md section 0).
+//! (default: the default mode's); `wide-band` runs on the wide-band rig instead of the
+//! measured one (docs/plant.md section 0).
 
 use sma_settings::config::{ControllerMode, ReferenceConfig};
 use sma_settings::Config;
@@ -13,11 +13,11 @@ use smactl::sweep::{self, SweepArgs};
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let measured = args.iter().any(|a| a == "measured");
-    let model = if measured { sma_plant::RigModel::Measured } else { sma_plant::RigModel::WideBand };
+    let wide = args.iter().any(|a| a == "wide-band");
+    let model = if wide { sma_plant::RigModel::WideBand } else { sma_plant::RigModel::Measured };
     let a = SweepArgs { model, ..SweepArgs::default() };
     let mut default = sweep::base_config(&a, ControllerMode::Default);
-    if let Some(h) = args.iter().find(|a| *a != "measured") {
+    if let Some(h) = args.iter().find(|a| *a != "wide-band") {
         default.controller.kp.headroom = Some(h.parse()?);
     }
     let paper = sweep::base_config(&a, ControllerMode::Paper);

@@ -154,8 +154,8 @@ pub(crate) enum Cmd {
         /// Preset variant: paper or physics.
         #[arg(long, default_value = "paper")]
         variant: String,
-        /// Which rig: wide-band or measured (docs/plant.md section 0).
-        #[arg(long, default_value = "wide-band")]
+        /// Which rig: measured or wide-band (docs/plant.md section 0).
+        #[arg(long, default_value = "measured")]
         model: String,
         /// Frequencies (Hz), comma-separated.
         #[arg(long, value_delimiter = ',', default_value = "0.5,1,2,3,5,7,10,14,20")]

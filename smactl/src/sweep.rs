@@ -49,7 +49,7 @@ impl Default for SweepArgs {
         SweepArgs {
             medium: Medium::Water0415,
             variant: Variant::Paper,
-            model: RigModel::WideBand,
+            model: RigModel::Measured,
             freqs: vec![0.5, 1.0, 2.0, 3.0, 5.0, 7.0, 10.0, 14.0, 20.0],
             amplitude_m: 0.1 * 0.0254,
             offset_m: 0.25 * 0.0254,

@@ -143,8 +143,10 @@ fn misset_alpha_beta(label: &str, setup: impl Fn(&mut sma_settings::Config)) -> 
 /// controller limit-cycles at 100 Hz even calibrated (119 %).
 #[test]
 fn the_default_controller_tracks_fig11_with_alpha_and_beta_halved_and_doubled() {
+    let wide = |c: &mut sma_settings::Config| c.rig.model = sma_plant::RigModel::WideBand;
     for rate in [1000.0, 100.0] {
-        let (base, cases) = misset_alpha_beta(&format!("fig11, default controller at {rate} Hz"), |c| {
+        let (base, cases) = misset_alpha_beta(&format!("fig11 wide-band, default controller at {rate} Hz"), |c| {
+            wide(c);
             c.controller.mode = sma_settings::config::ControllerMode::Default;
             c.run.rate_hz = rate;
         });
@@ -157,6 +159,7 @@ fn the_default_controller_tracks_fig11_with_alpha_and_beta_halved_and_doubled() 
     // the headroom is what holds the halved alpha: without it the wire stays short of the
     // reference
     let capped = run("fig11", |c| {
+        wide(c);
         c.controller.mode = sma_settings::config::ControllerMode::Default;
         c.run.rate_hz = 1000.0;
         c.controller.kp.headroom = Some(0.0);
@@ -164,8 +167,26 @@ fn the_default_controller_tracks_fig11_with_alpha_and_beta_halved_and_doubled() 
     })
     .channels[0]
         .rms_error_pct_pp;
-    println!("fig11, default controller, no headroom, alpha x0.5: rms {capped:.2} %pp");
+    println!("fig11 wide-band, default controller, no headroom, alpha x0.5: rms {capped:.2} %pp");
     assert!(capped > 40.0, "no headroom, alpha x0.5: {capped:.2} %");
+}
+
+/// The same claim re-measured on the measured rig (docs/controller.md, the two rigs): there
+/// the default controller's calibrated error is a third of the wide-band one's, and the
+/// mis-set cases do not stay within twice it (beta x2: 14 % against 1.6 %; the gains and the
+/// headroom were set on the wide-band rig, the controller issue's tuning). What holds: in
+/// every mis-set case it beats the paper's law with the same mis-set alpha or beta.
+#[test]
+fn on_the_measured_rig_the_default_controller_beats_the_paper_law_in_every_misset_case() {
+    let (base, cases) = misset_alpha_beta("fig11 measured, default controller at 1000 Hz", |c| {
+        c.controller.mode = sma_settings::config::ControllerMode::Default;
+        c.run.rate_hz = 1000.0;
+    });
+    let (paper_base, paper) = misset_alpha_beta("fig11 measured, the paper's law at 100 Hz", |_| {});
+    assert!(base < paper_base, "calibrated {base:.2} % vs the paper's law {paper_base:.2} %");
+    for ((which, f, e), (_, _, p)) in cases.into_iter().zip(paper) {
+        assert!(e < p, "{which} x{f}: default {e:.2} % vs the paper's law {p:.2} %");
+    }
 }
 
 #[test]
@@ -191,8 +212,9 @@ fn physics_preset_calibration_matches_the_design_study() {
     // 39 / 4.8 with the same procedure on the physics preset at 0.347 m/s
     use sma_plant::{Medium, RigParams, Variant};
     use smactl::calibrate::{calibrate, CalSettings, SimCal};
-    // (the design study simulated the wide-band rig, the default)
-    let mut io = SimCal::new(&RigParams { medium: Medium::Water0347, variant: Variant::Physics, ..RigParams::default() }, 1000.0).unwrap();
+    // (the design study simulated the wide-band rig)
+    let p = RigParams { medium: Medium::Water0347, variant: Variant::Physics, model: sma_plant::RigModel::WideBand, ..RigParams::default() };
+    let mut io = SimCal::new(&p, 1000.0).unwrap();
     let r = calibrate(&mut io, CalSettings::default()).unwrap();
     assert!((r.alpha - 39.0).abs() < 4.0, "alpha {}", r.alpha);
     assert!((r.beta - 4.8).abs() < 0.6, "beta {}", r.beta);
