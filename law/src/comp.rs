@@ -43,9 +43,9 @@
 //! inverse jumps across the dead band), a one-tick difference for the feed-forward
 //! (chatter from the inverse's flat stretches; 10 ms and 20 ms horizons measured 0.54 A and
 //! 0.28 A), and `y_kp` 2-3 (4.7-6.9 % at best, 85-97 % where it limit-cycles). On the
-//! measured rig (the default) all on gives 1.6 % / 7.4 %, and feed-forward, the feedback and
-//! the supply inversion each cost accuracy at 10 Hz (4.2 %, 4.2 % and 5.7 % without them):
-//! their constants describe the wide-band rig (docs/controller.md). `smactl sweep`
+//! measured rig (the default) all on gives 1.6 % / 6.5 %; feed-forward and the feedback cost
+//! accuracy at 10 Hz (4.2 % and 4.1 % without them) and the supply inversion earns little
+//! (7.9 % without it): their constants describe the wide-band rig (docs/controller.md). `smactl sweep`
 //! re-measures the all-on figures.
 
 use serde::{Deserialize, Serialize};

@@ -92,9 +92,9 @@ impl Medium {
             (RigModel::WideBand, Medium::Water0167) => 0.3301,
             (RigModel::WideBand, Medium::Water0347 | Medium::Water0415) => 0.695,
             (RigModel::Measured, Medium::StillAir) => 0.5081,
-            (RigModel::Measured, Medium::VortexAir) => 0.5848,
+            (RigModel::Measured, Medium::VortexAir) => 0.5855,
             (RigModel::Measured, Medium::Water0167) => 0.3853,
-            (RigModel::Measured, Medium::Water0347 | Medium::Water0415) => 0.7855,
+            (RigModel::Measured, Medium::Water0347 | Medium::Water0415) => 0.7921,
         }
     }
 }
@@ -516,7 +516,7 @@ mod tests {
 
     #[test]
     fn water_0347_30a_pulse_strokes_in_about_a_tenth_of_a_second() {
-        // docs/plant.md section 8: 90 % stroke in about 0.11 s, relaxation to 10 % in about 0.10 s
+        // docs/plant.md section 8: 90 % stroke in 0.09 s, relaxation to 10 % in 0.11 s
         let mut r = rig(Medium::Water0347, Variant::Paper);
         let y0 = r.truth(0).y;
         r.set_current(0, 30.0);

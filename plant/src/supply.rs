@@ -189,7 +189,7 @@ impl Supply {
 /// Output capacitance for which 0 -> 20 A into the cold wire (0.92 ohm with its leads)
 /// rises 10-90 % in the paper's 0.054 s behind the 4 ms loop (test
 /// `step_to_20a_rises_10_to_90_in_about_54_ms`).
-pub const C_OUT_DEFAULT: f64 = 0.0255;
+pub const C_OUT_DEFAULT: f64 = 0.0264;
 
 #[cfg(test)]
 mod tests {
@@ -220,7 +220,7 @@ mod tests {
     fn step_to_20a_rises_10_to_90_in_about_54_ms() {
         // the paper's 0.054 s for 0 -> 20 A, into the cold wire with its leads (0.91 ohm)
         let hp = rise_10_90(SupplyParams { prog_lsb_v: 0.0, ..quiet() }, 0.91);
-        assert!((0.052..=0.056).contains(&hp), "hp6268b 10-90 rise {hp}");
+        assert!((0.0535..=0.0545).contains(&hp), "hp6268b 10-90 rise {hp}");
         let fo = rise_10_90(SupplyParams { model: Some(SupplyModel::FirstOrder), ..quiet() }, 0.91);
         assert!((0.050..=0.062).contains(&fo), "first-order 10-90 rise {fo}");
     }

@@ -155,18 +155,37 @@ impl WireParams {
             0.5 * (1.0 - (std::f64::consts::PI * (x - self.m_f) / (self.m_s - self.m_f)).cos())
         }
     }
+    /// The major curve's value at `x` in the given direction: martensite left on heating
+    /// (`F_A`), austenite left on cooling (`G_M`).
+    fn major(&self, heating: bool, x: f64) -> f64 {
+        if heating { self.f_a(x) } else { self.g_m(x) }
+    }
+
     /// The branch leaving `o` (x, xi) in the given direction towards the far end of the
     /// major curve: the major curve scaled through `o`, entered over `2 w` kelvin (half way
-    /// at `w`).
-    fn open_branch(&self, o: (f64, f64), heating: bool, w: f64, x: f64) -> f64 {
-        let scaled = if heating {
-            let d = self.f_a(o.0);
-            if d > 1e-12 { o.1 * (self.f_a(x) / d).min(1.0) } else { o.1 }
+    /// at `w`). `at_o` is [`WireParams::major`] at `o`.
+    fn open_branch(&self, o: (f64, f64), at_o: f64, heating: bool, w: f64, x: f64) -> f64 {
+        let scaled = if at_o <= 1e-12 {
+            o.1
+        } else if heating {
+            o.1 * (self.f_a(x) / at_o).min(1.0)
         } else {
-            let d = self.g_m(o.0);
-            if d > 1e-12 { 1.0 - (1.0 - o.1) * (self.g_m(x) / d).min(1.0) } else { o.1 }
+            1.0 - (1.0 - o.1) * (self.g_m(x) / at_o).min(1.0)
         };
         o.1 + smoothstep((x - o.0).abs() / (2.0 * w)) * (scaled - o.1)
+    }
+
+    /// What a solve computes once of the open reversal points: the major curve at the last
+    /// one, and how far its branch would move by the reversal before it had it no target.
+    pub fn top(&self, open: &[(f64, f64)], heating: bool, w: f64) -> (f64, f64) {
+        match open {
+            [.., t, o] => {
+                let at_o = self.major(heating, o.0);
+                (at_o, self.open_branch(*o, at_o, heating, w, t.0) - o.1)
+            }
+            [o] => (self.major(heating, o.0), 0.0),
+            [] => (0.0, 0.0),
+        }
     }
 
     /// Return-point memory kinetics (docs/plant.md section 2): the fraction at effective
@@ -174,8 +193,8 @@ impl WireParams {
     /// (oldest first; the last began the current branch). A branch heads back to the
     /// reversal before its own and closes the minor loop exactly there; past it both points
     /// are forgotten and the branch they interrupted continues. Returns the fraction and how
-    /// many reversal points stay open.
-    pub fn branch(&self, open: &[(f64, f64)], heating: bool, w: f64, x: f64) -> (f64, usize) {
+    /// many reversal points stay open. `top` is [`WireParams::top`] of the same points.
+    pub fn branch(&self, open: &[(f64, f64)], heating: bool, w: f64, top: (f64, f64), x: f64) -> (f64, usize) {
         let mut n = open.len();
         let beyond = |a: f64, b: f64| if heating { a >= b } else { a <= b };
         while n >= 2 && beyond(x, open[n - 2].0) {
@@ -186,13 +205,14 @@ impl WireParams {
             if heating { self.f_a(x) } else { 1.0 - self.g_m(x) }
         } else {
             let o = open[n - 1];
-            let free = self.open_branch(o, heating, w, x);
+            let (at_o, landing) = if n == open.len() { top } else { self.top(&open[..n], heating, w) };
+            let free = self.open_branch(o, at_o, heating, w, x);
             if n >= 2 {
                 // head for the earlier reversal t: the open branch's shape, scaled to land on t
                 let t = open[n - 2];
-                let (u, u_t, d) = (free - o.1, self.open_branch(o, heating, w, t.0) - o.1, t.1 - o.1);
-                if u_t.abs() > 1e-12 {
-                    o.1 + d * (u / u_t).clamp(0.0, 1.0)
+                let (u, d) = (free - o.1, t.1 - o.1);
+                if landing.abs() > 1e-12 {
+                    o.1 + d * (u / landing).clamp(0.0, 1.0)
                 } else {
                     o.1 + d * smoothstep((x - o.0) / (t.0 - o.0))
                 }
@@ -423,9 +443,10 @@ impl Wire {
         let f_ra = p.f_a(self.s.x_ra).max(1e-12);
         let g_rm = p.g_m(self.s.x_rm).max(1e-12);
         let stack = &self.s.reversals[..self.s.open];
+        let top = memory.map_or((0.0, 0.0), |w| p.top(stack, heating, w));
         let xi_of = |x: f64| -> f64 {
             match memory {
-                Some(w) => p.branch(stack, heating, w, x).0,
+                Some(w) => p.branch(stack, heating, w, top, x).0,
                 None if heating => xi0.min(self.s.xi_ra * (p.f_a(x) / f_ra).min(1.0)),
                 None => xi0.max(1.0 - (1.0 - self.s.xi_rm) * (p.g_m(x) / g_rm).min(1.0)),
             }
@@ -468,7 +489,7 @@ impl Wire {
             (x, xi_of(x))
         };
         // loops closed on the way are forgotten (wiping-out)
-        let still_open = memory.map(|w| p.branch(stack, heating, w, x).1);
+        let still_open = memory.map(|w| p.branch(stack, heating, w, top, x).1);
         if let Some(n) = still_open {
             self.s.open = n;
         }

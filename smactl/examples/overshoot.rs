@@ -44,7 +44,7 @@ fn main() -> anyhow::Result<()> {
         ("law: beta the rig calibrates to", |c| {
             // `smactl calibrate` on each rig's 0.347 m/s paper-matched preset (test
             // calibration_on_paper_matched_presets_reproduces_table1_alpha)
-            c.controller.beta = if c.rig.model == RigModel::Measured { 3.862 } else { 5.524 };
+            c.controller.beta = if c.rig.model == RigModel::Measured { 3.786 } else { 5.524 };
         }),
         ("law: beta x2", |c| c.controller.beta *= 2.0),
         ("law: KP headroom 20", |c| c.controller.kp.headroom = Some(20.0)),

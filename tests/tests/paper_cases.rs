@@ -67,14 +67,10 @@ fn on_the_measured_rig_the_paper_law_overshoots_less_and_lags_as_the_paper_says(
 #[test]
 fn fig8_and_fig10_steps_settle_within_5_percent_of_the_step() {
     // docs/controller.md gives 3.2-4.0 s (fig8) and 0.6-6.9 s (fig10) on the wide-band rig,
-    // 1.1-5.7 s and 1.0-8.0 s on the measured one (fig10 holds each step 10 s); the rig is
-    // seeded, so these hold to the step, with a margin for a change in the last digit of the law
+    // 1.2-2.8 s and 0.6-2.9 s on the measured one; the rig is seeded, so these hold to the
+    // step, with a margin for a change in the last digit of the law
     for model in MODELS {
-        let bounds = match model {
-            sma_plant::RigModel::WideBand => [("fig8", 4.5), ("fig10", 7.5)],
-            sma_plant::RigModel::Measured => [("fig8", 6.5), ("fig10", 9.0)],
-        };
-        for (name, settle_max_s) in bounds {
+        for (name, settle_max_s) in [("fig8", 4.5), ("fig10", 7.5)] {
             let r = run(name, |c| c.rig.model = model);
             let steps = &r.channels[0].steps;
             assert!(steps.len() >= 4, "{name}: {} steps", steps.len());
