@@ -65,6 +65,7 @@ pub struct Summary {
     segments: u32,
     recorded_messages: u64,
     backlog_drops: u64,
+    rt: RtStatus,
 }
 
 /// logger-proc, as the runtime starts it.
@@ -323,7 +324,7 @@ impl<T: Transport> Stage<T> for LoggerStage<T> {
         Ok(Turn::Go)
     }
 
-    fn finish(&mut self, mut stats: LoopStats, _rt: RtStatus) -> Result<Summary, StageError> {
+    fn finish(&mut self, mut stats: LoopStats, rt: RtStatus) -> Result<Summary, StageError> {
         // the last samples of the run
         std::thread::sleep(Duration::from_millis(50));
         stats.ticks += self.drain()?;
@@ -365,6 +366,7 @@ impl<T: Transport> Stage<T> for LoggerStage<T> {
             segments,
             recorded_messages: recorded,
             backlog_drops: drops,
+            rt,
         })
     }
 }

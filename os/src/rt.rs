@@ -184,7 +184,9 @@ pub fn apply(cfg: &RtConfig, name: &str) -> Result<RtStatus, RtError> {
         use nix::sys::mman::{mlockall, MlockAllFlags};
         match mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE) {
             Ok(()) => st.locked = true,
-            Err(e) => st.problems.push(format!("mlockall failed ({e}): raise LimitMEMLOCK or run with CAP_IPC_LOCK")),
+            Err(e) => st.problems.push(format!(
+                "mlockall refused ({e}): grant CAP_IPC_LOCK (setpriv --ambient-caps +ipc_lock, or AmbientCapabilities= in the unit) or raise the locked-memory limit (ulimit -l, LimitMEMLOCK=)"
+            )),
         }
     }
     if cfg.prefault_stack_kb > 0 {
@@ -193,7 +195,9 @@ pub fn apply(cfg: &RtConfig, name: &str) -> Result<RtStatus, RtError> {
     if cfg.cpu_dma_latency_us >= 0 {
         match hold_cpu_latency(cfg.cpu_dma_latency_us) {
             Ok(()) => st.cpu_dma_latency_us = Some(cfg.cpu_dma_latency_us),
-            Err(e) => st.problems.push(format!("/dev/cpu_dma_latency: {e}")),
+            Err(e) => st.problems.push(format!(
+                "/dev/cpu_dma_latency not held ({e}): it needs write access to that device (root, or a udev rule for the service's group), or set cpu_dma_latency_us = -1 in this process's [rt] section"
+            )),
         }
     }
     if !cfg.cpus.is_empty() {
@@ -210,7 +214,10 @@ pub fn apply(cfg: &RtConfig, name: &str) -> Result<RtStatus, RtError> {
         );
         match set_thread_priority_and_policy(thread_native_id(), prio, ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo)) {
             Ok(()) => st.fifo = true,
-            Err(e) => st.problems.push(format!("SCHED_FIFO priority {} refused ({e:?}): run as root or raise LimitRTPRIO", cfg.priority)),
+            Err(e) => st.problems.push(format!(
+                "SCHED_FIFO priority {} refused ({e:?}): grant CAP_SYS_NICE (setpriv --ambient-caps +sys_nice, or AmbientCapabilities= in the unit) or raise the real-time priority limit (ulimit -r, LimitRTPRIO=)",
+                cfg.priority
+            )),
         }
     }
     if !st.problems.is_empty() {

@@ -334,10 +334,18 @@ pub fn print(report: &UpReport, cfg: &Config) {
     }
 }
 
-/// What a user should not miss in a run's summaries: a controller whose work does not fit
-/// the period (realtime), and a latched watchdog fault behind the tracking figures.
+/// What a user should not miss in a run's summaries: real-time settings a process was
+/// refused (one line per process, with how to grant them; the children's own warnings stay
+/// in their logs), a controller whose work does not fit the period (realtime), and a latched
+/// watchdog fault behind the tracking figures, with its kind.
 pub fn warnings(p: &serde_json::Map<String, Value>, cfg: &Config) -> Vec<String> {
     let mut w = Vec::new();
+    for (name, v) in p {
+        let refused: Vec<&str> = v["rt"]["problems"].as_array().map(|a| a.iter().filter_map(Value::as_str).collect()).unwrap_or_default();
+        if !refused.is_empty() {
+            w.push(format!("{name}: real-time setup refused, it ran without: {}", refused.join("; ")));
+        }
+    }
     let period_us = 1e6 / cfg.run.rate_hz;
     if cfg.run.clock == sma_settings::config::ClockMode::Realtime {
         for (name, v) in p.iter().filter(|(k, _)| k.starts_with("ctrl")) {
@@ -356,9 +364,15 @@ pub fn warnings(p: &serde_json::Map<String, Value>, cfg: &Config) -> Vec<String>
             }
         }
     }
-    if let Some(n) = p.get("supply").and_then(|s| s["watchdog_trips"].as_u64()).filter(|n| *n > 0) {
+    if let Some((n, sup)) = p.get("supply").and_then(|s| Some((s["watchdog_trips"].as_u64()?, s))).filter(|(n, _)| *n > 0) {
+        let frames = sup["watchdog_frame_trips"].as_u64().unwrap_or(0);
+        let cause = match (frames, n - frames.min(n)) {
+            (0, _) => "the time watchdog: no command reached supply-proc within its window".to_string(),
+            (_, 0) => "the frame watchdog: the commands stopped answering the DAQ's frames".to_string(),
+            (f, t) => format!("{f} by the frame watchdog (commands stopped answering the DAQ's frames), {t} by the time watchdog (no command within its window)"),
+        };
         w.push(format!(
-            "supply-proc's watchdog tripped {n} time(s): every output was at 0 A from the trip on, so the tracking figures above are not the controller's (supply-proc's log names the cause; `smactl reset` clears a latched fault in a running rig)"
+            "supply-proc's watchdog tripped {n} time(s), {cause}; a process held off the CPU (a refusal above, or a stall: see max dt) is the usual reason. Every output was at 0 A from the trip on, so the tracking figures above are not the controller's (`smactl reset` clears a latched fault in a running rig)"
         ));
     }
     w
@@ -376,13 +390,13 @@ mod tests {
         let p: serde_json::Map<String, Value> = serde_json::from_str(
             r#"{"ctrl0": {"compute_p50_ns": 127000, "channels": [0, 64], "stats": {"ticks": 1000, "deadline_misses": 440}},
                 "ctrl1": {"compute_p50_ns": 30000, "channels": [64, 64], "stats": {"ticks": 1000, "deadline_misses": 0}},
-                "supply": {"watchdog_trips": 1}}"#,
+                "supply": {"watchdog_trips": 1, "watchdog_frame_trips": 1}}"#,
         )
         .unwrap();
         let w = warnings(&p, &cfg);
         assert_eq!(w.len(), 2, "{w:?}");
         assert!(w[0].starts_with("ctrl0's control work for channels 0..64 takes 127.0 us per tick at p50, 127 % of the 100 us period (44 % of its commands late)"), "{}", w[0]);
-        assert!(w[1].contains("watchdog tripped 1 time(s)"), "{}", w[1]);
+        assert!(w[1].contains("watchdog tripped 1 time(s), the frame watchdog"), "{}", w[1]);
         // at 1 kHz the same work fits, and a run without a trip says nothing
         cfg.run.rate_hz = 1000.0;
         let p: serde_json::Map<String, Value> = serde_json::from_str(
@@ -390,5 +404,23 @@ mod tests {
         )
         .unwrap();
         assert!(warnings(&p, &cfg).is_empty());
+    }
+
+    #[test]
+    fn refused_real_time_settings_give_one_line_per_process_with_the_fix() {
+        let cfg = Config::default();
+        let fifo = "SCHED_FIFO priority 78 refused (OS(1)): grant CAP_SYS_NICE (setpriv --ambient-caps +sys_nice, or AmbientCapabilities= in the unit) or raise the real-time priority limit (ulimit -r, LimitRTPRIO=)";
+        let lock = "mlockall refused (EPERM): grant CAP_IPC_LOCK";
+        let p: serde_json::Map<String, Value> = serde_json::from_value(serde_json::json!({
+            "daq": {"rt": {"fifo": false, "problems": [lock, fifo]}},
+            "ctrl0": {"rt": {"fifo": true, "problems": []}, "stats": {}},
+            "logger": {"rt": {"problems": [fifo]}},
+            "supply": {"watchdog_trips": 0}
+        }))
+        .unwrap();
+        let w = warnings(&p, &cfg);
+        assert_eq!(w.len(), 2, "{w:?}");
+        assert_eq!(w[0], format!("daq: real-time setup refused, it ran without: {lock}; {fifo}"));
+        assert!(w[1].starts_with("logger: real-time setup refused") && w[1].contains("CAP_SYS_NICE"), "{}", w[1]);
     }
 }
