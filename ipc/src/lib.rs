@@ -113,6 +113,22 @@ pub enum IpcError {
         /// iceoryx2's error.
         why: String,
     },
+    /// The pipeline's files belong to a user this process may not act as.
+    #[error(
+        "service `{service}`: the pipeline's IPC root `{root}` (owner uid {owner}, mode {mode:03o}) is not open to this user (uid {uid}): run as its owner, or as a member of its group when the services grant it"
+    )]
+    Access {
+        /// The node or service being opened.
+        service: String,
+        /// `ipc.root`.
+        root: String,
+        /// Its owner.
+        owner: u32,
+        /// Its permission bits.
+        mode: u32,
+        /// This process's user.
+        uid: u32,
+    },
     /// Any other failure to open a node, service or port.
     #[error("service `{service}`: cannot open: {why}")]
     Open {
@@ -220,7 +236,26 @@ pub fn node(cfg: &IpcConfig, name: &str) -> Result<Node<Svc>, IpcError> {
         .config(&ic)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Svc>()
-        .map_err(|e| IpcError::Open { service: name.to_string(), why: format!("cannot create the iceoryx2 node: {e:?}") })
+        .map_err(|e| {
+            access_denied(cfg, name)
+                .unwrap_or_else(|| IpcError::Open { service: name.to_string(), why: format!("cannot create the iceoryx2 node: {e:?}") })
+        })
+}
+
+/// When the IPC root exists but this user may not write into it (another user's pipeline),
+/// the error that says so; iceoryx2 itself reports only an internal error.
+fn access_denied(cfg: &IpcConfig, name: &str) -> Option<IpcError> {
+    use nix::unistd::{access, AccessFlags};
+    use std::os::unix::fs::MetadataExt;
+    let m = std::fs::metadata(&cfg.root).ok()?;
+    access(cfg.root.as_str(), AccessFlags::W_OK | AccessFlags::X_OK).err()?;
+    Some(IpcError::Access {
+        service: name.to_string(),
+        root: cfg.root.clone(),
+        owner: m.uid(),
+        mode: m.mode() & 0o7777,
+        uid: nix::unistd::geteuid().as_raw(),
+    })
 }
 
 /// Queue depth of every subscriber at rates up to 2.56 kHz: a subscriber (the logger, or a
