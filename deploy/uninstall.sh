@@ -9,5 +9,5 @@ systemctl daemon-reload || true
 for b in smactl daq-proc ctrl-proc supply-proc logger-proc; do
     rm -f "/usr/local/bin/$b"
 done
-rm -rf /usr/local/share/doc/sma
-echo "removed; kept /etc/sma (config) and /var/lib/sma (saved models)"
+rm -rf /usr/local/share/doc/sma /etc/tmpfiles.d/sma.conf /etc/udev/rules.d/60-sma.rules
+echo "removed; kept /etc/sma (config), /var/lib/sma (saved models) and the user sma (userdel sma removes it)"

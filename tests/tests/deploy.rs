@@ -43,9 +43,45 @@ fn every_unit_passes_systemd_analyze_verify() {
     assert!(out.status.success() && ours.is_empty(), "systemd-analyze verify: {}\n{err}", out.status);
     for n in ["sma-supply.service", "sma-daq.service", "sma-logger.service", "sma-ctrl@0.service"] {
         let t = std::fs::read_to_string(dir.path().join(n)).unwrap();
-        for key in ["Type=notify", "WatchdogSec=", "Restart=on-failure", "RemoveIPC=no", "LimitMEMLOCK=", "/etc/sma/rig.toml"] {
+        for key in [
+            "Type=notify",
+            "WatchdogSec=",
+            "Restart=on-failure",
+            "RemoveIPC=no",
+            "LimitMEMLOCK=",
+            "/etc/sma/rig.toml",
+            "User=sma",
+            "NoNewPrivileges=yes",
+            "ProtectSystem=strict",
+        ] {
             assert!(t.contains(key), "{n} lacks {key}");
         }
+        // only the loops get privileges, and only the two they need
+        let caps = t.lines().find(|l| l.starts_with("AmbientCapabilities=")).unwrap_or("AmbientCapabilities=");
+        let expected = if n == "sma-logger.service" { "AmbientCapabilities=" } else { "AmbientCapabilities=CAP_SYS_NICE CAP_IPC_LOCK" };
+        assert_eq!(caps, expected, "{n}");
+    }
+}
+
+#[test]
+fn every_unit_rates_at_most_2_5_in_systemd_analyze_security() {
+    for e in std::fs::read_dir(units_dir()).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().and_then(|x| x.to_str()) != Some("service") {
+            continue;
+        }
+        let out = Command::new("systemd-analyze").args(["security", "--offline=yes"]).arg(&p).output().expect("systemd-analyze");
+        let text = String::from_utf8_lossy(&out.stdout);
+        // "-> Overall exposure level for sma-supply.service: 1.6 OK"
+        let level: f64 = text
+            .lines()
+            .find_map(|l| l.split("Overall exposure level for ").nth(1))
+            .and_then(|rest| rest.split(": ").nth(1))
+            .and_then(|v| v.split_whitespace().next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("no exposure level for {}:\n{text}\n{}", p.display(), String::from_utf8_lossy(&out.stderr)));
+        println!("{}: {level}", p.display());
+        assert!(level <= 2.5, "{}: exposure {level}", p.display());
     }
 }
 
