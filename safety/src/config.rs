@@ -17,11 +17,23 @@ pub struct SafetyConfig {
     /// simulated rig's full stroke (lever 4 x 4 % strain x 200 mm = 32 mm), which only a
     /// wrong reading exceeds; set your rig's safe stroke here.
     pub y_max_m: f64,
+    /// Highest temperature (C) supply-proc's own model of a wire may reach (the independent
+    /// thermal guard, `[safety.thermal]`); a reset needs every channel `reset_margin_c` below.
+    pub t_wire_max_c: f64,
+    /// The independent thermal guard's model.
+    pub thermal: crate::thermal::ThermalConfig,
 }
 
 impl Default for SafetyConfig {
     fn default() -> Self {
-        SafetyConfig { t_hat_max_c: 120.0, reset_margin_c: 10.0, y_min_m: -0.003, y_max_m: 0.032 }
+        SafetyConfig {
+            t_hat_max_c: 120.0,
+            reset_margin_c: 10.0,
+            y_min_m: -0.003,
+            y_max_m: 0.032,
+            t_wire_max_c: 150.0,
+            thermal: crate::thermal::ThermalConfig::default(),
+        }
     }
 }
 
@@ -53,6 +65,14 @@ impl SafetyConfig {
         if !(self.y_min_m.is_finite() && self.y_max_m.is_finite() && self.y_min_m < self.y_max_m) {
             return Err(("y_max_m", "the stroke limits must be numbers with y_min_m < y_max_m"));
         }
+        if !(self.t_wire_max_c.is_finite() && self.t_wire_max_c - self.reset_margin_c > 40.0) {
+            return Err(("t_wire_max_c", "must be a temperature (C) at least 40 K above ambient after the reset margin"));
+        }
+        self.thermal.validate().map_err(|(k, why)| match k {
+            "alpha_per_s" => ("thermal.alpha_per_s", why),
+            "beta_k_per_a2s" => ("thermal.beta_k_per_a2s", why),
+            _ => ("thermal.ambient_c", why),
+        })?;
         Ok(())
     }
 }

@@ -17,13 +17,19 @@
 //!   complete tick, with the command a period overdue, trip [`Fault::Watchdog`]: the frames
 //!   arrive, so the machine runs but the controller does not answer.
 //! - **Latch.** Any fault holds every output at 0 A until a reset clears it.
+//! - **Independent thermal guard** ([`crate::thermal`]). Before each write, the currents
+//!   about to flow advance supply-proc's own model of every wire over the coming period; a
+//!   channel past `safety.t_wire_max_c` trips [`Fault::WireHot`] and the write is 0 A. It
+//!   needs nothing from the controller.
 //! - **Reset.** Clears only the faults whose cause is gone: commands arriving again, every
 //!   channel's estimate below `t_hat_max_c - reset_margin_c`, every displacement back inside
-//!   the stroke. [`Fault::PeerLost`] is never cleared by a reset.
+//!   the stroke, every modelled wire below `t_wire_max_c - reset_margin_c`.
+//!   [`Fault::PeerLost`] is never cleared by a reset.
 //!
 //! Both watchdogs arm only after `warmup_ticks` applied ticks (iceoryx2 connects lazily, and
 //! the first ticks are slow).
 
+use crate::thermal::{ThermalGuard, ThermalParams};
 use crate::SafetyConfig;
 use sma_wire::{Fault, FaultSet, MAX_CHANNELS};
 use std::ops::Range;
@@ -118,6 +124,15 @@ pub enum Trip {
         /// Since that tick's output (ns).
         since_apply_ns: u64,
     },
+    /// supply-proc's model of a wire past `safety.t_wire_max_c`.
+    WireHot {
+        /// Channel.
+        channel: usize,
+        /// The modelled temperature (C).
+        model_c: f64,
+        /// The tick whose currents would have carried it there.
+        seq: u64,
+    },
     /// No complete command in time.
     WatchdogTime {
         /// The tick last seen, if any.
@@ -135,6 +150,7 @@ impl Trip {
         match self {
             Trip::OverTemp { .. } => Fault::OverTemp,
             Trip::Stroke { .. } => Fault::Stroke,
+            Trip::WireHot { .. } => Fault::WireHot,
             Trip::WatchdogFrames { .. } | Trip::WatchdogTime { .. } => Fault::Watchdog,
         }
     }
@@ -162,6 +178,8 @@ pub struct TripCounts {
     pub over_temp: u64,
     /// Stroke guard trips.
     pub stroke: u64,
+    /// Independent thermal guard trips.
+    pub wire_hot: u64,
     /// Reset requests that cleared something.
     pub resets_cleared: u64,
     /// Reset requests that kept something latched.
@@ -185,6 +203,9 @@ pub struct SafetyCore {
     last_y: [f64; MAX_CHANNELS],
     n: usize,
     counts: TripCounts,
+    thermal: Option<ThermalGuard>,
+    /// When the wire model was last advanced (ns).
+    model_ns: u64,
 }
 
 impl SafetyCore {
@@ -205,7 +226,36 @@ impl SafetyCore {
             last_y: [0.0; MAX_CHANNELS],
             n: n.min(MAX_CHANNELS),
             counts: TripCounts::default(),
+            thermal: None,
+            model_ns: now_ns,
         }
+    }
+
+    /// With the independent thermal guard, its parameters resolved for this backend.
+    pub fn with_thermal(mut self, p: ThermalParams) -> SafetyCore {
+        self.thermal = Some(ThermalGuard::new(p, self.n));
+        self
+    }
+
+    /// The wire model, when the guard runs.
+    pub fn thermal(&self) -> Option<&ThermalGuard> {
+        self.thermal.as_ref()
+    }
+
+    /// Before tick `seq`'s write: `amps` flowed per channel over the last `dt_s`
+    /// ([`crate::thermal::flowing`]) and `next` is about to be written (0 A while a fault is
+    /// latched). Advance the wire model, and trip [`Fault::WireHot`] if any channel could be
+    /// above `t_wire_max_c` by the next check; the caller then writes 0 A instead. `now_ns`
+    /// stamps the step for a reset's cooling.
+    pub fn wire_model(&mut self, seq: u64, amps: &[f64], next: &[f64], dt_s: f64, now_ns: u64) -> Option<Trip> {
+        let g = self.thermal.as_mut()?;
+        self.model_ns = now_ns;
+        let (channel, model_c) = g.step_ahead(amps, next, dt_s);
+        if g.too_hot(model_c) && self.faults.insert(Fault::WireHot) {
+            self.counts.wire_hot += 1;
+            return Some(Trip::WireHot { channel, model_c, seq });
+        }
+        None
     }
 
     /// The latched faults.
@@ -357,6 +407,16 @@ impl SafetyCore {
         }
         if self.faults.contains(Fault::Stroke) && self.last_y[..n].iter().any(|y| !self.limits.stroke_ok(*y)) {
             refused.insert(Fault::Stroke);
+        }
+        if let Some(g) = self.thermal.as_mut() {
+            // the outputs have been at 0 A since the last model step (no tick: no write)
+            if !self.faults.is_empty() {
+                g.cool(now_ns.saturating_sub(self.model_ns) as f64 * 1e-9);
+                self.model_ns = now_ns;
+            }
+            if self.faults.contains(Fault::WireHot) && !g.cool_enough() {
+                refused.insert(Fault::WireHot);
+            }
         }
         if self.faults.contains(Fault::PeerLost) {
             refused.insert(Fault::PeerLost);
@@ -603,5 +663,67 @@ mod tests {
         c.wait_timed_out(21 * MS, 30 * MS, 30 * MS);
         c.check_watchdogs(30 * MS, Some(19));
         assert_eq!(c.next_deadline(30 * MS, 19 * MS), 31 * MS, "tripped: idle waits");
+    }
+
+    fn thermal() -> ThermalParams {
+        // water-like cooling, the 0.508 mm wire's heating, the default limit
+        ThermalParams { alpha_per_s: 15.0, beta_k_per_a2s: 4.51, ambient_c: 20.0, t_max_c: 150.0, reset_below_c: 140.0 }
+    }
+
+    #[test]
+    fn the_thermal_guard_trips_on_current_alone_whatever_the_estimate_says() {
+        // a controller reporting a cool wire (T_hat 20 C) while commanding 30 A: the
+        // estimate guard is content, the wire model is not
+        let mut c = running().with_thermal(thermal());
+        let amps = [30.0; 4];
+        let mut tripped_at = None;
+        for k in 20..200 {
+            assert_eq!(c.check_command(k, 0..4, &[20.0; MAX_CHANNELS], &[0.01; MAX_CHANNELS]), None);
+            if let Some(t) = c.wire_model(k, &amps, &[], 1e-3, (k + 1) * MS) {
+                assert!(matches!(t, Trip::WireHot { model_c, .. } if model_c > 150.0 && model_c < 155.0), "{t:?}");
+                assert_eq!(t.fault(), Fault::WireHot);
+                tripped_at = Some(k);
+                break;
+            }
+            c.applied(k, (k + 1) * MS);
+        }
+        // 150 C at 30 A from 20 C after 43.8 ms (the lumped balance): tick 20 + 43
+        assert_eq!(tripped_at, Some(63));
+        assert!(!c.allows_output());
+        assert_eq!(c.counts().wire_hot, 1);
+        // latched: 0 A from now on, and a second crossing does not log again
+        assert_eq!(c.wire_model(64, &amps, &[], 1e-3, 65 * MS), None);
+    }
+
+    #[test]
+    fn a_reset_clears_the_wire_fault_only_once_the_model_has_cooled_below_the_margin() {
+        let mut c = running().with_thermal(thermal());
+        let mut k = 20;
+        while c.wire_model(k, &[30.0; 4], &[], 1e-3, (k + 1) * MS).is_none() {
+            k += 1;
+        }
+        let t0 = (k + 1) * MS;
+        // commands keep arriving (the watchdog is content); the model cools at 0 A
+        let a = c.reset(t0 + MS);
+        assert!(a.refused.contains(Fault::WireHot) && a.latched.contains(Fault::WireHot), "{a:?}");
+        // from 150 C to 140 C at alpha 15: ln(130/120)/15 = 5.3 ms
+        let a = c.reset(t0 + 4 * MS);
+        assert!(a.refused.contains(Fault::WireHot), "{a:?}");
+        let a = c.reset(t0 + 7 * MS);
+        assert!(a.cleared.contains(Fault::WireHot) && c.allows_output(), "{a:?}");
+        assert!(c.thermal().unwrap().hottest_c() < 140.0);
+    }
+
+    #[test]
+    fn normal_currents_never_trip_the_thermal_guard() {
+        // 20 A held for a minute settles at 20 + 4.51 x 400 / 15 = 140 C: under the limit
+        let mut c = running().with_thermal(thermal());
+        for k in 20..60_020 {
+            assert_eq!(c.wire_model(k, &[20.0; 4], &[20.0; 4], 1e-3, (k + 1) * MS), None);
+        }
+        // (peak: the settled 140.27 C plus the look-ahead of one more millisecond at 20 A)
+        assert!((c.thermal().unwrap().peak_c() - 140.27 - 4.51 * 400.0 * 1e-3).abs() < 0.01, "{}", c.thermal().unwrap().peak_c());
+        // without the guard configured nothing runs
+        assert_eq!(running().wire_model(20, &[1e6; 4], &[1e6; 4], 1.0, 21 * MS), None);
     }
 }

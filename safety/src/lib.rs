@@ -6,8 +6,10 @@
 
 pub mod config;
 pub mod core;
+pub mod thermal;
 pub mod validate;
 
 pub use crate::core::{ResetAnswer, SafetyCore, Timing, Trip, TripCounts};
 pub use config::SafetyConfig;
+pub use thermal::{ThermalConfig, ThermalGuard, ThermalParams};
 pub use validate::Rejections;

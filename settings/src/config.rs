@@ -362,6 +362,13 @@ impl Config {
             if self.run.clock != ClockMode::Realtime {
                 return Err(err(f, "run.clock", "a hardware backend runs in real time: set clock = \"realtime\""));
             }
+            if self.safety.thermal.enabled && self.safety.thermal.alpha_per_s.is_none() {
+                return Err(err(
+                    f,
+                    "safety.thermal.alpha_per_s",
+                    "a hardware backend needs the thermal guard's cooling rate: 0.7 of the alpha `smactl calibrate` reads on this rig (or safety.thermal.enabled = false)",
+                ));
+            }
         }
         if self.ipc.prefix.is_empty() || self.ipc.prefix.contains('/') {
             return Err(err(f, "ipc.prefix", "must be a non-empty file-name prefix"));
@@ -370,6 +377,28 @@ impl Config {
             return Err(err(f, "ipc.queue_s", "must be a time in seconds, above 0 and at most 10"));
         }
         Ok(())
+    }
+
+    /// The independent thermal guard's parameters for this run (None when it is off): the
+    /// simulated rig's medium gives the default cooling rate (0.7 of the paper's Table 1
+    /// alpha; water at 0.415 m/s takes 0.347 m/s's) and ambient, a hardware backend its
+    /// configured values (validated to be there).
+    pub fn thermal_params(&self) -> Option<sma_safety::ThermalParams> {
+        let t = &self.safety.thermal;
+        if !t.enabled {
+            return None;
+        }
+        let sim = self.hw.backend == sma_hw::Backend::Sim;
+        let table1 = || self.rig.medium.table1().or(sma_plant::Medium::Water0347.table1()).map(|(a, _)| 0.7 * a).unwrap_or(0.04);
+        let alpha_per_s = t.alpha_per_s.unwrap_or_else(table1);
+        let ambient_c = t.ambient_c.unwrap_or(if sim { self.rig.t_inf } else { 25.0 });
+        Some(sma_safety::ThermalParams {
+            alpha_per_s,
+            beta_k_per_a2s: t.beta_k_per_a2s,
+            ambient_c,
+            t_max_c: self.safety.t_wire_max_c,
+            reset_below_c: self.safety.t_wire_max_c - self.safety.reset_margin_c,
+        })
     }
 
     /// Channel ranges of the controller instances (one over all channels when none are given).

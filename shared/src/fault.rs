@@ -18,11 +18,14 @@ pub enum Fault {
     OverTemp = 4,
     /// A channel's measured displacement left `[safety.y_min_m, safety.y_max_m]`.
     Stroke = 8,
+    /// supply-proc's own model of a wire, driven by the current it writes, went above
+    /// `safety.t_wire_max_c` (the independent thermal guard).
+    WireHot = 16,
 }
 
 impl Fault {
     /// Every fault, in bit order.
-    pub const ALL: [Fault; 4] = [Fault::Watchdog, Fault::PeerLost, Fault::OverTemp, Fault::Stroke];
+    pub const ALL: [Fault; 5] = [Fault::Watchdog, Fault::PeerLost, Fault::OverTemp, Fault::Stroke, Fault::WireHot];
 
     /// Its bit.
     pub const fn bit(self) -> u32 {
@@ -36,6 +39,7 @@ impl Fault {
             Fault::PeerLost => "peer lost",
             Fault::OverTemp => "over-temperature",
             Fault::Stroke => "stroke limit",
+            Fault::WireHot => "wire hot (thermal model)",
         }
     }
 }

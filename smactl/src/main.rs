@@ -84,6 +84,15 @@ fn print_summary(res: &SimResult) {
             );
         }
     }
+    if let Some(g) = &res.thermal_guard {
+        match g.trip {
+            None => println!("thermal guard: hottest modelled wire {:.0} C of {:.0}", g.peak_c, g.t_wire_max_c),
+            Some((k, ch, t)) => println!(
+                "thermal guard TRIPPED at tick {k}: channel {ch}'s modelled wire {t:.0} C > {:.0}; every output at 0 A from then on",
+                g.t_wire_max_c
+            ),
+        }
+    }
 }
 
 fn run() -> anyhow::Result<()> {

@@ -80,6 +80,20 @@ pub struct SimResult {
     pub sim_speed_x_realtime: f64,
     /// Per channel.
     pub channels: Vec<ChannelResult>,
+    /// The independent thermal guard as supply-proc runs it (none when it is off).
+    pub thermal_guard: Option<GuardResult>,
+}
+
+/// What the independent thermal guard saw over a run.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct GuardResult {
+    /// The hottest modelled wire (C).
+    pub peak_c: f64,
+    /// The limit (C): `safety.t_wire_max_c`.
+    pub t_wire_max_c: f64,
+    /// The trip, if it tripped: tick, channel, modelled temperature (C). From then on every
+    /// output is 0 A, as supply-proc writes it.
+    pub trip: Option<(u64, usize, f64)>,
 }
 
 /// Observer of every tick (trace writers, recorders, tests).
@@ -235,6 +249,11 @@ pub struct Loop {
     k: u64,
     /// Optional recording of every tick.
     pub recorder: Option<SimRecorder>,
+    /// supply-proc's independent thermal guard, run on the same currents.
+    guard: Option<sma_safety::ThermalGuard>,
+    guard_amps: Vec<f64>,
+    guard_next: Vec<f64>,
+    guard_trip: Option<(u64, usize, f64)>,
 }
 
 impl Loop {
@@ -254,6 +273,10 @@ impl Loop {
             outs: vec![TickOutput::default(); n],
             k: 0,
             recorder: None,
+            guard: cfg.thermal_params().map(|p| sma_safety::ThermalGuard::new(p, n)),
+            guard_amps: vec![0.0; n],
+            guard_next: vec![0.0; n],
+            guard_trip: None,
         })
     }
 
@@ -276,6 +299,27 @@ impl Loop {
             let out = c.tick(self.samples[ch].y, self.samples[ch].i, &self.reference, t, ch);
             self.outs[ch] = out;
             self.rig.set_current(ch, out.i_cmd);
+        }
+        if let Some(g) = self.guard.as_mut() {
+            // as supply-proc: the current flowing (measured, else written) over the coming
+            // period; past the limit every output is 0 A for good
+            let latched = self.guard_trip.is_some();
+            for (ch, a) in self.guard_amps.iter_mut().enumerate() {
+                let written = if latched { 0.0 } else { self.outs[ch].i_cmd };
+                *a = sma_safety::thermal::flowing(written, self.samples[ch].i);
+            }
+            for (w, o) in self.guard_next.iter_mut().zip(&self.outs) {
+                *w = if latched { 0.0 } else { o.i_cmd };
+            }
+            let (ch, model_c) = g.step_ahead(&self.guard_amps, &self.guard_next, dt);
+            if !latched && g.too_hot(model_c) {
+                self.guard_trip = Some((self.k, ch, model_c));
+            }
+            if self.guard_trip.is_some() {
+                for ch in 0..self.outs.len() {
+                    self.rig.set_current(ch, 0.0);
+                }
+            }
         }
         if let Some(r) = self.recorder.as_mut() {
             if let Err(e) = r.tick(self.k, t, &self.samples, &self.outs, self.cfg.rig.supply.volts_per_amp) {
@@ -418,6 +462,7 @@ pub fn run_recorded(cfg: &Config, sink: &mut dyn TickSink, record: Option<&std::
         score_from_s: cfg.run.score_from_s,
         sim_speed_x_realtime: n_ticks as f64 * dt / wall.max(1e-9),
         channels,
+        thermal_guard: lp.guard.as_ref().map(|g| GuardResult { peak_c: g.peak_c(), t_wire_max_c: g.params().t_max_c, trip: lp.guard_trip }),
     };
     Ok((res, lp))
 }

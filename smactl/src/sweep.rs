@@ -100,6 +100,11 @@ pub struct Row {
     /// Reference amplitude (mm; tracking rows).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ref_amplitude_mm: Option<f64>,
+    /// The independent thermal guard's hottest modelled wire (C; tracking rows).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub guard_peak_c: Option<f64>,
+    /// Whether the guard tripped (every output at 0 A from then on, as supply-proc would).
+    pub guard_tripped: bool,
     /// Run length and scored window (s).
     pub duration_s: f64,
     /// Control rate (Hz).
@@ -167,6 +172,8 @@ pub fn tracking_row(cfg: &Config, config: &str, reference: &str, freq: f64, ref_
         center_mm: None,
         duty: None,
         ref_amplitude_mm: Some(ref_amp_m * 1e3),
+        guard_peak_c: res.thermal_guard.map(|g| g.peak_c),
+        guard_tripped: res.thermal_guard.is_some_and(|g| g.trip.is_some()),
         duration_s: cfg.run.duration_s,
         rate_hz: cfg.run.rate_hz,
     })
@@ -269,6 +276,8 @@ fn limit_row(freq: f64, (amp, center, duty): (f64, f64, f64), duration_s: f64) -
         center_mm: Some(center * 1e3),
         duty: Some(duty),
         ref_amplitude_mm: None,
+        guard_peak_c: None,
+        guard_tripped: false,
         duration_s,
         rate_hz: 1e4,
     }
@@ -428,6 +437,18 @@ pub fn print(s: &Sweep) {
         let f = |x: Option<f64>| x.map(|v| format!("{v:.2}")).unwrap_or_else(|| "beyond the sweep".into());
         let (lag, rms) = if b.config == "limit" { ("-".to_string(), "-".to_string()) } else { (f(b.lag_45_hz), f(b.rms_25_hz)) };
         println!("{:<24} {:>8} {:>9} {:>10}", b.config, f(b.minus_3db_hz), lag, rms);
+    }
+    // supply-proc's independent thermal guard over the tracking rows (not the limit's
+    // open-loop square waves, which probe the rig, not a controller)
+    let peak = s.rows.iter().filter_map(|r| r.guard_peak_c).fold(f64::NAN, f64::max);
+    let tripped: Vec<String> = s.rows.iter().filter(|r| r.guard_tripped).map(|r| format!("{} {} {} Hz", r.config, r.reference, r.freq_hz)).collect();
+    if peak.is_finite() {
+        println!();
+        if tripped.is_empty() {
+            println!("thermal guard: no trip in the tracking rows, hottest modelled wire {peak:.0} C");
+        } else {
+            println!("thermal guard TRIPPED (every output at 0 A from then on) in: {}", tripped.join(", "));
+        }
     }
 }
 

@@ -300,8 +300,12 @@ pub fn print(report: &UpReport, cfg: &Config) {
             show(f(e, &["p999_us"]), 1),
             show(f(e, &["max_us"]), 1)
         );
+        let guard = match sup["wire_model_peak_c"].as_f64() {
+            Some(t) => format!(", thermal guard's hottest wire {t:.0} C of {:.0}", sup["t_wire_max_c"].as_f64().unwrap_or(f64::NAN)),
+            None => ", thermal guard off".to_string(),
+        };
         println!(
-            "supply: {} ticks applied, {} rejected/clamped commands, {} watchdog trips, outputs at 0 A on exit",
+            "supply: {} ticks applied, {} rejected/clamped commands, {} watchdog trips{guard}, outputs at 0 A on exit",
             sup["applied_ticks"],
             sup["rejected_nonfinite"].as_u64().unwrap_or(0)
                 + sup["clamped_negative"].as_u64().unwrap_or(0)
@@ -363,6 +367,11 @@ pub fn warnings(p: &serde_json::Map<String, Value>, cfg: &Config) -> Vec<String>
                 ));
             }
         }
+    }
+    if let Some(n) = p.get("supply").and_then(|s| s["wire_hot_trips"].as_u64()).filter(|n| *n > 0) {
+        w.push(format!(
+            "supply-proc's thermal guard tripped {n} time(s): its own model of a wire, driven by the current it wrote, passed safety.t_wire_max_c, whatever the controller's estimate said; every output was at 0 A from the trip on (supply-proc's log names the channel)"
+        ));
     }
     if let Some((n, sup)) = p.get("supply").and_then(|s| Some((s["watchdog_trips"].as_u64()?, s))).filter(|(n, _)| *n > 0) {
         let frames = sup["watchdog_frame_trips"].as_u64().unwrap_or(0);

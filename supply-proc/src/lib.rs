@@ -33,6 +33,12 @@ pub struct Summary {
     pub over_temp_trips: u64,
     /// Stroke-limit guard trips (safety.y_min_m / y_max_m).
     pub stroke_trips: u64,
+    /// Independent thermal guard trips (safety.t_wire_max_c).
+    pub wire_hot_trips: u64,
+    /// The hottest the guard's wire model got (C; null with the guard off).
+    pub wire_model_peak_c: Option<f64>,
+    /// The guard's limit (C).
+    pub t_wire_max_c: f64,
     /// Reset requests answered (cleared / refused).
     pub resets_cleared: u64,
     pub resets_refused: u64,
@@ -113,6 +119,11 @@ fn log_trip(trip: &Trip, lim: &sma_safety::SafetyConfig) {
             lim.y_min_m * 1e3,
             lim.y_max_m * 1e3
         ),
+        Trip::WireHot { channel, model_c, seq } => eprintln!(
+            "supply-proc: thermal guard: channel {channel}'s wire would reach {model_c:.1} C on supply-proc's own model (the current it writes and measures) > safety.t_wire_max_c = {} at tick {seq}: every output at 0 A, fault latched (smactl reset clears it once every modelled wire is below {})",
+            lim.t_wire_max_c,
+            lim.t_wire_max_c - lim.reset_margin_c
+        ),
         Trip::WatchdogFrames { daq_seq, last_applied, since_apply_ns } => eprintln!(
             "supply-proc: watchdog: DAQ frame {daq_seq} is out but no complete command since tick {last_applied} ({:.1} ms): every output at 0 A, fault latched",
             since_apply_ns as f64 / 1e6
@@ -151,6 +162,11 @@ pub struct SupplyStage<T: Transport> {
     safety: SafetyCore,
     hops: Hops,
     merged: [f64; MAX_CHANNELS],
+    /// What flows per channel by the thermal guard's reckoning: the measured current, or
+    /// without a current input the one about to be written.
+    model_amps: [f64; MAX_CHANNELS],
+    /// When the wire model last advanced (ns; 0: not yet).
+    model_ns: u64,
     // the tick being merged: which instances have answered it, and its stamps
     have: Vec<bool>,
     cur_seq: Option<u64>,
@@ -226,7 +242,13 @@ impl Process for SupplyProcess {
             realtime,
             period_ns: timing.period_ns,
             n_ticks: timing.n_ticks,
-            safety: SafetyCore::new(cfg.safety.clone(), timing, n, sma_os::now_ns()),
+            safety: {
+                let core = SafetyCore::new(cfg.safety.clone(), timing, n, sma_os::now_ns());
+                match cfg.thermal_params() {
+                    Some(p) => core.with_thermal(p),
+                    None => core,
+                }
+            },
             cmd_in,
             state_out,
             daq_in,
@@ -235,6 +257,8 @@ impl Process for SupplyProcess {
             outputs,
             hops: Hops::new(),
             merged: [0.0; MAX_CHANNELS],
+            model_amps: [0.0; MAX_CHANNELS],
+            model_ns: 0,
             have: vec![false; n_inst],
             cur_seq: None,
             cur_done: false,
@@ -261,6 +285,7 @@ impl<T: Transport> SupplyStage<T> {
     /// latched), publish what was applied.
     fn apply(&mut self, seq: u64, recv: u64) -> Result<(), StageError> {
         let n = self.n;
+        self.check_wires(seq);
         let allowed = self.safety.allows_output();
         let t_apply = if allowed {
             self.outputs.write(seq, &self.merged, n)?
@@ -288,6 +313,28 @@ impl<T: Transport> SupplyStage<T> {
         }
         self.state_out.send(&self.state)?;
         Ok(())
+    }
+
+    /// The independent thermal guard, before a write: the currents about to flow advance
+    /// the wire model over the coming period (in realtime, over the time since the last
+    /// step when that is longer: a stall holds the current on), and a wire that would pass
+    /// `safety.t_wire_max_c` latches the fault, so the write is 0 A.
+    fn check_wires(&mut self, seq: u64) {
+        let n = self.n;
+        let allowed = self.safety.allows_output();
+        for ch in 0..n {
+            let written = if allowed { self.merged[ch] } else { 0.0 };
+            self.model_amps[ch] = sma_safety::thermal::flowing(written, self.daq_frame.i_meas_a[ch]);
+        }
+        let now = sma_os::now_ns();
+        let period_s = self.period_ns as f64 * 1e-9;
+        let dt_s = if self.realtime && self.model_ns > 0 { period_s.max(now.saturating_sub(self.model_ns) as f64 * 1e-9) } else { period_s };
+        self.model_ns = now;
+        let next: &[f64] = if allowed { &self.merged[..n] } else { &[] };
+        if let Some(trip) = self.safety.wire_model(seq, &self.model_amps[..n], next, dt_s, now) {
+            self.outputs.zero();
+            log_trip(&trip, self.safety.limits());
+        }
     }
 
     /// Reset requests: clear each latched fault whose cause is gone.
@@ -462,6 +509,9 @@ impl<T: Transport> Stage<T> for SupplyStage<T> {
             watchdog_frame_trips: c.watchdog_frames,
             over_temp_trips: c.over_temp,
             stroke_trips: c.stroke,
+            wire_hot_trips: c.wire_hot,
+            wire_model_peak_c: self.safety.thermal().map(|g| g.peak_c()),
+            t_wire_max_c: self.safety.limits().t_wire_max_c,
             resets_cleared: c.resets_cleared,
             resets_refused: c.resets_refused,
             fault: self.safety.faults().bits(),

@@ -233,3 +233,34 @@ fn a_saved_model_warm_starts_a_controller() {
     println!("fig11 whole-run rms: cold {cold:.2} %, warm {warm:.2} %");
     assert!(warm < cold, "warm start {warm:.2} % should beat a clean start {cold:.2} %");
 }
+
+/// The independent thermal guard (docs/safety.md), as supply-proc runs it, in simulated
+/// time: it never trips in the paper's cases or fish-wave, and a controller that holds
+/// i_max (an unreachable reference) is cut before the rig's true wire temperature passes
+/// `safety.t_wire_max_c` + 5 K, in every medium at the paper's 100 Hz and at 1 kHz. (30 A
+/// held in water at 0.347 m/s and above settles at 108-115 C: there the guard lets it.)
+#[test]
+fn the_thermal_guard_stays_quiet_in_normal_running_and_cuts_a_wire_held_at_i_max() {
+    for name in ["fig8", "fig9", "fig10", "fig11", "fish-wave"] {
+        let r = run(name, |_| {});
+        let g = r.thermal_guard.expect("the guard runs by default");
+        println!("{name}: hottest modelled wire {:.1} C", g.peak_c);
+        assert!(g.trip.is_none(), "{name}: the guard tripped: {:?}", g.trip);
+    }
+    for medium in sma_plant::Medium::ALL {
+        for rate in [100.0, 1000.0] {
+            let r = run("fig11", |c| {
+                c.reference = sma_settings::config::ReferenceConfig::Constant { value: 40.0, units: sma_settings::config::Units::Mm };
+                c.rig.medium = medium;
+                c.run.rate_hz = rate;
+                c.run.duration_s = 5.0;
+                c.run.score_from_s = 0.0;
+            });
+            let g = r.thermal_guard.unwrap();
+            let t_true = r.channels[0].max_true_temp_c;
+            println!("{} at {rate} Hz, i_max held: true max {t_true:.1} C, guard {:?}", medium.name(), g.trip);
+            assert!(t_true <= g.t_wire_max_c + 5.0, "{} at {rate} Hz: the wire reached {t_true:.1} C", medium.name());
+            assert_eq!(r.channels[0].max_current_a, 30.0, "the controller did command i_max");
+        }
+    }
+}

@@ -142,3 +142,30 @@ fn the_stroke_guard_latches_zero_amps() {
     let last_on = amps.iter().rposition(|a| *a > 0.0).unwrap();
     assert!(last_on < 1000, "no current after the trip near the start (last nonzero at tick {last_on})");
 }
+
+/// A controller that keeps commanding i_max while its estimate says the wire is cool (here:
+/// an unreachable reference, and estimate and stroke limits it never reaches): the other
+/// guards never trip, supply-proc's own wire model does, within a tenth of a second in
+/// still air.
+fn lying_controller(c: &mut sma_settings::Config) {
+    c.reference = sma_settings::config::ReferenceConfig::Constant { value: 40.0, units: sma_settings::config::Units::Mm };
+    c.rig.medium = sma_plant::Medium::StillAir;
+    c.safety.t_hat_max_c = 1000.0;
+    // the wire contracts fully: keep the stroke guard out of it too
+    c.safety.y_max_m = 0.05;
+}
+
+#[test]
+fn the_independent_thermal_guard_stops_a_controller_that_heats_a_wire_it_reports_cool() {
+    let (sup, amps) = guarded_run("wirehot", |c| {
+        lying_controller(c);
+        c.run.duration_s = 5.0;
+        c.run.score_from_s = 0.0;
+    });
+    assert_eq!(sup["over_temp_trips"].as_u64(), Some(0), "{sup}");
+    assert_eq!(sup["wire_hot_trips"].as_u64(), Some(1), "{sup}");
+    assert_eq!(sup["fault"].as_u64(), Some(sma_wire::Fault::WireHot.bit() as u64), "latched to the end: {sup}");
+    let last_on = amps.iter().rposition(|a| *a > 0.0).expect("current flowed before the trip");
+    assert!(last_on < 10, "30 A in still air reaches the limit within 0.1 s (last nonzero output at tick {last_on})");
+    assert!(sup["wire_model_peak_c"].as_f64().unwrap() > sup["t_wire_max_c"].as_f64().unwrap());
+}
