@@ -244,13 +244,14 @@ impl SafetyCore {
 
     /// Before tick `seq`'s write: `amps` flowed per channel over the last `dt_s`
     /// ([`crate::thermal::flowing`]) and `next` is about to be written (0 A while a fault is
-    /// latched). Advance the wire model, and trip [`Fault::WireHot`] if any channel could be
-    /// above `t_wire_max_c` by the next check; the caller then writes 0 A instead. `now_ns`
-    /// stamps the step for a reset's cooling.
+    /// latched), until the next check a period from now. Advance the wire model, and trip
+    /// [`Fault::WireHot`] if any channel could be above `t_wire_max_c` by then; the caller
+    /// then writes 0 A instead. `now_ns` stamps the step for a reset's cooling.
     pub fn wire_model(&mut self, seq: u64, amps: &[f64], next: &[f64], dt_s: f64, now_ns: u64) -> Option<Trip> {
         let g = self.thermal.as_mut()?;
         self.model_ns = now_ns;
-        let (channel, model_c) = g.step_ahead(amps, next, dt_s);
+        let period_s = self.timing.period_ns as f64 * 1e-9;
+        let (channel, model_c) = g.step_ahead(amps, next, dt_s, period_s);
         if g.too_hot(model_c) && self.faults.insert(Fault::WireHot) {
             self.counts.wire_hot += 1;
             return Some(Trip::WireHot { channel, model_c, seq });

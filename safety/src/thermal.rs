@@ -109,22 +109,23 @@ impl ThermalGuard {
     /// hot); returns the hottest channel and its modelled temperature (C). One sweep
     /// without early exit.
     pub fn step(&mut self, amps: &[f64], dt_s: f64) -> (usize, f64) {
-        self.step_ahead(amps, &[], dt_s)
+        self.step_ahead(amps, &[], dt_s, 0.0)
     }
 
     /// As [`ThermalGuard::step`], and the temperature returned is where each wire could be
-    /// by the next check if `next[ch]` is written now: the step's result plus
-    /// `beta next^2 dt_s`, no cooling counted (a channel without an entry in `next` adds
-    /// nothing). At 100 Hz and 30 A in air that is 40 K a tick, which the measured current,
-    /// lagging behind the supply, does not show yet.
-    pub fn step_ahead(&mut self, amps: &[f64], next: &[f64], dt_s: f64) -> (usize, f64) {
+    /// by the next check, `ahead_s` from now, if `next[ch]` is written now: the step's result
+    /// plus `beta next^2 ahead_s`, no cooling counted (a channel without an entry in `next`
+    /// adds nothing). At 100 Hz and 30 A in air that is 40 K a tick, which the measured
+    /// current, lagging behind the supply, does not show yet. `dt_s` is the time that has
+    /// passed (a stall of the loop holds the current on, and counts); `ahead_s` is a period.
+    pub fn step_ahead(&mut self, amps: &[f64], next: &[f64], dt_s: f64, ahead_s: f64) -> (usize, f64) {
         if dt_s != self.cached_dt {
             self.cached_dt = dt_s;
             self.decay = (-self.p.alpha_per_s * dt_s).exp();
             self.gain = self.p.beta_k_per_a2s / self.p.alpha_per_s * (1.0 - self.decay);
         }
         let n = self.n.min(amps.len());
-        let ahead = self.p.beta_k_per_a2s * dt_s;
+        let ahead = self.p.beta_k_per_a2s * ahead_s;
         let sq = |a: f64| if a.is_finite() { a * a } else { f64::INFINITY };
         let (mut hot, mut hot_theta) = (0, f64::NEG_INFINITY);
         for (ch, (th, &a)) in self.theta[..n].iter_mut().zip(amps).enumerate() {

@@ -311,7 +311,7 @@ impl Loop {
             for (w, o) in self.guard_next.iter_mut().zip(&self.outs) {
                 *w = if latched { 0.0 } else { o.i_cmd };
             }
-            let (ch, model_c) = g.step_ahead(&self.guard_amps, &self.guard_next, dt);
+            let (ch, model_c) = g.step_ahead(&self.guard_amps, &self.guard_next, dt, dt);
             if !latched && g.too_hot(model_c) {
                 self.guard_trip = Some((self.k, ch, model_c));
             }

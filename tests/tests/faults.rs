@@ -146,6 +146,10 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
     }
     cfg.ipc = iso.ipc();
     cfg.pipeline.model_save_s = 1.0;
+    // the watchdogs are under test: the thermal guard is not, and on a loaded machine a
+    // stall during fish-wave's start-up burst (30 A held through it) can trip it, as it
+    // should (docs/safety.md)
+    cfg.safety.thermal.enabled = false;
     let models = dir.path().join("models");
     let models_s = models.display().to_string();
     let cfg_path = dir.path().join("faults.toml");
