@@ -231,15 +231,10 @@ impl IpcConfig {
 pub fn node(cfg: &IpcConfig, name: &str) -> Result<Node<Svc>, IpcError> {
     let ic = cfg.iceoryx()?;
     let nn: NodeName = name.try_into().map_err(|e| IpcError::Name { service: name.to_string(), why: format!("{e:?}") })?;
-    NodeBuilder::new()
-        .name(&nn)
-        .config(&ic)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Svc>()
-        .map_err(|e| {
-            access_denied(cfg, name)
-                .unwrap_or_else(|| IpcError::Open { service: name.to_string(), why: format!("cannot create the iceoryx2 node: {e:?}") })
-        })
+    NodeBuilder::new().name(&nn).config(&ic).signal_handling_mode(SignalHandlingMode::Disabled).create::<Svc>().map_err(|e| {
+        access_denied(cfg, name)
+            .unwrap_or_else(|| IpcError::Open { service: name.to_string(), why: format!("cannot create the iceoryx2 node: {e:?}") })
+    })
 }
 
 /// When the IPC root exists but this user may not write into it (another user's pipeline),

@@ -158,7 +158,11 @@ impl WireParams {
     /// The major curve's value at `x` in the given direction: martensite left on heating
     /// (`F_A`), austenite left on cooling (`G_M`).
     fn major(&self, heating: bool, x: f64) -> f64 {
-        if heating { self.f_a(x) } else { self.g_m(x) }
+        if heating {
+            self.f_a(x)
+        } else {
+            self.g_m(x)
+        }
     }
 
     /// The branch leaving `o` (x, xi) in the given direction towards the far end of the
@@ -202,7 +206,11 @@ impl WireParams {
         }
         let xi = if n == 0 {
             // on a major curve
-            if heating { self.f_a(x) } else { 1.0 - self.g_m(x) }
+            if heating {
+                self.f_a(x)
+            } else {
+                1.0 - self.g_m(x)
+            }
         } else {
             let o = open[n - 1];
             let (at_o, landing) = if n == open.len() { top } else { self.top(&open[..n], heating, w) };

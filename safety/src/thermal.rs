@@ -63,7 +63,11 @@ impl ThermalConfig {
 /// measurement (NaN: none), else the one written.
 #[inline]
 pub fn flowing(written_a: f64, measured_a: f64) -> f64 {
-    if measured_a.is_finite() { measured_a.max(0.0) } else { written_a }
+    if measured_a.is_finite() {
+        measured_a.max(0.0)
+    } else {
+        written_a
+    }
 }
 
 /// The guard's parameters once resolved against the run's backend.
@@ -97,7 +101,15 @@ pub struct ThermalGuard {
 impl ThermalGuard {
     /// `n` wires at ambient.
     pub fn new(p: ThermalParams, n: usize) -> ThermalGuard {
-        ThermalGuard { p, theta: [0.0; MAX_CHANNELS], n: n.min(MAX_CHANNELS), cached_dt: f64::NAN, decay: 1.0, gain: 0.0, peak_c: p.ambient_c }
+        ThermalGuard {
+            p,
+            theta: [0.0; MAX_CHANNELS],
+            n: n.min(MAX_CHANNELS),
+            cached_dt: f64::NAN,
+            decay: 1.0,
+            gain: 0.0,
+            peak_c: p.ambient_c,
+        }
     }
 
     /// The parameters in force.

@@ -64,7 +64,8 @@ fn main() -> anyhow::Result<()> {
             if model == RigModel::WideBand {
                 // the wide-band rig's bands, so the kinetics edits act on them
                 let (w, _) = c.rig.wire_for(0);
-                (c.rig.wire.m_f, c.rig.wire.m_s, c.rig.wire.a_s, c.rig.wire.a_f, c.rig.wire.c_stress) = (w.m_f, w.m_s, w.a_s, w.a_f, w.c_stress);
+                (c.rig.wire.m_f, c.rig.wire.m_s, c.rig.wire.a_s, c.rig.wire.a_f, c.rig.wire.c_stress) =
+                    (w.m_f, w.m_s, w.a_s, w.a_f, w.c_stress);
                 c.rig.temperatures = Some(sma_plant::Temperatures::Wire);
             }
             edit(&mut c);

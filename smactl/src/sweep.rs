@@ -441,7 +441,8 @@ pub fn print(s: &Sweep) {
     // supply-proc's independent thermal guard over the tracking rows (not the limit's
     // open-loop square waves, which probe the rig, not a controller)
     let peak = s.rows.iter().filter_map(|r| r.guard_peak_c).fold(f64::NAN, f64::max);
-    let tripped: Vec<String> = s.rows.iter().filter(|r| r.guard_tripped).map(|r| format!("{} {} {} Hz", r.config, r.reference, r.freq_hz)).collect();
+    let tripped: Vec<String> =
+        s.rows.iter().filter(|r| r.guard_tripped).map(|r| format!("{} {} {} Hz", r.config, r.reference, r.freq_hz)).collect();
     if peak.is_finite() {
         println!();
         if tripped.is_empty() {

@@ -328,7 +328,8 @@ impl<T: Transport> SupplyStage<T> {
         }
         let now = sma_os::now_ns();
         let period_s = self.period_ns as f64 * 1e-9;
-        let dt_s = if self.realtime && self.model_ns > 0 { period_s.max(now.saturating_sub(self.model_ns) as f64 * 1e-9) } else { period_s };
+        let dt_s =
+            if self.realtime && self.model_ns > 0 { period_s.max(now.saturating_sub(self.model_ns) as f64 * 1e-9) } else { period_s };
         self.model_ns = now;
         let next: &[f64] = if allowed { &self.merged[..n] } else { &[] };
         if let Some(trip) = self.safety.wire_model(seq, &self.model_amps[..n], next, dt_s, now) {

@@ -58,7 +58,10 @@ fn on_the_measured_rig_the_paper_law_overshoots_less_and_lags_as_the_paper_says(
     let (w, m) = (&wide.channels[0], &measured.channels[0]);
     let (rw, rm) = (w.amplitude_ratio.unwrap(), m.amplitude_ratio.unwrap());
     let lag = m.phase_lag_deg.unwrap();
-    println!("fig11 wide-band: rms {:.2} %, ratio {rw:.3}; measured: rms {:.2} %, ratio {rm:.3}, lag {lag:.1} deg", w.rms_error_pct_pp, m.rms_error_pct_pp);
+    println!(
+        "fig11 wide-band: rms {:.2} %, ratio {rw:.3}; measured: rms {:.2} %, ratio {rm:.3}, lag {lag:.1} deg",
+        w.rms_error_pct_pp, m.rms_error_pct_pp
+    );
     assert!(rm < rw - 0.2, "ratio {rm:.3} on the measured rig vs {rw:.3}");
     assert!((10.0..=45.0).contains(&lag), "lag {lag:.1} deg");
     assert!(m.rms_error_pct_pp < w.rms_error_pct_pp);
@@ -189,7 +192,9 @@ fn on_the_measured_rig_the_default_controller_beats_the_paper_law_in_every_misse
 fn calibration_on_paper_matched_presets_reproduces_table1_alpha() {
     use sma_plant::{Medium, RigParams, Variant};
     use smactl::calibrate::{calibrate, CalSettings, SimCal};
-    for (model, m) in MODELS.into_iter().flat_map(|model| [Medium::StillAir, Medium::VortexAir, Medium::Water0167, Medium::Water0347].map(|m| (model, m))) {
+    for (model, m) in
+        MODELS.into_iter().flat_map(|model| [Medium::StillAir, Medium::VortexAir, Medium::Water0167, Medium::Water0347].map(|m| (model, m)))
+    {
         let (a1, b1) = m.table1().unwrap();
         let mut io = SimCal::new(&RigParams { medium: m, variant: Variant::Paper, model, ..RigParams::default() }, 1000.0).unwrap();
         let r = calibrate(&mut io, CalSettings::default()).unwrap();
@@ -209,7 +214,8 @@ fn physics_preset_calibration_matches_the_design_study() {
     use sma_plant::{Medium, RigParams, Variant};
     use smactl::calibrate::{calibrate, CalSettings, SimCal};
     // (the design study simulated the wide-band rig)
-    let p = RigParams { medium: Medium::Water0347, variant: Variant::Physics, model: sma_plant::RigModel::WideBand, ..RigParams::default() };
+    let p =
+        RigParams { medium: Medium::Water0347, variant: Variant::Physics, model: sma_plant::RigModel::WideBand, ..RigParams::default() };
     let mut io = SimCal::new(&p, 1000.0).unwrap();
     let r = calibrate(&mut io, CalSettings::default()).unwrap();
     assert!((r.alpha - 39.0).abs() < 4.0, "alpha {}", r.alpha);

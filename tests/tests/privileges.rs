@@ -129,7 +129,12 @@ fn with_only_cap_sys_nice_and_cap_ipc_lock_the_loops_get_fifo_and_locked_memory_
             // `policy : 1` is SCHED_FIFO
             fifo = sched.lines().any(|l| l.starts_with("policy") && l.split(':').nth(1).map(str::trim) == Some("1"));
             let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-            locked_kb = status.lines().find(|l| l.starts_with("VmLck:")).and_then(|l| l.split_whitespace().nth(1)).and_then(|v| v.parse().ok()).unwrap_or(0);
+            locked_kb = status
+                .lines()
+                .find(|l| l.starts_with("VmLck:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(0);
             std::thread::sleep(Duration::from_millis(50));
         }
         assert!(fifo, "{name} (pid {pid}) is not under SCHED_FIFO");
