@@ -242,16 +242,18 @@ impl SafetyCore {
         self.thermal.as_ref()
     }
 
-    /// Before tick `seq`'s write: `amps` flowed per channel over the last `dt_s`
-    /// ([`crate::thermal::flowing`]) and `next` is about to be written (0 A while a fault is
-    /// latched), until the next check a period from now. Advance the wire model, and trip
-    /// [`Fault::WireHot`] if any channel could be above `t_wire_max_c` by then; the caller
-    /// then writes 0 A instead. `now_ns` stamps the step for a reset's cooling.
-    pub fn wire_model(&mut self, seq: u64, amps: &[f64], next: &[f64], dt_s: f64, now_ns: u64) -> Option<Trip> {
+    /// Before tick `seq`'s write of `written` (0 A instead while a fault is latched), with
+    /// `measured` the last measured currents (NaN: no current input) and `dt_s` the time
+    /// since the last check: advance the wire model ([`ThermalGuard::check`]), and trip
+    /// [`Fault::WireHot`] if any channel could be above `t_wire_max_c` by the next check a
+    /// period from now; the caller then writes 0 A instead. `now_ns` stamps the step for a
+    /// reset's cooling.
+    pub fn wire_model(&mut self, seq: u64, written: &[f64], measured: &[f64], dt_s: f64, now_ns: u64) -> Option<Trip> {
+        let written = if self.faults.is_empty() { written } else { &[] };
         let g = self.thermal.as_mut()?;
         self.model_ns = now_ns;
         let period_s = self.timing.period_ns as f64 * 1e-9;
-        let (channel, model_c) = g.step_ahead(amps, next, dt_s, period_s);
+        let (channel, model_c) = g.check(written, measured, dt_s, period_s);
         if g.too_hot(model_c) && self.faults.insert(Fault::WireHot) {
             self.counts.wire_hot += 1;
             return Some(Trip::WireHot { channel, model_c, seq });
@@ -680,7 +682,8 @@ mod tests {
         let mut tripped_at = None;
         for k in 20..200 {
             assert_eq!(c.check_command(k, 0..4, &[20.0; MAX_CHANNELS], &[0.01; MAX_CHANNELS]), None);
-            if let Some(t) = c.wire_model(k, &amps, &[], 1e-3, (k + 1) * MS) {
+            // 30 A measured flowing, nothing about to be written (no look-ahead)
+            if let Some(t) = c.wire_model(k, &[], &amps, 1e-3, (k + 1) * MS) {
                 assert!(matches!(t, Trip::WireHot { model_c, .. } if model_c > 150.0 && model_c < 155.0), "{t:?}");
                 assert_eq!(t.fault(), Fault::WireHot);
                 tripped_at = Some(k);
@@ -693,14 +696,14 @@ mod tests {
         assert!(!c.allows_output());
         assert_eq!(c.counts().wire_hot, 1);
         // latched: 0 A from now on, and a second crossing does not log again
-        assert_eq!(c.wire_model(64, &amps, &[], 1e-3, 65 * MS), None);
+        assert_eq!(c.wire_model(64, &[], &amps, 1e-3, 65 * MS), None);
     }
 
     #[test]
     fn a_reset_clears_the_wire_fault_only_once_the_model_has_cooled_below_the_margin() {
         let mut c = running().with_thermal(thermal());
         let mut k = 20;
-        while c.wire_model(k, &[30.0; 4], &[], 1e-3, (k + 1) * MS).is_none() {
+        while c.wire_model(k, &[], &[30.0; 4], 1e-3, (k + 1) * MS).is_none() {
             k += 1;
         }
         let t0 = (k + 1) * MS;
@@ -720,11 +723,11 @@ mod tests {
         // 20 A held for a minute settles at 20 + 4.51 x 400 / 15 = 140 C: under the limit
         let mut c = running().with_thermal(thermal());
         for k in 20..60_020 {
-            assert_eq!(c.wire_model(k, &[20.0; 4], &[20.0; 4], 1e-3, (k + 1) * MS), None);
+            assert_eq!(c.wire_model(k, &[20.0; 4], &[f64::NAN; 4], 1e-3, (k + 1) * MS), None);
         }
         // (peak: the settled 140.27 C plus the look-ahead of one more millisecond at 20 A)
         assert!((c.thermal().unwrap().peak_c() - 140.27 - 4.51 * 400.0 * 1e-3).abs() < 0.01, "{}", c.thermal().unwrap().peak_c());
         // without the guard configured nothing runs
-        assert_eq!(running().wire_model(20, &[1e6; 4], &[1e6; 4], 1.0, 21 * MS), None);
+        assert_eq!(running().wire_model(20, &[1e6; 4], &[f64::NAN; 4], 1.0, 21 * MS), None);
     }
 }

@@ -62,7 +62,7 @@ impl ThermalConfig {
 /// The current the guard reckons with on a channel: the measured one when there is a
 /// measurement (NaN: none), else the one written.
 #[inline]
-pub fn flowing(written_a: f64, measured_a: f64) -> f64 {
+fn flowing(written_a: f64, measured_a: f64) -> f64 {
     if measured_a.is_finite() {
         measured_a.max(0.0)
     } else {
@@ -121,28 +121,40 @@ impl ThermalGuard {
     /// hot); returns the hottest channel and its modelled temperature (C). One sweep
     /// without early exit.
     pub fn step(&mut self, amps: &[f64], dt_s: f64) -> (usize, f64) {
-        self.step_ahead(amps, &[], dt_s, 0.0)
+        let n = amps.len();
+        self.advance(n, |ch| amps[ch], |_| 0.0, dt_s, 0.0)
     }
 
-    /// As [`ThermalGuard::step`], and the temperature returned is where each wire could be
-    /// by the next check, `ahead_s` from now, if `next[ch]` is written now: the step's result
-    /// plus `beta next^2 ahead_s`, no cooling counted (a channel without an entry in `next`
-    /// adds nothing). At 100 Hz and 30 A in air that is 40 K a tick, which the measured
-    /// current, lagging behind the supply, does not show yet. `dt_s` is the time that has
-    /// passed (a stall of the loop holds the current on, and counts); `ahead_s` is a period.
-    pub fn step_ahead(&mut self, amps: &[f64], next: &[f64], dt_s: f64, ahead_s: f64) -> (usize, f64) {
+    /// The check a supply stage makes before a write. Over the last `dt_s` the current that
+    /// flowed is the measured one where `measured[ch]` is a number, else `written[ch]` (the
+    /// measurement carries the supply's own lag, so a controller's start-up burst is not
+    /// taken for a held current); `dt_s` is the time that has passed (a stall of the loop
+    /// holds the current on, and counts). The temperature returned is where each wire could
+    /// be by the next check, `ahead_s` from now, if `written[ch]` is written now: plus
+    /// `beta written^2 ahead_s`, no cooling counted (at 100 Hz and 30 A in air, 40 K a tick
+    /// that the lagging measurement does not show yet). An empty `written` is 0 A on every
+    /// channel (the outputs while a fault is latched).
+    pub fn check(&mut self, written: &[f64], measured: &[f64], dt_s: f64, ahead_s: f64) -> (usize, f64) {
+        let w = |ch: usize| written.get(ch).copied().unwrap_or(0.0);
+        let n = measured.len();
+        self.advance(n, |ch| flowing(w(ch), measured[ch]), w, dt_s, ahead_s)
+    }
+
+    /// Advance channels `0..n` by `dt_s` with `past(ch)` flowing; the hottest channel and
+    /// its temperature (C) with `next(ch)` written for `ahead_s` more.
+    fn advance(&mut self, n: usize, past: impl Fn(usize) -> f64, next: impl Fn(usize) -> f64, dt_s: f64, ahead_s: f64) -> (usize, f64) {
         if dt_s != self.cached_dt {
             self.cached_dt = dt_s;
             self.decay = (-self.p.alpha_per_s * dt_s).exp();
             self.gain = self.p.beta_k_per_a2s / self.p.alpha_per_s * (1.0 - self.decay);
         }
-        let n = self.n.min(amps.len());
+        let n = self.n.min(n);
         let ahead = self.p.beta_k_per_a2s * ahead_s;
         let sq = |a: f64| if a.is_finite() { a * a } else { f64::INFINITY };
         let (mut hot, mut hot_theta) = (0, f64::NEG_INFINITY);
-        for (ch, (th, &a)) in self.theta[..n].iter_mut().zip(amps).enumerate() {
-            *th = *th * self.decay + self.gain * sq(a);
-            let by_next = *th + next.get(ch).map_or(0.0, |&w| ahead * sq(w));
+        for (ch, th) in self.theta[..n].iter_mut().enumerate() {
+            *th = *th * self.decay + self.gain * sq(past(ch));
+            let by_next = if ahead_s > 0.0 { *th + ahead * sq(next(ch)) } else { *th };
             if !(by_next <= hot_theta) {
                 (hot, hot_theta) = (ch, by_next);
             }

@@ -251,8 +251,8 @@ pub struct Loop {
     pub recorder: Option<SimRecorder>,
     /// supply-proc's independent thermal guard, run on the same currents.
     guard: Option<sma_safety::ThermalGuard>,
-    guard_amps: Vec<f64>,
-    guard_next: Vec<f64>,
+    guard_written: Vec<f64>,
+    guard_measured: Vec<f64>,
     guard_trip: Option<(u64, usize, f64)>,
 }
 
@@ -274,8 +274,8 @@ impl Loop {
             k: 0,
             recorder: None,
             guard: cfg.thermal_params().map(|p| sma_safety::ThermalGuard::new(p, n)),
-            guard_amps: vec![0.0; n],
-            guard_next: vec![0.0; n],
+            guard_written: vec![0.0; n],
+            guard_measured: vec![0.0; n],
             guard_trip: None,
         })
     }
@@ -301,17 +301,13 @@ impl Loop {
             self.rig.set_current(ch, out.i_cmd);
         }
         if let Some(g) = self.guard.as_mut() {
-            // as supply-proc: the current flowing (measured, else written) over the coming
-            // period; past the limit every output is 0 A for good
+            // supply-proc's check before its write; past the limit every output is 0 A for good
             let latched = self.guard_trip.is_some();
-            for (ch, a) in self.guard_amps.iter_mut().enumerate() {
-                let written = if latched { 0.0 } else { self.outs[ch].i_cmd };
-                *a = sma_safety::thermal::flowing(written, self.samples[ch].i);
+            for ((w, m), (o, s)) in self.guard_written.iter_mut().zip(&mut self.guard_measured).zip(self.outs.iter().zip(&self.samples)) {
+                (*w, *m) = (o.i_cmd, s.i);
             }
-            for (w, o) in self.guard_next.iter_mut().zip(&self.outs) {
-                *w = if latched { 0.0 } else { o.i_cmd };
-            }
-            let (ch, model_c) = g.step_ahead(&self.guard_amps, &self.guard_next, dt, dt);
+            let written: &[f64] = if latched { &[] } else { &self.guard_written };
+            let (ch, model_c) = g.check(written, &self.guard_measured, dt, dt);
             if !latched && g.too_hot(model_c) {
                 self.guard_trip = Some((self.k, ch, model_c));
             }

@@ -162,9 +162,6 @@ pub struct SupplyStage<T: Transport> {
     safety: SafetyCore,
     hops: Hops,
     merged: [f64; MAX_CHANNELS],
-    /// What flows per channel by the thermal guard's reckoning: the measured current, or
-    /// without a current input the one about to be written.
-    model_amps: [f64; MAX_CHANNELS],
     /// When the wire model last advanced (ns; 0: not yet).
     model_ns: u64,
     // the tick being merged: which instances have answered it, and its stamps
@@ -257,7 +254,6 @@ impl Process for SupplyProcess {
             outputs,
             hops: Hops::new(),
             merged: [0.0; MAX_CHANNELS],
-            model_amps: [0.0; MAX_CHANNELS],
             model_ns: 0,
             have: vec![false; n_inst],
             cur_seq: None,
@@ -321,18 +317,12 @@ impl<T: Transport> SupplyStage<T> {
     /// `safety.t_wire_max_c` latches the fault, so the write is 0 A.
     fn check_wires(&mut self, seq: u64) {
         let n = self.n;
-        let allowed = self.safety.allows_output();
-        for ch in 0..n {
-            let written = if allowed { self.merged[ch] } else { 0.0 };
-            self.model_amps[ch] = sma_safety::thermal::flowing(written, self.daq_frame.i_meas_a[ch]);
-        }
         let now = sma_os::now_ns();
         let period_s = self.period_ns as f64 * 1e-9;
         let dt_s =
             if self.realtime && self.model_ns > 0 { period_s.max(now.saturating_sub(self.model_ns) as f64 * 1e-9) } else { period_s };
         self.model_ns = now;
-        let next: &[f64] = if allowed { &self.merged[..n] } else { &[] };
-        if let Some(trip) = self.safety.wire_model(seq, &self.model_amps[..n], next, dt_s, now) {
+        if let Some(trip) = self.safety.wire_model(seq, &self.merged[..n], &self.daq_frame.i_meas_a[..n], dt_s, now) {
             self.outputs.zero();
             log_trip(&trip, self.safety.limits());
         }
