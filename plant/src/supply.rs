@@ -186,7 +186,7 @@ impl Supply {
     }
 }
 
-/// Output capacitance for which 0 -> 20 A into the cold wire (0.92 ohm with its leads)
+/// Output capacitance for which 0 -> 20 A into the cold wire (0.91 ohm with its leads)
 /// rises 10-90 % in the paper's 0.054 s behind the 4 ms loop (test
 /// `step_to_20a_rises_10_to_90_in_about_54_ms`).
 pub const C_OUT_DEFAULT: f64 = 0.0264;

@@ -304,12 +304,12 @@ pub struct WireState {
     /// Effective temperature there.
     pub x_rm: f64,
     /// Return-point memory: the reversal points still open, oldest first, as (x, xi); the
-    /// last is where the current branch began.
+    /// last is where the current branch began. A wire starts on the major heating curve and
+    /// every reversal opens one point and every closed loop forgets two, so the current
+    /// branch heats exactly when an even number is open.
     pub reversals: [(f64, f64); MAX_REVERSALS],
     /// How many of `reversals` are open.
     pub open: usize,
-    /// Whether the current branch is heating.
-    pub heating: bool,
     /// Energy delivered (J): integral of Joule heating minus losses (for the energy audit).
     pub energy_in: f64,
     /// Joule heat delivered (J).
@@ -354,7 +354,6 @@ impl Wire {
             x_rm: x,
             reversals: [(0.0, 0.0); MAX_REVERSALS],
             open: 0,
-            heating: true,
             energy_in: 0.0,
             joule: 0.0,
         };
@@ -434,7 +433,7 @@ impl Wire {
         let x0 = (self.s.e + p.latent * xi0) / p.c - p.sigma(xi0) / p.c_stress;
         let heating = x0 > x_old;
         let memory = p.local_hysteresis_k;
-        if memory.is_some() && heating != self.s.heating && x0 != x_old {
+        if memory.is_some() && heating != (self.s.open % 2 == 0) && x0 != x_old {
             // a reversal: the current point opens the new branch
             if self.s.open == MAX_REVERSALS {
                 self.s.reversals.copy_within(2.., 0);
@@ -442,14 +441,15 @@ impl Wire {
             }
             self.s.reversals[self.s.open] = (x_old, xi0);
             self.s.open += 1;
-            self.s.heating = heating;
         }
         // Without memory each branch is the major curve scaled through the point where the
         // branch began (docs/plant.md section 2): with separated bands the divisor is 1 and
         // this is the Liang-Rogers branch; with overlapping bands it keeps the branch
         // continuous.
-        let f_ra = p.f_a(self.s.x_ra).max(1e-12);
-        let g_rm = p.g_m(self.s.x_rm).max(1e-12);
+        let (f_ra, g_rm) = match memory {
+            None => (p.f_a(self.s.x_ra).max(1e-12), p.g_m(self.s.x_rm).max(1e-12)),
+            Some(_) => (1.0, 1.0),
+        };
         let stack = &self.s.reversals[..self.s.open];
         let top = memory.map_or((0.0, 0.0), |w| p.top(stack, heating, w));
         let xi_of = |x: f64| -> f64 {
