@@ -14,20 +14,23 @@ use std::time::{Duration, Instant};
 const NOBODY: &str = "65534";
 const OTHER: &str = "65533";
 
-/// Dropping to another user needs root and util-linux's setpriv.
-fn can_drop_privileges() -> bool {
+/// What each test here needs: root and util-linux's setpriv to drop to another user (else
+/// None, and the test says it skipped), the serial lock, a directory the unprivileged user
+/// can write with an IPC prefix and root inside it, and the realtime config's path.
+fn unprivileged_setup(tag: &str) -> Option<(std::sync::MutexGuard<'static, ()>, tempfile::TempDir, Isolated, String)> {
     // /proc/self belongs to the process's effective user
     let root = std::fs::metadata("/proc/self").map(|m| m.uid() == 0).unwrap_or(false);
-    root && Command::new("setpriv").arg("--version").output().is_ok()
-}
-
-/// A directory the unprivileged user can write, and an IPC prefix and root inside it.
-fn open_dir(tag: &str) -> (tempfile::TempDir, Isolated) {
+    if !root || Command::new("setpriv").arg("--version").output().is_err() {
+        eprintln!("skipped: needs root and setpriv");
+        return None;
+    }
+    let serial = sma_tests::serial();
     let dir = tempfile::tempdir().unwrap();
     std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o777)).unwrap();
     let mut iso = Isolated::new(tag);
     iso.root = format!("{}/iox/", dir.path().display());
-    (dir, iso)
+    let cfg = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/fish-wave-realtime.toml");
+    Some((serial, dir, iso, cfg.to_str().unwrap().to_string()))
 }
 
 /// `smactl ARGS` as `user` holding exactly `caps` (e.g. "+sys_nice,+ipc_lock"; "-all": none).
@@ -44,10 +47,6 @@ fn as_user(user: &str, caps: &str, dir: &std::path::Path, args: &[&str], iso: &I
     c
 }
 
-fn config() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/fish-wave-realtime.toml")
-}
-
 /// Kills the run if the test fails before it ends (it runs under SCHED_FIFO).
 struct Run(Child);
 
@@ -60,14 +59,8 @@ impl Drop for Run {
 
 #[test]
 fn an_unprivileged_run_names_every_refused_real_time_setting_and_its_fix() {
-    if !can_drop_privileges() {
-        eprintln!("skipped: needs root and setpriv");
-        return;
-    }
-    let _serial = sma_tests::serial();
-    let (dir, iso) = open_dir("unpriv");
-    let cfg = config();
-    let cfg = cfg.to_str().unwrap();
+    let Some((_serial, dir, iso, cfg)) = unprivileged_setup("unpriv") else { return };
+    let cfg = cfg.as_str();
     let out = as_user(NOBODY, "-all", dir.path(), &["up", "--config", cfg, "--duration", "3"], &iso).output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "smactl up as an unprivileged user failed:\n{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
@@ -103,14 +96,8 @@ fn pid_of(name: &str, iso: &Isolated, deadline: Instant) -> Option<u32> {
 
 #[test]
 fn with_only_cap_sys_nice_and_cap_ipc_lock_the_loops_get_fifo_and_locked_memory_and_no_other_user_gets_in() {
-    if !can_drop_privileges() {
-        eprintln!("skipped: needs root and setpriv");
-        return;
-    }
-    let _serial = sma_tests::serial();
-    let (dir, iso) = open_dir("caps");
-    let cfg = config();
-    let cfg = cfg.to_str().unwrap();
+    let Some((_serial, dir, iso, cfg)) = unprivileged_setup("caps") else { return };
+    let cfg = cfg.as_str();
     let json = dir.path().join("up.json");
     let json_s = json.to_str().unwrap();
     let run = as_user(NOBODY, "+sys_nice,+ipc_lock", dir.path(), &["up", "--config", cfg, "--duration", "6", "--json", json_s], &iso)
