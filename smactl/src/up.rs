@@ -370,7 +370,7 @@ pub fn warnings(p: &serde_json::Map<String, Value>, cfg: &Config) -> Vec<String>
     }
     if let Some(n) = p.get("supply").and_then(|s| s["wire_hot_trips"].as_u64()).filter(|n| *n > 0) {
         w.push(format!(
-            "supply-proc's thermal guard tripped {n} time(s): its own model of a wire, driven by the current it wrote, passed safety.t_wire_max_c, whatever the controller's estimate said; every output was at 0 A from the trip on (supply-proc's log names the channel)"
+            "supply-proc's thermal guard tripped {n} time(s): its own model of a wire, driven by the current flowing (measured, else written), passed safety.t_wire_max_c, whatever the controller's estimate said; every output was at 0 A from the trip on (supply-proc's log names the channel)"
         ));
     }
     if let Some((n, sup)) = p.get("supply").and_then(|s| Some((s["watchdog_trips"].as_u64()?, s))).filter(|(n, _)| *n > 0) {
