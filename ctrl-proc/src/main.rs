@@ -19,10 +19,14 @@ struct Args {
     /// when present (a warm start), saved every `pipeline.model_save_s` and when stopping.
     #[arg(long)]
     save_models: Option<std::path::PathBuf>,
+    /// Safety drill on the simulated rig (`smactl drill lying-controller`): from this
+    /// simulated time (s) on, report a 20 C wire and command i_max on every channel.
+    #[arg(long, hide = true)]
+    lie_from_s: Option<f64>,
 }
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    let p = ctrl_proc::stage::CtrlProcess { instance: args.instance, save_models: args.save_models };
+    let p = ctrl_proc::stage::CtrlProcess { instance: args.instance, save_models: args.save_models, lie_from_s: args.lie_from_s };
     sma_runtime::stage::exit("ctrl-proc", sma_runtime::stage::run(&args.common, p))
 }

@@ -32,7 +32,14 @@ pub struct CtrlProcess {
     pub instance: usize,
     /// Where each owned channel's adapted model is kept (warm start, checkpoints).
     pub save_models: Option<PathBuf>,
+    /// Safety drill (`smactl drill lying-controller`, simulated rig only): from this
+    /// simulated time on, report a 20 C wire and command i_max on every owned channel,
+    /// whatever the law says.
+    pub lie_from_s: Option<f64>,
 }
+
+/// The lying controller's report: a cool wire, whatever it is.
+const LIE_T_HAT_C: f64 = 20.0;
 
 /// The control stage over transport `T`.
 pub struct CtrlStage<T: Transport> {
@@ -58,6 +65,8 @@ pub struct CtrlStage<T: Transport> {
     saver: Option<std::thread::JoinHandle<()>>,
     saver_stop: Arc<AtomicBool>,
     save_models: Option<PathBuf>,
+    /// The drill's lie: from when (s), and the i_max of each owned channel.
+    lie: Option<(f64, Vec<f64>)>,
 }
 
 impl Process for CtrlProcess {
@@ -77,6 +86,13 @@ impl Process for CtrlProcess {
             ))
         })?;
         let mut work = CtrlTick::new(cfg, b..e).map_err(|e| StageError::Config(e.to_string()))?;
+        if self.lie_from_s.is_some() && !cfg.simulated() {
+            return Err(StageError::Config(format!(
+                "--lie-from-s is a safety drill for the simulated rig, and {} drives hardware (hw.backend)",
+                cfg.source
+            )));
+        }
+        let lie = self.lie_from_s.map(|t| (t, (b..e).map(|ch| cfg.law_params(ch).i_max.min(cfg.rig.supply.i_max)).collect()));
         // warm start from the last checkpoint, channel by channel; a bad file is named and
         // set aside, and that channel starts as the config says
         let handoff = Arc::new(Handoff::new(work.weight_count()));
@@ -145,6 +161,7 @@ impl Process for CtrlProcess {
             saver,
             saver_stop,
             save_models: self.save_models,
+            lie,
         })
     }
 }
@@ -208,9 +225,15 @@ impl<T: Transport> Stage<T> for CtrlStage<T> {
             self.next_due = frame.t_sample_ns + 2 * period_ns + period_ns / 2;
             let mut t_pub = 0;
             let mut last = true;
-            let (work, st, daq) = (&mut self.work, &mut self.st, &self.daq);
+            let (work, st, daq, lie, b) = (&mut self.work, &mut self.st, &self.daq, &self.lie, self.range[0]);
             self.cmd_out.publish_in_place(&self.cmd, |c| {
                 work.step(&frame, c, st);
+                if let Some((_, i_max)) = lie.as_ref().filter(|(from, _)| frame.t_s >= *from) {
+                    for (k, i) in i_max.iter().enumerate() {
+                        (c.i_cmd_a[b + k], c.t_hat_c[b + k]) = (*i, LIE_T_HAT_C);
+                        (st.i_cmd[b + k], st.t_hat[b + k]) = (*i, LIE_T_HAT_C);
+                    }
+                }
                 c.t_ctrl_recv_ns = t_recv;
                 t_pub = sma_os::now_ns();
                 c.t_ctrl_publish_ns = t_pub;

@@ -2,7 +2,7 @@
 //! (the simulated rig, or a comedi board) and how one tick's samples fill a [`DaqFrame`].
 
 use sma_plant::{Rig, Sample};
-use sma_wire::{DaqFrame, SimDac};
+use sma_wire::{DaqFrame, SimDac, SimTruth};
 
 pub mod stage;
 
@@ -72,6 +72,22 @@ impl Source {
     pub fn advance(&mut self, dt: f64) {
         if let Source::Sim { rig, .. } = self {
             rig.advance(dt);
+        }
+    }
+    /// Whether the source has a hidden truth to publish (the simulated rig).
+    pub fn has_truth(&self) -> bool {
+        matches!(self, Source::Sim { .. })
+    }
+    /// The simulated rig's hidden state, as of the last sample (nothing for hardware).
+    pub fn truth(&self, out: &mut SimTruth) {
+        if let Source::Sim { rig, .. } = self {
+            for ch in 0..rig.n_channels() {
+                let t = rig.truth(ch);
+                out.t_wire_c[ch] = t.t;
+                out.xi[ch] = t.xi;
+                out.i_wire_a[ch] = t.i;
+                out.y_true_m[ch] = t.y;
+            }
         }
     }
     /// Sample every channel into the frame.

@@ -16,7 +16,7 @@ use sma_os::rt::{RtConfig, RtStatus};
 use sma_os::WaitTimer;
 use sma_runtime::{LoopStats, Process, Stage, StageError, Tick, Timing, Turn};
 use sma_settings::{ClockMode, Config};
-use sma_wire::{names, role, DaqFrame, LoggerProgress, SimDac};
+use sma_wire::{names, role, DaqFrame, LoggerProgress, SimDac, SimTruth};
 
 /// What daq-proc reports when it stops.
 #[derive(Serialize)]
@@ -33,6 +33,25 @@ pub struct Summary {
 pub struct DaqProcess {
     /// Where tick 0 lands after a whole period of CLOCK_MONOTONIC (ns).
     pub tick_phase_ns: u64,
+    /// Safety drill (`smactl drill stuck-sensor`, simulated rig only): from this simulated
+    /// time on, every channel's displacement reads what it read then, while the wire moves.
+    pub freeze_sensor_from_s: Option<f64>,
+}
+
+/// The stuck-sensor drill: the displacement readings held from a time on.
+struct Freeze {
+    from_s: f64,
+    held: Option<([f64; sma_wire::MAX_CHANNELS], [u16; sma_wire::MAX_CHANNELS])>,
+}
+
+impl Freeze {
+    fn apply(&mut self, f: &mut DaqFrame) {
+        if f.t_s < self.from_s {
+            return;
+        }
+        let (y, code) = *self.held.get_or_insert((f.y_m, f.y_code));
+        (f.y_m, f.y_code) = (y, code);
+    }
 }
 
 /// The sampling stage over transport `T`.
@@ -49,6 +68,8 @@ pub struct DaqStage<T: Transport> {
     src: Source,
     daq: T::Pub<DaqFrame>,
     dac: T::Sub<SimDac>,
+    /// The simulated rig's hidden state, beside each frame (simulated backend only).
+    truth: Option<(T::Pub<SimTruth>, SimTruth)>,
     /// Lockstep flow control: daq-proc waits while the logger lags (realtime never waits).
     progress: Option<T::Sub<LoggerProgress>>,
     /// What every frame starts from; sampling fills in the rest of each.
@@ -60,6 +81,7 @@ pub struct DaqStage<T: Transport> {
     last_dac_seq: Option<u64>,
     ticker: Option<sma_os::Ticker>,
     k: u64,
+    freeze: Option<Freeze>,
 }
 
 impl Process for DaqProcess {
@@ -72,9 +94,21 @@ impl Process for DaqProcess {
     fn open<T: Transport>(self, cfg: &Config, tp: &T) -> Result<DaqStage<T>, StageError> {
         let n = cfg.run.channels;
         let src = Source::open(cfg, n).map_err(|e| StageError::Stage(e.to_string()))?;
+        if self.freeze_sensor_from_s.is_some() && !cfg.simulated() {
+            return Err(StageError::Config(format!(
+                "--freeze-sensor-from-s is a safety drill for the simulated rig, and {} drives hardware (hw.backend)",
+                cfg.source
+            )));
+        }
         let svc = |leaf| cfg.ipc.service(leaf);
         let daq = tp.publisher::<DaqFrame>(&svc(names::DAQ), 1)?;
         let dac = tp.subscriber::<SimDac>(&svc(names::SIM_DAC), 1)?;
+        // only for a logger that records it (a drill's among them)
+        let truth = if src.has_truth() && cfg.pipeline.logger && cfg.logger.record_truth {
+            Some((tp.publisher::<SimTruth>(&svc(names::SIM_TRUTH), 1)?, SimTruth { n_channels: n as u32, ..SimTruth::zeroed() }))
+        } else {
+            None
+        };
         let timing = Timing::of(cfg);
         let progress = if cfg.pipeline.logger && !timing.realtime {
             Some(tp.subscriber::<LoggerProgress>(&svc(names::LOGGER_PROGRESS), 1)?)
@@ -94,6 +128,7 @@ impl Process for DaqProcess {
             src,
             daq,
             dac,
+            truth,
             progress,
             frame: DaqFrame { n_channels: n as u32, ..DaqFrame::zeroed() },
             d: SimDac::zeroed(),
@@ -103,6 +138,7 @@ impl Process for DaqProcess {
             last_dac_seq: None,
             ticker: None,
             k: 0,
+            freeze: self.freeze_sensor_from_s.map(|from_s| Freeze { from_s, held: None }),
         })
     }
 }
@@ -117,6 +153,7 @@ fn sample_and_send<P: Publisher<DaqFrame>>(
     k: u64,
     t_s: f64,
     flags: u32,
+    freeze: Option<&mut Freeze>,
 ) -> Result<Result<(u64, u64), crate::SourceError>, StageError> {
     let mut out = Ok((0, 0));
     daq.publish_in_place(template, |f| {
@@ -127,6 +164,9 @@ fn sample_and_send<P: Publisher<DaqFrame>>(
             out = Err(e);
             return None;
         }
+        if let Some(fz) = freeze {
+            fz.apply(f);
+        }
         let t_publish = sma_os::now_ns();
         f.t_publish_ns = t_publish;
         out = Ok((t_sample, t_publish));
@@ -136,6 +176,21 @@ fn sample_and_send<P: Publisher<DaqFrame>>(
 }
 
 impl<T: Transport> DaqStage<T> {
+    /// The rig's hidden state as of tick k's sample, after the frame has left (nobody
+    /// waits for it: no notification).
+    fn publish_truth(&mut self, k: u64, t_s: f64, t_sample: u64) -> Result<(), StageError> {
+        let Some((p, template)) = &self.truth else { return Ok(()) };
+        let src = &self.src;
+        p.publish_in_place(template, |m| {
+            m.seq = k;
+            m.t_s = t_s;
+            m.t_sample_ns = t_sample;
+            src.truth(m);
+            Some(false)
+        })?;
+        Ok(())
+    }
+
     /// Lockstep: at most LAG frames ahead of the logger (its queues hold them all); a
     /// logger that stopped answering costs the recording, not the run.
     fn wait_for_logger(&mut self, timer: &mut WaitTimer) -> Result<(), StageError> {
@@ -255,9 +310,10 @@ impl<T: Transport> Stage<T> for DaqStage<T> {
                 self.src.advance(dt);
             }
             // no frame on a sampling error: supply-proc's watchdog takes every output to 0 A
-            (t_sample, t_publish) = sample_and_send(&self.daq, &self.frame, &mut self.src, k, k as f64 * dt, flags)?
+            (t_sample, t_publish) = sample_and_send(&self.daq, &self.frame, &mut self.src, k, k as f64 * dt, flags, self.freeze.as_mut())?
                 .map_err(|e| StageError::Stage(format!("tick {k}: {e}")))?;
             t.done(t_sample, wake);
+            self.publish_truth(k, k as f64 * dt, t_sample)?;
             // late when the frame left after its period: not when the send returned, which
             // on a shared core is after ctrl-proc and supply-proc have run (they preempt us
             // at the notification)
@@ -266,8 +322,9 @@ impl<T: Transport> Stage<T> for DaqStage<T> {
             }
         } else {
             self.wait_for_logger(t.timer)?;
-            (t_sample, t_publish) = sample_and_send(&self.daq, &self.frame, &mut self.src, k, k as f64 * dt, 0)?
+            (t_sample, t_publish) = sample_and_send(&self.daq, &self.frame, &mut self.src, k, k as f64 * dt, 0, self.freeze.as_mut())?
                 .map_err(|e| StageError::Stage(format!("tick {k}: {e}")))?;
+            self.publish_truth(k, k as f64 * dt, t_sample)?;
             if !self.wait_for_answer(t.timer, t_publish)? {
                 return Ok(Turn::Stop);
             }

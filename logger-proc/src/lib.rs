@@ -12,7 +12,7 @@ use sma_os::rt::{RtConfig, RtStatus};
 use sma_recorder::batch::{self, Handoff, Kind, WriterEnds, WriterSettings};
 use sma_runtime::{LoopStats, Process, Stage, StageError, Tick, Turn};
 use sma_settings::{ClockMode, Config};
-use sma_wire::{names, role, CtrlState, DaqFrame, Health, LoggerProgress, SimDac, SupplyCmd, SupplyState};
+use sma_wire::{names, role, CtrlState, DaqFrame, Health, LoggerProgress, SimDac, SimTruth, SupplyCmd, SupplyState};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -86,6 +86,8 @@ pub struct LoggerStage<T: Transport> {
     st: T::Sub<CtrlState>,
     sup: T::Sub<SupplyState>,
     dac: T::Sub<SimDac>,
+    /// The simulated rig's hidden state (simulated backend only).
+    truth: Option<T::Sub<SimTruth>>,
     healths: Vec<T::Sub<Health>>,
     health_services: Vec<String>,
     progress_out: T::Pub<LoggerProgress>,
@@ -97,6 +99,7 @@ pub struct LoggerStage<T: Transport> {
     f_st: CtrlState,
     f_sup: SupplyState,
     f_dac: SimDac,
+    f_truth: SimTruth,
     f_h: Health,
     handoff: Option<Handoff>,
     /// The writer's settings until its thread starts (at the first turn, after the
@@ -154,6 +157,8 @@ impl Process for LoggerProcess {
         let st = tp.polled_subscriber::<CtrlState>(&s(names::CTRL_STATE), n_inst)?;
         let sup = tp.polled_subscriber::<SupplyState>(&s(names::SUPPLY_STATE), 1)?;
         let dac = tp.polled_subscriber::<SimDac>(&s(names::SIM_DAC), 1)?;
+        let sim = cfg.simulated() && cfg.logger.record_truth;
+        let truth = if sim { Some(tp.polled_subscriber::<SimTruth>(&s(names::SIM_TRUTH), 1)?) } else { None };
         let mut health_names: Vec<String> = vec!["daq".into(), "supply".into()];
         health_names.extend((0..n_inst).map(|i| format!("ctrl{i}")));
         let health_services: Vec<String> = health_names.iter().map(|h| s(&format!("{}/{h}", names::HEALTH))).collect();
@@ -174,16 +179,20 @@ impl Process for LoggerProcess {
                 rotate_bytes: (cfg.logger.rotate_mb * 1e6) as u64,
                 rotate_s: cfg.logger.rotate_s,
                 zstd_level: cfg.logger.zstd_level,
+                sim_truth: sim,
             };
             (p.clone(), metadata(cfg), health_names.iter().map(|h| format!("/health/{h}")).collect(), ws, ends)
         });
-        let acc = vec![
+        let mut acc = vec![
             Account::new(daq.name(), 1),
             Account::new(cmd.name(), n_inst),
             Account::new(st.name(), n_inst),
             Account::new(sup.name(), 1),
             Account::new(dac.name(), 1),
         ];
+        if let Some(t) = &truth {
+            acc.push(Account::new(t.name(), 1));
+        }
         Ok(LoggerStage {
             lockstep,
             rt: cfg.rt.logger.clone(),
@@ -194,6 +203,7 @@ impl Process for LoggerProcess {
             st,
             sup,
             dac,
+            truth,
             healths,
             health_services,
             progress_out,
@@ -204,6 +214,7 @@ impl Process for LoggerProcess {
             f_st: CtrlState::zeroed(),
             f_sup: SupplyState::zeroed(),
             f_dac: SimDac::zeroed(),
+            f_truth: SimTruth::zeroed(),
             f_h: Health::zeroed(),
             handoff: Some(handoff),
             pending_writer,
@@ -242,6 +253,12 @@ impl<T: Transport> LoggerStage<T> {
         while self.dac.take(&mut self.f_dac)? {
             self.acc[4].see(0, self.f_dac.seq);
             ho.push(Kind::Dac, 0, self.f_dac.seq, self.f_dac.t_apply_ns, &self.f_dac);
+        }
+        if let Some(truth) = &self.truth {
+            while truth.take(&mut self.f_truth)? {
+                self.acc[5].see(0, self.f_truth.seq);
+                ho.push(Kind::Truth, 0, self.f_truth.seq, self.f_truth.t_sample_ns, &self.f_truth);
+            }
         }
         for (i, h) in self.healths.iter().enumerate() {
             while h.take(&mut self.f_h)? {

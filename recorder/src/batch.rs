@@ -4,7 +4,7 @@
 //! the per-channel overview topics. A record is a 14-byte header (kind, topic index,
 //! sequence, log time) and the sample's bytes.
 
-use sma_wire::{CtrlState, DaqFrame, Health, SimDac, SupplyCmd, SupplyState};
+use sma_wire::{CtrlState, DaqFrame, Health, SimDac, SimTruth, SupplyCmd, SupplyState};
 use std::time::Duration;
 
 /// What a sample in a batch is (the first byte of its record).
@@ -23,11 +23,13 @@ pub enum Kind {
     Dac = 4,
     /// Health.
     Health = 5,
+    /// SimTruth (the simulated rig's hidden state).
+    Truth = 6,
 }
 
 impl Kind {
     fn from_u8(b: u8) -> Option<Kind> {
-        [Kind::Daq, Kind::Cmd, Kind::State, Kind::Sup, Kind::Dac, Kind::Health].get(b as usize).copied()
+        [Kind::Daq, Kind::Cmd, Kind::State, Kind::Sup, Kind::Dac, Kind::Health, Kind::Truth].get(b as usize).copied()
     }
     fn size(self) -> usize {
         use std::mem::size_of;
@@ -38,6 +40,7 @@ impl Kind {
             Kind::Sup => size_of::<SupplyState>(),
             Kind::Dac => size_of::<SimDac>(),
             Kind::Health => size_of::<Health>(),
+            Kind::Truth => size_of::<SimTruth>(),
         }
     }
 }
@@ -183,6 +186,8 @@ pub struct WriterSettings {
     pub rotate_s: f64,
     /// zstd level.
     pub zstd_level: i32,
+    /// Record the simulated rig's hidden state (`/sim/truth`; simulated backend only).
+    pub sim_truth: bool,
 }
 
 /// The topics of one file (segment): the same ids in every segment.
@@ -192,6 +197,7 @@ struct Topics {
     st: u16,
     sup: u16,
     dac: u16,
+    truth: Option<u16>,
     health: Vec<u16>,
     overview: crate::OverviewTopics,
 }
@@ -217,6 +223,7 @@ fn open_segment(
         st: r.channel::<CtrlState>("/ctrl/state").map_err(e)?,
         sup: r.channel::<SupplyState>("/supply/state").map_err(e)?,
         dac: r.channel::<SimDac>("/sim/dac").map_err(e)?,
+        truth: if ws.sim_truth { Some(r.channel::<SimTruth>("/sim/truth").map_err(e)?) } else { None },
         health: health_topics.iter().map(|t| r.channel::<Health>(t)).collect::<Result<_, _>>().map_err(e)?,
         overview: crate::OverviewTopics::new(&mut r, ws.channels, ws.rate_hz, ws.overview_hz).map_err(e)?,
     };
@@ -252,6 +259,7 @@ pub fn write_batches(
                 Kind::State => t.st,
                 Kind::Sup => t.sup,
                 Kind::Dac => t.dac,
+                Kind::Truth => t.truth.ok_or("a /sim/truth sample in a recording without the topic")?,
                 Kind::Health => *t.health.get(index as usize).ok_or_else(|| format!("no health topic {index}"))?,
             };
             r.write_bytes(topic, seq, t_ns, bytes).map_err(e)?;

@@ -33,11 +33,16 @@ pub struct LoggerConfig {
     /// dropping samples. Allocated and touched at start. 64 MiB hold at least 0.36 s of a
     /// 64-channel 10 kHz run (88 MB/s of message data), ten times that at 1 kHz.
     pub buffer_mb: usize,
+    /// Record the simulated rig's hidden state (`/sim/truth`: true wire temperature,
+    /// martensite fraction, current and displacement per channel) beside the samples; a
+    /// simulated run only. It adds a quarter to the message data (2 KiB a tick at 64
+    /// channels); off, daq-proc does not publish it either.
+    pub record_truth: bool,
 }
 
 impl Default for LoggerConfig {
     fn default() -> Self {
-        LoggerConfig { rotate_mb: 0.0, rotate_s: 0.0, overview_hz: 20.0, zstd_level: DEFAULT_ZSTD_LEVEL, buffer_mb: 64 }
+        LoggerConfig { rotate_mb: 0.0, rotate_s: 0.0, overview_hz: 20.0, zstd_level: DEFAULT_ZSTD_LEVEL, buffer_mb: 64, record_truth: true }
     }
 }
 

@@ -15,7 +15,7 @@
 
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions, Writer};
-use sma_wire::{CtrlState, DaqFrame, Health, SimDac, SupplyCmd, SupplyState, MAX_CHANNELS};
+use sma_wire::{CtrlState, DaqFrame, Health, SimDac, SimTruth, SupplyCmd, SupplyState, MAX_CHANNELS};
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
@@ -87,6 +87,17 @@ impl Schema for SimDac {
     fn definition() -> String {
         let mut s = String::from("uint64 seq\nuint64 t_apply_ns\n");
         s += &arr("float64", "v_prog");
+        s
+    }
+}
+
+impl Schema for SimTruth {
+    const NAME: &'static str = "sma/SimTruth";
+    fn definition() -> String {
+        let mut s = String::from("uint64 seq\nuint64 t_sample_ns\nfloat64 t_s\nuint32 n_channels\nuint32 pad\n");
+        for f in ["t_wire_c", "xi", "i_wire_a", "y_true_m"] {
+            s += &arr("float64", f);
+        }
         s
     }
 }
@@ -400,6 +411,7 @@ mod tests {
         assert_eq!(ros1_size(&CtrlState::definition()), size_of::<CtrlState>());
         assert_eq!(ros1_size(&SupplyState::definition()), size_of::<SupplyState>());
         assert_eq!(ros1_size(&SimDac::definition()), size_of::<SimDac>());
+        assert_eq!(ros1_size(&SimTruth::definition()), size_of::<SimTruth>());
         assert_eq!(ros1_size(&Health::definition()), size_of::<Health>());
         assert_eq!(ros1_size(&Overview::definition()), size_of::<Overview>());
     }
@@ -577,7 +589,7 @@ fn record_sane(op: u8, body: &[u8]) -> bool {
 /// Reading a recording back (replay, report, tests).
 pub mod read {
     use super::Schema;
-    use sma_wire::{DaqFrame, SimDac, SupplyCmd, SupplyState};
+    use sma_wire::{DaqFrame, SimDac, SimTruth, SupplyCmd, SupplyState};
     use std::collections::BTreeMap;
     use std::path::Path;
 
@@ -594,6 +606,8 @@ pub mod read {
         pub supply: Vec<SupplyState>,
         /// Output writes in file order (including the 0 A writes that answer no tick).
         pub dac: Vec<SimDac>,
+        /// The simulated rig's hidden state per tick (empty for hardware recordings).
+        pub truth: Vec<SimTruth>,
         /// Messages per topic.
         pub counts: BTreeMap<String, u64>,
     }
@@ -684,6 +698,7 @@ pub mod read {
                     "/supply/cmd" => r.cmd.push(decode(&m.data, topic, path)?),
                     "/supply/state" => r.supply.push(decode(&m.data, topic, path)?),
                     "/sim/dac" => r.dac.push(decode(&m.data, topic, path)?),
+                    "/sim/truth" => r.truth.push(decode(&m.data, topic, path)?),
                     _ => {}
                 }
             }

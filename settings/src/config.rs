@@ -401,6 +401,12 @@ impl Config {
         })
     }
 
+    /// Whether the rig is the simulated one (`hw.backend = "sim"`), which has a hidden
+    /// truth to publish and record.
+    pub fn simulated(&self) -> bool {
+        self.hw.backend == sma_hw::Backend::Sim
+    }
+
     /// Channel ranges of the controller instances (one over all channels when none are given).
     pub fn ctrl_ranges(&self) -> Vec<[usize; 2]> {
         if self.pipeline.ctrl_instances.is_empty() {

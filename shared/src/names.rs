@@ -10,6 +10,8 @@ pub const CTRL_STATE: &str = "ctrl/state";
 pub const SUPPLY_STATE: &str = "supply/state";
 /// Simulated DAC (supply-proc -> the rig in daq-proc).
 pub const SIM_DAC: &str = "sim/dac";
+/// The simulated rig's hidden state (daq-proc, simulated backend only).
+pub const SIM_TRUTH: &str = "sim/truth";
 /// Health of one process: `health/<name>`.
 pub const HEALTH: &str = "health";
 /// Commands to supply-proc (fault reset).

@@ -202,6 +202,32 @@ pub struct SimDac {
     pub v_prog: [f64; MAX_CHANNELS],
 }
 
+/// The simulated rig's hidden state, published by daq-proc beside each frame (simulated
+/// backend only): what a real rig cannot measure, so that a recording, a drill or a
+/// reviewer can compare the controller's estimate with the truth.
+#[repr(C)]
+#[derive(Debug, Clone, Copy)]
+pub struct SimTruth {
+    /// DAQ tick.
+    pub seq: u64,
+    /// The DAQ frame's sample time (ns).
+    pub t_sample_ns: u64,
+    /// Simulated time (s).
+    pub t_s: f64,
+    /// Channels in use.
+    pub n_channels: u32,
+    /// Padding.
+    pub _pad: u32,
+    /// True wire temperature (C).
+    pub t_wire_c: [f64; MAX_CHANNELS],
+    /// Martensite fraction.
+    pub xi: [f64; MAX_CHANNELS],
+    /// Current through the wire (A).
+    pub i_wire_a: [f64; MAX_CHANNELS],
+    /// True displacement at the pot (m), before the sensor chain.
+    pub y_true_m: [f64; MAX_CHANNELS],
+}
+
 /// A process's health, published at 1 Hz.
 #[repr(C)]
 #[derive(Debug, Clone, Copy)]
@@ -273,6 +299,7 @@ wire_types! {
     SupplyState = "sma::SupplyState<64>",
     SupplyControl = "sma::SupplyControl",
     SimDac = "sma::SimDac<64>",
+    SimTruth = "sma::SimTruth<64>",
     Health = "sma::Health",
     LoggerProgress = "sma::LoggerProgress",
 }
@@ -292,6 +319,7 @@ mod tests {
         assert_eq!(size_of::<CtrlState>(), 8 * 3 + 4 * 4 + 8 * M * 8);
         assert_eq!(size_of::<SupplyState>(), 8 * 4 + 4 * 2 + 8 + 8 * M * 2);
         assert_eq!(size_of::<SimDac>(), 8 * 2 + 8 * M);
+        assert_eq!(size_of::<SimTruth>(), 8 * 3 + 4 * 2 + 8 * M * 4);
         assert_eq!(size_of::<Health>(), 4 * 2 + 8 * 6 + 4 * 2);
         for a in [
             align_of::<DaqFrame>(),
@@ -299,6 +327,7 @@ mod tests {
             align_of::<CtrlState>(),
             align_of::<SupplyState>(),
             align_of::<SimDac>(),
+            align_of::<SimTruth>(),
             align_of::<Health>(),
         ] {
             assert_eq!(a, 8);
@@ -308,7 +337,7 @@ mod tests {
     #[test]
     fn type_names_are_stable_and_carry_the_channel_limit() {
         assert_eq!(DaqFrame::TYPE_NAME, "sma::DaqFrame<64>");
-        for n in [SupplyCmd::TYPE_NAME, CtrlState::TYPE_NAME, SupplyState::TYPE_NAME, SimDac::TYPE_NAME] {
+        for n in [SupplyCmd::TYPE_NAME, CtrlState::TYPE_NAME, SupplyState::TYPE_NAME, SimDac::TYPE_NAME, SimTruth::TYPE_NAME] {
             assert!(n.contains(&MAX_CHANNELS.to_string()), "{n}");
         }
     }

@@ -143,6 +143,28 @@ pub(crate) enum Cmd {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Safety drills on the simulated rig: a short realtime pipeline run with one fault
+    /// injected (kill-ctrl, hang-ctrl, kill-daq, lying-controller, stuck-sensor,
+    /// rogue-publisher, or all), judged from its recording: what tripped, how fast the
+    /// outputs reached 0 A, and how hot the rig's true wire got.
+    Drill {
+        /// The drill, or `all`.
+        name: String,
+        #[command(flatten)]
+        common: sma_runtime::proc::CommonArgs,
+        /// The rig's medium (its Table 1 parameters go to the law); the config's otherwise.
+        #[arg(long)]
+        medium: Option<String>,
+        /// Simulated time of the injection (s): the controller tracks, the wire is warm.
+        #[arg(long, default_value_t = 2.0)]
+        at: f64,
+        /// Write the reports as JSON (one object, or a list for `all`).
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Keep each drill's logs, summaries and recording under DIR/NAME.
+        #[arg(long)]
+        workdir: Option<PathBuf>,
+    },
     /// Tracking frequency response on the simulated rig: the paper's configuration (100 Hz,
     /// no compensation), this product's default (1 kHz, compensated) and the rig's physical
     /// limit (the best 0/i_max square wave), plus the fig11 case, a 10 Hz run at half the

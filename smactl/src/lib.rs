@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod calibrate;
 pub mod checkhw;
+pub mod drill;
 pub mod kptool;
 pub mod ops;
 pub mod plot;

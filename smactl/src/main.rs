@@ -212,6 +212,47 @@ fn run() -> anyhow::Result<()> {
                 smactl::sweep::plot(&s, amplitude_mm, &p)?;
             }
         }
+        Cmd::Drill { name, common, medium, at, json, workdir } => {
+            use smactl::drill::{self, Drill, DrillSettings};
+            let drills: Vec<Drill> = match name.as_str() {
+                "all" => Drill::ALL.to_vec(),
+                n => vec![Drill::from_name(n).ok_or_else(|| {
+                    let known: Vec<&str> = Drill::ALL.iter().map(|d| d.name()).collect();
+                    anyhow::anyhow!("no drill `{n}` (there are: {}, all)", known.join(", "))
+                })?],
+            };
+            let medium = match medium.as_deref() {
+                None => None,
+                Some(m) => Some(sma_plant::Medium::from_name(m).ok_or_else(|| {
+                    let known: Vec<&str> = sma_plant::Medium::ALL.iter().map(|m| m.name()).collect();
+                    anyhow::anyhow!("--medium {m}: not a medium of the rig (there are: {})", known.join(", "))
+                })?),
+            };
+            if !(at.is_finite() && at > 0.0) {
+                anyhow::bail!("--at {at}: the injection time must be a positive number of seconds");
+            }
+            let mut reports = Vec::new();
+            for d in drills {
+                let dir = drill::workdir(d, workdir.as_deref());
+                let s = DrillSettings { at_s: at, medium, workdir: dir.clone() };
+                let r = drill::run(&common, d, &s);
+                if workdir.is_none() {
+                    let _ = std::fs::remove_dir_all(&dir);
+                }
+                let r = r?;
+                drill::print(&r);
+                reports.push(r);
+            }
+            if let Some(p) = json {
+                let text =
+                    if reports.len() == 1 { serde_json::to_string_pretty(&reports[0])? } else { serde_json::to_string_pretty(&reports)? };
+                std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
+            }
+            let failed: Vec<&str> = reports.iter().filter(|r| !r.passed).map(|r| r.drill).collect();
+            if !failed.is_empty() {
+                anyhow::bail!("drill(s) failed: {}", failed.join(", "));
+            }
+        }
         Cmd::Soak { common, minutes, growth_limit_kb, json } => {
             let dir = std::env::temp_dir().join(format!("smactl-soak-{}", std::process::id()));
             let r = smactl::soak::soak(&common, minutes, &dir, growth_limit_kb);

@@ -151,12 +151,15 @@ impl<W: Write> TickSink for CsvTrace<W> {
 pub struct SimRecorder {
     rec: sma_recorder::Recorder,
     ch: [u16; 5],
+    /// `/sim/truth`, unless `logger.record_truth` is off.
+    truth_ch: Option<u16>,
     overview: sma_recorder::OverviewTopics,
     daq: sma_wire::DaqFrame,
     cmd: sma_wire::SupplyCmd,
     st: sma_wire::CtrlState,
     sup: sma_wire::SupplyState,
     dac: sma_wire::SimDac,
+    truth: sma_wire::SimTruth,
 }
 
 impl SimRecorder {
@@ -177,26 +180,31 @@ impl SimRecorder {
             rec.channel::<SupplyState>("/supply/state")?,
             rec.channel::<SimDac>("/sim/dac")?,
         ];
+        let truth_ch = if cfg.logger.record_truth { Some(rec.channel::<SimTruth>("/sim/truth")?) } else { None };
         let overview = sma_recorder::OverviewTopics::new(&mut rec, cfg.run.channels, cfg.run.rate_hz, cfg.logger.overview_hz)?;
         let n = cfg.run.channels as u32;
         let mut s = SimRecorder {
             rec,
             ch,
+            truth_ch,
             overview,
             daq: DaqFrame::zeroed(),
             cmd: SupplyCmd::zeroed(),
             st: CtrlState::zeroed(),
             sup: SupplyState::zeroed(),
             dac: SimDac::zeroed(),
+            truth: SimTruth::zeroed(),
         };
         s.daq.n_channels = n;
+        s.truth.n_channels = n;
         s.cmd.ch_end = n;
         s.st.ch_end = n;
         s.sup.n_channels = n;
         Ok(s)
     }
 
-    fn tick(&mut self, k: u64, t: f64, samples: &[Sample], outs: &[TickOutput], volts_per_amp: f64) -> anyhow::Result<()> {
+    fn tick(&mut self, k: u64, t: f64, samples: &[Sample], outs: &[TickOutput], rig: &Rig) -> anyhow::Result<()> {
+        let volts_per_amp = rig.params().supply.volts_per_amp;
         let ns = (t * 1e9).round() as u64;
         let seq = k as u32;
         daq_proc::fill_frame(&mut self.daq, samples, k, t);
@@ -210,6 +218,9 @@ impl SimRecorder {
         self.sup.seq = k;
         self.sup.t_sample_ns = ns;
         self.dac.seq = k;
+        self.truth.seq = k;
+        self.truth.t_s = t;
+        self.truth.t_sample_ns = ns;
         for (c, o) in outs.iter().enumerate() {
             self.cmd.i_cmd_a[c] = o.i_cmd;
             self.cmd.t_hat_c[c] = o.t_hat;
@@ -218,6 +229,11 @@ impl SimRecorder {
             self.sup.i_applied_a[c] = o.i_cmd;
             self.sup.v_prog[c] = o.i_cmd * volts_per_amp;
             self.dac.v_prog[c] = o.i_cmd * volts_per_amp;
+            let tr = rig.truth(c);
+            self.truth.t_wire_c[c] = tr.t;
+            self.truth.xi[c] = tr.xi;
+            self.truth.i_wire_a[c] = tr.i;
+            self.truth.y_true_m[c] = tr.y;
         }
         self.rec.write(self.ch[0], seq, ns, &self.daq)?;
         self.rec.write(self.ch[1], seq, ns, &self.cmd)?;
@@ -225,6 +241,9 @@ impl SimRecorder {
         self.overview.write(&mut self.rec, &self.st)?;
         self.rec.write(self.ch[3], seq, ns, &self.sup)?;
         self.rec.write(self.ch[4], seq, ns, &self.dac)?;
+        if let Some(c) = self.truth_ch {
+            self.rec.write(c, seq, ns, &self.truth)?;
+        }
         Ok(())
     }
 
@@ -318,7 +337,7 @@ impl Loop {
             }
         }
         if let Some(r) = self.recorder.as_mut() {
-            if let Err(e) = r.tick(self.k, t, &self.samples, &self.outs, self.cfg.rig.supply.volts_per_amp) {
+            if let Err(e) = r.tick(self.k, t, &self.samples, &self.outs, &self.rig) {
                 eprintln!("recording stopped: {e:#}");
                 self.recorder = None;
             }

@@ -57,9 +57,9 @@ pub fn soak(common: &CommonArgs, minutes: f64, workdir: &Path, growth_limit_kb: 
     let warm = Duration::from_secs_f64((5.0f64).min(minutes * 60.0 * 0.2));
     let mut last_sample = Instant::now() - Duration::from_secs(2);
     let mut mem: BTreeMap<String, Memory> = BTreeMap::new();
-    let mut monitor = |procs: &[(String, u32)]| {
+    let mut monitor = |procs: &[(String, u32)], _t: f64| {
         if start.elapsed() < warm || last_sample.elapsed() < Duration::from_secs(1) {
-            return;
+            return false;
         }
         last_sample = Instant::now();
         for (name, pid) in procs {
@@ -74,8 +74,10 @@ pub fn soak(common: &CommonArgs, minutes: f64, workdir: &Path, growth_limit_kb: 
                 m.growth_kb = m.rss_max_kb.saturating_sub(m.rss_start_kb);
             }
         }
+        false
     };
-    let report = crate::up::up_with(&common, &cfg_run, workdir, None, None, &mut monitor)?;
+    let hooks = crate::up::Hooks { monitor: Some(&mut monitor), ..Default::default() };
+    let report = crate::up::up_with(&common, &cfg_run, workdir, None, None, hooks)?;
     if !report.failures.is_empty() {
         let f: Vec<String> = report.failures.iter().map(|(n, s, l)| format!("{n}: {s}: {l}")).collect();
         anyhow::bail!("soak: a process failed: {}", f.join("; "));

@@ -108,18 +108,33 @@ pub fn up(
     dump_commands: Option<&Path>,
     record: Option<&Path>,
 ) -> anyhow::Result<UpReport> {
-    up_with(common, cfg, workdir, dump_commands, record, &mut |_| {})
+    up_with(common, cfg, workdir, dump_commands, record, Hooks::default())
 }
 
-/// [`up`], calling `monitor` with every running process (name, pid) about every 5 ms while
-/// the run lasts (`smactl soak` samples their memory from it).
+/// What a caller of [`up_with`] adds to a plain run.
+#[derive(Default)]
+pub struct Hooks<'a> {
+    /// Extra arguments for a process, by its name (`daq`, `ctrl0`, `supply`, `logger`).
+    pub args: Vec<(String, Vec<String>)>,
+    /// Processes whose exit, even by a signal, does not end the run (a drill kills them).
+    pub may_exit: Vec<String>,
+    /// Called with every running process (name, pid) and the seconds since the start,
+    /// about every 5 ms while the run lasts; returning true ends the run there.
+    pub monitor: Option<&'a mut dyn FnMut(&[(String, u32)], f64) -> bool>,
+    /// Called once the processes have stopped, before the run's IPC files are removed
+    /// (a caller holding ports of its own closes them here).
+    pub stopped: Option<&'a mut dyn FnMut()>,
+}
+
+/// [`up`] with [`Hooks`]: `smactl soak` samples the processes' memory from the monitor,
+/// `smactl drill` injects its fault there.
 pub fn up_with(
     common: &CommonArgs,
     cfg: &Config,
     workdir: &Path,
     dump_commands: Option<&Path>,
     record: Option<&Path>,
-    monitor: &mut dyn FnMut(&[(String, u32)]),
+    mut hooks: Hooks<'_>,
 ) -> anyhow::Result<UpReport> {
     let bins = bin_dir();
     for b in ["daq-proc", "ctrl-proc", "supply-proc", "logger-proc"] {
@@ -132,6 +147,7 @@ pub fn up_with(
     let base_args = common.to_args();
     let mut procs: Vec<Proc> = Vec::new();
     let start = Instant::now();
+    let hook_args = std::mem::take(&mut hooks.args);
     let spawn = |name: &str, bin: &str, extra: &[String]| -> anyhow::Result<Proc> {
         let summary = workdir.join(format!("{name}.json"));
         let log = workdir.join(format!("{name}.log"));
@@ -140,6 +156,7 @@ pub fn up_with(
         let child = Command::new(bins.join(bin))
             .args(&base_args)
             .args(extra)
+            .args(hook_args.iter().filter(|(n, _)| n == name).flat_map(|(_, a)| a))
             .arg("--summary")
             .arg(&summary)
             .stdin(Stdio::null())
@@ -174,7 +191,11 @@ pub fn up_with(
     loop {
         std::thread::sleep(Duration::from_millis(5));
         let running: Vec<(String, u32)> = procs.iter().filter(|p| p.status.is_none()).map(|p| (p.name.clone(), p.child.id())).collect();
-        monitor(&running);
+        if let Some(m) = hooks.monitor.as_mut() {
+            if m(&running, start.elapsed().as_secs_f64()) {
+                break;
+            }
+        }
         if sma_os::stop_requested() {
             interrupted = true;
             break;
@@ -185,7 +206,9 @@ pub fn up_with(
             if p.status.is_none() {
                 if let Ok(Some(st)) = p.child.try_wait() {
                     p.status = Some(st);
-                    if !st.success() {
+                    if hooks.may_exit.contains(&p.name) {
+                        // a drill's doing: the run goes on without it
+                    } else if !st.success() {
                         failures.push((p.name.clone(), describe(&st), tail(&p.log, 5)));
                         // the logger is not part of the loop: losing it costs the recording, not the run
                         died |= p.name != "logger";
@@ -207,10 +230,14 @@ pub fn up_with(
     for p in &procs {
         if let Some(st) = &p.status {
             let by_us = !st.success() && st.code().is_none();
-            if !st.success() && !by_us && !failures.iter().any(|f| f.0 == p.name) {
+            let expected = hooks.may_exit.contains(&p.name);
+            if !st.success() && !by_us && !expected && !failures.iter().any(|f| f.0 == p.name) {
                 failures.push((p.name.clone(), describe(st), tail(&p.log, 5)));
             }
         }
+    }
+    if let Some(f) = hooks.stopped.as_mut() {
+        f();
     }
     let removed = cfg.ipc.remove_leftovers();
     let _ = removed;

@@ -8,6 +8,7 @@ use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use sma_tests::{bin, Isolated};
 use sma_wire::{Fault, SimDac};
+use smactl::drill::own_stalls_ms;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
@@ -67,23 +68,6 @@ fn frames_between(daq: &[sma_wire::DaqFrame], t0: u64, t1: u64) -> (usize, u64) 
     let ts: Vec<u64> = daq.iter().map(|f| f.t_sample_ns).filter(|t| *t > t0 && *t < t1).collect();
     let gap = ts.windows(2).map(|w| w[1] - w[0]).max().unwrap_or(0).max(ts.first().map(|t| t - t0).unwrap_or(0));
     (ts.len(), gap)
-}
-
-/// What supply-proc's newest time-watchdog trip says it stood still itself (ms) while the
-/// commands were silent; 0 when no trip says so.
-fn own_stalls_ms(supply_log: &str) -> f64 {
-    let trip = supply_log.lines().filter(|l| l.contains("no complete command for")).last().unwrap_or("");
-    trip.split_once(" ms of it stalls of supply-proc itself")
-        .and_then(|(head, _)| head.rsplit_once('(').and_then(|(_, ms)| ms.trim().parse().ok()))
-        .unwrap_or(0.0)
-}
-
-#[test]
-fn a_trip_message_gives_supply_procs_own_stalls() {
-    let log = "supply-proc: watchdog: no complete command for 5.4 ms after tick 3 (0.00 ms of it stalls of supply-proc itself, not counted as silence): every output at 0 A, fault latched\n\
-               supply-proc: watchdog: no complete command for 7.3 ms after tick 15826 (1.52 ms of it stalls of supply-proc itself, not counted as silence): every output at 0 A, fault latched\n";
-    assert_eq!(own_stalls_ms(log), 1.52, "the newest trip's figure");
-    assert_eq!(own_stalls_ms("supply-proc: watchdog: DAQ frame 9 is out but no complete command since tick 7"), 0.0);
 }
 
 /// At a point where no fault is injected: all four alive and no fault latched, except a

@@ -51,6 +51,7 @@ fn every_topic_of_a_recording_decodes_with_one_message_per_tick_and_no_gaps() {
         ("/ctrl/state", "sma/CtrlState"),
         ("/supply/state", "sma/SupplyState"),
         ("/sim/dac", "sma/SimDac"),
+        ("/sim/truth", "sma/SimTruth"),
     ] {
         let t = &v["topics"][topic];
         assert_eq!(t["schema"], schema, "{topic}");
