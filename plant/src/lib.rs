@@ -11,4 +11,4 @@ pub mod sensor;
 pub mod supply;
 pub mod wire;
 
-pub use rig::{Medium, Rig, RigError, RigModel, RigParams, Sample, Spread, Temperatures, Truth, Variant};
+pub use rig::{Medium, Rig, RigError, RigEvent, RigModel, RigParams, Sample, Spread, Temperatures, Truth, Variant};

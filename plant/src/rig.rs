@@ -165,6 +165,63 @@ impl Default for Spread {
     }
 }
 
+/// A disturbance the rig applies at a simulated time (`[[rig.event]]`): what changes while a
+/// lab's rig runs, and what a controller must ride out. Every field but `at_s` is optional;
+/// an event changes what it names and leaves the rest.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct RigEvent {
+    /// Simulated time it happens (s); events come in time order.
+    pub at_s: f64,
+    /// A new cooling medium (a water-tunnel speed change, the pump stopping: still air).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub medium: Option<Medium>,
+    /// A new ambient or water temperature (deg C).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub t_inf: Option<f64>,
+    /// The bias spring's preload, as a multiple of `rig.wire.sigma0` (a load change).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preload_scale: Option<f64>,
+    /// All four transformation temperatures shift by this much (K): ageing, or a wire of
+    /// another batch.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub temps_shift_k: Option<f64>,
+    /// The displacement sensor reads this much more than the wire moves (m): a pot that
+    /// slipped on its mount.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub y_offset_m: Option<f64>,
+}
+
+impl RigEvent {
+    fn validate(&self, n: usize, prev_at: f64) -> Result<(), RigError> {
+        let key = |k: &str| format!("event[{n}].{k}");
+        if !(self.at_s.is_finite() && self.at_s >= 0.0) {
+            return Err(rig_err(key("at_s"), "must be a time >= 0 (s)"));
+        }
+        if self.at_s < prev_at {
+            return Err(rig_err(key("at_s"), "is before the event above it: give the events in time order"));
+        }
+        let checks: [(&str, Option<f64>, fn(f64) -> bool, &'static str); 4] = [
+            ("t_inf", self.t_inf, |v| (-5.0..=60.0).contains(&v), "must be a temperature between -5 and 60 deg C"),
+            ("preload_scale", self.preload_scale, |v| (0.1..=5.0).contains(&v), "must be a factor between 0.1 and 5"),
+            ("temps_shift_k", self.temps_shift_k, |v| v.abs() <= 50.0, "must be a shift within +-50 K"),
+            ("y_offset_m", self.y_offset_m, |v| v.abs() <= 0.05, "must be an offset within +-0.05 m"),
+        ];
+        for (k, v, ok, problem) in checks {
+            if let Some(v) = v {
+                if !(v.is_finite() && ok(v)) {
+                    return Err(rig_err(key(k), problem));
+                }
+            }
+        }
+        let changes = [self.t_inf, self.preload_scale, self.temps_shift_k, self.y_offset_m].iter().any(Option::is_some);
+        if !changes && self.medium.is_none() {
+            return Err(rig_err(format!("event[{n}]"), "changes nothing: give medium, t_inf, preload_scale, temps_shift_k or y_offset_m"));
+        }
+        Ok(())
+    }
+}
+
 /// Everything that defines the simulated rig.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -194,6 +251,9 @@ pub struct RigParams {
     pub supply: SupplyParams,
     /// Sensor chain.
     pub sensor: SensorParams,
+    /// Disturbances applied while the rig runs (`[[rig.event]]`), in time order.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub event: Vec<RigEvent>,
 }
 
 impl Default for RigParams {
@@ -211,6 +271,7 @@ impl Default for RigParams {
             wire: WireParams::default(),
             supply: SupplyParams::default(),
             sensor: SensorParams::default(),
+            event: Vec::new(),
         }
     }
 }
@@ -263,6 +324,11 @@ impl RigParams {
                 return Err(rig_err(format!("spread.{n}"), "not a valid value"));
             }
         }
+        let mut prev = 0.0;
+        for (n, e) in self.event.iter().enumerate() {
+            e.validate(n, prev)?;
+            prev = e.at_s;
+        }
         Ok(())
     }
 
@@ -285,7 +351,13 @@ impl RigParams {
 
     /// The cooling model of this preset.
     pub fn convection(&self) -> Convection {
-        let (fluid, speed) = self.medium.flow();
+        self.convection_in(self.medium)
+    }
+
+    /// The cooling model of this preset in `medium` (an event's change of medium keeps the
+    /// variant, and an explicit convection factor).
+    pub fn convection_in(&self, medium: Medium) -> Convection {
+        let (fluid, speed) = medium.flow();
         let emissivity = if fluid == Fluid::Air { 0.5 } else { 0.0 };
         let physics = Convection { fluid, speed, factor: 1.0, emissivity };
         if let Some(f) = self.convection_factor {
@@ -293,7 +365,7 @@ impl RigParams {
         }
         match self.variant {
             Variant::Physics => physics,
-            Variant::Paper => Convection { factor: self.medium.paper_factor(self.model), ..physics },
+            Variant::Paper => Convection { factor: medium.paper_factor(self.model), ..physics },
         }
     }
 
@@ -374,6 +446,10 @@ pub struct RigChannel {
     pub overheat_steps: u64,
     /// Highest true temperature seen (deg C).
     pub t_peak: f64,
+    /// This channel's film-coefficient factor (the spread), kept for a change of medium.
+    h_factor: f64,
+    /// What the sensor reads beyond the wire's displacement (an event's `y_offset_m`).
+    y_offset_m: f64,
 }
 
 /// The simulated rig.
@@ -383,6 +459,8 @@ pub struct Rig {
     channels: Vec<RigChannel>,
     t: f64,
     water: bool,
+    /// The next `params.event` to apply.
+    next_event: usize,
 }
 
 impl Rig {
@@ -405,6 +483,8 @@ impl Rig {
                     boiling_steps: 0,
                     overheat_steps: 0,
                     t_peak: params.t_inf,
+                    h_factor: hf,
+                    y_offset_m: 0.0,
                 }
             })
             .collect::<Vec<RigChannel>>();
@@ -412,7 +492,48 @@ impl Rig {
         for c in &mut channels {
             c.sensor.prepare(&mut c.rng, 0.0, 0.0);
         }
-        Ok(Rig { params: params.clone(), channels, t: 0.0, water: base.fluid == Fluid::Water })
+        let mut rig = Rig { params: params.clone(), channels, t: 0.0, water: base.fluid == Fluid::Water, next_event: 0 };
+        rig.apply_due_events();
+        Ok(rig)
+    }
+
+    /// Apply every event due by now (each once, in order). Events land on the control
+    /// period's grid: the first step that starts at or after `at_s` runs with the change,
+    /// in `smactl sim` and in daq-proc alike.
+    fn apply_due_events(&mut self) {
+        while let Some(e) = self.params.event.get(self.next_event).copied() {
+            // a time that is a whole number of periods must not miss its step by rounding
+            if e.at_s > self.t + 1e-9 {
+                break;
+            }
+            self.next_event += 1;
+            self.apply(&e);
+        }
+    }
+
+    fn apply(&mut self, e: &RigEvent) {
+        if let Some(m) = e.medium {
+            self.params.medium = m;
+        }
+        if let Some(t) = e.t_inf {
+            self.params.t_inf = t;
+        }
+        let base = self.params.convection();
+        self.water = base.fluid == Fluid::Water;
+        for c in &mut self.channels {
+            if e.medium.is_some() || e.t_inf.is_some() {
+                c.wire.set_surroundings(Convection { factor: base.factor * c.h_factor, ..base }, self.params.t_inf);
+            }
+            if let Some(k) = e.preload_scale {
+                c.wire.set_preload(self.params.wire.sigma0 * k);
+            }
+            if let Some(dk) = e.temps_shift_k {
+                c.wire.shift_temperatures(dk);
+            }
+            if let Some(y) = e.y_offset_m {
+                c.y_offset_m = y;
+            }
+        }
     }
 
     /// Parameters.
@@ -446,6 +567,7 @@ impl Rig {
     /// Advance by `dt` (s), sub-stepped at the internal step with the commands held (one
     /// step of `dt` when the control period is shorter than the internal step).
     pub fn advance(&mut self, dt: f64) {
+        self.apply_due_events();
         let n = (dt / self.params.dt).ceil().max(1.0) as usize;
         let h = dt / n as f64;
         let water = self.water;
@@ -479,7 +601,7 @@ impl Rig {
     /// only (the sensor noise of this instant was drawn by [`Rig::advance`]).
     pub fn sample(&mut self, out: &mut [Sample]) {
         for (c, o) in self.channels.iter().zip(out.iter_mut()) {
-            let y = c.wire.displacement();
+            let y = c.wire.displacement() + c.y_offset_m;
             let (yc, ic) = c.sensor.read(y, c.supply.i_out);
             *o = Sample { y_code: yc, i_code: ic, y: c.sensor.p.displacement(yc), i: c.sensor.p.current(ic) };
         }
@@ -617,5 +739,80 @@ mod tests {
         // the measurement is close to, but not equal to, the truth (quantised, noisy)
         assert!((s[0].y - t.y).abs() < 50e-6);
         assert_ne!(s[0].y, t.y);
+    }
+
+    /// A rig in `medium` with `events`, `ch` channels, held at `amps` for `secs` at 1 kHz;
+    /// the true temperature and displacement at the end.
+    fn hold(medium: Medium, events: Vec<RigEvent>, amps: f64, secs: f64) -> (f64, f64, Rig) {
+        let mut r = Rig::new(&RigParams { medium, event: events, ..RigParams::default() }, 1).unwrap();
+        r.set_current(0, amps);
+        for _ in 0..(secs * 1000.0).round() as usize {
+            r.advance(1e-3);
+        }
+        (r.truth(0).t, r.truth(0).y, r)
+    }
+
+    fn at(at_s: f64) -> RigEvent {
+        RigEvent { at_s, ..RigEvent::default() }
+    }
+
+    #[test]
+    fn the_water_stopping_lets_a_held_wire_run_hotter_from_that_moment() {
+        // 6 A in water 0.415 m/s: the wire settles; the flow stops at 3 s (still air)
+        let (t_water, _, _) = hold(Medium::Water0415, vec![], 6.0, 3.0);
+        let ev = RigEvent { medium: Some(Medium::StillAir), ..at(3.0) };
+        let (t_before, _, _) = hold(Medium::Water0415, vec![ev], 6.0, 3.0);
+        assert_eq!(t_before, t_water, "nothing changes before the event's time");
+        let (t_air, _, r) = hold(Medium::Water0415, vec![ev], 6.0, 4.0);
+        let (t_still_water, _, _) = hold(Medium::Water0415, vec![], 6.0, 4.0);
+        assert!(t_air > t_still_water + 20.0, "still air {t_air:.1} C against water {t_still_water:.1} C");
+        assert_eq!(r.params().medium, Medium::StillAir);
+    }
+
+    #[test]
+    fn warmer_water_warms_a_cold_wire_and_a_slipped_pot_reads_an_offset_the_wire_does_not_move() {
+        let ev = RigEvent { t_inf: Some(35.0), y_offset_m: Some(0.5e-3), ..at(0.5) };
+        let (t, y, mut r) = hold(Medium::Water0415, vec![ev], 0.0, 3.0);
+        let (t0, y0, mut r0) = hold(Medium::Water0415, vec![], 0.0, 3.0);
+        assert!((t - 35.0).abs() < 0.5 && (t0 - 20.0).abs() < 0.5, "{t} {t0}");
+        assert!((y - y0).abs() < 1e-6, "the true displacement is the same cold wire's: {y} {y0}");
+        let (mut s, mut s0) = ([Sample::default()], [Sample::default()]);
+        r.sample(&mut s);
+        r0.sample(&mut s0);
+        assert!((s[0].y - s0[0].y - 0.5e-3).abs() < 60e-6, "measured {} against {}", s[0].y, s0[0].y);
+    }
+
+    #[test]
+    fn a_heavier_preload_and_a_warmer_alloy_each_change_the_stroke_at_the_same_current() {
+        // 20 A in water 0.415 m/s holds the wire mid-transformation (83 C, half the stroke)
+        let (_, y_base, _) = hold(Medium::Water0415, vec![], 20.0, 4.0);
+        let heavier = RigEvent { preload_scale: Some(1.5), ..at(1.0) };
+        let (_, y_heavy, _) = hold(Medium::Water0415, vec![heavier], 20.0, 4.0);
+        assert!(y_heavy > y_base + 0.2e-3, "preload x1.5: {y_heavy} against {y_base}");
+        // the alloy 8 K warmer while the wire is cold, then 20 A: less austenite at the same
+        // temperature, less stroke. (Shifted mid-heating, the fraction already transformed
+        // stays: heating never makes martensite, and the wire keeps its place on the loop.)
+        let heat_after_cold_second = |events: Vec<RigEvent>| {
+            let mut r = Rig::new(&RigParams { medium: Medium::Water0415, event: events, ..RigParams::default() }, 1).unwrap();
+            for k in 0..4000 {
+                r.set_current(0, if k < 1000 { 0.0 } else { 20.0 });
+                r.advance(1e-3);
+            }
+            r.truth(0).y
+        };
+        let y_cold_base = heat_after_cold_second(vec![]);
+        let y_warm = heat_after_cold_second(vec![RigEvent { temps_shift_k: Some(8.0), ..at(0.5) }]);
+        assert!(y_warm < y_cold_base - 2e-3, "+8 K: {y_warm} against {y_cold_base}");
+    }
+
+    #[test]
+    fn a_bad_event_is_named_by_its_index_and_key() {
+        let check = |events: Vec<RigEvent>| RigParams { event: events, ..RigParams::default() }.validate().unwrap_err().to_string();
+        assert!(check(vec![RigEvent { t_inf: Some(f64::NAN), ..at(1.0) }]).starts_with("rig.event[0].t_inf: "));
+        let e = check(vec![RigEvent { t_inf: Some(30.0), ..at(2.0) }, RigEvent { t_inf: Some(25.0), ..at(1.0) }]);
+        assert!(e.starts_with("rig.event[1].at_s: ") && e.contains("time order"), "{e}");
+        assert!(check(vec![at(1.0)]).starts_with("rig.event[0]: changes nothing"));
+        assert!(check(vec![RigEvent { preload_scale: Some(0.0), ..at(1.0) }]).starts_with("rig.event[0].preload_scale"));
+        assert!(check(vec![RigEvent { y_offset_m: Some(f64::INFINITY), ..at(f64::NAN) }]).starts_with("rig.event[0].at_s"));
     }
 }

@@ -419,6 +419,36 @@ impl Wire {
         self.solve();
     }
 
+    /// New surroundings (a change of medium or of its temperature): the film coefficient's
+    /// table is rebuilt; the wire's own state is untouched.
+    pub fn set_surroundings(&mut self, cooling: Convection, t_inf: f64) {
+        self.cooling = cooling;
+        self.t_inf = t_inf;
+        self.h_table = HTable::new(cooling, self.p.d, t_inf);
+    }
+
+    /// A new bias-spring preload (Pa). The wire's enthalpy, so its temperature, is kept; the
+    /// stress and with it the transformation coordinate move (Clausius-Clapeyron), and the
+    /// state is solved again, so a wire held mid-transformation transforms on the spot.
+    pub fn set_preload(&mut self, sigma0: f64) {
+        self.p.sigma0 = sigma0;
+        self.solve();
+    }
+
+    /// All four transformation temperatures shift by `dk` (K), and with them every point the
+    /// wire's memory holds: the alloy changed, not the wire's place on its loops.
+    pub fn shift_temperatures(&mut self, dk: f64) {
+        self.p.m_f += dk;
+        self.p.m_s += dk;
+        self.p.a_s += dk;
+        self.p.a_f += dk;
+        self.s.x_ra += dk;
+        self.s.x_rm += dk;
+        for r in &mut self.s.reversals[..self.s.open] {
+            r.0 += dk;
+        }
+    }
+
     /// Set the enthalpy directly (tests) and re-solve the state.
     pub fn set_enthalpy(&mut self, e: f64) {
         self.s.e = e;

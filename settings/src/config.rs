@@ -656,10 +656,10 @@ mod key_tests {
 
     #[test]
     fn errors_name_the_key_as_it_stands_in_the_file() {
-        let text = "[run]\nchannels = 1\n\n[[channel]]\nindex = 0\n\n[[channel]]\nindex = 1\nbogus = 2\n\n[[rig.event]]\nat_s = 1.0\n";
+        let text = "[run]\nchannels = 1\n\n[[channel]]\nindex = 0\n\n[[channel]]\nindex = 1\nbogus = 2\n\n[[rig.events]]\nat_s = 1.0\n";
         let at = |needle: &str| text.find(needle).unwrap();
         assert_eq!(key_at(text, at("bogus"), "unknown field `bogus`, expected ..."), "channel[1].bogus");
-        assert_eq!(key_at(text, at("[[rig.event]]"), "unknown field `event`, expected one of `medium`"), "rig.event");
+        assert_eq!(key_at(text, at("[[rig.events]]"), "unknown field `events`, expected one of `medium`"), "rig.events");
         assert_eq!(key_at(text, at("channels"), "invalid type"), "run.channels");
         // a missing field is named inside its table
         let t2 = "[rig.wire]\nd = 0.5\n";
@@ -669,10 +669,37 @@ mod key_tests {
     #[test]
     fn an_unknown_array_of_tables_names_its_path_not_a_doubled_dot() {
         let mut text = Config::default().to_toml();
-        text.push_str("\n[[rig.event]]\nat_s = 1.0\n");
+        text.push_str("\n[[rig.events]]\nat_s = 1.0\n");
         let e = Config::parse(&text, "ev.toml", Path::new(".")).unwrap_err();
-        assert_eq!(e.key, "rig.event", "{e}");
+        assert_eq!(e.key, "rig.events", "{e}");
         assert!(!e.to_string().contains(".."), "{e}");
+    }
+
+    #[test]
+    fn rig_events_parse_round_trip_and_a_bad_one_is_named_by_index_and_key() {
+        let mut text = Config::default().to_toml();
+        text.push_str(
+            "\n[[rig.event]]\nat_s = 5.0\nmedium = \"still-air\"\n\n[[rig.event]]\nat_s = 8.0\nt_inf = 30.0\ny_offset_m = 0.001\n",
+        );
+        let c = Config::parse(&text, "ev.toml", Path::new(".")).unwrap();
+        assert_eq!(c.rig.event.len(), 2);
+        assert_eq!(c.rig.event[0].medium, Some(sma_plant::Medium::StillAir));
+        assert_eq!(c.rig.event[1].t_inf, Some(30.0));
+        // what a run writes into its recording reads back the same
+        assert_eq!(Config::parse(&c.to_toml(), "again.toml", Path::new(".")).unwrap().rig.event, c.rig.event);
+        let bad = |extra: &str| {
+            let mut t = Config::default().to_toml();
+            t.push_str(extra);
+            Config::parse(&t, "ev.toml", Path::new(".")).unwrap_err()
+        };
+        let e = bad("\n[[rig.event]]\nat_s = 1.0\nt_inf = 25.0\n\n[[rig.event]]\nat_s = 2.0\nbogus = 1\n");
+        assert_eq!(e.key, "rig.event[1].bogus", "{e}");
+        let e = bad("\n[[rig.event]]\nat_s = 3.0\nt_inf = 25.0\n\n[[rig.event]]\nat_s = 2.0\nt_inf = 30.0\n");
+        assert_eq!(e.key, "rig.event[1].at_s", "{e}");
+        assert!(e.to_string().contains("time order"), "{e}");
+        let e = bad("\n[[rig.event]]\nat_s = 3.0\nt_inf = nan\n");
+        assert_eq!(e.key, "rig.event[0].t_inf", "{e}");
+        assert!(e.to_string().starts_with("ev.toml: rig.event[0].t_inf"), "{e}");
     }
 }
 

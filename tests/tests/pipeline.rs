@@ -14,11 +14,18 @@ fn smactl(args: &[&str], iso: &Isolated) -> (std::process::Output, Value) {
     (out, v)
 }
 
+/// fish-wave over two controller instances for 3 s, with disturbances from 1 s on: the
+/// tunnel slows and warms, then the load, the alloy and the sensor's mount change.
 fn two_instance_fish_wave(dir: &std::path::Path) -> std::path::PathBuf {
+    use sma_plant::rig::RigEvent;
     let mut cfg = sma_settings::scenario::find("fish-wave").unwrap().config();
     cfg.pipeline.ctrl_instances = vec![[0, 32], [32, 64]];
     cfg.run.duration_s = 3.0;
     cfg.run.score_from_s = 1.0;
+    cfg.rig.event = vec![
+        RigEvent { at_s: 1.0, medium: Some(sma_plant::Medium::Water0167), t_inf: Some(25.0), ..RigEvent::default() },
+        RigEvent { at_s: 2.0, preload_scale: Some(1.2), temps_shift_k: Some(3.0), y_offset_m: Some(0.2e-3), ..RigEvent::default() },
+    ];
     let p = dir.join("fish2.toml");
     std::fs::write(&p, cfg.to_toml()).unwrap();
     p
@@ -70,6 +77,15 @@ fn lockstep_fish_wave_with_two_controllers_reproduces_the_simulation_bit_for_bit
     let (b, v) = up_commands(&["--config", &c], &iso);
     assert_eq!(a.len(), 3000 * 64 * 8);
     assert!(a == b, "supply commands differ between smactl sim and the two-instance pipeline");
+    // the events changed the run from 1 s on, and nothing before
+    let mut calm = sma_settings::Config::load(&cfg).unwrap();
+    calm.rig.event.clear();
+    let calm_path = dir.path().join("calm.toml");
+    std::fs::write(&calm_path, calm.to_toml()).unwrap();
+    let z = sim_commands(&["--config", calm_path.to_str().unwrap()]);
+    let at_1s = 1000 * 64 * 8;
+    assert!(a[..at_1s] == z[..at_1s], "the same run until the first event");
+    assert!(a[at_1s..] != z[at_1s..], "the events change what the controllers command");
     assert_eq!(v["processes"]["ctrl1"]["channels"], serde_json::json!([32, 64]));
 }
 
