@@ -50,6 +50,28 @@
 
 use serde::{Deserialize, Serialize};
 
+/// The harmonic learner's rate at a frequency is at most this fraction of the frequency
+/// (rad/s): adaptive feed-forward cancellation is a gradient on the error's projection only
+/// while the learned sinusoid changes little over one of its periods. The configured rate
+/// (1/s) was chosen at 2 Hz and above, where this bound does not bind; at the slow
+/// references of air-cooled rigs (0.01-0.1 Hz) the learner ran many times faster than a
+/// period and became a resonant feedback: still air, 0.508 mm wire, a sine at a quarter of
+/// the rig's bandwidth (0.012 Hz): 14.9 % RMS unbounded, 0.17 % with this bound and
+/// [`Y_KI_PER_ALPHA`] (the paper's law: 0.26 %; `cargo run --release -p smactl --example
+/// matrix_ablation`). A phase advance for the learner, from an online estimate of the
+/// loop's lag, was tried and dropped: it gained little once bounded, and unbounded it tipped
+/// a marginal case (the wide-band rig at 100 Hz with alpha halved) into chatter.
+pub const HARMONIC_RATE_PER_RAD: f64 = 0.3;
+
+/// The displacement feedback's integral rate is at most this multiple of the wire's
+/// calibrated cooling rate alpha: an integral that outruns the slowest way the wire can
+/// move (passive cooling) winds up over every down-stroke. The configured 5/s was set in
+/// water (alpha 30/s), where this bound does not bind; in vortex-cooled air (alpha 0.6/s,
+/// 0.508 mm wire, sine at a quarter of the rig's bandwidth) it took the RMS error from
+/// 1.22 % to 0.84 %, in still air (alpha 0.06/s, Eq. 27) from 4.20 % to 0.36 %
+/// (`cargo run --release -p smactl --example matrix_ablation`).
+pub const Y_KI_PER_ALPHA: f64 = 1.0;
+
 /// The supply model used to invert the supply's lag.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -166,6 +188,14 @@ impl Compensation {
     pub fn feedback_gains_at(&self, dt: f64) -> (f64, f64) {
         let k = self.delay_scale(dt);
         (self.y_kp * k * k, self.y_ki * k * k)
+    }
+
+    /// [`Self::feedback_gains_at`] on a wire that cools at `alpha` (1/s, the calibrated
+    /// thermal rate): the integral is never faster than the wire cools
+    /// ([`Y_KI_PER_ALPHA`]).
+    pub fn feedback_gains_for(&self, dt: f64, alpha: f64) -> (f64, f64) {
+        let (kp, ki) = self.feedback_gains_at(dt);
+        (kp, ki.min(Y_KI_PER_ALPHA * alpha))
     }
 
     /// True when every part is off.

@@ -180,10 +180,19 @@ pub struct ChannelController {
     /// Horizon of the feed-forward's difference (s).
     ff_h: f64,
     /// Displacement feedback gains at this period, proportional and integral
-    /// ([`Compensation::feedback_gains_at`]).
+    /// ([`Compensation::feedback_gains_for`]).
     y_gains: (f64, f64),
-    /// Learned harmonic corrections: (frequency, cos and sin coefficients) (m).
-    harm: [(f64, f64, f64); 2],
+    /// Learned harmonic corrections, one per known frequency of the reference.
+    harm: [Harmonic; 2],
+}
+
+/// One learned harmonic correction `a cos(w t) + b sin(w t)` (m) at frequency `f` (Hz; 0
+/// for none).
+#[derive(Debug, Clone, Copy, Default)]
+struct Harmonic {
+    f: f64,
+    a: f64,
+    b: f64,
 }
 
 /// What one tick of the law takes in.
@@ -242,8 +251,8 @@ impl ChannelController {
             supply,
             z: 0.0,
             ff_h: p.comp.ff_horizon_s.max(p.dt),
-            y_gains: p.comp.feedback_gains_at(p.dt),
-            harm: [(0.0, 0.0, 0.0); 2],
+            y_gains: p.comp.feedback_gains_for(p.dt, p.alpha),
+            harm: [Harmonic::default(); 2],
         };
         (c.y_hat, c.ff) = c.kp.update_with_norm(c.t_hat);
         Ok(c)
@@ -328,27 +337,32 @@ impl ChannelController {
         let w = 2.0 * std::f64::consts::PI;
         for (k, &f) in x.freqs.iter().enumerate() {
             let hk = &mut self.harm[k];
-            if f != hk.0 {
+            if f != hk.f {
                 // a new frequency (or none): start over
-                *hk = (f, 0.0, 0.0);
+                *hk = Harmonic { f, ..Harmonic::default() };
             }
             if f.is_nan() || f <= 0.0 {
                 continue;
             }
-            let ph = w * f * x.t;
-            let g = 2.0 * c.harmonic_rate * self.p.dt * e;
-            hk.1 += g * ph.cos();
-            hk.2 += g * ph.sin();
-            let amp = (hk.1 * hk.1 + hk.2 * hk.2).sqrt();
+            let wf = w * f;
+            let ph = wf * x.t;
+            // the learned sinusoid must move slowly against its own period (the averaging
+            // that makes the error's projection a gradient): at most a fixed fraction of
+            // the frequency, whatever the configured rate
+            let rate = c.harmonic_rate.min(crate::comp::HARMONIC_RATE_PER_RAD * wf);
+            let g = 2.0 * rate * self.p.dt * e;
+            hk.a += g * ph.cos();
+            hk.b += g * ph.sin();
+            let amp = (hk.a * hk.a + hk.b * hk.b).sqrt();
             if amp > c.harmonic_max_m {
                 let s = c.harmonic_max_m / amp;
-                hk.1 *= s;
-                hk.2 *= s;
+                hk.a *= s;
+                hk.b *= s;
             }
-            let p1 = w * f * (x.t + c.preview_s);
-            let p2 = w * f * (x.t + c.preview_s + self.ff_h);
-            now += hk.1 * p1.cos() + hk.2 * p1.sin();
-            next += hk.1 * p2.cos() + hk.2 * p2.sin();
+            let p1 = wf * (x.t + c.preview_s);
+            let p2 = wf * (x.t + c.preview_s + self.ff_h);
+            now += hk.a * p1.cos() + hk.b * p1.sin();
+            next += hk.a * p2.cos() + hk.b * p2.sin();
         }
         (now, next)
     }

@@ -165,6 +165,21 @@ pub(crate) enum Cmd {
         #[arg(long)]
         workdir: Option<PathBuf>,
     },
+    /// The paper's law (100 Hz) against the default controller (1 kHz) on a grid of
+    /// simulated rigs (every medium x both variants x three wire diameters), each calibrated
+    /// and given a safe current from its calibration, on steps, Eq. 27 and sines at 25, 50
+    /// and 80 % of that rig's bandwidth.
+    Matrix {
+        /// Every medium, the paper-matched variant and the 0.508 mm wire only.
+        #[arg(long)]
+        quick: bool,
+        /// Write the rigs and rows as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Write a heat map of default/paper per cell (PNG).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+    },
     /// Tracking frequency response on the simulated rig: the paper's configuration (100 Hz,
     /// no compensation), this product's default (1 kHz, compensated) and the rig's physical
     /// limit (the best 0/i_max square wave), plus the fig11 case, a 10 Hz run at half the

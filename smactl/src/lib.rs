@@ -6,6 +6,7 @@ pub mod calibrate;
 pub mod checkhw;
 pub mod drill;
 pub mod kptool;
+pub mod matrix;
 pub mod ops;
 pub mod plot;
 pub mod recover;

@@ -253,6 +253,21 @@ fn run() -> anyhow::Result<()> {
                 anyhow::bail!("drill(s) failed: {}", failed.join(", "));
             }
         }
+        Cmd::Matrix { quick, json, plot } => {
+            let m = smactl::matrix::run(quick, &mut |r| {
+                eprintln!(
+                    "{} {} {:.3} mm: alpha {:.3} beta {:.3}, i_max {:.2} A, bandwidth {:.4} Hz",
+                    r.medium, r.variant, r.wire_d_mm, r.alpha, r.beta, r.i_max_a, r.bandwidth_hz
+                )
+            })?;
+            smactl::matrix::print(&m);
+            if let Some(p) = json {
+                std::fs::write(&p, serde_json::to_string_pretty(&m)?).with_context(|| format!("cannot write {}", p.display()))?;
+            }
+            if let Some(p) = plot {
+                smactl::matrix::plot(&m, &p)?;
+            }
+        }
         Cmd::Soak { common, minutes, growth_limit_kb, json } => {
             let dir = std::env::temp_dir().join(format!("smactl-soak-{}", std::process::id()));
             let r = smactl::soak::soak(&common, minutes, &dir, growth_limit_kb);

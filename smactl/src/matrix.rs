@@ -1,0 +1,465 @@
+//! `smactl matrix`: the paper's law (100 Hz) against the product's default controller
+//! (1 kHz) on a grid of simulated rigs, each calibrated first and given a safe current from
+//! its own calibration, the way a user would set up a new rig (calibrate, tune, run).
+//!
+//! The grid: every medium x both preset variants x wire diameters 0.254, 0.381 and 0.508 mm
+//! (`--quick`: every medium, the paper-matched variant, the 0.508 mm wire), and on each rig
+//! the paper's step sequence, Eq. 27 and sines at 25, 50 and 80 % of that rig's -3 dB
+//! bandwidth. The bandwidth is the rig's own (no controller's): the frequency where the
+//! best 0/i_max square wave can no longer move the wire by the sines' amplitude around
+//! mid-stroke, found by bisection on `sweep::limit`.
+//!
+//! **The current rule.** Each wire's `i_max` is 1.3 x the full-stroke current its
+//! calibration found (`sqrt(u_max)`), under the supply's rating: held, that current settles
+//! the wire at 1.69 times the full-stroke temperature rise (about 143 C for a stroke that
+//! ends near 93 C in 20 C surroundings), below `safety.t_wire_max_c`, whatever the
+//! controller does; the paper's 30 A would boil a 0.254 mm wire in still air.
+
+use crate::calibrate::{calibrate, CalSettings, SimCal};
+use crate::sim;
+use crate::sweep;
+use serde::Serialize;
+use sma_plant::convection::Fluid;
+use sma_plant::{Medium, RigParams, Variant};
+use sma_settings::config::{ControllerMode, ReferenceConfig, Units};
+use sma_settings::Config;
+
+/// Wire diameters of the full grid (m).
+pub const DIAMETERS_M: [f64; 3] = [0.254e-3, 0.381e-3, 0.508e-3];
+
+/// The current rule's factor over the full-stroke current (see the module doc).
+pub const I_MAX_OVER_FULL_STROKE: f64 = 1.3;
+
+/// Sine amplitude and centre (m): the sweep's, 0.1 in around 0.25 in.
+const AMP_M: f64 = 0.1 * 0.0254;
+const MID_M: f64 = 0.25 * 0.0254;
+
+/// One cell of the matrix, for one controller.
+#[derive(Debug, Clone, Serialize)]
+pub struct Row {
+    /// Medium.
+    pub medium: String,
+    /// Preset variant.
+    pub variant: String,
+    /// Wire diameter (mm).
+    pub wire_d_mm: f64,
+    /// `steps`, `eq27`, `sine-25`, `sine-50`, `sine-80`.
+    pub reference: String,
+    /// The reference's frequency (Hz; Eq. 27's fast component; 0 for steps).
+    pub freq_hz: f64,
+    /// `paper` or `default`.
+    pub config: String,
+    /// RMS error, % of the reference's peak-to-peak, over the scored window.
+    pub rms_error_pct_pp: f64,
+    /// Phase lag at the fundamental (deg; periodic references).
+    pub phase_lag_deg: Option<f64>,
+    /// Amplitude ratio at the fundamental (periodic references).
+    pub amplitude_ratio: Option<f64>,
+    /// Largest commanded current (A).
+    pub max_current_a: f64,
+    /// The wire's i_max from its calibration (A).
+    pub i_max_a: f64,
+    /// The rig's -3 dB bandwidth at the sines' amplitude (Hz).
+    pub bandwidth_hz: f64,
+    /// The independent thermal guard tripped (the run's figures are then not the
+    /// controller's).
+    pub guard_tripped: bool,
+}
+
+/// One rig of the grid, calibrated.
+#[derive(Debug, Clone, Serialize)]
+pub struct RigSetup {
+    /// Medium.
+    pub medium: String,
+    /// Variant.
+    pub variant: String,
+    /// Wire diameter (mm).
+    pub wire_d_mm: f64,
+    /// Calibrated alpha (1/s).
+    pub alpha: f64,
+    /// Calibrated beta.
+    pub beta: f64,
+    /// Full-stroke heating input (A^2).
+    pub u_max: f64,
+    /// i_max by the rule (A).
+    pub i_max_a: f64,
+    /// -3 dB bandwidth (Hz).
+    pub bandwidth_hz: f64,
+}
+
+/// The whole result.
+#[derive(Debug, Clone, Serialize)]
+pub struct Matrix {
+    /// Every rig, calibrated.
+    pub rigs: Vec<RigSetup>,
+    /// Every cell x controller.
+    pub rows: Vec<Row>,
+}
+
+/// The rigs of the grid.
+pub fn grid(quick: bool) -> Vec<(Medium, Variant, f64)> {
+    let mut g = Vec::new();
+    for m in Medium::ALL {
+        if quick {
+            g.push((m, Variant::Paper, 0.508e-3));
+            continue;
+        }
+        for v in [Variant::Paper, Variant::Physics] {
+            for d in DIAMETERS_M {
+                g.push((m, v, d));
+            }
+        }
+    }
+    g
+}
+
+fn variant_name(v: Variant) -> &'static str {
+    match v {
+        Variant::Paper => "paper",
+        Variant::Physics => "physics",
+    }
+}
+
+/// Calibrate one rig and find its current and bandwidth.
+pub fn set_up(medium: Medium, variant: Variant, d_m: f64) -> anyhow::Result<(Config, RigSetup)> {
+    let mut cfg = Config::default();
+    cfg.rig = RigParams { medium, variant, ..RigParams::default() };
+    cfg.rig.wire.d = d_m;
+    let where_ = format!("{} {} {:.3} mm", medium.name(), variant_name(variant), d_m * 1e3);
+    let mut io = SimCal::new(&cfg.rig, 1000.0).map_err(|e| anyhow::anyhow!("{where_}: {e}"))?;
+    let settings = CalSettings { s_max: cfg.controller.kp.s_max, i_max: cfg.rig.supply.i_max, ..CalSettings::default() };
+    let cal = calibrate(&mut io, settings).map_err(|e| anyhow::anyhow!("{where_}: calibration: {e}"))?;
+    let i_max = (I_MAX_OVER_FULL_STROKE * cal.u_max.sqrt()).min(cfg.rig.supply.i_max);
+    cfg.controller.alpha = cal.alpha;
+    cfg.controller.beta = cal.beta;
+    cfg.controller.i_max = i_max;
+    // the paper's own reference-model rates: 20 in air, 40 in water
+    cfg.controller.alpha_m = if medium.flow().0 == Fluid::Water { 40.0 } else { 20.0 };
+    cfg.controller.gamma = 20.0;
+    let bw = bandwidth(&cfg, i_max, cal.alpha)?;
+    let setup = RigSetup {
+        medium: medium.name().into(),
+        variant: variant_name(variant).into(),
+        wire_d_mm: d_m * 1e3,
+        alpha: cal.alpha,
+        beta: cal.beta,
+        u_max: cal.u_max,
+        i_max_a: i_max,
+        bandwidth_hz: bw,
+    };
+    Ok((cfg, setup))
+}
+
+/// The reachable amplitude of the best 0/i_max square wave at `f` around mid-stroke.
+fn reach(cfg: &Config, i_max: f64, f: f64) -> anyhow::Result<f64> {
+    let mut c = cfg.clone();
+    c.rig.supply.i_max = i_max;
+    let run_s = (8.0 / f).max(4.0);
+    Ok(sweep::limit(&c, f, MID_M, run_s, 0.5 * run_s)?.0)
+}
+
+/// The rig's -3 dB bandwidth: where the reachable amplitude falls to the sines' amplitude
+/// (bracketed by doubling from the calibrated alpha's corner, then 5 bisections in log
+/// frequency: within 2.2 %).
+fn bandwidth(cfg: &Config, i_max: f64, alpha: f64) -> anyhow::Result<f64> {
+    let mut lo = alpha / (2.0 * std::f64::consts::PI);
+    let mut hi = lo;
+    if reach(cfg, i_max, lo)? >= AMP_M {
+        hi = lo * 2.0;
+        while reach(cfg, i_max, hi)? >= AMP_M {
+            lo = hi;
+            hi *= 2.0;
+            if hi > 200.0 {
+                return Ok(hi);
+            }
+        }
+    } else {
+        lo /= 2.0;
+        while reach(cfg, i_max, lo)? < AMP_M {
+            hi = lo;
+            lo /= 2.0;
+            if lo < 1e-4 {
+                anyhow::bail!("{}: the wire cannot move {} mm even at {lo} Hz", cfg.rig.medium.name(), AMP_M * 1e3);
+            }
+        }
+    }
+    for _ in 0..5 {
+        let mid = (lo * hi).sqrt();
+        if reach(cfg, i_max, mid)? >= AMP_M {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Ok((lo * hi).sqrt())
+}
+
+/// The references of one rig: (name, frequency, reference, duration s, scored from s).
+pub fn references(bw: f64, alpha: f64) -> Vec<(String, f64, ReferenceConfig, f64, f64)> {
+    let mut v = Vec::new();
+    // the paper's step sequence, each level held until the wire has settled (5 time
+    // constants of its cooling, at least 4 s)
+    let hold = (5.0 / alpha).max(4.0);
+    let times: Vec<f64> = (0..6).map(|k| k as f64 * hold).collect();
+    let steps = ReferenceConfig::Steps { times_s: times, values: vec![0.15, 0.30, 0.20, 0.35, 0.25, 0.15], units: Units::In };
+    v.push(("steps".to_string(), 0.0, steps, 6.0 * hold, hold));
+    // Eq. 27 with its fast component at a quarter of the bandwidth: six periods of its slow one
+    let f27 = 0.25 * bw;
+    let d27 = (6.0 * 3.16 / f27).max(20.0);
+    v.push(("eq27".to_string(), f27, ReferenceConfig::Eq27 { freq_hz: f27 }, d27, d27 / 3.0));
+    for pct in [25, 50, 80] {
+        let f = bw * pct as f64 / 100.0;
+        let d = (10.0 / f).max(20.0);
+        let r = ReferenceConfig::Sine { offset: MID_M * 1e3, amplitude: AMP_M * 1e3, freq_hz: f, phase_deg: 0.0, units: Units::Mm };
+        v.push((format!("sine-{pct}"), f, r, d, d * 0.6));
+    }
+    v
+}
+
+/// Run one controller on one cell.
+pub fn run_cell(
+    base: &Config,
+    mode: ControllerMode,
+    r: &ReferenceConfig,
+    duration: f64,
+    score_from: f64,
+) -> anyhow::Result<sim::SimResult> {
+    let mut c = base.clone();
+    c.controller.mode = mode;
+    c.run.rate_hz = if mode == ControllerMode::Paper { 100.0 } else { 1000.0 };
+    c.reference = r.clone();
+    c.run.duration_s = duration;
+    c.run.score_from_s = score_from;
+    sim::run(&c, &mut |_: &sim::TraceRow| {})
+}
+
+/// A floor under any controller's RMS error on a step sequence. After a step the wire can
+/// move toward the new level no faster than on the major curve of that direction driven to
+/// the extreme: at i_max up from the heating curve, at 0 A down from the cooling curve. At
+/// a given displacement the wire on its major heating curve is as hot as it can be, on its
+/// major cooling curve as cool, and it responds at once (no dead band); with the current
+/// held at the extreme its temperature is the state that decides the rate (first-order
+/// heat balance). So from any state at the old level, any current, the wire reaches the
+/// new level no sooner than along those two trajectories, which the rig gives once each: a
+/// cold wire held at i_max, and a hot one left at 0 A. The floor is the error along them
+/// over the scored steps, % of the reference's peak-to-peak. It credits no preview (20 ms
+/// by default) and takes the supply as already at its extreme when the step comes.
+pub fn step_floor(base: &Config, r: &ReferenceConfig, duration: f64, score_from: f64) -> anyhow::Result<Option<f64>> {
+    let ReferenceConfig::Steps { times_s, values, units } = r else { return Ok(None) };
+    let to_m = |v: f64| if *units == Units::In { v * 0.0254 } else { v * 1e-3 };
+    let dt = 1e-3;
+    let i_max = base.controller.i_max;
+    // the two extreme trajectories (true displacement, every dt)
+    let trajectory = |amps: f64, from_hot: bool| -> anyhow::Result<Vec<f64>> {
+        let mut rig = sma_plant::Rig::new(&base.rig, 1).map_err(|e| anyhow::anyhow!("{e}"))?;
+        // held at `amps` until the wire, having moved, stands still (a micrometre in a
+        // second); a cold wire takes a while to reach its transformation at all
+        let run = |rig: &mut sma_plant::Rig, amps: f64, ys: &mut Vec<f64>| {
+            let y0 = rig.truth(0).y;
+            let (mut last, mut still, mut moved) = (y0, 0usize, false);
+            for _ in 0..(1200.0 / dt) as usize {
+                rig.set_current(0, amps);
+                rig.advance(dt);
+                let y = rig.truth(0).y;
+                ys.push(y);
+                moved |= (y - y0).abs() > 50e-6;
+                still = if (y - last).abs() < 1e-6 { still + 1 } else { 0 };
+                if still == 0 {
+                    last = y;
+                }
+                if moved && still > (1.0 / dt) as usize {
+                    break;
+                }
+            }
+        };
+        let mut ys = Vec::new();
+        if from_hot {
+            run(&mut rig, i_max, &mut ys);
+            ys.clear();
+        }
+        run(&mut rig, amps, &mut ys);
+        Ok(ys)
+    };
+    let up = trajectory(i_max, false)?;
+    let down = trajectory(0.0, true)?;
+    // the squared error along a trajectory from where it passes `from` until it reaches `to`
+    let along = |ys: &[f64], from: f64, to: f64, rising: bool, limit_s: f64| -> f64 {
+        let start = ys.iter().position(|y| if rising { *y >= from } else { *y <= from }).unwrap_or(ys.len());
+        let mut e2 = 0.0;
+        for y in ys[start..].iter().take((limit_s / dt) as usize) {
+            if (rising && *y >= to) || (!rising && *y <= to) {
+                break;
+            }
+            e2 += (y - to) * (y - to) * dt;
+        }
+        e2
+    };
+    let mut e2 = 0.0;
+    for k in 1..times_s.len() {
+        if times_s[k] < score_from {
+            continue;
+        }
+        let (old, new) = (to_m(values[k - 1]), to_m(values[k]));
+        let hold = times_s.get(k + 1).copied().unwrap_or(duration) - times_s[k];
+        e2 += if new > old { along(&up, old, new, true, hold) } else { along(&down, old, new, false, hold) };
+    }
+    let (lo, hi) = values.iter().fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(to_m(*v)), b.max(to_m(*v))));
+    let scored = (duration - score_from).max(dt);
+    Ok(Some(100.0 * (e2 / scored).sqrt() / (hi - lo)))
+}
+
+/// Run the matrix; `progress` hears of each rig as it is done.
+pub fn run(quick: bool, progress: &mut dyn FnMut(&RigSetup)) -> anyhow::Result<Matrix> {
+    let mut rigs = Vec::new();
+    let mut rows = Vec::new();
+    for (m, v, d) in grid(quick) {
+        let (cfg, setup) = set_up(m, v, d)?;
+        for (name, f, r, duration, from) in references(setup.bandwidth_hz, setup.alpha) {
+            if let Some(floor) = step_floor(&cfg, &r, duration, from)? {
+                rows.push(Row {
+                    medium: setup.medium.clone(),
+                    variant: setup.variant.clone(),
+                    wire_d_mm: setup.wire_d_mm,
+                    reference: name.clone(),
+                    freq_hz: f,
+                    config: "limit".into(),
+                    rms_error_pct_pp: floor,
+                    phase_lag_deg: None,
+                    amplitude_ratio: None,
+                    max_current_a: setup.i_max_a,
+                    i_max_a: setup.i_max_a,
+                    bandwidth_hz: setup.bandwidth_hz,
+                    guard_tripped: false,
+                });
+            }
+            for (mode, config) in [(ControllerMode::Paper, "paper"), (ControllerMode::Default, "default")] {
+                let res = run_cell(&cfg, mode, &r, duration, from)?;
+                let c = &res.channels[0];
+                rows.push(Row {
+                    medium: setup.medium.clone(),
+                    variant: setup.variant.clone(),
+                    wire_d_mm: setup.wire_d_mm,
+                    reference: name.clone(),
+                    freq_hz: f,
+                    config: config.into(),
+                    rms_error_pct_pp: c.rms_error_pct_pp,
+                    phase_lag_deg: c.phase_lag_deg,
+                    amplitude_ratio: c.amplitude_ratio,
+                    max_current_a: c.max_current_a,
+                    i_max_a: setup.i_max_a,
+                    bandwidth_hz: setup.bandwidth_hz,
+                    guard_tripped: res.thermal_guard.is_some_and(|g| g.trip.is_some()),
+                });
+            }
+        }
+        progress(&setup);
+        rigs.push(setup);
+    }
+    Ok(Matrix { rigs, rows })
+}
+
+/// The check of a cell: default RMS <= max(0.5 x the paper's law's, 1.0 %pp).
+pub fn cell_passes(paper_rms: f64, default_rms: f64) -> bool {
+    default_rms <= (0.5 * paper_rms).max(1.0)
+}
+
+/// (paper row, default row, limit row) per cell, in grid order.
+pub fn cells(m: &Matrix) -> Vec<(&Row, &Row, Option<&Row>)> {
+    let mut out = Vec::new();
+    let same =
+        |a: &Row, b: &Row| a.medium == b.medium && a.variant == b.variant && a.wire_d_mm == b.wire_d_mm && a.reference == b.reference;
+    for p in m.rows.iter().filter(|r| r.config == "paper") {
+        if let Some(d) = m.rows.iter().find(|d| d.config == "default" && same(d, p)) {
+            out.push((p, d, m.rows.iter().find(|l| l.config == "limit" && same(l, p))));
+        }
+    }
+    out
+}
+
+/// Whether the cell's target is within physics: the floor (steps only) is below it.
+pub fn feasible(paper_rms: f64, floor_rms: Option<f64>) -> bool {
+    floor_rms.is_none_or(|f| f <= (0.5 * paper_rms).max(1.0))
+}
+
+/// Print the table and the verdict.
+pub fn print(m: &Matrix) {
+    println!(
+        "{:<12} {:<8} {:>6} {:>8} {:>9} {:>7} {:>10} {:>10} {:>7} {:>8} {:>6}",
+        "medium", "variant", "d mm", "ref", "f Hz", "i_max", "paper %pp", "default", "ratio", "floor", "pass"
+    );
+    let cs = cells(m);
+    for (p, d, l) in &cs {
+        let floor = l.map(|l| l.rms_error_pct_pp);
+        let verdict = match (cell_passes(p.rms_error_pct_pp, d.rms_error_pct_pp), feasible(p.rms_error_pct_pp, floor)) {
+            (true, _) => "yes",
+            (false, true) => "NO",
+            (false, false) => "floor",
+        };
+        println!(
+            "{:<12} {:<8} {:>6.3} {:>8} {:>9.4} {:>7.2} {:>10.2} {:>10.2} {:>7.2} {:>8} {:>6}",
+            p.medium,
+            p.variant,
+            p.wire_d_mm,
+            p.reference,
+            p.freq_hz,
+            p.i_max_a,
+            p.rms_error_pct_pp,
+            d.rms_error_pct_pp,
+            d.rms_error_pct_pp / p.rms_error_pct_pp,
+            floor.map(|f| format!("{f:.2}")).unwrap_or_else(|| "-".into()),
+            verdict
+        );
+    }
+    let pass = cs.iter().filter(|(p, d, _)| cell_passes(p.rms_error_pct_pp, d.rms_error_pct_pp)).count();
+    let infeasible = cs.iter().filter(|(p, _, l)| !feasible(p.rms_error_pct_pp, l.map(|l| l.rms_error_pct_pp))).count();
+    let media: std::collections::BTreeSet<&str> = cs.iter().map(|(p, ..)| p.medium.as_str()).collect();
+    println!(
+        "{pass} of {} cells pass (default RMS <= max(0.5 x paper, 1.0 %pp)), over {} media; on {infeasible} the physical floor under any controller is above that target (`floor`)",
+        cs.len(),
+        media.len()
+    );
+}
+
+/// The heat map: default/paper RMS per cell, rigs down, references across.
+pub fn plot(m: &Matrix, path: &std::path::Path) -> anyhow::Result<()> {
+    use plotters::prelude::*;
+    crate::plot::ensure_font()?;
+    let cs = cells(m);
+    let refs = ["steps", "eq27", "sine-25", "sine-50", "sine-80"];
+    let rigs: Vec<String> = m.rigs.iter().map(|r| format!("{} {} {:.3}", r.medium, r.variant, r.wire_d_mm)).collect();
+    let h = 80 + 22 * rigs.len() as u32;
+    let root = BitMapBackend::new(path, (900, h.max(300))).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption("default / paper RMS error (green: passes, red: does not)", ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(230)
+        .build_cartesian_2d(0..refs.len() as i32, 0..rigs.len() as i32)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_labels(refs.len())
+        .y_labels(rigs.len())
+        .x_label_formatter(&|x| refs.get(*x as usize).map(|s| s.to_string()).unwrap_or_default())
+        .y_label_formatter(&|y| rigs.get(*y as usize).cloned().unwrap_or_default())
+        .draw()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    for (p, d, _) in &cs {
+        let Some(x) = refs.iter().position(|r| *r == p.reference) else { continue };
+        let Some(y) = rigs.iter().position(|r| *r == format!("{} {} {:.3}", p.medium, p.variant, p.wire_d_mm)) else { continue };
+        let ratio = d.rms_error_pct_pp / p.rms_error_pct_pp.max(1e-9);
+        let ok = cell_passes(p.rms_error_pct_pp, d.rms_error_pct_pp);
+        // green to red on log2 of the ratio
+        let t = ((ratio.log2() + 2.0) / 4.0).clamp(0.0, 1.0);
+        let color = if ok { RGBColor((80.0 + 100.0 * t) as u8, 190, 90) } else { RGBColor(220, (160.0 * (1.0 - t)) as u8, 70) };
+        let (x, y) = (x as i32, y as i32);
+        chart.draw_series(std::iter::once(Rectangle::new([(x, y), (x + 1, y + 1)], color.filled()))).map_err(|e| anyhow::anyhow!("{e}"))?;
+        chart
+            .draw_series(std::iter::once(Text::new(format!("{ratio:.2}"), (x, y), ("sans-serif", 13))))
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(())
+}
