@@ -179,6 +179,9 @@ pub(crate) enum Cmd {
         /// Write a heat map of default/paper per cell (PNG).
         #[arg(long)]
         plot: Option<PathBuf>,
+        /// Print (and plot) a matrix saved with --json instead of running one.
+        #[arg(long)]
+        from: Option<PathBuf>,
     },
     /// Tracking frequency response on the simulated rig: the paper's configuration (100 Hz,
     /// no compensation), this product's default (1 kHz, compensated) and the rig's physical

@@ -253,13 +253,17 @@ fn run() -> anyhow::Result<()> {
                 anyhow::bail!("drill(s) failed: {}", failed.join(", "));
             }
         }
-        Cmd::Matrix { quick, json, plot } => {
-            let m = smactl::matrix::run(quick, &mut |r| {
-                eprintln!(
-                    "{} {} {:.3} mm: alpha {:.3} beta {:.3}, i_max {:.2} A, bandwidth {:.4} Hz",
-                    r.medium, r.variant, r.wire_d_mm, r.alpha, r.beta, r.i_max_a, r.bandwidth_hz
-                )
-            })?;
+        Cmd::Matrix { quick, json, plot, from } => {
+            let m = match from {
+                Some(f) => serde_json::from_str(&std::fs::read_to_string(&f).with_context(|| format!("cannot read {}", f.display()))?)
+                    .with_context(|| format!("{}: not a matrix written by smactl matrix --json", f.display()))?,
+                None => smactl::matrix::run(quick, &mut |r| {
+                    eprintln!(
+                        "{} {} {:.3} mm: alpha {:.3} beta {:.3}, i_max {:.2} A, bandwidth {:.4} Hz",
+                        r.medium, r.variant, r.wire_d_mm, r.alpha, r.beta, r.i_max_a, r.bandwidth_hz
+                    )
+                })?,
+            };
             smactl::matrix::print(&m);
             if let Some(p) = json {
                 std::fs::write(&p, serde_json::to_string_pretty(&m)?).with_context(|| format!("cannot write {}", p.display()))?;

@@ -18,7 +18,7 @@
 use crate::calibrate::{calibrate, CalSettings, SimCal};
 use crate::sim;
 use crate::sweep;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use sma_plant::convection::Fluid;
 use sma_plant::{Medium, RigParams, Variant};
 use sma_settings::config::{ControllerMode, ReferenceConfig, Units};
@@ -35,7 +35,7 @@ const AMP_M: f64 = 0.1 * 0.0254;
 const MID_M: f64 = 0.25 * 0.0254;
 
 /// One cell of the matrix, for one controller.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Row {
     /// Medium.
     pub medium: String,
@@ -67,7 +67,7 @@ pub struct Row {
 }
 
 /// One rig of the grid, calibrated.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RigSetup {
     /// Medium.
     pub medium: String,
@@ -88,7 +88,7 @@ pub struct RigSetup {
 }
 
 /// The whole result.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Matrix {
     /// Every rig, calibrated.
     pub rigs: Vec<RigSetup>,
@@ -122,6 +122,25 @@ fn variant_name(v: Variant) -> &'static str {
 
 /// Calibrate one rig and find its current and bandwidth.
 pub fn set_up(medium: Medium, variant: Variant, d_m: f64) -> anyhow::Result<(Config, RigSetup)> {
+    let (cfg, cal) = calibrated(medium, variant, d_m)?;
+    let i_max = cfg.controller.i_max;
+    let bw = bandwidth(&cfg, i_max, cal.alpha)?;
+    let setup = RigSetup {
+        medium: medium.name().into(),
+        variant: variant_name(variant).into(),
+        wire_d_mm: d_m * 1e3,
+        alpha: cal.alpha,
+        beta: cal.beta,
+        u_max: cal.u_max,
+        i_max_a: i_max,
+        bandwidth_hz: bw,
+    };
+    Ok((cfg, setup))
+}
+
+/// One rig's config after its calibration: alpha, beta, the current rule's i_max, and the
+/// paper's reference-model rate for its medium.
+pub fn calibrated(medium: Medium, variant: Variant, d_m: f64) -> anyhow::Result<(Config, crate::calibrate::CalResult)> {
     let mut cfg = Config::default();
     cfg.rig = RigParams { medium, variant, ..RigParams::default() };
     cfg.rig.wire.d = d_m;
@@ -136,18 +155,7 @@ pub fn set_up(medium: Medium, variant: Variant, d_m: f64) -> anyhow::Result<(Con
     // the paper's own reference-model rates: 20 in air, 40 in water
     cfg.controller.alpha_m = if medium.flow().0 == Fluid::Water { 40.0 } else { 20.0 };
     cfg.controller.gamma = 20.0;
-    let bw = bandwidth(&cfg, i_max, cal.alpha)?;
-    let setup = RigSetup {
-        medium: medium.name().into(),
-        variant: variant_name(variant).into(),
-        wire_d_mm: d_m * 1e3,
-        alpha: cal.alpha,
-        beta: cal.beta,
-        u_max: cal.u_max,
-        i_max_a: i_max,
-        bandwidth_hz: bw,
-    };
-    Ok((cfg, setup))
+    Ok((cfg, cal))
 }
 
 /// The reachable amplitude of the best 0/i_max square wave at `f` around mid-stroke.
@@ -435,15 +443,17 @@ pub fn plot(m: &Matrix, path: &std::path::Path) -> anyhow::Result<()> {
         .margin(10)
         .x_label_area_size(30)
         .y_label_area_size(230)
-        .build_cartesian_2d(0..refs.len() as i32, 0..rigs.len() as i32)
+        .build_cartesian_2d(-0.5..refs.len() as f64 - 0.5, -0.5..rigs.len() as f64 - 0.5)
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     chart
         .configure_mesh()
         .disable_mesh()
         .x_labels(refs.len())
         .y_labels(rigs.len())
-        .x_label_formatter(&|x| refs.get(*x as usize).map(|s| s.to_string()).unwrap_or_default())
-        .y_label_formatter(&|y| rigs.get(*y as usize).cloned().unwrap_or_default())
+        .x_label_formatter(&|x| {
+            refs.get(x.round() as usize).filter(|_| (x - x.round()).abs() < 1e-6).map(|s| s.to_string()).unwrap_or_default()
+        })
+        .y_label_formatter(&|y| rigs.get(y.round() as usize).filter(|_| (y - y.round()).abs() < 1e-6).cloned().unwrap_or_default())
         .draw()
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     for (p, d, _) in &cs {
@@ -454,10 +464,12 @@ pub fn plot(m: &Matrix, path: &std::path::Path) -> anyhow::Result<()> {
         // green to red on log2 of the ratio
         let t = ((ratio.log2() + 2.0) / 4.0).clamp(0.0, 1.0);
         let color = if ok { RGBColor((80.0 + 100.0 * t) as u8, 190, 90) } else { RGBColor(220, (160.0 * (1.0 - t)) as u8, 70) };
-        let (x, y) = (x as i32, y as i32);
-        chart.draw_series(std::iter::once(Rectangle::new([(x, y), (x + 1, y + 1)], color.filled()))).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let (x, y) = (x as f64, y as f64);
         chart
-            .draw_series(std::iter::once(Text::new(format!("{ratio:.2}"), (x, y), ("sans-serif", 13))))
+            .draw_series(std::iter::once(Rectangle::new([(x - 0.48, y - 0.45), (x + 0.48, y + 0.45)], color.filled())))
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        chart
+            .draw_series(std::iter::once(Text::new(format!("{ratio:.2}"), (x - 0.1, y + 0.1), ("sans-serif", 13))))
             .map_err(|e| anyhow::anyhow!("{e}"))?;
     }
     root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
