@@ -414,6 +414,13 @@ fn run() -> anyhow::Result<()> {
                     std::fs::write(&p, serde_json::to_string_pretty(&rows)?)?;
                 }
             } else {
+                if !cfg.simulated() {
+                    anyhow::bail!(
+                        "{}: hw.backend drives hardware, and calibrating through it (daq-proc and supply-proc with every guard on) is not built yet: `smactl calibrate` runs the simulated rig only, and will not put simulated alpha and beta into a hardware config{}",
+                        cfg.source,
+                        if write.is_some() { " (nothing written)" } else { "" }
+                    );
+                }
                 let mut io = SimCal::new(&cfg.rig, rate).map_err(anyhow::Error::msg)?;
                 let r = calibrate(&mut io, settings)?;
                 println!(

@@ -47,7 +47,7 @@ pub struct Row {
     pub reference: String,
     /// The reference's frequency (Hz; Eq. 27's fast component; 0 for steps).
     pub freq_hz: f64,
-    /// `paper` or `default`.
+    /// `paper`, `default`, or `floor` (steps: the physical floor under any controller).
     pub config: String,
     /// RMS error, % of the reference's peak-to-peak, over the scored window.
     pub rms_error_pct_pp: f64,
@@ -323,41 +323,29 @@ pub fn run(quick: bool, progress: &mut dyn FnMut(&RigSetup)) -> anyhow::Result<M
     for (m, v, d) in grid(quick) {
         let (cfg, setup) = set_up(m, v, d)?;
         for (name, f, r, duration, from) in references(setup.bandwidth_hz, setup.alpha) {
+            let row = |config: &str, rms: f64, lag: Option<f64>, ratio: Option<f64>, max_a: f64, tripped: bool| Row {
+                medium: setup.medium.clone(),
+                variant: setup.variant.clone(),
+                wire_d_mm: setup.wire_d_mm,
+                reference: name.clone(),
+                freq_hz: f,
+                config: config.into(),
+                rms_error_pct_pp: rms,
+                phase_lag_deg: lag,
+                amplitude_ratio: ratio,
+                max_current_a: max_a,
+                i_max_a: setup.i_max_a,
+                bandwidth_hz: setup.bandwidth_hz,
+                guard_tripped: tripped,
+            };
             if let Some(floor) = step_floor(&cfg, &r, duration, from)? {
-                rows.push(Row {
-                    medium: setup.medium.clone(),
-                    variant: setup.variant.clone(),
-                    wire_d_mm: setup.wire_d_mm,
-                    reference: name.clone(),
-                    freq_hz: f,
-                    config: "limit".into(),
-                    rms_error_pct_pp: floor,
-                    phase_lag_deg: None,
-                    amplitude_ratio: None,
-                    max_current_a: setup.i_max_a,
-                    i_max_a: setup.i_max_a,
-                    bandwidth_hz: setup.bandwidth_hz,
-                    guard_tripped: false,
-                });
+                rows.push(row("floor", floor, None, None, setup.i_max_a, false));
             }
             for (mode, config) in [(ControllerMode::Paper, "paper"), (ControllerMode::Default, "default")] {
                 let res = run_cell(&cfg, mode, &r, duration, from)?;
                 let c = &res.channels[0];
-                rows.push(Row {
-                    medium: setup.medium.clone(),
-                    variant: setup.variant.clone(),
-                    wire_d_mm: setup.wire_d_mm,
-                    reference: name.clone(),
-                    freq_hz: f,
-                    config: config.into(),
-                    rms_error_pct_pp: c.rms_error_pct_pp,
-                    phase_lag_deg: c.phase_lag_deg,
-                    amplitude_ratio: c.amplitude_ratio,
-                    max_current_a: c.max_current_a,
-                    i_max_a: setup.i_max_a,
-                    bandwidth_hz: setup.bandwidth_hz,
-                    guard_tripped: res.thermal_guard.is_some_and(|g| g.trip.is_some()),
-                });
+                let tripped = res.thermal_guard.is_some_and(|g| g.trip.is_some());
+                rows.push(row(config, c.rms_error_pct_pp, c.phase_lag_deg, c.amplitude_ratio, c.max_current_a, tripped));
             }
         }
         progress(&setup);
@@ -371,14 +359,14 @@ pub fn cell_passes(paper_rms: f64, default_rms: f64) -> bool {
     default_rms <= (0.5 * paper_rms).max(1.0)
 }
 
-/// (paper row, default row, limit row) per cell, in grid order.
+/// (paper row, default row, floor row) per cell, in grid order.
 pub fn cells(m: &Matrix) -> Vec<(&Row, &Row, Option<&Row>)> {
     let mut out = Vec::new();
     let same =
         |a: &Row, b: &Row| a.medium == b.medium && a.variant == b.variant && a.wire_d_mm == b.wire_d_mm && a.reference == b.reference;
     for p in m.rows.iter().filter(|r| r.config == "paper") {
         if let Some(d) = m.rows.iter().find(|d| d.config == "default" && same(d, p)) {
-            out.push((p, d, m.rows.iter().find(|l| l.config == "limit" && same(l, p))));
+            out.push((p, d, m.rows.iter().find(|l| l.config == "floor" && same(l, p))));
         }
     }
     out
