@@ -3,7 +3,7 @@
 //! (docs/plant.md section 8). True temperature, phase fraction and current are available
 //! through [`Rig::truth`] for scoring, never through [`Rig::sample`].
 
-use crate::convection::{Convection, Fluid};
+use crate::convection::{Convection, Fluid, HTable};
 use crate::sensor::{Sensor, SensorParams};
 use crate::supply::{Supply, SupplyModel, SupplyParams};
 use crate::wire::{Wire, WireParams};
@@ -461,6 +461,9 @@ pub struct Rig {
     water: bool,
     /// The next `params.event` to apply.
     next_event: usize,
+    /// Per event, the film tables of every channel in the surroundings it brings (empty for
+    /// an event that keeps them), built with the rig so that applying it costs nothing.
+    event_tables: Vec<Vec<HTable>>,
 }
 
 impl Rig {
@@ -492,7 +495,22 @@ impl Rig {
         for c in &mut channels {
             c.sensor.prepare(&mut c.rng, 0.0, 0.0);
         }
-        let mut rig = Rig { params: params.clone(), channels, t: 0.0, water: base.fluid == Fluid::Water, next_event: 0 };
+        // the surroundings after each event, in order, and their tables per channel
+        let mut env = params.clone();
+        let event_tables = params
+            .event
+            .iter()
+            .map(|e| {
+                if e.medium.is_none() && e.t_inf.is_none() {
+                    return Vec::new();
+                }
+                env.medium = e.medium.unwrap_or(env.medium);
+                env.t_inf = e.t_inf.unwrap_or(env.t_inf);
+                let b = env.convection();
+                channels.iter().map(|c| HTable::new(Convection { factor: b.factor * c.h_factor, ..b }, c.wire.p.d, env.t_inf)).collect()
+            })
+            .collect();
+        let mut rig = Rig { params: params.clone(), channels, t: 0.0, water: base.fluid == Fluid::Water, next_event: 0, event_tables };
         rig.apply_due_events();
         Ok(rig)
     }
@@ -506,12 +524,12 @@ impl Rig {
             if e.at_s > self.t + 1e-9 {
                 break;
             }
+            self.apply(self.next_event, &e);
             self.next_event += 1;
-            self.apply(&e);
         }
     }
 
-    fn apply(&mut self, e: &RigEvent) {
+    fn apply(&mut self, k: usize, e: &RigEvent) {
         if let Some(m) = e.medium {
             self.params.medium = m;
         }
@@ -520,9 +538,9 @@ impl Rig {
         }
         let base = self.params.convection();
         self.water = base.fluid == Fluid::Water;
-        for c in &mut self.channels {
-            if e.medium.is_some() || e.t_inf.is_some() {
-                c.wire.set_surroundings(Convection { factor: base.factor * c.h_factor, ..base }, self.params.t_inf);
+        for (ch, c) in self.channels.iter_mut().enumerate() {
+            if let Some(table) = self.event_tables[k].get_mut(ch) {
+                c.wire.swap_surroundings(Convection { factor: base.factor * c.h_factor, ..base }, self.params.t_inf, table);
             }
             if let Some(k) = e.preload_scale {
                 c.wire.set_preload(self.params.wire.sigma0 * k);

@@ -419,12 +419,15 @@ impl Wire {
         self.solve();
     }
 
-    /// New surroundings (a change of medium or of its temperature): the film coefficient's
-    /// table is rebuilt; the wire's own state is untouched.
-    pub fn set_surroundings(&mut self, cooling: Convection, t_inf: f64) {
+    /// New surroundings (a change of medium or of its temperature), with their film
+    /// coefficient's table built beforehand (`HTable::new(cooling, d, t_inf)`): the tables
+    /// change places, so the old one is handed back, not freed, and the step that applies
+    /// the change neither allocates nor spends the table's two thousand evaluations. The
+    /// wire's own state is untouched.
+    pub fn swap_surroundings(&mut self, cooling: Convection, t_inf: f64, table: &mut HTable) {
         self.cooling = cooling;
         self.t_inf = t_inf;
-        self.h_table = HTable::new(cooling, self.p.d, t_inf);
+        std::mem::swap(&mut self.h_table, table);
     }
 
     /// A new bias-spring preload (Pa). The wire's enthalpy, so its temperature, is kept; the
