@@ -206,15 +206,14 @@ pub fn up_with(
             if p.status.is_none() {
                 if let Ok(Some(st)) = p.child.try_wait() {
                     p.status = Some(st);
-                    if hooks.may_exit.contains(&p.name) {
-                        // a drill's doing: the run goes on without it
-                    } else if !st.success() {
+                    if st.success() {
+                        daq_done |= p.name == "daq";
+                    } else if !hooks.may_exit.contains(&p.name) {
                         failures.push((p.name.clone(), describe(&st), tail(&p.log, 5)));
                         // the logger is not part of the loop: losing it costs the recording, not the run
                         died |= p.name != "logger";
-                    } else if p.name == "daq" {
-                        daq_done = true;
                     }
+                    // else a drill's doing: the run goes on without it
                 }
             }
         }
