@@ -66,10 +66,11 @@ pub const HARMONIC_RATE_PER_RAD: f64 = 0.3;
 /// The displacement feedback's integral rate is at most this multiple of the wire's
 /// calibrated cooling rate alpha: an integral that outruns the slowest way the wire can
 /// move (passive cooling) winds up over every down-stroke. The configured 5/s was set in
-/// water (alpha 30/s), where this bound does not bind; in vortex-cooled air (alpha 0.6/s,
-/// 0.508 mm wire, sine at a quarter of the rig's bandwidth) it took the RMS error from
-/// 1.22 % to 0.84 %, in still air (alpha 0.06/s, Eq. 27) from 4.20 % to 0.36 %
-/// (`cargo run --release -p smactl --example matrix_ablation`).
+/// water (alpha 30/s), where this bound does not bind. Measured on a build of this work that
+/// also had a phase-advanced harmonic learner (since dropped): in vortex-cooled air (alpha
+/// 0.6/s, 0.508 mm wire, sine at a quarter of the rig's bandwidth) the bound took the RMS
+/// error from 1.22 % to 0.84 %, in still air (alpha 0.06/s, Eq. 27) from 4.20 % to 0.36 %
+/// (`cargo run --release -p smactl --example matrix_ablation`; now 0.71 % and 0.21 %).
 pub const Y_KI_PER_ALPHA: f64 = 1.0;
 
 /// The supply model used to invert the supply's lag.

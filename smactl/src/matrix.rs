@@ -155,6 +155,11 @@ pub fn calibrated(medium: Medium, variant: Variant, d_m: f64) -> anyhow::Result<
     // the paper's own reference-model rates: 20 in air, 40 in water
     cfg.controller.alpha_m = if medium.flow().0 == Fluid::Water { 40.0 } else { 20.0 };
     cfg.controller.gamma = 20.0;
+    // the independent guard's cooling from this wire's calibration, as for a new wire in
+    // the lab (the same 0.7 margin as its default takes of Table 1): Table 1's alpha is the
+    // paper's wire and presets, and a physics-variant rig in water cools three times faster
+    // than it (the guard, sure the wire was hotter than it was, stopped both laws)
+    cfg.safety.thermal.alpha_per_s = Some(0.7 * cal.alpha);
     Ok((cfg, cal))
 }
 
