@@ -81,13 +81,7 @@ impl Source {
     /// The simulated rig's hidden state, as of the last sample (nothing for hardware).
     pub fn truth(&self, out: &mut SimTruth) {
         if let Source::Sim { rig, .. } = self {
-            for ch in 0..rig.n_channels() {
-                let t = rig.truth(ch);
-                out.t_wire_c[ch] = t.t;
-                out.xi[ch] = t.xi;
-                out.i_wire_a[ch] = t.i;
-                out.y_true_m[ch] = t.y;
-            }
+            fill_truth(out, rig);
         }
     }
     /// Sample every channel into the frame.
@@ -110,6 +104,18 @@ impl Source {
             }
         }
         Ok(())
+    }
+}
+
+/// Copy the simulated rig's hidden state of every channel into `out` (daq-proc's
+/// `/sim/truth`, and `smactl sim`'s recording of it).
+pub fn fill_truth(out: &mut SimTruth, rig: &Rig) {
+    for ch in 0..rig.n_channels() {
+        let t = rig.truth(ch);
+        out.t_wire_c[ch] = t.t;
+        out.xi[ch] = t.xi;
+        out.i_wire_a[ch] = t.i;
+        out.y_true_m[ch] = t.y;
     }
 }
 

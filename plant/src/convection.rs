@@ -181,6 +181,10 @@ impl HTable {
         let h = (0..n).map(|k| model.h(d, t0 + k as f64 * Self::STEP, t_inf)).collect();
         HTable { t0, inv_step: 1.0 / Self::STEP, h, model, d, t_inf }
     }
+    /// The cooling model and ambient temperature (deg C) it tabulates.
+    pub fn surroundings(&self) -> (Convection, f64) {
+        (self.model, self.t_inf)
+    }
     /// h at wire temperature `t` (deg C); outside the table, the correlation itself.
     #[inline]
     pub fn at(&self, t: f64) -> f64 {

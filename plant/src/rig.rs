@@ -351,13 +351,7 @@ impl RigParams {
 
     /// The cooling model of this preset.
     pub fn convection(&self) -> Convection {
-        self.convection_in(self.medium)
-    }
-
-    /// The cooling model of this preset in `medium` (an event's change of medium keeps the
-    /// variant, and an explicit convection factor).
-    pub fn convection_in(&self, medium: Medium) -> Convection {
-        let (fluid, speed) = medium.flow();
+        let (fluid, speed) = self.medium.flow();
         let emissivity = if fluid == Fluid::Air { 0.5 } else { 0.0 };
         let physics = Convection { fluid, speed, factor: 1.0, emissivity };
         if let Some(f) = self.convection_factor {
@@ -365,7 +359,7 @@ impl RigParams {
         }
         match self.variant {
             Variant::Physics => physics,
-            Variant::Paper => Convection { factor: medium.paper_factor(self.model), ..physics },
+            Variant::Paper => Convection { factor: self.medium.paper_factor(self.model), ..physics },
         }
     }
 
@@ -536,14 +530,13 @@ impl Rig {
         if let Some(t) = e.t_inf {
             self.params.t_inf = t;
         }
-        let base = self.params.convection();
-        self.water = base.fluid == Fluid::Water;
+        self.water = self.params.medium.flow().0 == Fluid::Water;
         for (ch, c) in self.channels.iter_mut().enumerate() {
             if let Some(table) = self.event_tables[k].get_mut(ch) {
-                c.wire.swap_surroundings(Convection { factor: base.factor * c.h_factor, ..base }, self.params.t_inf, table);
+                c.wire.swap_surroundings(table);
             }
-            if let Some(k) = e.preload_scale {
-                c.wire.set_preload(self.params.wire.sigma0 * k);
+            if let Some(scale) = e.preload_scale {
+                c.wire.set_preload(self.params.wire.sigma0 * scale);
             }
             if let Some(dk) = e.temps_shift_k {
                 c.wire.shift_temperatures(dk);

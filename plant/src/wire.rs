@@ -419,15 +419,14 @@ impl Wire {
         self.solve();
     }
 
-    /// New surroundings (a change of medium or of its temperature), with their film
-    /// coefficient's table built beforehand (`HTable::new(cooling, d, t_inf)`): the tables
-    /// change places, so the old one is handed back, not freed, and the step that applies
-    /// the change neither allocates nor spends the table's two thousand evaluations. The
-    /// wire's own state is untouched.
-    pub fn swap_surroundings(&mut self, cooling: Convection, t_inf: f64, table: &mut HTable) {
-        self.cooling = cooling;
-        self.t_inf = t_inf;
+    /// New surroundings (a change of medium or of its temperature), given as their film
+    /// coefficient's table built beforehand (`HTable::new(cooling, d, t_inf)`, which
+    /// carries the cooling and ambient): the tables change places, so the old one is handed
+    /// back, not freed, and the step that applies the change neither allocates nor spends
+    /// the table's two thousand evaluations. The wire's own state is untouched.
+    pub fn swap_surroundings(&mut self, table: &mut HTable) {
         std::mem::swap(&mut self.h_table, table);
+        (self.cooling, self.t_inf) = self.h_table.surroundings();
     }
 
     /// A new bias-spring preload (Pa). The wire's enthalpy, so its temperature, is kept; the

@@ -179,8 +179,8 @@ pub fn run(common: &CommonArgs, drill: Drill, s: &DrillSettings) -> anyhow::Resu
     };
     let rec = s.workdir.join("drill.mcap");
     let _ = std::fs::remove_file(&rec);
-    let inj = std::cell::RefCell::new(Injector::new(drill, &cfg, s.at_s)?);
-    let mut monitor = |procs: &[(String, u32)], _t: f64| inj.borrow_mut().watch(procs);
+    let inj = std::cell::RefCell::new(Injector::new(drill, &cfg, s.at_s));
+    let mut monitor = |procs: &[(String, u32)]| inj.borrow_mut().watch(procs);
     let mut stopped = || inj.borrow_mut().close();
     let mut hooks = Hooks { monitor: Some(&mut monitor), stopped: Some(&mut stopped), ..Default::default() };
     match drill {
@@ -238,10 +238,10 @@ struct Injector<'c> {
 }
 
 impl<'c> Injector<'c> {
-    fn new(drill: Drill, cfg: &'c Config, at_s: f64) -> anyhow::Result<Self> {
+    fn new(drill: Drill, cfg: &'c Config, at_s: f64) -> Self {
         // a run that never starts ends here: start-up, the run, and a margin
         let deadline_ns = sma_os::now_ns() + ((cfg.run.duration_s + 30.0) * 1e9) as u64;
-        Ok(Injector {
+        Injector {
             drill,
             cfg,
             at_s,
@@ -252,7 +252,7 @@ impl<'c> Injector<'c> {
             rogue: None,
             stopped_pid: None,
             deadline_ns,
-        })
+        }
     }
 
     /// One look (every ~5 ms); true ends the run.

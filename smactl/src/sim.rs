@@ -229,12 +229,8 @@ impl SimRecorder {
             self.sup.i_applied_a[c] = o.i_cmd;
             self.sup.v_prog[c] = o.i_cmd * volts_per_amp;
             self.dac.v_prog[c] = o.i_cmd * volts_per_amp;
-            let tr = rig.truth(c);
-            self.truth.t_wire_c[c] = tr.t;
-            self.truth.xi[c] = tr.xi;
-            self.truth.i_wire_a[c] = tr.i;
-            self.truth.y_true_m[c] = tr.y;
         }
+        daq_proc::fill_truth(&mut self.truth, rig);
         self.rec.write(self.ch[0], seq, ns, &self.daq)?;
         self.rec.write(self.ch[1], seq, ns, &self.cmd)?;
         self.rec.write(self.ch[2], seq, ns, &self.st)?;

@@ -57,7 +57,7 @@ pub fn soak(common: &CommonArgs, minutes: f64, workdir: &Path, growth_limit_kb: 
     let warm = Duration::from_secs_f64((5.0f64).min(minutes * 60.0 * 0.2));
     let mut last_sample = Instant::now() - Duration::from_secs(2);
     let mut mem: BTreeMap<String, Memory> = BTreeMap::new();
-    let mut monitor = |procs: &[(String, u32)], _t: f64| {
+    let mut monitor = |procs: &[(String, u32)]| {
         if start.elapsed() < warm || last_sample.elapsed() < Duration::from_secs(1) {
             return false;
         }

@@ -118,9 +118,9 @@ pub struct Hooks<'a> {
     pub args: Vec<(String, Vec<String>)>,
     /// Processes whose exit, even by a signal, does not end the run (a drill kills them).
     pub may_exit: Vec<String>,
-    /// Called with every running process (name, pid) and the seconds since the start,
-    /// about every 5 ms while the run lasts; returning true ends the run there.
-    pub monitor: Option<&'a mut dyn FnMut(&[(String, u32)], f64) -> bool>,
+    /// Called with every running process (name, pid) about every 5 ms while the run
+    /// lasts; returning true ends the run there.
+    pub monitor: Option<&'a mut dyn FnMut(&[(String, u32)]) -> bool>,
     /// Called once the processes have stopped, before the run's IPC files are removed
     /// (a caller holding ports of its own closes them here).
     pub stopped: Option<&'a mut dyn FnMut()>,
@@ -192,7 +192,7 @@ pub fn up_with(
         std::thread::sleep(Duration::from_millis(5));
         let running: Vec<(String, u32)> = procs.iter().filter(|p| p.status.is_none()).map(|p| (p.name.clone(), p.child.id())).collect();
         if let Some(m) = hooks.monitor.as_mut() {
-            if m(&running, start.elapsed().as_secs_f64()) {
+            if m(&running) {
                 break;
             }
         }
