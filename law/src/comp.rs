@@ -243,6 +243,15 @@ impl Compensation {
     }
 }
 
+/// One period of the supply model: output `i0` toward the set current `i_set`, the
+/// first-order lag's decay `a = exp(-dt / tau_s)`, the slew limit's `max_step = slew dt`, no
+/// sinking below 0 A. The law's inversion and `smactl tune`'s identification share it, so the
+/// model that is fitted is the model that is inverted.
+pub fn supply_step(i0: f64, i_set: f64, a: f64, max_step: f64) -> f64 {
+    let target = i_set + (i0 - i_set) * a;
+    (i0 + (target - i0).clamp(-max_step, max_step)).max(0.0)
+}
+
 /// The supply model's state inside a controller.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct SupplyState {
@@ -270,8 +279,7 @@ impl SupplyState {
         }
         let i0 = self.i;
         let i_set = (i0 + self.gain * (i_want - i0)).clamp(0.0, i_max);
-        let target = i_set + (i0 - i_set) * self.a;
-        let i1 = (i0 + (target - i0).clamp(-self.max_step, self.max_step)).max(0.0);
+        let i1 = supply_step(i0, i_set, self.a, self.max_step);
         self.i = i1;
         // mean of i^2 over the tick for a linear current ramp from i0 to i1
         let u = (i0 * i0 + i0 * i1 + i1 * i1) / 3.0;

@@ -1,6 +1,7 @@
 //! The default controller's parts, each switched off alone, on the matrix's rigs
 //! (`smactl matrix`): which part costs accuracy where. `cargo run --release -p smactl
-//! --example matrix_ablation -- MEDIUM [D_MM]` (default still-air, 0.508 mm).
+//! --example matrix_ablation -- MEDIUM [D_MM] [product|KEY=VALUE,...]` (default still-air,
+//! 0.508 mm; the rig's tuned gains, `smactl tune`'s, unless a row says otherwise).
 
 use sma_settings::config::ControllerMode;
 use sma_settings::Config;
@@ -43,12 +44,18 @@ fn main() -> anyhow::Result<()> {
         print!(" {:>9.2}", res.channels[0].rms_error_pct_pp);
     }
     println!();
-    // further rows from the command line: KP,KI,H (y_kp, y_ki, harmonic_rate)
+    // further rows from the command line, each KEY=VALUE[,KEY=VALUE...] over the tuned
+    // gains, or `product` for the untuned defaults
     for spec in args.iter().skip(2) {
-        let v: Vec<f64> = spec.split(',').map(|x| x.parse()).collect::<Result<_, _>>()?;
         let mut c = cfg.clone();
-        (c.controller.comp.y_kp, c.controller.comp.y_ki, c.controller.comp.harmonic_rate) = (Some(v[0]), Some(v[1]), Some(v[2]));
-        print!("{:<22}", format!("kp {} ki {} h {}", v[0], v[1], v[2]));
+        if spec == "product" {
+            c.controller.comp = Default::default();
+        } else {
+            for kv in spec.split(',') {
+                smactl::tune::set_key(&mut c.controller.comp, kv)?;
+            }
+        }
+        print!("{:<22}", spec);
         for (_, _, r, dur, from) in &refs {
             let res = matrix::run_cell(&c, ControllerMode::Default, r, *dur, *from)?;
             print!(" {:>9.2}", res.channels[0].rms_error_pct_pp);

@@ -16,12 +16,57 @@
 
 use serde::Serialize;
 
-/// What calibration needs from a rig.
+/// What calibration and tuning need from a rig.
 pub trait CalIo {
-    /// Hold current `amps`, advance one control period, return the measured displacement (m).
-    fn tick(&mut self, amps: f64) -> f64;
+    /// Hold current `amps`, advance one control period, return what the DAQ measured.
+    fn tick(&mut self, amps: f64) -> Reading;
     /// Control period (s).
     fn dt(&self) -> f64;
+}
+
+/// One sample of a rig under calibration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reading {
+    /// Displacement (m).
+    pub y: f64,
+    /// Measured current (A; NaN where the DAQ has no current channel).
+    pub i: f64,
+}
+
+/// Hold `amps` until y is steady: at least `min_hold` s, then until the means of y over the
+/// last two windows of max(`window_s`, elapsed/4) differ by less than `tol_m`, or `max_hold`
+/// s have passed. Every sample's y goes to `seen`. Returns the last window's mean y and the
+/// time held.
+pub(crate) fn hold_steady<I: CalIo>(
+    io: &mut I,
+    amps: f64,
+    min_hold: f64,
+    window_s: f64,
+    max_hold: f64,
+    tol_m: f64,
+    mut seen: impl FnMut(f64),
+) -> (f64, f64) {
+    let dt = io.dt();
+    // prefix sums of y: window means in O(1)
+    let mut cum: Vec<f64> = vec![0.0];
+    loop {
+        let y = io.tick(amps).y;
+        seen(y);
+        cum.push(cum[cum.len() - 1] + y);
+        let n = cum.len() - 1;
+        let elapsed = n as f64 * dt;
+        if elapsed < min_hold.max(window_s) {
+            continue;
+        }
+        let w = ((window_s.max(elapsed / 4.0)) / dt).round().max(1.0) as usize;
+        if n >= 2 * w {
+            let m1 = (cum[n] - cum[n - w]) / w as f64;
+            let m0 = (cum[n - w] - cum[n - 2 * w]) / w as f64;
+            if (m1 - m0).abs() < tol_m || elapsed >= max_hold {
+                return (m1, elapsed);
+            }
+        }
+    }
 }
 
 /// Calibration settings.
@@ -91,30 +136,11 @@ struct Run<'a, I: CalIo> {
 }
 
 impl<I: CalIo> Run<'_, I> {
-    /// Hold `amps` until y is steady: the means of y over the last two windows of
-    /// max(min_hold, elapsed/4) differ by less than tol. Returns the settled y.
+    /// Hold `amps` until y is steady ([`hold_steady`]). Returns the settled y.
     fn hold(&mut self, amps: f64, min_hold: f64) -> f64 {
-        let dt = self.io.dt();
-        // prefix sums of y: window means in O(1)
-        let mut cum: Vec<f64> = vec![0.0];
-        loop {
-            let y = self.io.tick(amps);
-            cum.push(cum[cum.len() - 1] + y);
-            self.t += dt;
-            let n = cum.len() - 1;
-            let elapsed = n as f64 * dt;
-            if elapsed < min_hold.max(self.s.min_hold_s) {
-                continue;
-            }
-            let w = ((self.s.min_hold_s.max(elapsed / 4.0)) / dt).round().max(1.0) as usize;
-            if n >= 2 * w {
-                let m1 = (cum[n] - cum[n - w]) / w as f64;
-                let m0 = (cum[n - w] - cum[n - 2 * w]) / w as f64;
-                if (m1 - m0).abs() < self.s.tol_m || elapsed >= self.s.max_hold_s {
-                    return m1;
-                }
-            }
-        }
+        let (y, held) = hold_steady(self.io, amps, min_hold, self.s.min_hold_s, self.s.max_hold_s, self.s.tol_m, |_| {});
+        self.t += held;
+        y
     }
 
     /// Staircase from `u0` by `ratio` per level; returns (levels as (u, settled y), plateau y).
@@ -168,7 +194,7 @@ impl<I: CalIo> Run<'_, I> {
         let dt = self.io.dt();
         let mut t = 0.0;
         while t < self.s.max_hold_s {
-            let y = self.io.tick(0.0);
+            let y = self.io.tick(0.0).y;
             self.t += dt;
             t += dt;
             if y <= target {
@@ -237,11 +263,11 @@ impl SimCal {
 }
 
 impl CalIo for SimCal {
-    fn tick(&mut self, amps: f64) -> f64 {
+    fn tick(&mut self, amps: f64) -> Reading {
         self.rig.set_current(0, amps);
         self.rig.advance(self.dt);
         self.rig.sample(&mut self.buf);
-        self.buf[0].y
+        Reading { y: self.buf[0].y, i: self.buf[0].i }
     }
     fn dt(&self) -> f64 {
         self.dt

@@ -270,6 +270,23 @@ pub(crate) enum Cmd {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Identify, after the calibration, what the default controller depends on (the supply's
+    /// lag and slew, the loop delay, the noise, the thermal rate at the operating point, the
+    /// dead band after a reversal) and derive [controller.comp] from it.
+    Tune {
+        /// Rig configuration to tune (its controller.alpha and beta are the calibration).
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+        /// Built-in scenario whose rig is tuned.
+        #[arg(long, short)]
+        scenario: Option<String>,
+        /// Write the configuration with the derived [controller.comp] to this file.
+        #[arg(long)]
+        write: Option<PathBuf>,
+        /// Write what was identified and the rules as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Feed a recording's DAQ frames through the control law and check that it reproduces the
     /// recorded supply commands bit for bit (exit status 1 if not); with --config, replay
     /// through a changed controller and report the difference.

@@ -15,6 +15,7 @@ pub mod report;
 pub mod sim;
 pub mod soak;
 pub mod sweep;
+pub mod tune;
 pub mod up;
 
 use sma_settings::Config;

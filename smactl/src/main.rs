@@ -447,6 +447,48 @@ fn run() -> anyhow::Result<()> {
                 }
             }
         }
+        Cmd::Tune { config, scenario, write, json } => {
+            let cfg = smactl::resolve_config(config.as_deref(), scenario.as_deref())?;
+            if !cfg.simulated() {
+                anyhow::bail!(
+                    "{}: hw.backend drives hardware, and tuning through it (daq-proc and supply-proc with every guard on) is not built yet: `smactl tune` runs the simulated rig only{}",
+                    cfg.source,
+                    if write.is_some() { " (nothing written)" } else { "" }
+                );
+            }
+            let (id, comp, rules) = smactl::tune::tune_sim(&cfg)?;
+            println!(
+                "identified on {} at {} Hz ({:.0} s of rig time): supply lag {:.1} ms, slew {:.0} A/s{}, transport {} periods, current noise {:.1} mA, displacement noise {:.2} um, stroke {:.2} mm, thermal rate at {:.0} % of the stroke {:.3}/s (calibrated alpha {:.3}), dead band after a reversal {:.1} A^2 ({:.1} law units)",
+                cfg.rig.medium.name(),
+                cfg.run.rate_hz,
+                id.duration_s,
+                id.supply_tau_s * 1e3,
+                id.supply_slew_a_per_s,
+                if id.slew_binding { "" } else { " (not reached: a lower bound)" },
+                id.transport_ticks,
+                id.sigma_i_a * 1e3,
+                id.sigma_y_m * 1e6,
+                id.y_max_m * 1e3,
+                100.0 * id.y_op_frac,
+                id.alpha_op,
+                cfg.controller.alpha,
+                id.dead_band_u,
+                id.dead_band_s
+            );
+            for r in &rules {
+                println!("  controller.comp.{:<20} = {:<10.5} {}", r.key, r.value, r.why);
+            }
+            if let Some(p) = json {
+                std::fs::write(&p, serde_json::to_string_pretty(&serde_json::json!({"identified": id, "rules": rules}))?)
+                    .with_context(|| format!("cannot write {}", p.display()))?;
+            }
+            if let Some(p) = write {
+                let mut out = cfg.clone();
+                out.controller.comp = smactl::tune::comp_config(&comp);
+                std::fs::write(&p, out.to_toml()).with_context(|| format!("cannot write {}", p.display()))?;
+                println!("wrote {} with [controller.comp]", p.display());
+            }
+        }
         Cmd::Replay { file, config, json } => {
             let rec = sma_recorder::read::Recording::open(&file).map_err(anyhow::Error::msg)?;
             let cfg = match &config {

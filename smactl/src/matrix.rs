@@ -85,6 +85,10 @@ pub struct RigSetup {
     pub i_max_a: f64,
     /// -3 dB bandwidth (Hz).
     pub bandwidth_hz: f64,
+    /// What `smactl tune` identified on it (the default controller runs with the gains
+    /// derived from this).
+    #[serde(default)]
+    pub tuned: Option<crate::tune::Identified>,
 }
 
 /// The whole result.
@@ -122,8 +126,13 @@ fn variant_name(v: Variant) -> &'static str {
 
 /// Calibrate one rig and find its current and bandwidth.
 pub fn set_up(medium: Medium, variant: Variant, d_m: f64) -> anyhow::Result<(Config, RigSetup)> {
-    let (cfg, cal) = calibrated(medium, variant, d_m)?;
+    let (mut cfg, cal) = calibrated(medium, variant, d_m)?;
     let i_max = cfg.controller.i_max;
+    // tuned at the default controller's rate, as `smactl tune` on this config would
+    let mut at = cfg.clone();
+    at.run.rate_hz = 1000.0;
+    let (id, comp, _) = crate::tune::tune_sim(&at)?;
+    cfg.controller.comp = crate::tune::comp_config(&comp);
     let bw = bandwidth(&cfg, i_max, cal.alpha)?;
     let setup = RigSetup {
         medium: medium.name().into(),
@@ -134,6 +143,7 @@ pub fn set_up(medium: Medium, variant: Variant, d_m: f64) -> anyhow::Result<(Con
         u_max: cal.u_max,
         i_max_a: i_max,
         bandwidth_hz: bw,
+        tuned: Some(id),
     };
     Ok((cfg, setup))
 }
@@ -239,6 +249,10 @@ pub fn run_cell(
 ) -> anyhow::Result<sim::SimResult> {
     let mut c = base.clone();
     c.controller.mode = mode;
+    if mode == ControllerMode::Paper {
+        // the tuned [controller.comp] is the default controller's; the paper's law has none
+        c.controller.comp = Default::default();
+    }
     c.run.rate_hz = if mode == ControllerMode::Paper { 100.0 } else { 1000.0 };
     c.reference = r.clone();
     c.run.duration_s = duration;
