@@ -33,19 +33,20 @@
 //! The gains were set on the wide-band rig (docs/plant.md section 0). Measured effect of each
 //! part there, switched off alone (water 0.415 m/s paper-matched, 1 kHz, fig11 case / 10 Hz
 //! at half the reachable amplitude; RMS error % of p-p;
-//! `cargo run --release -p smactl --example ablation -- wide-band`): all on 4.3 % / 10.9 %; preview off
-//! 4.5 % / 177 %; feed-forward off 4.4 % (current step 0.75 A instead of 0.33 A) / 165 %;
-//! displacement feedback off 8.8 % / 10.8 %; supply inversion off 45.8 % (7.1 % without the
-//! KP headroom of the config's default mode) / 138 %; harmonic learning off 10.4 % (amplitude
-//! ratio 1.43) / 11.0 %. The paper's law: 17.9 % (100 Hz) / 39.5 %. Choices that measured
+//! `cargo run --release -p smactl --example ablation -- wide-band`): all on 4.6 % / 10.9 %; preview off
+//! 4.5 % / 212 %; feed-forward off 4.4 % (current step 0.74 A instead of 0.38 A) / 188 %;
+//! displacement feedback off 8.6 % / 10.9 %; supply inversion off 7.5 % / 322 %; harmonic
+//! learning off 10.4 % (amplitude ratio 1.43) / 11.0 %. The paper's law: 17.9 % (100 Hz) /
+//! 39.5 %. Choices that measured
 //! worse and were dropped: the feedback added to the target before the inverse (current
 //! chatter 2.5-4 A RMS per tick: the target dithers across the model output, where the
 //! inverse jumps across the dead band), a one-tick difference for the feed-forward
 //! (chatter from the inverse's flat stretches; 10 ms and 20 ms horizons measured 0.54 A and
 //! 0.28 A), and `y_kp` 2-3 (4.7-6.9 % at best, 85-97 % where it limit-cycles). On the
-//! measured rig (the default) all on gives 1.6 % / 6.5 %; feed-forward and the feedback cost
-//! accuracy at 10 Hz (4.2 % and 4.1 % without them) and the supply inversion earns little
-//! (7.9 % without it): their constants describe the wide-band rig (docs/controller.md). `smactl sweep`
+//! measured rig (the default) all on gives 1.6 % / 6.6 %; feed-forward and the feedback cost
+//! accuracy at 10 Hz (4.4 % and 4.2 % without them) and the supply inversion earns little
+//! (7.1 % without it): their constants describe the wide-band rig (docs/controller.md).
+//! `smactl tune` derives them from the rig it runs on instead; `smactl sweep`
 //! re-measures the all-on figures.
 
 use serde::{Deserialize, Serialize};

@@ -184,6 +184,9 @@ pub struct ChannelController {
     y_gains: (f64, f64),
     /// Learned harmonic corrections, one per known frequency of the reference.
     harm: [Harmonic; 2],
+    /// Where the last tick's heating sat: +1 at `u_max`, -1 at 0, 0 between. The learners
+    /// do not learn further in a direction the heating can no longer follow.
+    sat: f64,
 }
 
 /// One learned harmonic correction `a cos(w t) + b sin(w t)` (m) at frequency `f` (Hz; 0
@@ -253,6 +256,7 @@ impl ChannelController {
             ff_h: p.comp.ff_horizon_s.max(p.dt),
             y_gains: p.comp.feedback_gains_for(p.dt, p.alpha),
             harm: [Harmonic::default(); 2],
+            sat: 0.0,
         };
         (c.y_hat, c.ff) = c.kp.update_with_norm(c.t_hat);
         Ok(c)
@@ -350,7 +354,7 @@ impl ChannelController {
             // that makes the error's projection a gradient): at most a fixed fraction of
             // the frequency, whatever the configured rate
             let rate = c.harmonic_rate.min(crate::comp::HARMONIC_RATE_PER_RAD * wf);
-            let g = 2.0 * rate * self.p.dt * e;
+            let g = if e * self.sat > 0.0 { 0.0 } else { 2.0 * rate * self.p.dt * e };
             hk.a += g * ph.cos();
             hk.b += g * ph.sin();
             let amp = (hk.a * hk.a + hk.b * hk.b).sqrt();
@@ -389,7 +393,9 @@ impl ChannelController {
         if c.y_kp > 0.0 || c.y_ki > 0.0 {
             let e = if x.y.is_finite() { x.r - x.y } else { 0.0 };
             let (y_kp, y_ki) = self.y_gains;
-            self.z = (self.z + y_ki * e * self.p.dt).clamp(-c.y_int_max, c.y_int_max);
+            if e * self.sat <= 0.0 {
+                self.z = (self.z + y_ki * e * self.p.dt).clamp(-c.y_int_max, c.y_int_max);
+            }
             let stroke = self.kp.weights().iter().sum::<f64>() * self.kp.range().span();
             let g = if stroke > 0.0 { (self.p.kp.s_max - self.p.kp.s_min) / stroke } else { 0.0 };
             t_r = (t_ref + g * (y_kp * e + self.z)).clamp(self.p.kp.s_min, self.p.kp.s_max);
@@ -398,6 +404,13 @@ impl ChannelController {
         // tick's memory (between ticks the memory moves, and the inverse of one r with it)
         let dtr = if c.feedforward { (t_ref_next - t_ref) / self.ff_h } else { 0.0 };
         let (u, i_want) = self.thermal_law(t_r, dtr);
+        self.sat = if u >= self.u_max {
+            1.0
+        } else if u <= 0.0 {
+            -1.0
+        } else {
+            0.0
+        };
         let (i_cmd, u_applied) = match self.supply.as_mut() {
             Some(s) => s.command(i_want, x.i_meas, self.p.i_max),
             None => (i_want, u),

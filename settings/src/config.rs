@@ -439,14 +439,20 @@ impl Config {
                 ControllerMode::Default => sma_law::Compensation::product(),
             },
         };
-        c.comp.apply(&mut p.comp);
+        // the paper's law has no compensation: a `[controller.comp]` (one `smactl tune`
+        // wrote, say) applies to the default mode only, so switching a tuned config to
+        // `mode = "paper"` gives the paper's law exactly
+        let compensated = c.mode == ControllerMode::Default;
+        if compensated {
+            c.comp.apply(&mut p.comp);
+        }
         for o in self.channel.iter().filter(|o| o.index == ch) {
             p.alpha = o.alpha.unwrap_or(p.alpha);
             p.beta = o.beta.unwrap_or(p.beta);
             p.alpha_m = o.alpha_m.unwrap_or(p.alpha_m);
             p.gamma = o.gamma.unwrap_or(p.gamma);
             p.i_max = o.i_max.unwrap_or(p.i_max);
-            if let Some(cc) = &o.comp {
+            if let (true, Some(cc)) = (compensated, &o.comp) {
                 cc.apply(&mut p.comp);
             }
         }
@@ -753,6 +759,9 @@ mod tests {
         assert_eq!(c.law_params(0).comp, sma_law::Compensation::product());
         let c = parse("[controller]\nmode = \"paper\"\n").unwrap();
         assert!(c.law_params(0).comp.is_off());
+        // a tuned [controller.comp] switched to the paper's mode is the paper's law exactly
+        let c = parse("[run]\nchannels = 2\n[controller]\nmode = \"paper\"\n[controller.comp]\npreview_s = 0.03\ny_kp = 0.7\n[[channel]]\nindex = 1\ncomp = { y_ki = 2.0 }\n").unwrap();
+        assert!(c.law_params(0).comp.is_off() && c.law_params(1).comp.is_off());
         // keys over the mode, and per channel over those
         let c = parse("[run]\nchannels = 2\n[controller.comp]\npreview_s = 0.03\nsupply_inversion = false\n[[channel]]\nindex = 1\ncomp = { preview_s = 0.01, supply_inversion = true, supply_tau_s = 0.05 }\n").unwrap();
         let (p0, p1) = (c.law_params(0).comp, c.law_params(1).comp);

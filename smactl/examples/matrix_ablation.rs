@@ -1,11 +1,28 @@
 //! The default controller's parts, each switched off alone, on the matrix's rigs
 //! (`smactl matrix`): which part costs accuracy where. `cargo run --release -p smactl
-//! --example matrix_ablation -- MEDIUM [D_MM] [product|KEY=VALUE,...]` (default still-air,
+//! --example matrix_ablation -- MEDIUM [D_MM] [tuned|product|KEY=VALUE,...]` (default still-air,
 //! 0.508 mm; the rig's tuned gains, `smactl tune`'s, unless a row says otherwise).
 
 use sma_settings::config::ControllerMode;
 use sma_settings::Config;
 use smactl::matrix;
+
+/// One cell: the RMS error, or with DETAIL=1 also the amplitude ratio, the lag and the
+/// largest current.
+fn cell(res: &smactl::sim::SimResult) {
+    let c = &res.channels[0];
+    if std::env::var("DETAIL").is_ok() {
+        print!(
+            " {:>6.2}/{:.2}/{:.0}/{:.2}A",
+            c.rms_error_pct_pp,
+            c.amplitude_ratio.unwrap_or(f64::NAN),
+            c.phase_lag_deg.unwrap_or(f64::NAN),
+            c.max_current_a
+        );
+    } else {
+        print!(" {:>9.2}", c.rms_error_pct_pp);
+    }
+}
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -32,7 +49,12 @@ fn main() -> anyhow::Result<()> {
             c.controller.kp.headroom = Some(0.0);
         }),
     ];
-    let refs = matrix::references(setup.bandwidth_hz, setup.alpha);
+    // REFS=sine-80,steps runs only those references
+    let only: Option<Vec<String>> = std::env::var("REFS").ok().map(|v| v.split(',').map(String::from).collect());
+    let refs: Vec<_> = matrix::references(setup.bandwidth_hz, setup.alpha)
+        .into_iter()
+        .filter(|r| only.as_ref().is_none_or(|o| o.contains(&r.0)))
+        .collect();
     print!("{:<22}", "part");
     for (name, ..) in &refs {
         print!(" {name:>9}");
@@ -50,7 +72,7 @@ fn main() -> anyhow::Result<()> {
         let mut c = cfg.clone();
         if spec == "product" {
             c.controller.comp = Default::default();
-        } else {
+        } else if spec != "tuned" {
             for kv in spec.split(',') {
                 smactl::tune::set_key(&mut c.controller.comp, kv)?;
             }
@@ -58,7 +80,7 @@ fn main() -> anyhow::Result<()> {
         print!("{:<22}", spec);
         for (_, _, r, dur, from) in &refs {
             let res = matrix::run_cell(&c, ControllerMode::Default, r, *dur, *from)?;
-            print!(" {:>9.2}", res.channels[0].rms_error_pct_pp);
+            cell(&res);
         }
         println!();
     }
@@ -71,7 +93,7 @@ fn main() -> anyhow::Result<()> {
         print!("{name:<22}");
         for (_, _, r, dur, from) in &refs {
             let res = matrix::run_cell(&c, ControllerMode::Default, r, *dur, *from)?;
-            print!(" {:>9.2}", res.channels[0].rms_error_pct_pp);
+            cell(&res);
         }
         println!();
     }

@@ -47,7 +47,7 @@ pub struct Row {
     pub reference: String,
     /// The reference's frequency (Hz; Eq. 27's fast component; 0 for steps).
     pub freq_hz: f64,
-    /// `paper`, `default`, or `floor` (steps: the physical floor under any controller).
+    /// `paper`, `default`, or `floor` (steps: the estimated floor of [`step_floor`]).
     pub config: String,
     /// RMS error, % of the reference's peak-to-peak, over the scored window.
     pub rms_error_pct_pp: f64,
@@ -249,10 +249,6 @@ pub fn run_cell(
 ) -> anyhow::Result<sim::SimResult> {
     let mut c = base.clone();
     c.controller.mode = mode;
-    if mode == ControllerMode::Paper {
-        // the tuned [controller.comp] is the default controller's; the paper's law has none
-        c.controller.comp = Default::default();
-    }
     c.run.rate_hz = if mode == ControllerMode::Paper { 100.0 } else { 1000.0 };
     c.reference = r.clone();
     c.run.duration_s = duration;
@@ -260,7 +256,10 @@ pub fn run_cell(
     sim::run(&c, &mut |_: &sim::TraceRow| {})
 }
 
-/// A floor under any controller's RMS error on a step sequence. After a step the wire can
+/// An estimated floor under any controller's RMS error on a step sequence (an estimate, not
+/// a proof: it assumes the major curves' extreme trajectories are the fastest way between two
+/// displacements, and inside minor loops a wire can move faster, docs/controller.md "How firm
+/// the floor is"). After a step the wire can
 /// move toward the new level no faster than on the major curve of that direction driven to
 /// the extreme: at i_max up from the heating curve, at 0 A down from the cooling curve. At
 /// a given displacement the wire on its major heating curve is as hot as it can be, on its
@@ -429,7 +428,7 @@ pub fn print(m: &Matrix) {
     let infeasible = cs.iter().filter(|(p, _, l)| !feasible(p.rms_error_pct_pp, l.map(|l| l.rms_error_pct_pp))).count();
     let media: std::collections::BTreeSet<&str> = cs.iter().map(|(p, ..)| p.medium.as_str()).collect();
     println!(
-        "{pass} of {} cells pass (default RMS <= max(0.5 x paper, 1.0 %pp)), over {} media; on {infeasible} the physical floor under any controller is above that target (`floor`)",
+        "{pass} of {} cells pass (default RMS <= max(0.5 x paper, 1.0 %pp)), over {} media; on {infeasible} the estimated floor of a step sequence is above that target (`floor`)",
         cs.len(),
         media.len()
     );

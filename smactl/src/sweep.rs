@@ -326,7 +326,10 @@ pub fn bandwidths(rows: &[Row], ref_amp_mm: f64) -> Vec<Bandwidth> {
 /// Run the sweep.
 pub fn run(a: &SweepArgs) -> anyhow::Result<Sweep> {
     let paper = base_config(a, ControllerMode::Paper);
-    let default = base_config(a, ControllerMode::Default);
+    let mut default = base_config(a, ControllerMode::Default);
+    // the default controller runs as a user would run it: tuned on this rig first
+    let (_, comp, _) = crate::tune::tune_sim(&default)?;
+    default.controller.comp = crate::tune::comp_config(&comp);
     let mut rows = Vec::new();
     let mid = mid_stroke(&paper)?;
     for &f in &a.freqs {
@@ -348,7 +351,14 @@ pub fn run(a: &SweepArgs) -> anyhow::Result<Sweep> {
                 (l.0, l.1)
             }
         };
-        let variants: [(&str, f64); 3] = [("default", 1.0), ("default-tau-x2", 2.0), ("default-tau-x0.5", 0.5)];
+        // the tuned supply model mis-set: its lag, then its slew, x2 and x0.5
+        let variants: [(&str, f64, f64); 5] = [
+            ("default", 1.0, 1.0),
+            ("default-tau-x2", 2.0, 1.0),
+            ("default-tau-x0.5", 0.5, 1.0),
+            ("default-slew-x2", 1.0, 2.0),
+            ("default-slew-x0.5", 1.0, 0.5),
+        ];
         // the paper's fig11 case: Eq. 27 at 2 Hz, 35 s, the last 10 s scored
         let eq27 = |c: &mut Config| {
             c.reference = ReferenceConfig::Eq27 { freq_hz: 2.0 };
@@ -358,17 +368,17 @@ pub fn run(a: &SweepArgs) -> anyhow::Result<Sweep> {
         let mut c = paper.clone();
         eq27(&mut c);
         rows.push(tracking_row(&c, "paper", "eq27", 2.0, 0.15 * 0.0254)?);
-        for (name, x) in variants {
+        for (name, x, y) in variants {
             let mut c = default.clone();
             eq27(&mut c);
-            scale_supply_tau(&mut c, x);
+            mis_set_supply(&mut c, x, y);
             rows.push(tracking_row(&c, name, "eq27", 2.0, 0.15 * 0.0254)?);
         }
         // 10 Hz, half the amplitude reachable around mid-stroke, 60 s, the last 10 s scored
-        for (name, x) in variants {
+        for (name, x, y) in variants {
             let mut c = default.clone();
             sine(&mut c, lim10.1, 0.5 * lim10.0, 10.0, 60.0, 10.0);
-            scale_supply_tau(&mut c, x);
+            mis_set_supply(&mut c, x, y);
             rows.push(tracking_row(&c, name, "half-limit", 10.0, 0.5 * lim10.0)?);
         }
     }
@@ -376,11 +386,16 @@ pub fn run(a: &SweepArgs) -> anyhow::Result<Sweep> {
     Ok(Sweep { medium: a.medium.name().into(), rows, bandwidths })
 }
 
-/// Multiply the controller's supply-model time constant by `x` (to test a mis-set model).
-fn scale_supply_tau(c: &mut Config, x: f64) {
-    if x != 1.0 {
-        let tau = c.controller.comp.supply_tau_s.unwrap_or(sma_law::SupplyModel::default().tau_s);
-        c.controller.comp.supply_tau_s = Some(tau * x);
+/// Multiply the controller's supply-model time constant by `tau_x` and its slew limit by
+/// `slew_x` (to test a mis-set model).
+fn mis_set_supply(c: &mut Config, tau_x: f64, slew_x: f64) {
+    let d = sma_law::SupplyModel::default();
+    let cc = &mut c.controller.comp;
+    if tau_x != 1.0 {
+        cc.supply_tau_s = Some(cc.supply_tau_s.unwrap_or(d.tau_s) * tau_x);
+    }
+    if slew_x != 1.0 {
+        cc.supply_slew_a_per_s = Some(cc.supply_slew_a_per_s.unwrap_or(d.slew_a_per_s) * slew_x);
     }
 }
 
