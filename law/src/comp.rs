@@ -248,6 +248,7 @@ impl Compensation {
 /// first-order lag's decay `a = exp(-dt / tau_s)`, the slew limit's `max_step = slew dt`, no
 /// sinking below 0 A. The law's inversion and `smactl tune`'s identification share it, so the
 /// model that is fitted is the model that is inverted.
+#[inline]
 pub fn supply_step(i0: f64, i_set: f64, a: f64, max_step: f64) -> f64 {
     let target = i_set + (i0 - i_set) * a;
     (i0 + (target - i0).clamp(-max_step, max_step)).max(0.0)
