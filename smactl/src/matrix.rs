@@ -131,7 +131,8 @@ pub fn set_up(medium: Medium, variant: Variant, d_m: f64) -> anyhow::Result<(Con
     // tuned at the default controller's rate, as `smactl tune` on this config would
     let mut at = cfg.clone();
     at.run.rate_hz = 1000.0;
-    let (id, comp, _) = crate::tune::tune_sim(&at)?;
+    let where_ = format!("{} {} {:.3} mm", medium.name(), variant_name(variant), d_m * 1e3);
+    let (id, comp, _) = crate::tune::tune_sim(&at).map_err(|e| anyhow::anyhow!("{where_}: tuning: {e}"))?;
     cfg.controller.comp = crate::tune::comp_config(&comp);
     let bw = bandwidth(&cfg, i_max, cal.alpha)?;
     let setup = RigSetup {

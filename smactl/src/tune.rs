@@ -87,7 +87,12 @@ pub enum TuneError {
     /// The measured current did not follow the supply step.
     NoSupplyResponse,
     /// The displacement did not rise at the full-stroke current.
-    NoStroke,
+    NoStroke {
+        /// The current held (A).
+        amps: f64,
+        /// How far the displacement rose (m).
+        rose_m: f64,
+    },
 }
 
 impl std::fmt::Display for TuneError {
@@ -101,9 +106,11 @@ impl std::fmt::Display for TuneError {
                 f,
                 "the measured current did not follow a step of the command: check the supply's programming input and the current channel"
             ),
-            TuneError::NoStroke => {
-                write!(f, "the displacement did not rise at the calibrated full-stroke current: calibrate this rig again")
-            }
+            TuneError::NoStroke { amps, rose_m } => write!(
+                f,
+                "the displacement rose only {:.3} mm at the calibrated full-stroke current {amps:.3} A: calibrate this rig again",
+                rose_m * 1e3
+            ),
         }
     }
 }
@@ -235,12 +242,23 @@ pub fn identify<I: CalIo>(io: &mut I, s: TuneSettings) -> Result<Identified, Tun
     let sigma_y = scatter(&ys);
     let y_rest = ys.iter().sum::<f64>() / ys.len() as f64;
 
-    // 3. full stroke
-    let (y_full, held) = hold_steady(io, i_full, settle, 0.05, max_hold, s.tol_m, |_| {});
-    t += held;
+    // 3. full stroke: "steady" counts only once the wire has moved, because a wire still
+    // warming toward its transformation does not move either (a 0.254 mm wire in still air
+    // stood still for 20 s at its full-stroke current, then rose 1.2 mm)
+    let mut y_full;
+    let mut held_full = 0.0;
+    loop {
+        let (y, held) = hold_steady(io, i_full, 3.0 / s.alpha, 0.05, max_hold, s.tol_m, |_| {});
+        held_full += held;
+        y_full = y;
+        if y - y_rest > 10.0 * s.tol_m.max(sigma_y) || held_full >= max_hold {
+            break;
+        }
+    }
+    t += held_full;
     let y_max = y_full - y_rest;
     if y_max < 10.0 * s.tol_m.max(sigma_y) {
-        return Err(TuneError::NoStroke);
+        return Err(TuneError::NoStroke { amps: i_full, rose_m: y_max });
     }
     let (_, held) = hold_steady(io, 0.0, 5.0 * settle, 0.05, max_hold, s.tol_m, |_| {});
     t += held;
@@ -484,7 +502,13 @@ pub fn comp_config(c: &Compensation) -> sma_settings::controller::CompConfig {
 pub fn tune_sim(cfg: &sma_settings::Config) -> anyhow::Result<(Identified, Compensation, Vec<Rule>)> {
     let mut io = crate::calibrate::SimCal::new(&cfg.rig, cfg.run.rate_hz).map_err(anyhow::Error::msg)?;
     let s = settings_of(cfg);
-    let id = identify(&mut io, s).map_err(|e| anyhow::anyhow!("{}: {e}", cfg.source))?;
+    let id = identify(&mut io, s).map_err(|e| {
+        if cfg.source.is_empty() {
+            anyhow::anyhow!("{e}")
+        } else {
+            anyhow::anyhow!("{}: {e}", cfg.source)
+        }
+    })?;
     let (c, rules) = derive(&id, &s);
     Ok((id, c, rules))
 }
