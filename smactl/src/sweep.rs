@@ -328,8 +328,10 @@ pub fn run(a: &SweepArgs) -> anyhow::Result<Sweep> {
     let paper = base_config(a, ControllerMode::Paper);
     let mut default = base_config(a, ControllerMode::Default);
     // the default controller runs as a user would run it: tuned on this rig first
-    let (_, comp, _) = crate::tune::tune_sim(&default)?;
+    let (_, comp, rules) = crate::tune::tune_sim(&default)?;
     default.controller.comp = crate::tune::comp_config(&comp);
+    let gains: Vec<String> = rules.iter().map(|r| format!("{} {:.4}", r.key, r.value)).collect();
+    eprintln!("sweep: the default controller tuned on this rig (smactl tune): {}", gains.join(", "));
     let mut rows = Vec::new();
     let mid = mid_stroke(&paper)?;
     for &f in &a.freqs {

@@ -1,32 +1,23 @@
-//! `smactl calibrate` on a config that drives hardware: until calibration runs through the
-//! hardware backend it refuses, naming the file, rather than write the simulated rig's
-//! alpha and beta into the lab's config.
+//! `smactl calibrate` and `smactl tune` on a config that drives hardware: until they run
+//! through the hardware backend they refuse, naming the file, rather than write the
+//! simulated rig's figures into the lab's config; and the user's path on a simulated rig:
+//! calibrate, tune, run.
 
 use sma_tests::bin;
 use std::process::Command;
 
 #[test]
-fn calibrating_a_hardware_config_is_refused_and_writes_nothing() {
-    let dir = tempfile::tempdir().unwrap();
-    let out_path = dir.path().join("calibrated.toml");
+fn calibrating_or_tuning_a_hardware_config_is_refused_and_writes_nothing() {
     let cfg = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/at-mio-16xe-50.toml");
-    let out = Command::new(bin("smactl")).arg("calibrate").arg("--config").arg(&cfg).arg("--write").arg(&out_path).output().unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "{}", String::from_utf8_lossy(&out.stdout));
-    assert!(err.contains("at-mio-16xe-50.toml") && err.contains("hw.backend") && err.contains("nothing written"), "{err}");
-    assert!(!out_path.exists(), "a calibration was written for a hardware config");
-}
-
-#[test]
-fn tuning_a_hardware_config_is_refused_and_writes_nothing() {
-    let dir = tempfile::tempdir().unwrap();
-    let out_path = dir.path().join("tuned.toml");
-    let cfg = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/at-mio-16xe-50.toml");
-    let out = Command::new(bin("smactl")).arg("tune").arg("--config").arg(&cfg).arg("--write").arg(&out_path).output().unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "{}", String::from_utf8_lossy(&out.stdout));
-    assert!(err.contains("at-mio-16xe-50.toml") && err.contains("hw.backend") && err.contains("nothing written"), "{err}");
-    assert!(!out_path.exists(), "gains were written for a hardware config");
+    for cmd in ["calibrate", "tune"] {
+        let dir = tempfile::tempdir().unwrap();
+        let out_path = dir.path().join("written.toml");
+        let out = Command::new(bin("smactl")).arg(cmd).arg("--config").arg(&cfg).arg("--write").arg(&out_path).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{cmd}: {}", String::from_utf8_lossy(&out.stdout));
+        assert!(err.contains("at-mio-16xe-50.toml") && err.contains("hw.backend") && err.contains("nothing written"), "{cmd}: {err}");
+        assert!(!out_path.exists(), "{cmd} wrote a config for hardware");
+    }
 }
 
 /// Calibrate, tune, run, as a user sets up a new rig: the tuned config loads, carries the
