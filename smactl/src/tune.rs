@@ -363,8 +363,8 @@ pub const LEAD_NOISE_PER_I_FULL: f64 = 0.02;
 /// ms with the HP supply's identified transport) the long horizon smeared the derivative at
 /// 10 Hz. Measured there in water 0.415 at 1 kHz, RMS % of p-p for the fig11 case / 10 Hz at
 /// half the reachable amplitude / the matrix's steps: preview and horizon 20 ms (the
-/// product's) 1.91 / 5.47 / 5.96; both at the delay 1.91 / 3.42 / 7.46; preview 25 ms (twice
-/// the delay) with the horizon at the delay 1.89 / 3.97 / 6.10 (`cargo run --release -p
+/// product's) 1.91 / 5.21 / 5.96; both at the delay 1.91 / 3.54 / 7.15; preview 25 ms (twice
+/// the delay) with the horizon at the delay 1.89 / 3.96 / 6.00 (`cargo run --release -p
 /// smactl --example tune_compare` and `--example matrix_ablation`, with key=value variants).
 pub const PREVIEW_PER_DELAY: f64 = 2.0;
 
