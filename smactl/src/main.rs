@@ -487,6 +487,9 @@ fn run() -> anyhow::Result<()> {
                 out.controller.comp = smactl::tune::comp_config(&comp);
                 std::fs::write(&p, out.to_toml()).with_context(|| format!("cannot write {}", p.display()))?;
                 println!("wrote {} with [controller.comp]", p.display());
+                if cfg.controller.mode == sma_settings::config::ControllerMode::Paper {
+                    println!("note: controller.mode is \"paper\"; the written gains take effect with mode = \"default\"");
+                }
             }
         }
         Cmd::Replay { file, config, json } => {
