@@ -753,6 +753,24 @@ mod tests {
     }
 
     #[test]
+    fn a_compensation_written_as_config_keys_applies_back_to_itself_over_either_mode() {
+        let tuned = sma_law::Compensation {
+            preview_s: 0.025,
+            ff_horizon_s: 0.0125,
+            y_kp: 0.7,
+            supply: Some(sma_law::SupplyModel { tau_s: 0.0276, slew_a_per_s: 485.0, tau_c_s: 0.009, use_measured_current: true }),
+            ..sma_law::Compensation::product()
+        };
+        for c in [tuned, sma_law::Compensation { supply: None, ..tuned }] {
+            let cc = crate::controller::CompConfig::all_of(&c);
+            for mut base in [sma_law::Compensation::off(), sma_law::Compensation::product()] {
+                cc.apply(&mut base);
+                assert_eq!(base, c);
+            }
+        }
+    }
+
+    #[test]
     fn controller_modes_and_compensation_keys() {
         // a config file's default is the compensated controller; paper mode turns it all off
         let c = parse("").unwrap();

@@ -91,6 +91,26 @@ pub struct CompConfig {
 }
 
 impl CompConfig {
+    /// Every part of `c` set (what `smactl tune --write` puts into a config); `apply` of it
+    /// over any mode's defaults gives `c` back.
+    pub fn all_of(c: &sma_law::Compensation) -> CompConfig {
+        CompConfig {
+            preview_s: Some(c.preview_s),
+            feedforward: Some(c.feedforward),
+            ff_horizon_s: Some(c.ff_horizon_s),
+            y_kp: Some(c.y_kp),
+            y_ki: Some(c.y_ki),
+            y_int_max_m: Some(c.y_int_max),
+            harmonic_rate: Some(c.harmonic_rate),
+            harmonic_max_m: Some(c.harmonic_max_m),
+            supply_inversion: Some(c.supply.is_some()),
+            supply_tau_s: c.supply.map(|m| m.tau_s),
+            supply_slew_a_per_s: c.supply.map(|m| m.slew_a_per_s),
+            supply_tau_c_s: c.supply.map(|m| m.tau_c_s),
+            use_measured_current: c.supply.map(|m| m.use_measured_current),
+        }
+    }
+
     /// Apply the set fields over `c`.
     pub fn apply(&self, c: &mut sma_law::Compensation) {
         c.preview_s = self.preview_s.unwrap_or(c.preview_s);

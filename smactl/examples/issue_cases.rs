@@ -75,7 +75,7 @@ fn main() -> anyhow::Result<()> {
             out.push(rms(&c)?);
             if mode == ControllerMode::Default {
                 let (_, comp, _) = smactl::tune::tune_sim(&c)?;
-                c.controller.comp = smactl::tune::comp_config(&comp);
+                c.controller.comp = sma_settings::controller::CompConfig::all_of(&comp);
                 out.push(rms(&c)?);
             }
         }

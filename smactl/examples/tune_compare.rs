@@ -20,7 +20,7 @@ fn main() -> anyhow::Result<()> {
         eprintln!("  {} = {:.5} ({})", r.key, r.value, r.why);
     }
     let mut tuned = default.clone();
-    tuned.controller.comp = smactl::tune::comp_config(&comp);
+    tuned.controller.comp = sma_settings::controller::CompConfig::all_of(&comp);
     // variants to try by hand: TUNE_SET="y_kp=1,preview_s=0.02"
     if let Ok(set) = std::env::var("TUNE_SET") {
         for kv in set.split(',') {

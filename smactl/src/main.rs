@@ -95,6 +95,16 @@ fn print_summary(res: &SimResult) {
     }
 }
 
+/// Why `smactl calibrate` or `smactl tune` (`doing`) will not run on a config that drives
+/// hardware: through daq-proc and supply-proc it is not built yet.
+fn hardware_refused(cfg: &sma_settings::Config, doing: &str, only: &str, would_write: bool) -> anyhow::Error {
+    anyhow::anyhow!(
+        "{}: hw.backend drives hardware, and {doing} through it (daq-proc and supply-proc with every guard on) is not built yet: {only}{}",
+        cfg.source,
+        if would_write { " (nothing written)" } else { "" }
+    )
+}
+
 fn run() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.cmd {
@@ -415,11 +425,12 @@ fn run() -> anyhow::Result<()> {
                 }
             } else {
                 if !cfg.simulated() {
-                    anyhow::bail!(
-                        "{}: hw.backend drives hardware, and calibrating through it (daq-proc and supply-proc with every guard on) is not built yet: `smactl calibrate` runs the simulated rig only, and will not put simulated alpha and beta into a hardware config{}",
-                        cfg.source,
-                        if write.is_some() { " (nothing written)" } else { "" }
-                    );
+                    return Err(hardware_refused(
+                        &cfg,
+                        "calibrating",
+                        "`smactl calibrate` runs the simulated rig only, and will not put simulated alpha and beta into a hardware config",
+                        write.is_some(),
+                    ));
                 }
                 let mut io = SimCal::new(&cfg.rig, rate).map_err(anyhow::Error::msg)?;
                 let r = calibrate(&mut io, settings)?;
@@ -450,11 +461,7 @@ fn run() -> anyhow::Result<()> {
         Cmd::Tune { config, scenario, write, json } => {
             let cfg = smactl::resolve_config(config.as_deref(), scenario.as_deref())?;
             if !cfg.simulated() {
-                anyhow::bail!(
-                    "{}: hw.backend drives hardware, and tuning through it (daq-proc and supply-proc with every guard on) is not built yet: `smactl tune` runs the simulated rig only{}",
-                    cfg.source,
-                    if write.is_some() { " (nothing written)" } else { "" }
-                );
+                return Err(hardware_refused(&cfg, "tuning", "`smactl tune` runs the simulated rig only", write.is_some()));
             }
             let (id, comp, rules) = smactl::tune::tune_sim(&cfg)?;
             println!(
@@ -484,7 +491,7 @@ fn run() -> anyhow::Result<()> {
             }
             if let Some(p) = write {
                 let mut out = cfg.clone();
-                out.controller.comp = smactl::tune::comp_config(&comp);
+                out.controller.comp = sma_settings::controller::CompConfig::all_of(&comp);
                 std::fs::write(&p, out.to_toml()).with_context(|| format!("cannot write {}", p.display()))?;
                 println!("wrote {} with [controller.comp]", p.display());
                 if cfg.controller.mode == sma_settings::config::ControllerMode::Paper {

@@ -117,6 +117,11 @@ pub fn grid(quick: bool) -> Vec<(Medium, Variant, f64)> {
     g
 }
 
+/// How errors and progress name one rig of the grid.
+fn rig_label(medium: Medium, variant: Variant, d_m: f64) -> String {
+    format!("{} {} {:.3} mm", medium.name(), variant_name(variant), d_m * 1e3)
+}
+
 fn variant_name(v: Variant) -> &'static str {
     match v {
         Variant::Paper => "paper",
@@ -131,9 +136,9 @@ pub fn set_up(medium: Medium, variant: Variant, d_m: f64) -> anyhow::Result<(Con
     // tuned at the default controller's rate, as `smactl tune` on this config would
     let mut at = cfg.clone();
     at.run.rate_hz = 1000.0;
-    let where_ = format!("{} {} {:.3} mm", medium.name(), variant_name(variant), d_m * 1e3);
+    let where_ = rig_label(medium, variant, d_m);
     let (id, comp, _) = crate::tune::tune_sim(&at).map_err(|e| anyhow::anyhow!("{where_}: tuning: {e}"))?;
-    cfg.controller.comp = crate::tune::comp_config(&comp);
+    cfg.controller.comp = sma_settings::controller::CompConfig::all_of(&comp);
     let bw = bandwidth(&cfg, i_max, cal.alpha)?;
     let setup = RigSetup {
         medium: medium.name().into(),
@@ -155,7 +160,7 @@ pub fn calibrated(medium: Medium, variant: Variant, d_m: f64) -> anyhow::Result<
     let mut cfg = Config::default();
     cfg.rig = RigParams { medium, variant, ..RigParams::default() };
     cfg.rig.wire.d = d_m;
-    let where_ = format!("{} {} {:.3} mm", medium.name(), variant_name(variant), d_m * 1e3);
+    let where_ = rig_label(medium, variant, d_m);
     let mut io = SimCal::new(&cfg.rig, 1000.0).map_err(|e| anyhow::anyhow!("{where_}: {e}"))?;
     let settings = CalSettings { s_max: cfg.controller.kp.s_max, i_max: cfg.rig.supply.i_max, ..CalSettings::default() };
     let cal = calibrate(&mut io, settings).map_err(|e| anyhow::anyhow!("{where_}: calibration: {e}"))?;

@@ -329,7 +329,7 @@ pub fn run(a: &SweepArgs) -> anyhow::Result<Sweep> {
     let mut default = base_config(a, ControllerMode::Default);
     // the default controller runs as a user would run it: tuned on this rig first
     let (_, comp, rules) = crate::tune::tune_sim(&default)?;
-    default.controller.comp = crate::tune::comp_config(&comp);
+    default.controller.comp = sma_settings::controller::CompConfig::all_of(&comp);
     let gains: Vec<String> = rules.iter().map(|r| format!("{} {:.4}", r.key, r.value)).collect();
     eprintln!("sweep: the default controller tuned on this rig (smactl tune): {}", gains.join(", "));
     let mut rows = Vec::new();

@@ -22,7 +22,7 @@
 //!
 //! The rules that turn these into gains are in [`derive`], each with its reason.
 
-use crate::calibrate::{hold_steady, CalIo, Reading};
+use crate::calibrate::{hold_steady, CalIo, CalSettings};
 use serde::{Deserialize, Serialize};
 use sma_law::comp::{supply_step, Compensation, SupplyModel};
 
@@ -39,6 +39,24 @@ pub struct TuneSettings {
     pub i_max: f64,
     /// Displacement change below which y counts as steady (m).
     pub tol_m: f64,
+}
+
+impl TuneSettings {
+    /// The full-stroke heating input the calibration implies, `alpha s_max / beta` (A^2).
+    pub fn u_full(&self) -> f64 {
+        self.alpha * self.s_max / self.beta
+    }
+
+    /// The full-stroke current, at most `i_max` (A): the most any experiment drives.
+    pub fn i_full(&self) -> f64 {
+        self.u_full().sqrt().min(self.i_max)
+    }
+}
+
+/// The log-spaced time constants the supply fit tries: `n` from a fifth of a period to
+/// 1000 periods.
+fn tau_grid(dt: f64, n: usize) -> impl Iterator<Item = f64> {
+    (0..n).map(move |j| dt * 0.2 * (5000.0f64).powf(j as f64 / (n - 1) as f64))
 }
 
 /// What the experiments measured.
@@ -122,7 +140,7 @@ impl std::error::Error for TuneError {}
 /// `(tau, slew, transport, sse)`; slew `f64::INFINITY` when unlimited fits best.
 fn fit_supply(cmd: &[f64], meas: &[f64], dt: f64, i_max: f64) -> (f64, f64, u32, f64) {
     let sse = |tau: f64, slew: f64, d: usize| supply_sse(cmd, meas, dt, i_max, tau, slew, d);
-    let taus: Vec<f64> = (0..48).map(|j| dt * 0.2 * (5000.0f64).powf(j as f64 / 47.0)).collect();
+    let taus: Vec<f64> = tau_grid(dt, 48).collect();
     let step = cmd.iter().cloned().fold(0.0, f64::max) - cmd.iter().cloned().fold(f64::INFINITY, f64::min);
     let mut slews: Vec<f64> = (0..36).map(|j| step * (1e4f64).powf(j as f64 / 35.0) / dt / 100.0).collect();
     slews.push(f64::INFINITY);
@@ -189,8 +207,7 @@ pub fn identify<I: CalIo>(io: &mut I, s: TuneSettings) -> Result<Identified, Tun
     }
     let dt = io.dt();
     let mut t = 0.0;
-    let u_full = s.alpha * s.s_max / s.beta;
-    let i_full = u_full.sqrt().min(s.i_max);
+    let (u_full, i_full) = (s.u_full(), s.i_full());
     let n = |sec: f64| (sec / dt).round().max(1.0) as usize;
     let max_hold = (200.0 / s.alpha).max(5.0);
     let settle = 3.0 / s.alpha;
@@ -201,9 +218,8 @@ pub fn identify<I: CalIo>(io: &mut I, s: TuneSettings) -> Result<Identified, Tun
     let mut meas = Vec::new();
     for (level, len) in [(lo, n(0.3)), (hi, n(0.3)), (lo, n(0.3))] {
         for _ in 0..len {
-            let r: Reading = io.tick(level);
             cmd.push(level);
-            meas.push(r.i);
+            meas.push(io.tick(level).i);
         }
     }
     t += cmd.len() as f64 * dt;
@@ -245,19 +261,20 @@ pub fn identify<I: CalIo>(io: &mut I, s: TuneSettings) -> Result<Identified, Tun
     // 3. full stroke: "steady" counts only once the wire has moved, because a wire still
     // warming toward its transformation does not move either (a 0.254 mm wire in still air
     // stood still for 20 s at its full-stroke current, then rose 1.2 mm)
+    let stroke_min = 10.0 * s.tol_m.max(sigma_y);
     let mut y_full;
     let mut held_full = 0.0;
     loop {
-        let (y, held) = hold_steady(io, i_full, 3.0 / s.alpha, 0.05, max_hold, s.tol_m, |_| {});
+        let (y, held) = hold_steady(io, i_full, settle, 0.05, max_hold, s.tol_m, |_| {});
         held_full += held;
         y_full = y;
-        if y - y_rest > 10.0 * s.tol_m.max(sigma_y) || held_full >= max_hold {
+        if y - y_rest > stroke_min || held_full >= max_hold {
             break;
         }
     }
     t += held_full;
     let y_max = y_full - y_rest;
-    if y_max < 10.0 * s.tol_m.max(sigma_y) {
+    if y_max < stroke_min {
         return Err(TuneError::NoStroke { amps: i_full, rose_m: y_max });
     }
     let (_, held) = hold_steady(io, 0.0, 5.0 * settle, 0.05, max_hold, s.tol_m, |_| {});
@@ -342,9 +359,7 @@ fn supply_sse(cmd: &[f64], meas: &[f64], dt: f64, i_max: f64, tau: f64, slew: f6
 /// The best squared error with the slew unlimited and the transport fixed: the slew counts
 /// as identified only when it improves the fit.
 fn sse_unlimited(cmd: &[f64], meas: &[f64], dt: f64, i_max: f64, d: u32) -> f64 {
-    (0..200)
-        .map(|j| supply_sse(cmd, meas, dt, i_max, dt * 0.2 * (5000.0f64).powf(j as f64 / 199.0), f64::INFINITY, d as usize))
-        .fold(f64::INFINITY, f64::min)
+    tau_grid(dt, 200).map(|tau| supply_sse(cmd, meas, dt, i_max, tau, f64::INFINITY, d as usize)).fold(f64::INFINITY, f64::min)
 }
 
 /// The inversion asks the supply for this fraction of its own time constant: the product's
@@ -408,7 +423,7 @@ pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
     let p = Compensation::product();
     let dt = id.dt;
     let mut rules = Vec::new();
-    let i_full = (s.alpha * s.s_max / s.beta).sqrt().min(s.i_max);
+    let i_full = s.i_full();
     let supply = if id.supply_tau_s.is_finite() && id.supply_tau_s > 2.0 * dt {
         let noise_tau_c = if id.sigma_i_a.is_finite() { id.supply_tau_s * id.sigma_i_a / (LEAD_NOISE_PER_I_FULL * i_full) } else { 0.0 };
         let tau_c = (TAU_C_PER_TAU * id.supply_tau_s).max(2.0 * dt).max(noise_tau_c);
@@ -478,25 +493,6 @@ pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
     (c, rules)
 }
 
-/// `[controller.comp]` holding every part of `c`.
-pub fn comp_config(c: &Compensation) -> sma_settings::controller::CompConfig {
-    sma_settings::controller::CompConfig {
-        preview_s: Some(c.preview_s),
-        feedforward: Some(c.feedforward),
-        ff_horizon_s: Some(c.ff_horizon_s),
-        y_kp: Some(c.y_kp),
-        y_ki: Some(c.y_ki),
-        y_int_max_m: Some(c.y_int_max),
-        harmonic_rate: Some(c.harmonic_rate),
-        harmonic_max_m: Some(c.harmonic_max_m),
-        supply_inversion: Some(c.supply.is_some()),
-        supply_tau_s: c.supply.map(|m| m.tau_s),
-        supply_slew_a_per_s: c.supply.map(|m| m.slew_a_per_s),
-        supply_tau_c_s: c.supply.map(|m| m.tau_c_s),
-        use_measured_current: c.supply.map(|m| m.use_measured_current),
-    }
-}
-
 /// Tune the configured (simulated) rig: identification on it at the config's control rate,
 /// then the derived gains. The config keeps everything else.
 pub fn tune_sim(cfg: &sma_settings::Config) -> anyhow::Result<(Identified, Compensation, Vec<Rule>)> {
@@ -546,7 +542,7 @@ pub fn settings_of(cfg: &sma_settings::Config) -> TuneSettings {
         beta: cfg.controller.beta,
         s_max: cfg.controller.kp.s_max,
         i_max: cfg.controller.i_max,
-        tol_m: 60e-6,
+        tol_m: CalSettings::default().tol_m,
     }
 }
 

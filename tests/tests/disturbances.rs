@@ -16,7 +16,7 @@ fn base() -> Config {
     let a = sweep::SweepArgs::default();
     let mut c = sweep::base_config(&a, ControllerMode::Default);
     let (_, comp, _) = smactl::tune::tune_sim(&c).unwrap();
-    c.controller.comp = smactl::tune::comp_config(&comp);
+    c.controller.comp = sma_settings::controller::CompConfig::all_of(&comp);
     sweep::sine(&mut c, a.offset_m, a.amplitude_m, 1.0, 40.0, 5.0);
     c
 }
