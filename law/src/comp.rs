@@ -29,6 +29,9 @@
 //! - **harmonic learning** (`harmonic_rate`): for references with known frequencies (sine,
 //!   wave, Eq. 27's two components) a learned sinusoid per frequency is added to the target
 //!   before the inverse (adaptive feed-forward cancellation, a repetitive-control relative).
+//!   It is evaluated `harmonic_lead_s` ahead (the preview unless set apart): the lead that
+//!   keeps its learning stable is the loop's delay, while a slow wire wants seconds of
+//!   preview, and a learner evaluated that far ahead tips over.
 //!
 //! The gains were set on the wide-band rig (docs/plant.md section 0). Measured effect of each
 //! part there, switched off alone (water 0.415 m/s paper-matched, 1 kHz, fig11 case / 10 Hz
@@ -124,6 +127,13 @@ pub struct Compensation {
     pub harmonic_rate: f64,
     /// Bound of each learned harmonic's amplitude (m).
     pub harmonic_max_m: f64,
+    /// Time ahead the learned harmonics are evaluated at (s), the phase lead that keeps
+    /// their learning stable across the loop's delay; `None` is the preview's. Separate from
+    /// the preview because the two want different times on a slow wire: the preview hides
+    /// the wire's own response time (seconds in still air), while a learner evaluated that
+    /// far ahead leads past its phase margin and tips over.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub harmonic_lead_s: Option<f64>,
 }
 
 impl Default for Compensation {
@@ -145,6 +155,7 @@ impl Compensation {
             supply: None,
             harmonic_rate: 0.0,
             harmonic_max_m: 0.0,
+            harmonic_lead_s: None,
         }
     }
 
@@ -160,7 +171,18 @@ impl Compensation {
             supply: Some(SupplyModel::default()),
             harmonic_rate: 1.0,
             harmonic_max_m: 0.01,
+            harmonic_lead_s: None,
         }
+    }
+
+    /// Longest preview (s): a few thermal time constants of the slowest rig the product
+    /// knows (still air, 1/alpha about 17 s for a 0.508 mm wire); beyond that a preview
+    /// is a configuration mistake, not a lead.
+    pub const PREVIEW_MAX_S: f64 = 30.0;
+
+    /// The time ahead the learned harmonics are evaluated at (s).
+    pub fn harmonic_lead(&self) -> f64 {
+        self.harmonic_lead_s.unwrap_or(self.preview_s)
     }
 
     /// The loop delay `y_kp` is the gain at (s): 1.5 periods of 1 kHz (the sample-and-hold's
@@ -208,8 +230,13 @@ impl Compensation {
     /// Check every parameter; names the first bad one.
     pub fn validate(&self) -> Result<(), &'static str> {
         let nonneg = |v: f64| v.is_finite() && v >= 0.0;
-        if !nonneg(self.preview_s) || self.preview_s > 1.0 {
+        if !nonneg(self.preview_s) || self.preview_s > Self::PREVIEW_MAX_S {
             return Err("comp.preview_s");
+        }
+        if let Some(l) = self.harmonic_lead_s {
+            if !nonneg(l) || l > 1.0 {
+                return Err("comp.harmonic_lead_s");
+            }
         }
         if !nonneg(self.ff_horizon_s) || self.ff_horizon_s > 1.0 {
             return Err("comp.ff_horizon_s");

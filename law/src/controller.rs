@@ -328,8 +328,8 @@ impl ChannelController {
         self.step_input(TickInput { y, i_meas, r, r_preview, r_preview_next, t, freqs })
     }
 
-    /// Learn and evaluate the harmonic correction: returns its value at the preview time and
-    /// at the feed-forward's horizon beyond it.
+    /// Learn and evaluate the harmonic correction: returns its value at the harmonic lead
+    /// (the preview unless set apart) and at the feed-forward's horizon beyond it.
     #[inline]
     fn harmonics(&mut self, x: &TickInput) -> (f64, f64) {
         let c = self.p.comp;
@@ -363,8 +363,9 @@ impl ChannelController {
                 hk.a *= s;
                 hk.b *= s;
             }
-            let p1 = wf * (x.t + c.preview_s);
-            let p2 = wf * (x.t + c.preview_s + self.ff_h);
+            let lead = c.harmonic_lead();
+            let p1 = wf * (x.t + lead);
+            let p2 = wf * (x.t + lead + self.ff_h);
             now += hk.a * p1.cos() + hk.b * p1.sin();
             next += hk.a * p2.cos() + hk.b * p2.sin();
         }
@@ -609,5 +610,12 @@ mod tests {
         let mut p = LawParams { comp: Compensation::product(), ..LawParams::default() };
         p.comp.supply.as_mut().unwrap().tau_s = f64::NAN;
         assert_eq!(ChannelController::new(p).unwrap_err(), LawBuildError::Param("comp.supply.tau_s"));
+        let mut p = LawParams::default();
+        p.comp.harmonic_lead_s = Some(f64::INFINITY);
+        assert_eq!(ChannelController::new(p).unwrap_err(), LawBuildError::Param("comp.harmonic_lead_s"));
+        // seconds of preview are a slow wire's, not a mistake
+        let mut p = LawParams::default();
+        p.comp.preview_s = 3.0;
+        assert!(ChannelController::new(p).is_ok());
     }
 }

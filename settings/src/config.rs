@@ -758,6 +758,7 @@ mod tests {
             preview_s: 0.025,
             ff_horizon_s: 0.0125,
             y_kp: 0.7,
+            harmonic_lead_s: Some(0.02),
             supply: Some(sma_law::SupplyModel { tau_s: 0.0276, slew_a_per_s: 485.0, tau_c_s: 0.009, use_measured_current: true }),
             ..sma_law::Compensation::product()
         };
@@ -789,6 +790,8 @@ mod tests {
         // bad values name their key
         let e = parse("[controller.comp]\npreview_s = -1.0\n").unwrap_err();
         assert_eq!(e.key, "controller.comp.preview_s");
+        let e = parse("[controller.comp]\nharmonic_lead_s = 2.0\n").unwrap_err();
+        assert_eq!(e.key, "controller.comp.harmonic_lead_s");
         let e = parse("[controller.comp]\nsupply_tau_s = 0.0\n").unwrap_err();
         assert_eq!(e.key, "controller.comp.supply_tau_s");
         let e = parse("[run]\nchannels = 2\n[[channel]]\nindex = 1\ncomp = { y_kp = -2.0 }\n").unwrap_err();

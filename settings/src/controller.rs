@@ -73,6 +73,9 @@ pub struct CompConfig {
     /// Bound of each learned harmonic (m).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub harmonic_max_m: Option<f64>,
+    /// Time ahead the learned harmonics are evaluated at (s); unset is the preview's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub harmonic_lead_s: Option<f64>,
     /// Supply inversion on or off.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub supply_inversion: Option<bool>,
@@ -103,6 +106,7 @@ impl CompConfig {
             y_int_max_m: Some(c.y_int_max),
             harmonic_rate: Some(c.harmonic_rate),
             harmonic_max_m: Some(c.harmonic_max_m),
+            harmonic_lead_s: c.harmonic_lead_s,
             supply_inversion: Some(c.supply.is_some()),
             supply_tau_s: c.supply.map(|m| m.tau_s),
             supply_slew_a_per_s: c.supply.map(|m| m.slew_a_per_s),
@@ -121,6 +125,9 @@ impl CompConfig {
         c.y_int_max = self.y_int_max_m.unwrap_or(c.y_int_max);
         c.harmonic_rate = self.harmonic_rate.unwrap_or(c.harmonic_rate);
         c.harmonic_max_m = self.harmonic_max_m.unwrap_or(c.harmonic_max_m);
+        if self.harmonic_lead_s.is_some() {
+            c.harmonic_lead_s = self.harmonic_lead_s;
+        }
         let on = self.supply_inversion.unwrap_or(c.supply.is_some());
         if on {
             let mut m = c.supply.unwrap_or_default();
@@ -142,6 +149,7 @@ impl CompConfig {
             "comp.y_kp" => self.y_kp.is_some(),
             "comp.harmonic_rate" => self.harmonic_rate.is_some(),
             "comp.harmonic_max_m" => self.harmonic_max_m.is_some(),
+            "comp.harmonic_lead_s" => self.harmonic_lead_s.is_some(),
             "comp.y_ki" => self.y_ki.is_some(),
             "comp.y_int_max" => self.y_int_max_m.is_some(),
             "comp.supply.tau_s" => self.supply_tau_s.is_some(),

@@ -33,6 +33,8 @@ pub struct TuneSettings {
     pub alpha: f64,
     /// Calibrated beta.
     pub beta: f64,
+    /// The reference model's rate alpha_m (1/s).
+    pub alpha_m: f64,
     /// The KP model's s_max.
     pub s_max: f64,
     /// Current ceiling (A).
@@ -372,16 +374,30 @@ pub const TAU_C_PER_TAU: f64 = 8.0 / 24.5;
 /// on thin wires, whose full-stroke current is a few times the supply's ripple.
 pub const LEAD_NOISE_PER_I_FULL: f64 = 0.02;
 
-/// Preview per second of loop delay (transport plus the inversion's asked time constant);
-/// the feed-forward's difference quotient spans one loop delay ahead of it. Both were one
-/// 20 ms constant, set on the wide-band rig (delay 9.5 ms); on the measured rig (delay 12.5
-/// ms with the HP supply's identified transport) the long horizon smeared the derivative at
-/// 10 Hz. Measured there in water 0.415 at 1 kHz, RMS % of p-p for the fig11 case / 10 Hz at
-/// half the reachable amplitude / the matrix's steps: preview and horizon 20 ms (the
-/// product's) 1.91 / 5.21 / 5.96; both at the delay 1.91 / 3.54 / 7.15; preview 25 ms (twice
-/// the delay) with the horizon at the delay 1.89 / 3.96 / 6.00 (`cargo run --release -p
-/// smactl --example tune_compare` and `--example matrix_ablation`, with key=value variants).
-pub const PREVIEW_PER_DELAY: f64 = 2.0;
+/// The harmonic lead beyond the loop delay, per time constant `1/alpha_m` of the thermal
+/// law's reference model (what the feed-forward, a difference over one loop delay, leaves of
+/// it). The learned harmonics are stable while the lead is within a quarter period of the
+/// loop's real phase delay at their frequency, so the rule must hold across wires whose
+/// supplies differ fourfold. Measured lead windows at sine-80 in water 0.415 (1 kHz,
+/// `matrix_ablation` with `harmonic_lead_s=` rows): 0.508 mm wire (delay 12.5 ms, 10.5 Hz)
+/// 15-30 ms work, 35 ms tips over (30.5 %); 0.254 mm wire (delay 36.5 ms, its HP supply's
+/// load pole 104 ms, 8 Hz) 30-45 ms work, 60 ms tips over (52 %). The rule gives 19 and
+/// 43 ms (half of `1/alpha_m` instead of a quarter measured 16.3 % at 49 ms on the thin
+/// wire); twice the delay (the rule before) gave 73 ms there (85.9 %).
+pub const LEAD_PER_MODEL_TAU: f64 = 0.25;
+
+/// The preview is at least this fraction of the wire's thermal time constant `1/alpha`, and
+/// at least the harmonic lead: a wire takes a fraction of its own time constant to heat or
+/// cool through a change of target, which the reference's preview hides. Seconds in still
+/// air (alpha 0.06/s: 3 s), 0.3 s in vortex air, a few ms in water, where the lead (about
+/// 19 ms at 1 kHz) decides. Full matrix grid (`smactl matrix --json`): 101 of 150 cells with
+/// the preview at twice the loop delay, 119 with this rule, mostly air-cooled steps
+/// (vortex air 0.508 mm 13.5 -> 6.0 %). The larger of the two, not their sum: the sum
+/// passed 122 (three step cells, each within a few ms of preview of the edge: still air
+/// 0.508 mm steps 6.0 % at a 3.019 s preview, 7.5 % at 3.000 s), but on the wide-band rig it
+/// (22 ms) tipped 10 Hz at half the reachable amplitude into a learner locked at twice the
+/// amplitude (180 %, against 10.9 % at 16 ms).
+pub const PREVIEW_PER_THERMAL: f64 = 0.18;
 
 /// The integral's bound as a fraction of the stroke (the product's 3 mm of the rigs' 32.7 mm):
 /// the model's residual error the integral removes scales with the stroke.
@@ -407,8 +423,9 @@ pub struct Rule {
 ///   `max(TAU_C_PER_TAU tau, 2 dt, tau sigma_i / (LEAD_NOISE_PER_I_FULL i_full))`; off when
 ///   the supply settles within two periods (nothing to invert) or the noise rule leaves less
 ///   than a 1.2x lead. Re-anchored on the measured current when the DAQ has one.
-/// - Loop delay `D = (1.5 + transport) dt + tau_c`. Preview `PREVIEW_PER_DELAY D`, the
-///   feed-forward's horizon `D`, each at least two periods.
+/// - Loop delay `D = (1.5 + transport) dt + tau_c`. Harmonic lead
+///   `D + LEAD_PER_MODEL_TAU / alpha_m`; preview the larger of the lead and
+///   `PREVIEW_PER_THERMAL / alpha`; the feed-forward's horizon `D`; each at least two periods.
 /// - `y_kp`: the product's 1.0 at the law's own delay estimate `1.5 dt + tau_c` (the law
 ///   scales it online with the control period, `Compensation::feedback_gains_at`); a measured
 ///   transport beyond it scales it by the square of the ratio, as the law's schedule does.
@@ -467,9 +484,26 @@ pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
     let tau_c = supply.map(|m| m.tau_c_s).unwrap_or(0.0);
     let law_delay = 1.5 * dt + tau_c;
     let delay = law_delay + id.transport_ticks as f64 * dt;
-    let preview = (PREVIEW_PER_DELAY * delay).max(2.0 * dt);
+    let lead = (delay + LEAD_PER_MODEL_TAU / s.alpha_m).max(2.0 * dt);
+    let preview = lead.max(PREVIEW_PER_THERMAL / s.alpha).min(Compensation::PREVIEW_MAX_S);
     let horizon = delay.max(2.0 * dt);
-    rules.push(Rule { key: "preview_s", value: preview, why: format!("{PREVIEW_PER_DELAY:.1} x the loop delay {:.1} ms", delay * 1e3) });
+    rules.push(Rule {
+        key: "preview_s",
+        value: preview,
+        why: format!(
+            "the larger of the harmonic lead and {PREVIEW_PER_THERMAL} / alpha (the wire's response time, {:.0} ms)",
+            1e3 * PREVIEW_PER_THERMAL / s.alpha
+        ),
+    });
+    rules.push(Rule {
+        key: "harmonic_lead_s",
+        value: lead,
+        why: format!(
+            "the loop delay {:.1} ms + {LEAD_PER_MODEL_TAU} / alpha_m ({:.1} ms)",
+            delay * 1e3,
+            1e3 * LEAD_PER_MODEL_TAU / s.alpha_m
+        ),
+    });
     rules.push(Rule { key: "ff_horizon_s", value: horizon, why: "the loop delay".into() });
     let y_kp = p.y_kp * (law_delay.max(Compensation::Y_KP_DELAY_REF_S) / delay.max(Compensation::Y_KP_DELAY_REF_S)).powi(2);
     rules.push(Rule { key: "y_kp", value: y_kp, why: format!("{:.1} x (law's delay / measured {:.1} ms)^2", p.y_kp, delay * 1e3) });
@@ -489,6 +523,7 @@ pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
         supply,
         harmonic_rate: p.harmonic_rate,
         harmonic_max_m: h_max,
+        harmonic_lead_s: Some(lead),
     };
     (c, rules)
 }
@@ -522,6 +557,7 @@ pub fn set_key(cc: &mut sma_settings::controller::CompConfig, spec: &str) -> any
         "y_int_max_m" => &mut cc.y_int_max_m,
         "harmonic_rate" => &mut cc.harmonic_rate,
         "harmonic_max_m" => &mut cc.harmonic_max_m,
+        "harmonic_lead_s" => &mut cc.harmonic_lead_s,
         "supply_tau_s" => &mut cc.supply_tau_s,
         "supply_slew_a_per_s" => &mut cc.supply_slew_a_per_s,
         "supply_tau_c_s" => &mut cc.supply_tau_c_s,
@@ -540,6 +576,7 @@ pub fn settings_of(cfg: &sma_settings::Config) -> TuneSettings {
     TuneSettings {
         alpha: cfg.controller.alpha,
         beta: cfg.controller.beta,
+        alpha_m: cfg.controller.alpha_m,
         s_max: cfg.controller.kp.s_max,
         i_max: cfg.controller.i_max,
         tol_m: CalSettings::default().tol_m,
@@ -577,7 +614,7 @@ mod tests {
         // own model's shape: identification must find its 24.5 ms and 370 A/s, no transport
         let p = RigParams { medium: Medium::Water0415, variant: Variant::Paper, model: RigModel::WideBand, ..RigParams::default() };
         let mut io = SimCal::new(&p, 1000.0).unwrap();
-        let s = TuneSettings { alpha: 30.76, beta: 3.46, s_max: 60.0, i_max: 30.0, tol_m: 60e-6 };
+        let s = TuneSettings { alpha: 30.76, beta: 3.46, alpha_m: 40.0, s_max: 60.0, i_max: 30.0, tol_m: 60e-6 };
         let id = identify(&mut io, s).unwrap();
         assert!((id.supply_tau_s / p.supply.tau_up - 1.0).abs() < 0.05, "{id:?}");
         assert!(id.slew_binding && (id.supply_slew_a_per_s / p.supply.slew - 1.0).abs() < 0.05, "{id:?}");
@@ -615,7 +652,7 @@ mod tests {
             duration_s: 100.0,
         };
         // full-stroke current 1.34 A: 2 % of it is 27 mA, so the lead may be at most 2.2x
-        let s = TuneSettings { alpha: 0.06, beta: 1.99, s_max: 60.0, i_max: 3.0, tol_m: 60e-6 };
+        let s = TuneSettings { alpha: 0.06, beta: 1.99, alpha_m: 20.0, s_max: 60.0, i_max: 3.0, tol_m: 60e-6 };
         let (c, _) = derive(&id, &s);
         let m = c.supply.unwrap();
         let i_full = (0.06f64 * 60.0 / 1.99).sqrt();
@@ -631,6 +668,40 @@ mod tests {
     }
 
     #[test]
+    fn the_preview_follows_the_wire_and_the_harmonic_lead_the_loop() {
+        let id = Identified {
+            dt: 0.001,
+            supply_tau_s: 0.0276,
+            supply_slew_a_per_s: 485.0,
+            slew_binding: true,
+            supply_fit_rms_a: 0.2,
+            transport_ticks: 2,
+            sigma_i_a: 0.02,
+            sigma_y_m: 1e-6,
+            y_rest_m: 0.0,
+            y_max_m: 0.0327,
+            u_op: 400.0,
+            y_op_frac: 0.6,
+            alpha_op: 7.8,
+            dead_band_u: 100.0,
+            dead_band_s: 13.0,
+            duration_s: 17.0,
+        };
+        let water = TuneSettings { alpha: 30.76, beta: 3.46, alpha_m: 40.0, s_max: 60.0, i_max: 30.0, tol_m: 60e-6 };
+        let (w, _) = derive(&id, &water);
+        let delay = 3.5e-3 + w.supply.unwrap().tau_c_s;
+        let lead = w.harmonic_lead_s.unwrap();
+        assert!((lead - (delay + 0.25 / 40.0)).abs() < 1e-12, "{w:?}");
+        // in water the lead decides the preview; a wire that cools a hundred times slower
+        // gets seconds of preview, and its harmonics keep a lead of milliseconds
+        assert_eq!(w.preview_s, lead);
+        let air = TuneSettings { alpha: 0.3, beta: 0.0346, alpha_m: 20.0, ..water };
+        let (a, _) = derive(&id, &air);
+        assert!(a.preview_s > 0.5 && a.harmonic_lead_s.unwrap() < 0.05, "{a:?}");
+        assert!(a.validate().is_ok() && w.validate().is_ok());
+    }
+
+    #[test]
     #[ignore]
     fn print_identified() {
         for (m, model) in [
@@ -643,7 +714,7 @@ mod tests {
             let p = RigParams { medium: m, variant: Variant::Paper, model, ..RigParams::default() };
             let (a, b) = m.table1().unwrap_or((30.76, 3.46));
             let mut io = SimCal::new(&p, 1000.0).unwrap();
-            let s = TuneSettings { alpha: a, beta: b, s_max: 60.0, i_max: 30.0, tol_m: 60e-6 };
+            let s = TuneSettings { alpha: a, beta: b, alpha_m: 40.0, s_max: 60.0, i_max: 30.0, tol_m: 60e-6 };
             let t0 = std::time::Instant::now();
             let id = identify(&mut io, s);
             eprintln!("{} {:?} {:?}: {:?}", m.name(), model, t0.elapsed(), id);
