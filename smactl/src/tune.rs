@@ -631,9 +631,9 @@ mod tests {
         c.validate().unwrap();
     }
 
-    #[test]
-    fn a_thin_wire_gets_a_gentler_inversion_or_none() {
-        let id = Identified {
+    /// What tuning might identify on a 1 kHz rig (the tests change the fields they are about).
+    fn identified() -> Identified {
+        Identified {
             dt: 1e-3,
             supply_tau_s: 0.025,
             supply_slew_a_per_s: 300.0,
@@ -650,7 +650,12 @@ mod tests {
             dead_band_u: 0.2,
             dead_band_s: 10.0,
             duration_s: 100.0,
-        };
+        }
+    }
+
+    #[test]
+    fn a_thin_wire_gets_a_gentler_inversion_or_none() {
+        let id = identified();
         // full-stroke current 1.34 A: 2 % of it is 27 mA, so the lead may be at most 2.2x
         let s = TuneSettings { alpha: 0.06, beta: 1.99, alpha_m: 20.0, s_max: 60.0, i_max: 3.0, tol_m: 60e-6 };
         let (c, _) = derive(&id, &s);
@@ -670,22 +675,12 @@ mod tests {
     #[test]
     fn the_preview_follows_the_wire_and_the_harmonic_lead_the_loop() {
         let id = Identified {
-            dt: 0.001,
             supply_tau_s: 0.0276,
             supply_slew_a_per_s: 485.0,
-            slew_binding: true,
-            supply_fit_rms_a: 0.2,
             transport_ticks: 2,
             sigma_i_a: 0.02,
-            sigma_y_m: 1e-6,
-            y_rest_m: 0.0,
             y_max_m: 0.0327,
-            u_op: 400.0,
-            y_op_frac: 0.6,
-            alpha_op: 7.8,
-            dead_band_u: 100.0,
-            dead_band_s: 13.0,
-            duration_s: 17.0,
+            ..identified()
         };
         let water = TuneSettings { alpha: 30.76, beta: 3.46, alpha_m: 40.0, s_max: 60.0, i_max: 30.0, tol_m: 60e-6 };
         let (w, _) = derive(&id, &water);
