@@ -395,8 +395,8 @@ pub const LEAD_PER_MODEL_TAU: f64 = 0.25;
 /// (vortex air 0.508 mm 13.5 -> 6.0 %). The larger of the two, not their sum: the sum
 /// passed 122 (three step cells, each within a few ms of preview of the edge: still air
 /// 0.508 mm steps 6.0 % at a 3.019 s preview, 7.5 % at 3.000 s), but on the wide-band rig it
-/// (22 ms) tipped 10 Hz at half the reachable amplitude into a learner locked at twice the
-/// amplitude (180 %, against 10.9 % at 16 ms).
+/// (18.5 ms) tipped 10 Hz at half the reachable amplitude into a state locked at twice the
+/// amplitude (180 %, against 10.9 % at 12.6 ms; `tune_compare -- water-0.415 wide-band`).
 pub const PREVIEW_PER_THERMAL: f64 = 0.18;
 
 /// The integral's bound as a fraction of the stroke (the product's 3 mm of the rigs' 32.7 mm):
