@@ -339,6 +339,7 @@ impl ChannelController {
         let e = if x.y.is_finite() { x.r - x.y } else { 0.0 };
         let (mut now, mut next) = (0.0, 0.0);
         let w = 2.0 * std::f64::consts::PI;
+        let lead = c.harmonic_lead();
         for (k, &f) in x.freqs.iter().enumerate() {
             let hk = &mut self.harm[k];
             if f != hk.f {
@@ -363,7 +364,6 @@ impl ChannelController {
                 hk.a *= s;
                 hk.b *= s;
             }
-            let lead = c.harmonic_lead();
             let p1 = wf * (x.t + lead);
             let p2 = wf * (x.t + lead + self.ff_h);
             now += hk.a * p1.cos() + hk.b * p1.sin();

@@ -125,9 +125,7 @@ impl CompConfig {
         c.y_int_max = self.y_int_max_m.unwrap_or(c.y_int_max);
         c.harmonic_rate = self.harmonic_rate.unwrap_or(c.harmonic_rate);
         c.harmonic_max_m = self.harmonic_max_m.unwrap_or(c.harmonic_max_m);
-        if self.harmonic_lead_s.is_some() {
-            c.harmonic_lead_s = self.harmonic_lead_s;
-        }
+        c.harmonic_lead_s = self.harmonic_lead_s.or(c.harmonic_lead_s);
         let on = self.supply_inversion.unwrap_or(c.supply.is_some());
         if on {
             let mut m = c.supply.unwrap_or_default();
