@@ -270,8 +270,9 @@ impl WireParams {
     }
 }
 
-/// Reversal points the return-point memory keeps; deeper nesting forgets the outermost
-/// loop (a rig never gets near it: every closed minor loop frees two).
+/// Reversal points the return-point memory keeps; deeper nesting forgets the innermost loop
+/// under each new reversal (a converging oscillation nests loops that never close, so a rig
+/// does reach it: 53 times over four of the issue cases' runs).
 pub const MAX_REVERSALS: usize = 16;
 
 /// `s` in [0, 1] -> a flat start and a flat arrival.
@@ -468,7 +469,10 @@ impl Wire {
         if memory.is_some() && heating != (self.s.open % 2 == 0) && x0 != x_old {
             // a reversal: the current point opens the new branch
             if self.s.open == MAX_REVERSALS {
-                self.s.reversals.copy_within(2.., 0);
+                // full: forget the innermost loop under the new reversal, which began at the
+                // current point. Forgetting the outermost instead left the branches below it
+                // anchored nowhere, and when the wire later wiped its inner loops out down to
+                // there its martensite fraction jumped (0.04-0.12 in one step, 1.4 mm in a tick)
                 self.s.open -= 2;
             }
             self.s.reversals[self.s.open] = (x_old, xi0);
@@ -745,6 +749,35 @@ mod tests {
             drive_to(&mut w, 62.0 - 10.0 / (k + 1) as f64);
         }
         assert!(w.s.open <= MAX_REVERSALS && (0.0..=1.0).contains(&w.s.xi));
+    }
+
+    #[test]
+    fn nested_loops_deeper_than_the_memory_leave_the_wire_continuous() {
+        // a converging oscillation nests loops that never close until the memory is full
+        // several times over, then one sweep out through all of them in 0.01 K steps: the
+        // martensite fraction follows the temperature, it never jumps
+        let mut w = memory_wire();
+        drive_to(&mut w, 62.0);
+        for k in 0..(3 * MAX_REVERSALS) {
+            let a = 12.0 * 0.93f64.powi(k as i32);
+            drive_to(&mut w, 62.0 + a);
+            drive_to(&mut w, 62.0 - a);
+        }
+        let mut worst: f64 = 0.0;
+        for target in [85.0, 40.0] {
+            for _ in 0..1_000_000 {
+                let gap = target - w.s.x;
+                if gap.abs() < 0.01 {
+                    break;
+                }
+                let xi = w.s.xi;
+                w.set_enthalpy(w.s.e + w.p.c * 0.01 * gap.signum());
+                worst = worst.max((w.s.xi - xi).abs());
+            }
+        }
+        // the major curves' steepest slope is a few % per kelvin: 0.01 K moves xi by well
+        // under 1e-3; forgetting the outermost loop made it jump by 0.04-0.12
+        assert!(worst < 2e-3, "largest change of xi in one 0.01 K step: {worst}");
     }
 
     #[test]
