@@ -204,7 +204,32 @@ impl WireParams {
         while n >= 2 && beyond(x, open[n - 2].0) {
             n -= 2;
         }
-        let xi = if n == 0 {
+        let xi = self.branch_from(open, n, Some(top), heating, w, x);
+        // where a loop closed, the interrupted branch goes on from the closing point: with
+        // every reversal remembered it passes through it, but a memory that had to forget a
+        // loop can leave the closing point off it, and the wire must not jump there
+        if n < open.len() {
+            let t = open[n];
+            let on_parent = self.branch_from(open, n, None, heating, w, t.0);
+            if (on_parent - t.1).abs() > 1e-6 {
+                let mut re: [(f64, f64); 2] = [(0.0, 0.0); 2];
+                let k = if n >= 2 {
+                    re = [open[n - 2], t];
+                    2
+                } else {
+                    re[0] = t;
+                    1
+                };
+                return (self.branch_from(&re[..k], k, None, heating, w, x).clamp(0.0, 1.0), n);
+            }
+        }
+        (xi.clamp(0.0, 1.0), n)
+    }
+
+    /// The fraction at `x` on the branch of the first `n` open reversal points (`top` of all
+    /// of `open` when `n` is all of them, else computed).
+    fn branch_from(&self, open: &[(f64, f64)], n: usize, top: Option<(f64, f64)>, heating: bool, w: f64, x: f64) -> f64 {
+        if n == 0 {
             // on a major curve
             if heating {
                 self.f_a(x)
@@ -213,7 +238,10 @@ impl WireParams {
             }
         } else {
             let o = open[n - 1];
-            let (at_o, landing) = if n == open.len() { top } else { self.top(&open[..n], heating, w) };
+            let (at_o, landing) = match top {
+                Some(t) if n == open.len() => t,
+                _ => self.top(&open[..n], heating, w),
+            };
             let free = self.open_branch(o, at_o, heating, w, x);
             if n >= 2 {
                 // head for the earlier reversal t: the open branch's shape, scaled to land on t
@@ -227,8 +255,7 @@ impl WireParams {
             } else {
                 free
             }
-        };
-        (xi.clamp(0.0, 1.0), n)
+        }
     }
 
     /// Check physical sanity; names the first bad field.
@@ -533,8 +560,17 @@ impl Wire {
             (x, xi_of(x))
         };
         // loops closed on the way are forgotten (wiping-out)
-        let still_open = memory.map(|w| p.branch(stack, heating, w, top, x).1);
-        if let Some(n) = still_open {
+        let still_open = memory.map(|w| (p.branch(stack, heating, w, top, x).1, w));
+        if let Some((n, w)) = still_open {
+            // a loop closed off the branch it interrupted (a forgotten loop in between):
+            // that branch now begins at the closing point, as `branch` took it this step
+            if n >= 1 && n < self.s.open {
+                let t = self.s.reversals[n];
+                let parent = &self.s.reversals[..n];
+                if (p.branch_from(parent, n, None, heating, w, t.0) - t.1).abs() > 1e-6 {
+                    self.s.reversals[n - 1] = t;
+                }
+            }
             self.s.open = n;
         }
         if xi != xi0 {
