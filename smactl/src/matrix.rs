@@ -47,7 +47,7 @@ pub struct Row {
     pub reference: String,
     /// The reference's frequency (Hz; Eq. 27's fast component; 0 for steps).
     pub freq_hz: f64,
-    /// `paper`, `default`, or `floor` (steps: the estimated floor of [`step_floor`]).
+    /// `paper` or `default`.
     pub config: String,
     /// RMS error, % of the reference's peak-to-peak, over the scored window.
     pub rms_error_pct_pp: f64,
@@ -262,84 +262,6 @@ pub fn run_cell(
     sim::run(&c, &mut |_: &sim::TraceRow| {})
 }
 
-/// An estimated floor under any controller's RMS error on a step sequence (an estimate, not
-/// a proof: it assumes the major curves' extreme trajectories are the fastest way between two
-/// displacements, and inside minor loops a wire can move faster, docs/controller.md "How firm
-/// the floor is"). After a step the wire can
-/// move toward the new level no faster than on the major curve of that direction driven to
-/// the extreme: at i_max up from the heating curve, at 0 A down from the cooling curve. At
-/// a given displacement the wire on its major heating curve is as hot as it can be, on its
-/// major cooling curve as cool, and it responds at once (no dead band); with the current
-/// held at the extreme its temperature is the state that decides the rate (first-order
-/// heat balance). So from any state at the old level, any current, the wire reaches the
-/// new level no sooner than along those two trajectories, which the rig gives once each: a
-/// cold wire held at i_max, and a hot one left at 0 A. The floor is the error along them
-/// over the scored steps, % of the reference's peak-to-peak. It credits no preview (20 ms
-/// by default) and takes the supply as already at its extreme when the step comes.
-pub fn step_floor(base: &Config, r: &ReferenceConfig, duration: f64, score_from: f64) -> anyhow::Result<Option<f64>> {
-    let ReferenceConfig::Steps { times_s, values, units } = r else { return Ok(None) };
-    let to_m = |v: f64| if *units == Units::In { v * 0.0254 } else { v * 1e-3 };
-    let dt = 1e-3;
-    let i_max = base.controller.i_max;
-    // the two extreme trajectories (true displacement, every dt)
-    let trajectory = |amps: f64, from_hot: bool| -> anyhow::Result<Vec<f64>> {
-        let mut rig = sma_plant::Rig::new(&base.rig, 1).map_err(|e| anyhow::anyhow!("{e}"))?;
-        // held at `amps` until the wire, having moved, stands still (a micrometre in a
-        // second); a cold wire takes a while to reach its transformation at all
-        let run = |rig: &mut sma_plant::Rig, amps: f64, ys: &mut Vec<f64>| {
-            let y0 = rig.truth(0).y;
-            let (mut last, mut still, mut moved) = (y0, 0usize, false);
-            for _ in 0..(1200.0 / dt) as usize {
-                rig.set_current(0, amps);
-                rig.advance(dt);
-                let y = rig.truth(0).y;
-                ys.push(y);
-                moved |= (y - y0).abs() > 50e-6;
-                still = if (y - last).abs() < 1e-6 { still + 1 } else { 0 };
-                if still == 0 {
-                    last = y;
-                }
-                if moved && still > (1.0 / dt) as usize {
-                    break;
-                }
-            }
-        };
-        let mut ys = Vec::new();
-        if from_hot {
-            run(&mut rig, i_max, &mut ys);
-            ys.clear();
-        }
-        run(&mut rig, amps, &mut ys);
-        Ok(ys)
-    };
-    let up = trajectory(i_max, false)?;
-    let down = trajectory(0.0, true)?;
-    // the squared error along a trajectory from where it passes `from` until it reaches `to`
-    let along = |ys: &[f64], from: f64, to: f64, rising: bool, limit_s: f64| -> f64 {
-        let start = ys.iter().position(|y| if rising { *y >= from } else { *y <= from }).unwrap_or(ys.len());
-        let mut e2 = 0.0;
-        for y in ys[start..].iter().take((limit_s / dt) as usize) {
-            if (rising && *y >= to) || (!rising && *y <= to) {
-                break;
-            }
-            e2 += (y - to) * (y - to) * dt;
-        }
-        e2
-    };
-    let mut e2 = 0.0;
-    for k in 1..times_s.len() {
-        if times_s[k] < score_from {
-            continue;
-        }
-        let (old, new) = (to_m(values[k - 1]), to_m(values[k]));
-        let hold = times_s.get(k + 1).copied().unwrap_or(duration) - times_s[k];
-        e2 += if new > old { along(&up, old, new, true, hold) } else { along(&down, old, new, false, hold) };
-    }
-    let (lo, hi) = values.iter().fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(to_m(*v)), b.max(to_m(*v))));
-    let scored = (duration - score_from).max(dt);
-    Ok(Some(100.0 * (e2 / scored).sqrt() / (hi - lo)))
-}
-
 /// Run the matrix; `progress` hears of each rig as it is done.
 pub fn run(quick: bool, progress: &mut dyn FnMut(&RigSetup)) -> anyhow::Result<Matrix> {
     let mut rigs = Vec::new();
@@ -362,9 +284,6 @@ pub fn run(quick: bool, progress: &mut dyn FnMut(&RigSetup)) -> anyhow::Result<M
                 bandwidth_hz: setup.bandwidth_hz,
                 guard_tripped: tripped,
             };
-            if let Some(floor) = step_floor(&cfg, &r, duration, from)? {
-                rows.push(row("floor", floor, None, None, setup.i_max_a, false));
-            }
             for (mode, config) in [(ControllerMode::Paper, "paper"), (ControllerMode::Default, "default")] {
                 let res = run_cell(&cfg, mode, &r, duration, from)?;
                 let c = &res.channels[0];
@@ -383,40 +302,30 @@ pub fn cell_passes(paper_rms: f64, default_rms: f64) -> bool {
     default_rms <= (0.5 * paper_rms).max(1.0)
 }
 
-/// (paper row, default row, floor row) per cell, in grid order.
-pub fn cells(m: &Matrix) -> Vec<(&Row, &Row, Option<&Row>)> {
+/// (paper row, default row) per cell, in grid order (rows of other configs, as older
+/// files hold, are left out).
+pub fn cells(m: &Matrix) -> Vec<(&Row, &Row)> {
     let mut out = Vec::new();
     let same =
         |a: &Row, b: &Row| a.medium == b.medium && a.variant == b.variant && a.wire_d_mm == b.wire_d_mm && a.reference == b.reference;
     for p in m.rows.iter().filter(|r| r.config == "paper") {
         if let Some(d) = m.rows.iter().find(|d| d.config == "default" && same(d, p)) {
-            out.push((p, d, m.rows.iter().find(|l| l.config == "floor" && same(l, p))));
+            out.push((p, d));
         }
     }
     out
 }
 
-/// Whether the cell's target is within physics: the floor (steps only) is below it.
-pub fn feasible(paper_rms: f64, floor_rms: Option<f64>) -> bool {
-    floor_rms.is_none_or(|f| f <= (0.5 * paper_rms).max(1.0))
-}
-
 /// Print the table and the verdict.
 pub fn print(m: &Matrix) {
     println!(
-        "{:<12} {:<8} {:>6} {:>8} {:>9} {:>7} {:>10} {:>10} {:>7} {:>8} {:>6}",
-        "medium", "variant", "d mm", "ref", "f Hz", "i_max", "paper %pp", "default", "ratio", "floor", "pass"
+        "{:<12} {:<8} {:>6} {:>8} {:>9} {:>7} {:>10} {:>10} {:>7} {:>6}",
+        "medium", "variant", "d mm", "ref", "f Hz", "i_max", "paper %pp", "default", "ratio", "pass"
     );
     let cs = cells(m);
-    for (p, d, l) in &cs {
-        let floor = l.map(|l| l.rms_error_pct_pp);
-        let verdict = match (cell_passes(p.rms_error_pct_pp, d.rms_error_pct_pp), feasible(p.rms_error_pct_pp, floor)) {
-            (true, _) => "yes",
-            (false, true) => "NO",
-            (false, false) => "floor",
-        };
+    for (p, d) in &cs {
         println!(
-            "{:<12} {:<8} {:>6.3} {:>8} {:>9.4} {:>7.2} {:>10.2} {:>10.2} {:>7.2} {:>8} {:>6}",
+            "{:<12} {:<8} {:>6.3} {:>8} {:>9.4} {:>7.2} {:>10.2} {:>10.2} {:>7.2} {:>6}",
             p.medium,
             p.variant,
             p.wire_d_mm,
@@ -426,18 +335,12 @@ pub fn print(m: &Matrix) {
             p.rms_error_pct_pp,
             d.rms_error_pct_pp,
             d.rms_error_pct_pp / p.rms_error_pct_pp,
-            floor.map(|f| format!("{f:.2}")).unwrap_or_else(|| "-".into()),
-            verdict
+            if cell_passes(p.rms_error_pct_pp, d.rms_error_pct_pp) { "yes" } else { "NO" }
         );
     }
-    let pass = cs.iter().filter(|(p, d, _)| cell_passes(p.rms_error_pct_pp, d.rms_error_pct_pp)).count();
-    let infeasible = cs.iter().filter(|(p, _, l)| !feasible(p.rms_error_pct_pp, l.map(|l| l.rms_error_pct_pp))).count();
-    let media: std::collections::BTreeSet<&str> = cs.iter().map(|(p, ..)| p.medium.as_str()).collect();
-    println!(
-        "{pass} of {} cells pass (default RMS <= max(0.5 x paper, 1.0 %pp)), over {} media; on {infeasible} the estimated floor of a step sequence is above that target (`floor`)",
-        cs.len(),
-        media.len()
-    );
+    let pass = cs.iter().filter(|(p, d)| cell_passes(p.rms_error_pct_pp, d.rms_error_pct_pp)).count();
+    let media: std::collections::BTreeSet<&str> = cs.iter().map(|(p, _)| p.medium.as_str()).collect();
+    println!("{pass} of {} cells pass (default RMS <= max(0.5 x paper, 1.0 %pp)), over {} media", cs.len(), media.len());
 }
 
 /// The heat map: default/paper RMS per cell, rigs down, references across.
@@ -468,7 +371,7 @@ pub fn plot(m: &Matrix, path: &std::path::Path) -> anyhow::Result<()> {
         .y_label_formatter(&|y| rigs.get(y.round() as usize).filter(|_| (y - y.round()).abs() < 1e-6).cloned().unwrap_or_default())
         .draw()
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    for (p, d, _) in &cs {
+    for (p, d) in &cs {
         let Some(x) = refs.iter().position(|r| *r == p.reference) else { continue };
         let Some(y) = rigs.iter().position(|r| *r == format!("{} {} {:.3}", p.medium, p.variant, p.wire_d_mm)) else { continue };
         let ratio = d.rms_error_pct_pp / p.rms_error_pct_pp.max(1e-9);

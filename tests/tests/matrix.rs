@@ -1,7 +1,6 @@
 //! `smactl matrix`'s parts on a few of its rigs: each wire gets a current from its own
-//! calibration (a thin wire in still air is never driven at the supply's 30 A), the floor it
-//! puts under every controller on a step sequence is under what both laws reach, and on a
-//! slow air-cooled rig the default controller now tracks a sine better than the paper's law
+//! calibration (a thin wire in still air is never driven at the supply's 30 A), and on a slow
+//! air-cooled rig the default controller now tracks a sine better than the paper's law
 //! (before its harmonic learner and integral were bounded by the rig's own rates it was
 //! ten times worse there).
 
@@ -20,16 +19,7 @@ fn each_wire_gets_a_current_from_its_own_calibration() {
 }
 
 #[test]
-fn the_step_floor_is_under_what_both_laws_reach_and_the_default_wins_on_a_slow_rig() {
-    let (cfg, setup) = matrix::set_up(Medium::Water0415, Variant::Paper, 0.508e-3).unwrap();
-    let refs = matrix::references(setup.bandwidth_hz, setup.alpha);
-    let (_, _, steps, dur, from) = refs.iter().find(|r| r.0 == "steps").unwrap();
-    let floor = matrix::step_floor(&cfg, steps, *dur, *from).unwrap().unwrap();
-    for mode in [ControllerMode::Paper, ControllerMode::Default] {
-        let rms = matrix::run_cell(&cfg, mode, steps, *dur, *from).unwrap().channels[0].rms_error_pct_pp;
-        println!("water 0.415 steps: {mode:?} {rms:.2} %, floor {floor:.2} %");
-        assert!(floor > 0.0 && floor < rms, "{mode:?}: {rms:.2} % against a floor of {floor:.2} %");
-    }
+fn on_a_slow_rig_the_default_controller_tracks_a_sine_better_than_the_papers_law() {
     let (cfg, setup) = matrix::set_up(Medium::VortexAir, Variant::Paper, 0.508e-3).unwrap();
     let refs = matrix::references(setup.bandwidth_hz, setup.alpha);
     let (_, f, sine, dur, from) = refs.iter().find(|r| r.0 == "sine-25").unwrap();
