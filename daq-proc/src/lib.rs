@@ -1,5 +1,6 @@
 //! daq-proc's sampling, independent of the transport its frames travel on: the ADC source
-//! (the simulated rig, or a comedi board) and how one tick's samples fill a [`DaqFrame`].
+//! (the simulated rig, a comedi board, or the shared fake board with the simulated rig wired
+//! behind it) and how one tick's samples fill a [`DaqFrame`].
 
 use sma_plant::{Rig, Sample};
 use sma_wire::{DaqFrame, SimDac, SimTruth};
@@ -11,7 +12,42 @@ pub enum Source {
     /// The simulated rig, driven by supply-proc's DAC values.
     Sim { rig: Rig, samples: Vec<Sample> },
     /// A comedi board (the supply is driven by supply-proc directly).
-    Hw { board: sma_hw::Board, y: Vec<f64>, i: Vec<f64>, yc: Vec<u32>, ic: Vec<u32> },
+    Hw(BoardInputs),
+    /// The shared fake board: supply-proc writes its outputs, which program the simulated
+    /// rig's supply here; the rig's sensor drives its inputs, which are read back through
+    /// the board's ranges and codes like a real board's.
+    Fake { rig: Rig, samples: Vec<Sample>, inputs: BoardInputs },
+}
+
+/// A board and the buffers one read of its inputs fills.
+pub struct BoardInputs {
+    board: sma_hw::Board,
+    y: Vec<f64>,
+    i: Vec<f64>,
+    yc: Vec<u32>,
+    ic: Vec<u32>,
+}
+
+impl BoardInputs {
+    fn open(cfg: &sma_settings::Config, n: usize) -> Result<BoardInputs, SourceError> {
+        let board =
+            sma_hw::Board::open(&cfg.hw, sma_hw::opener(&cfg.hw)).map_err(|why| SourceError::Board { source: cfg.source.clone(), why })?;
+        Ok(BoardInputs { board, y: vec![0.0; n], i: vec![0.0; n], yc: vec![0; n], ic: vec![0; n] })
+    }
+    /// Read every wire's inputs into the frame.
+    fn read(&mut self, frame: &mut DaqFrame, k: u64, t_s: f64) -> Result<(), SourceError> {
+        let BoardInputs { board, y, i, yc, ic } = self;
+        board.read_all(y, i, yc, ic).map_err(|why| SourceError::Board { source: String::new(), why })?;
+        frame.seq = k;
+        frame.t_s = t_s;
+        for ch in 0..y.len() {
+            frame.y_m[ch] = y[ch];
+            frame.i_meas_a[ch] = i[ch];
+            frame.y_code[ch] = yc[ch].min(u16::MAX as u32) as u16;
+            frame.i_code[ch] = ic[ch].min(u16::MAX as u32) as u16;
+        }
+        Ok(())
+    }
 }
 
 /// A sampling source that could not be opened or read, naming the config it came from.
@@ -53,34 +89,44 @@ impl Source {
                 let rig = Rig::new(&cfg.rig, n).map_err(|why| SourceError::Rig { source: cfg.source.clone(), why })?;
                 Ok(Source::Sim { rig, samples: vec![Sample::default(); n] })
             }
-            sma_hw::Backend::Comedi => {
-                let board = sma_hw::Board::open(&cfg.hw, |p| sma_hw::open_comedi(p, cfg.hw.calibration_file.as_deref()))
-                    .map_err(|why| SourceError::Board { source: cfg.source.clone(), why })?;
-                Ok(Source::Hw { board, y: vec![0.0; n], i: vec![0.0; n], yc: vec![0; n], ic: vec![0; n] })
+            sma_hw::Backend::Comedi => Ok(Source::Hw(BoardInputs::open(cfg, n)?)),
+            sma_hw::Backend::Fake => {
+                let rig = Rig::new(&cfg.rig, n).map_err(|why| SourceError::Rig { source: cfg.source.clone(), why })?;
+                Ok(Source::Fake { rig, samples: vec![Sample::default(); n], inputs: BoardInputs::open(cfg, n)? })
             }
         }
     }
-    /// The supply's programming voltages answered by supply-proc (simulated rig only).
+    /// supply-proc answered: the simulated rig takes the programming voltages of its
+    /// message, the fake board's rig what the board's outputs hold now (the codes
+    /// supply-proc wrote, not the message's record of them).
     pub fn set_dac(&mut self, d: &SimDac, n: usize) {
-        if let Source::Sim { rig, .. } = self {
-            for ch in 0..n {
-                rig.set_program_volts(ch, d.v_prog[ch]);
+        match self {
+            Source::Sim { rig, .. } => {
+                for ch in 0..n {
+                    rig.set_program_volts(ch, d.v_prog[ch]);
+                }
             }
+            Source::Fake { rig, inputs, .. } => {
+                for ch in 0..n {
+                    rig.set_program_volts(ch, inputs.board.output_volts(ch).unwrap_or(0.0));
+                }
+            }
+            Source::Hw(_) => {}
         }
     }
     /// Let the simulated rig's time pass (the real rig's passes by itself).
     pub fn advance(&mut self, dt: f64) {
-        if let Source::Sim { rig, .. } = self {
+        if let Source::Sim { rig, .. } | Source::Fake { rig, .. } = self {
             rig.advance(dt);
         }
     }
-    /// Whether the source has a hidden truth to publish (the simulated rig).
+    /// Whether the source has a hidden truth to publish (a simulated rig).
     pub fn has_truth(&self) -> bool {
-        matches!(self, Source::Sim { .. })
+        !matches!(self, Source::Hw(_))
     }
     /// The simulated rig's hidden state, as of the last sample (nothing for hardware).
     pub fn truth(&self, out: &mut SimTruth) {
-        if let Source::Sim { rig, .. } = self {
+        if let Source::Sim { rig, .. } | Source::Fake { rig, .. } = self {
             fill_truth(out, rig);
         }
     }
@@ -91,17 +137,17 @@ impl Source {
                 rig.sample(samples);
                 fill_frame(frame, samples, k, t_s);
             }
-            Source::Hw { board, y, i, yc, ic } => {
-                board.read_all(y, i, yc, ic).map_err(|why| SourceError::Board { source: String::new(), why })?;
-                frame.seq = k;
-                frame.t_s = t_s;
-                for ch in 0..y.len() {
-                    frame.y_m[ch] = y[ch];
-                    frame.i_meas_a[ch] = i[ch];
-                    frame.y_code[ch] = yc[ch].min(u16::MAX as u32) as u16;
-                    frame.i_code[ch] = ic[ch].min(u16::MAX as u32) as u16;
+            Source::Fake { rig, samples, inputs } => {
+                // the rig's sensor drives the board's inputs, which are then read as on a board
+                rig.sample(samples);
+                for (ch, s) in samples.iter().enumerate() {
+                    (inputs.y[ch], inputs.i[ch]) = (s.y, s.i);
                 }
+                let BoardInputs { board, y, i, .. } = inputs;
+                board.drive_inputs(y, i).map_err(|why| SourceError::Board { source: String::new(), why })?;
+                inputs.read(frame, k, t_s)?;
             }
+            Source::Hw(inputs) => inputs.read(frame, k, t_s)?,
         }
         Ok(())
     }

@@ -26,6 +26,29 @@ pub enum Backend {
     Sim,
     /// A comedi analog-I/O board.
     Comedi,
+    /// A fake AT-MIO-16XE-50 in shared memory with the simulated rig wired behind it
+    /// ([`fake::SharedFakeDevice`]): the hardware path (board codes, 0 A first, every guard)
+    /// without a board. `hw.device` (and any pin's `device`) names its file.
+    Fake,
+}
+
+impl Backend {
+    /// Whether samples come from a board's analog inputs (a real one or the shared fake).
+    pub fn has_board(self) -> bool {
+        self != Backend::Sim
+    }
+}
+
+/// The device opener of `cfg`'s backend, for [`Board::open`]: the comedi binding, or the
+/// shared fake board. The simulated rig has no board: opening one is an error.
+pub fn opener(cfg: &HwConfig) -> impl FnMut(&str) -> Result<Box<dyn Device>, HwError> + '_ {
+    move |path: &str| -> Result<Box<dyn Device>, HwError> {
+        match cfg.backend {
+            Backend::Comedi => open_comedi(path, cfg.calibration_file.as_deref()),
+            Backend::Fake => Ok(Box::new(fake::SharedFakeDevice::open(path)?)),
+            Backend::Sim => Err(HwError::Open { device: path.to_string(), why: "hw.backend = \"sim\" has no board".into() }),
+        }
+    }
 }
 
 /// Analog reference of a channel (comedi's AREF_*).
@@ -95,7 +118,8 @@ pub struct HwChannel {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct HwConfig {
-    /// `sim` (default) or `comedi`.
+    /// `sim` (default), `comedi`, or `fake` (the shared fake board with the simulated rig
+    /// behind it).
     pub backend: Backend,
     /// Default device file.
     pub device: String,
@@ -311,6 +335,15 @@ pub trait Device {
     fn read(&mut self, sub: u32, chan: u32, range: u32, aref: Aref) -> Result<u32, HwError>;
     /// Write one code.
     fn write(&mut self, sub: u32, chan: u32, range: u32, aref: Aref, code: u32) -> Result<(), HwError>;
+    /// A fake board's wiring: the code an output holds (a real board cannot say: None).
+    fn output_code(&self, _sub: u32, _chan: u32) -> Option<u32> {
+        None
+    }
+    /// A fake board's wiring: put `v` volts on an analog input (a real board's inputs are
+    /// driven by the rig: an error).
+    fn drive_input(&mut self, sub: u32, chan: u32, _v: f64) -> Result<(), HwError> {
+        Err(HwError::Layout(format!("{}: subdevice {sub} channel {chan} is driven by the rig, not by software", self.path())))
+    }
 }
 
 /// Open the device at `path` with the real binding (the `comedi` feature).
@@ -513,6 +546,27 @@ impl Board {
     /// 0 A on every output.
     pub fn zero(&mut self) -> Result<(), HwError> {
         self.write_amps(&[])
+    }
+
+    /// A fake board's wiring: the volts output `ch` holds (None on a real board).
+    pub fn output_volts(&self, ch: usize) -> Option<f64> {
+        let o = self.output.get(ch)?;
+        let code = self.devs[o.dev].output_code(o.sub, o.chan)?;
+        Some(Polynomial::linear(o.phys, o.maxdata, Direction::ToPhysical).eval(code as f64))
+    }
+
+    /// A fake board's wiring: drive every wire's inputs as its sensors would, the
+    /// potentiometer at displacement `y[ch]` (m) and the shunt at current `i[ch]` (A).
+    pub fn drive_inputs(&mut self, y: &[f64], i: &[f64]) -> Result<(), HwError> {
+        for ch in 0..self.position.len() {
+            let p = self.position[ch];
+            let v = self.cfg.pot_offset_v + self.cfg.pot_v_per_m * y.get(ch).copied().unwrap_or(0.0);
+            self.devs[p.dev].drive_input(p.sub, p.chan, v)?;
+            if let Some(q) = self.current[ch] {
+                self.devs[q.dev].drive_input(q.sub, q.chan, self.cfg.shunt_ohm * i.get(ch).copied().unwrap_or(0.0))?;
+            }
+        }
+        Ok(())
     }
 }
 
@@ -729,5 +783,36 @@ mod tests {
         }
         let e = open_comedi("/dev/comedi0", None).err().unwrap().to_string();
         assert!(e.contains("/dev/comedi0") && e.contains("--features sma-hw/comedi"), "{e}");
+    }
+
+    #[test]
+    fn the_shared_fake_board_joins_two_processes_handles_through_codes_and_ranges() {
+        // two handles on one file stand for supply-proc's board and daq-proc's
+        let path = format!("/dev/shm/sma-hw-test-{}-board", std::process::id());
+        let _ = std::fs::remove_file(&path);
+        let mut c = cfg(1);
+        c.backend = Backend::Fake;
+        c.device = path.clone();
+        let mut supply = Outputs::new(Board::open(&c, opener(&c)).unwrap()).unwrap();
+        let mut daq = Board::open(&c, opener(&c)).unwrap();
+        // a new board holds 0 V; Outputs wrote its 0 A code first (0 V is the nearest code)
+        assert!(daq.output_volts(0).unwrap().abs() < 20.0 / 4095.0);
+        supply.write(&[10.0]).unwrap();
+        let v = daq.output_volts(0).unwrap();
+        assert!((v - 10.0 * c.volts_per_amp).abs() <= 10.0 / 4095.0, "10 A -> {v} V");
+        // the rig's sensor drives the inputs; the read goes through the 16-bit ranges
+        daq.drive_inputs(&[0.012], &[7.5]).unwrap();
+        let (mut y, mut i, mut yc, mut ic) = ([0.0], [0.0], [0u32], [0u32]);
+        daq.read_all(&mut y, &mut i, &mut yc, &mut ic).unwrap();
+        assert!((y[0] - 0.012).abs() < 10.0 / 65535.0 / c.pot_v_per_m, "y {}", y[0]);
+        assert!((i[0] - 7.5).abs() < 2.0 / 65535.0 / c.shunt_ohm, "i {}", i[0]);
+        // dropping the supply's outputs writes 0 A, which the other handle sees
+        drop(supply);
+        assert!(daq.output_volts(0).unwrap().abs() < 20.0 / 4095.0);
+        // a real board's inputs cannot be driven
+        let log = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let mut real = Board::open(&cfg(1), open_fake(&log)).unwrap();
+        assert!(real.drive_inputs(&[0.0], &[0.0]).is_err() && real.output_volts(0).is_none());
+        std::fs::remove_file(&path).unwrap();
     }
 }

@@ -48,6 +48,11 @@ pub struct CommonArgs {
     /// (`smactl bench --interleave` runs two chains half a period apart).
     #[arg(long, default_value_t = 0, hide = true)]
     pub tick_phase_ns: u64,
+    /// An experiment run (`smactl calibrate` and `smactl tune` on a backend other than the
+    /// in-process simulation): one controller over every channel, which is smactl, and no
+    /// logger-proc.
+    #[arg(long, hide = true)]
+    pub experiment: bool,
 }
 
 fn parse_clock(s: &str) -> Result<ClockMode, String> {
@@ -128,6 +133,11 @@ impl CommonArgs {
                 r.enabled = false;
             }
         }
+        if self.experiment {
+            cfg.pipeline.logger = false;
+            cfg.pipeline.ctrl_instances.clear();
+            cfg.rt.ctrl_instance_cpus.clear();
+        }
         cfg.validate()?;
         if self.transport == TransportKind::Uds && cfg.pipeline.logger {
             return Err(LoadError::UdsWithLogger { file: cfg.source.clone() });
@@ -170,6 +180,9 @@ impl CommonArgs {
         }
         if self.transport != TransportKind::Iox {
             v.extend(["--transport".to_string(), self.transport.name().to_string()]);
+        }
+        if self.experiment {
+            v.push("--experiment".to_string());
         }
         if self.tick_phase_ns != 0 {
             v.extend(["--tick-phase-ns".to_string(), self.tick_phase_ns.to_string()]);

@@ -359,7 +359,8 @@ impl Config {
         if self.hw.backend != sma_hw::Backend::Sim {
             let i_max = (0..self.run.channels).map(|ch| self.law_params(ch).i_max).fold(0.0, f64::max);
             self.hw.validate(self.run.channels, i_max).map_err(|(k, m)| err(f, k, m))?;
-            if self.run.clock != ClockMode::Realtime {
+            // the fake board's rig is simulated, so its time may be stepped; a board's is not
+            if self.run.clock != ClockMode::Realtime && self.hw.backend == sma_hw::Backend::Comedi {
                 return Err(err(f, "run.clock", "a hardware backend runs in real time: set clock = \"realtime\""));
             }
             if self.safety.thermal.enabled && self.safety.thermal.alpha_per_s.is_none() {

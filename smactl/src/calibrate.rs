@@ -1,5 +1,6 @@
-//! The paper's calibration procedure (section III.C), run on a rig through [`CalIo`] (the
-//! simulated rig now, real hardware through the same trait later).
+//! The paper's calibration procedure (section III.C), run on a rig through [`CalIo`]: the
+//! simulated rig in this process ([`SimCal`]), or the configured backend through daq-proc
+//! and supply-proc ([`crate::rigio::PipelineRig`]).
 //!
 //! From martensite, raise u = i^2 slowly until y stops rising: that gives y_max, u_max and
 //! `alpha/beta = u_max/s_max`. Then cut the current and time the fall to 0.05 y_max:
@@ -18,8 +19,9 @@ use serde::Serialize;
 
 /// What calibration and tuning need from a rig.
 pub trait CalIo {
-    /// Hold current `amps`, advance one control period, return what the DAQ measured.
-    fn tick(&mut self, amps: f64) -> Reading;
+    /// Hold current `amps`, advance one control period, return what the DAQ measured (or
+    /// why the rig stopped answering: a process down, a guard tripped).
+    fn tick(&mut self, amps: f64) -> Result<Reading, crate::rigio::RigIoError>;
     /// Control period (s).
     fn dt(&self) -> f64;
 }
@@ -45,12 +47,12 @@ pub(crate) fn hold_steady<I: CalIo>(
     max_hold: f64,
     tol_m: f64,
     mut seen: impl FnMut(f64),
-) -> (f64, f64) {
+) -> Result<(f64, f64), crate::rigio::RigIoError> {
     let dt = io.dt();
     // prefix sums of y: window means in O(1)
     let mut cum: Vec<f64> = vec![0.0];
     loop {
-        let y = io.tick(amps).y;
+        let y = io.tick(amps)?.y;
         seen(y);
         cum.push(cum[cum.len() - 1] + y);
         let n = cum.len() - 1;
@@ -63,7 +65,7 @@ pub(crate) fn hold_steady<I: CalIo>(
             let m1 = (cum[n] - cum[n - w]) / w as f64;
             let m0 = (cum[n - w] - cum[n - 2 * w]) / w as f64;
             if (m1 - m0).abs() < tol_m || elapsed >= max_hold {
-                return (m1, elapsed);
+                return Ok((m1, elapsed));
             }
         }
     }
@@ -116,6 +118,14 @@ pub enum CalError {
     NoStroke,
     /// y did not fall back to 0.05 y_max within the longest hold.
     NoFall,
+    /// The rig stopped answering.
+    Rig(crate::rigio::RigIoError),
+}
+
+impl From<crate::rigio::RigIoError> for CalError {
+    fn from(e: crate::rigio::RigIoError) -> Self {
+        CalError::Rig(e)
+    }
 }
 
 impl std::fmt::Display for CalError {
@@ -123,6 +133,7 @@ impl std::fmt::Display for CalError {
         match self {
             CalError::NoStroke => write!(f, "the displacement never rose, up to i_max: check the wiring and the supply"),
             CalError::NoFall => write!(f, "the displacement did not fall back after the current was cut"),
+            CalError::Rig(e) => write!(f, "{e}"),
         }
     }
 }
@@ -137,10 +148,10 @@ struct Run<'a, I: CalIo> {
 
 impl<I: CalIo> Run<'_, I> {
     /// Hold `amps` until y is steady ([`hold_steady`]). Returns the settled y.
-    fn hold(&mut self, amps: f64, min_hold: f64) -> f64 {
-        let (y, held) = hold_steady(self.io, amps, min_hold, self.s.min_hold_s, self.s.max_hold_s, self.s.tol_m, |_| {});
+    fn hold(&mut self, amps: f64, min_hold: f64) -> Result<f64, CalError> {
+        let (y, held) = hold_steady(self.io, amps, min_hold, self.s.min_hold_s, self.s.max_hold_s, self.s.tol_m, |_| {})?;
         self.t += held;
-        y
+        Ok(y)
     }
 
     /// Staircase from `u0` by `ratio` per level; returns (levels as (u, settled y), plateau y).
@@ -152,7 +163,7 @@ impl<I: CalIo> Run<'_, I> {
         let tol = self.s.tol_m;
         let moved = |y: f64| y - y_rest > 10.0 * tol;
         loop {
-            let y = self.hold(u.sqrt(), min_hold);
+            let y = self.hold(u.sqrt(), min_hold)?;
             if let Some(&(_, y_prev)) = levels.last() {
                 let rise = y - y_prev;
                 if moved(y) && rise < 0.003 * (y - y_rest) {
@@ -178,7 +189,7 @@ impl<I: CalIo> Run<'_, I> {
         let u_top = self.s.i_max * self.s.i_max;
         let mut u = u0;
         loop {
-            let y = self.hold(u.sqrt(), min_hold);
+            let y = self.hold(u.sqrt(), min_hold)?;
             if y > y_moved {
                 return Ok(u);
             }
@@ -194,7 +205,7 @@ impl<I: CalIo> Run<'_, I> {
         let dt = self.io.dt();
         let mut t = 0.0;
         while t < self.s.max_hold_s {
-            let y = self.io.tick(0.0).y;
+            let y = self.io.tick(0.0)?.y;
             self.t += dt;
             t += dt;
             if y <= target {
@@ -208,7 +219,7 @@ impl<I: CalIo> Run<'_, I> {
 /// Run the procedure.
 pub fn calibrate<I: CalIo>(io: &mut I, s: CalSettings) -> Result<CalResult, CalError> {
     let mut run = Run { io, s, t: 0.0 };
-    let y_rest = run.hold(0.0, 0.5);
+    let y_rest = run.hold(0.0, 0.5)?;
     let moved_by = 10.0 * s.tol_m;
     // pass 1: quick staircase up to the first movement only (the wire is still near A_s
     // when the current is cut, so a fast march cannot overheat it), then time the fall back
@@ -218,7 +229,7 @@ pub fn calibrate<I: CalIo>(io: &mut I, s: CalSettings) -> Result<CalResult, CalE
     let alpha1 = -(0.05f64).ln() / fall1;
     let settle = 5.0 / alpha1;
     let level_hold = 3.0 / alpha1;
-    run.hold(0.0, settle);
+    run.hold(0.0, settle)?;
     // pass 2a: coarse quasi-static staircase from far below to locate the onset. Pass 1
     // climbs faster than a slow medium heats (in still air it first saw movement at 10x
     // the power that holds the wire at full stroke), so a quarter of its level can still be
@@ -230,18 +241,18 @@ pub fn calibrate<I: CalIo>(io: &mut I, s: CalSettings) -> Result<CalResult, CalE
         if u > u_from || u_from < 1e-6 {
             break u;
         }
-        run.hold(0.0, settle);
+        run.hold(0.0, settle)?;
         u_from /= 4.0;
     };
-    run.hold(0.0, settle);
+    run.hold(0.0, settle)?;
     // pass 2b: fine quasi-static staircase from the last level that did not move
     let u_start = u2 / 1.1;
-    run.hold(u_start.sqrt(), settle);
+    run.hold(u_start.sqrt(), settle)?;
     let (levels, plateau) = run.staircase(u_start, 1.02, level_hold, y_rest)?;
     let y_max = plateau - y_rest;
     let u_max = levels.iter().find(|(_, y)| y - y_rest >= 0.99 * y_max).map(|l| l.0).unwrap_or(levels[levels.len() - 1].0);
     // from u_max held to steady state, cut and time the fall to 0.05 y_max
-    run.hold(u_max.sqrt(), settle);
+    run.hold(u_max.sqrt(), settle)?;
     let dt_fall = run.fall_to(y_rest + 0.05 * y_max)?;
     let alpha = -(0.05f64).ln() / dt_fall;
     let beta = alpha * s.s_max / u_max;
@@ -263,11 +274,11 @@ impl SimCal {
 }
 
 impl CalIo for SimCal {
-    fn tick(&mut self, amps: f64) -> Reading {
+    fn tick(&mut self, amps: f64) -> Result<Reading, crate::rigio::RigIoError> {
         self.rig.set_current(0, amps);
         self.rig.advance(self.dt);
         self.rig.sample(&mut self.buf);
-        Reading { y: self.buf[0].y, i: self.buf[0].i }
+        Ok(Reading { y: self.buf[0].y, i: self.buf[0].i })
     }
     fn dt(&self) -> f64 {
         self.dt

@@ -32,12 +32,11 @@ fn describe(d: &dyn Device) -> String {
 pub fn check(cfg: &Config) -> anyhow::Result<String> {
     if cfg.hw.backend == sma_hw::Backend::Sim {
         anyhow::bail!(
-            "{}: hw.backend is \"sim\" (the simulated rig): set hw.backend = \"comedi\" and the [[hw.channel]] signals to check hardware",
+            "{}: hw.backend is \"sim\" (the simulated rig): set hw.backend = \"comedi\" (or \"fake\") and the [[hw.channel]] signals to check hardware",
             cfg.source
         );
     }
-    let open = |p: &str| sma_hw::open_comedi(p, cfg.hw.calibration_file.as_deref());
-    let mut board = Board::open(&cfg.hw, open).map_err(|e| anyhow::anyhow!("{}: {e}", cfg.source))?;
+    let mut board = Board::open(&cfg.hw, sma_hw::opener(&cfg.hw)).map_err(|e| anyhow::anyhow!("{}: {e}", cfg.source))?;
     let mut out = String::new();
     for d in board.devices() {
         out += &describe(d.as_ref());

@@ -12,6 +12,7 @@ pub mod plot;
 pub mod recover;
 pub mod replay;
 pub mod report;
+pub mod rigio;
 pub mod sim;
 pub mod soak;
 pub mod sweep;

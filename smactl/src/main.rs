@@ -95,14 +95,14 @@ fn print_summary(res: &SimResult) {
     }
 }
 
-/// Why `smactl calibrate` or `smactl tune` (`doing`) will not run on a config that drives
-/// hardware: through daq-proc and supply-proc it is not built yet.
-fn hardware_refused(cfg: &sma_settings::Config, doing: &str, only: &str, would_write: bool) -> anyhow::Error {
-    anyhow::anyhow!(
-        "{}: hw.backend drives hardware, and {doing} through it (daq-proc and supply-proc with every guard on) is not built yet: {only}{}",
-        cfg.source,
-        if would_write { " (nothing written)" } else { "" }
-    )
+/// What `smactl calibrate` and `smactl tune` ran on: the simulated rig's medium and preset,
+/// or the backend the config drives.
+fn rig_name(cfg: &sma_settings::Config) -> String {
+    match cfg.hw.backend {
+        sma_hw::Backend::Sim => format!("{} ({:?})", cfg.rig.medium.name(), cfg.rig.variant),
+        sma_hw::Backend::Fake => format!("the fake board's rig, {} ({:?})", cfg.rig.medium.name(), cfg.rig.variant),
+        sma_hw::Backend::Comedi => format!("the rig of {} (comedi)", cfg.source),
+    }
 }
 
 fn run() -> anyhow::Result<()> {
@@ -424,20 +424,14 @@ fn run() -> anyhow::Result<()> {
                     std::fs::write(&p, serde_json::to_string_pretty(&rows)?)?;
                 }
             } else {
-                if !cfg.simulated() {
-                    return Err(hardware_refused(
-                        &cfg,
-                        "calibrating",
-                        "`smactl calibrate` runs the simulated rig only, and will not put simulated alpha and beta into a hardware config",
-                        write.is_some(),
-                    ));
-                }
-                let mut io = SimCal::new(&cfg.rig, rate).map_err(anyhow::Error::msg)?;
-                let r = calibrate(&mut io, settings)?;
+                let r = if cfg.simulated() {
+                    calibrate(&mut SimCal::new(&cfg.rig, rate).map_err(anyhow::Error::msg)?, settings)?
+                } else {
+                    smactl::rigio::run_experiment(&cfg, rate, "calibrate", |io| calibrate(io, settings))?
+                };
                 println!(
-                    "calibrated {} ({:?}): alpha = {:.3} 1/s, beta = {:.3}  (y_max {:.2} mm, u_max {:.1} A^2 = {:.2} A, fall {:.3} s, {:.0} s of rig time)",
-                    cfg.rig.medium.name(),
-                    cfg.rig.variant,
+                    "calibrated {}: alpha = {:.3} 1/s, beta = {:.3}  (y_max {:.2} mm, u_max {:.1} A^2 = {:.2} A, fall {:.3} s, {:.0} s of rig time)",
+                    rig_name(&cfg),
                     r.alpha,
                     r.beta,
                     r.y_max * 1e3,
@@ -455,18 +449,24 @@ fn run() -> anyhow::Result<()> {
                     out.controller.beta = r.beta;
                     std::fs::write(&p, out.to_toml()).with_context(|| format!("cannot write {}", p.display()))?;
                     println!("wrote {} with controller.alpha and controller.beta", p.display());
+                    if cfg.hw.backend.has_board() {
+                        // the guard's cooling rate is the lab's decision (less if the flow may
+                        // stop), so it is pointed out, not written
+                        println!(
+                            "note: safety.thermal.alpha_per_s is {}; 0.7 of this alpha is {:.1} 1/s (docs/safety.md)",
+                            cfg.safety.thermal.alpha_per_s.map(|a| format!("{a}")).unwrap_or_else(|| "unset".into()),
+                            0.7 * r.alpha
+                        );
+                    }
                 }
             }
         }
         Cmd::Tune { config, scenario, write, json } => {
             let cfg = smactl::resolve_config(config.as_deref(), scenario.as_deref())?;
-            if !cfg.simulated() {
-                return Err(hardware_refused(&cfg, "tuning", "`smactl tune` runs the simulated rig only", write.is_some()));
-            }
-            let (id, comp, rules) = smactl::tune::tune_sim(&cfg)?;
+            let (id, comp, rules) = smactl::tune::tune(&cfg)?;
             println!(
                 "identified on {} at {} Hz ({:.0} s of rig time): supply lag {:.1} ms, slew {:.0} A/s{}, transport {} periods, current noise {:.1} mA, displacement noise {:.2} um, stroke {:.2} mm, thermal rate at {:.0} % of the stroke {:.3}/s (calibrated alpha {:.3}), dead band after a reversal {:.1} A^2 ({:.1} law units)",
-                cfg.rig.medium.name(),
+                rig_name(&cfg),
                 cfg.run.rate_hz,
                 id.duration_s,
                 id.supply_tau_s * 1e3,

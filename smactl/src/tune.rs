@@ -113,6 +113,14 @@ pub enum TuneError {
         /// How far the displacement rose (m).
         rose_m: f64,
     },
+    /// The rig stopped answering.
+    Rig(crate::rigio::RigIoError),
+}
+
+impl From<crate::rigio::RigIoError> for TuneError {
+    fn from(e: crate::rigio::RigIoError) -> Self {
+        TuneError::Rig(e)
+    }
 }
 
 impl std::fmt::Display for TuneError {
@@ -131,6 +139,7 @@ impl std::fmt::Display for TuneError {
                 "the displacement rose only {:.3} mm at the calibrated full-stroke current {amps:.3} A: calibrate this rig again",
                 rose_m * 1e3
             ),
+            TuneError::Rig(e) => write!(f, "{e}"),
         }
     }
 }
@@ -202,8 +211,13 @@ fn scatter(v: &[f64]) -> f64 {
     (r2 / (n - 2.0).max(1.0)).sqrt()
 }
 
-/// Run the experiments.
+/// Run the experiments and fit the supply model to the step.
 pub fn identify<I: CalIo>(io: &mut I, s: TuneSettings) -> Result<Identified, TuneError> {
+    Ok(measure(io, s)?.fit())
+}
+
+/// The experiments of [`identify`] on `io`, without the supply's fit ([`Measured::fit`]).
+pub fn measure<I: CalIo>(io: &mut I, s: TuneSettings) -> Result<Measured, TuneError> {
     if !(s.alpha > 0.0 && s.beta > 0.0 && s.s_max > 0.0) {
         return Err(TuneError::BadCalibration);
     }
@@ -221,12 +235,12 @@ pub fn identify<I: CalIo>(io: &mut I, s: TuneSettings) -> Result<Identified, Tun
     for (level, len) in [(lo, n(0.3)), (hi, n(0.3)), (lo, n(0.3))] {
         for _ in 0..len {
             cmd.push(level);
-            meas.push(io.tick(level).i);
+            meas.push(io.tick(level)?.i);
         }
     }
     t += cmd.len() as f64 * dt;
     let has_current = meas.iter().all(|v| v.is_finite());
-    let (mut tau, mut slew, mut transport, mut fit_rms, mut binding, mut sigma_i) = (f64::NAN, f64::NAN, 0, f64::NAN, false, f64::NAN);
+    let (mut sigma_i, mut fit_from) = (f64::NAN, None);
     if has_current {
         let (k0, k1) = (n(0.3), n(0.6));
         let settled_hi = &meas[k1 - n(0.15)..k1];
@@ -236,26 +250,14 @@ pub fn identify<I: CalIo>(io: &mut I, s: TuneSettings) -> Result<Identified, Tun
         if mean(settled_hi) - mean(settled_lo) < 0.5 * (hi - lo) {
             return Err(TuneError::NoSupplyResponse);
         }
-        // fit from just before the up-step to the end
-        let from = k0 - n(0.02);
-        let (ft, fs, fd, e) = fit_supply(&cmd[from..], &meas[from..], dt, s.i_max);
-        let e_free = sse_unlimited(&cmd[from..], &meas[from..], dt, s.i_max, fd);
-        binding = fs.is_finite() && e_free > 1.05 * e;
-        tau = ft;
-        transport = fd;
-        fit_rms = (e / (meas.len() - from) as f64).sqrt();
-        slew = if binding {
-            fs
-        } else {
-            // the fastest rate the step showed: the slew is at least that
-            meas.windows(2).map(|w| (w[1] - w[0]).abs() / dt).fold(0.0, f64::max)
-        };
+        // fitted from just before the up-step to the end, once every experiment is over
+        fit_from = Some(k0 - n(0.02));
     }
 
     // 2. rest and the displacement noise
-    let (_, held) = hold_steady(io, 0.0, 5.0 * settle, 0.05, max_hold, s.tol_m, |_| {});
+    let (_, held) = hold_steady(io, 0.0, 5.0 * settle, 0.05, max_hold, s.tol_m, |_| {})?;
     t += held;
-    let ys: Vec<f64> = (0..n(0.5)).map(|_| io.tick(0.0).y).collect();
+    let ys: Vec<f64> = (0..n(0.5)).map(|_| io.tick(0.0).map(|r| r.y)).collect::<Result<_, _>>()?;
     t += ys.len() as f64 * dt;
     let sigma_y = scatter(&ys);
     let y_rest = ys.iter().sum::<f64>() / ys.len() as f64;
@@ -267,7 +269,7 @@ pub fn identify<I: CalIo>(io: &mut I, s: TuneSettings) -> Result<Identified, Tun
     let mut y_full;
     let mut held_full = 0.0;
     loop {
-        let (y, held) = hold_steady(io, i_full, settle, 0.05, max_hold, s.tol_m, |_| {});
+        let (y, held) = hold_steady(io, i_full, settle, 0.05, max_hold, s.tol_m, |_| {})?;
         held_full += held;
         y_full = y;
         if y - y_rest > stroke_min || held_full >= max_hold {
@@ -279,14 +281,14 @@ pub fn identify<I: CalIo>(io: &mut I, s: TuneSettings) -> Result<Identified, Tun
     if y_max < stroke_min {
         return Err(TuneError::NoStroke { amps: i_full, rose_m: y_max });
     }
-    let (_, held) = hold_steady(io, 0.0, 5.0 * settle, 0.05, max_hold, s.tol_m, |_| {});
+    let (_, held) = hold_steady(io, 0.0, 5.0 * settle, 0.05, max_hold, s.tol_m, |_| {})?;
     t += held;
 
     // 4. operating point: climb to the first level past mid-stroke
     let mut f = 0.2;
     let (u_op, y_op) = loop {
         let u = f * u_full;
-        let (y, held) = hold_steady(io, u.min(s.i_max * s.i_max).sqrt(), settle, 0.05, max_hold, s.tol_m, |_| {});
+        let (y, held) = hold_steady(io, u.min(s.i_max * s.i_max).sqrt(), settle, 0.05, max_hold, s.tol_m, |_| {})?;
         t += held;
         if y - y_rest >= 0.5 * y_max || f >= 1.0 {
             break (u, y);
@@ -295,7 +297,7 @@ pub fn identify<I: CalIo>(io: &mut I, s: TuneSettings) -> Result<Identified, Tun
     };
     let u_b = (u_op + 0.05 * u_full).min(s.i_max * s.i_max);
     let mut trace = Vec::new();
-    let (y_b, held) = hold_steady(io, u_b.sqrt(), settle, 0.05, max_hold, s.tol_m, |y| trace.push(y));
+    let (y_b, held) = hold_steady(io, u_b.sqrt(), settle, 0.05, max_hold, s.tol_m, |y| trace.push(y))?;
     t += held;
     let target = y_op + 0.632 * (y_b - y_op);
     let alpha_op = if (y_b - y_op).abs() > 5.0 * sigma_y.max(1e-9) {
@@ -314,22 +316,22 @@ pub fn identify<I: CalIo>(io: &mut I, s: TuneSettings) -> Result<Identified, Tun
         if u <= 0.0 {
             break;
         }
-        let (y, held) = hold_steady(io, u.sqrt(), 3.0 / alpha_op, 0.05, max_hold, s.tol_m, |_| {});
+        let (y, held) = hold_steady(io, u.sqrt(), 3.0 / alpha_op, 0.05, max_hold, s.tol_m, |_| {})?;
         t += held;
         if y < y_b - moved {
             dead_band_u = u_b - u;
             break;
         }
     }
-    let (_, held) = hold_steady(io, 0.0, settle, 0.05, max_hold, s.tol_m, |_| {});
+    let (_, held) = hold_steady(io, 0.0, settle, 0.05, max_hold, s.tol_m, |_| {})?;
     t += held;
-    Ok(Identified {
+    let id = Identified {
         dt,
-        supply_tau_s: tau,
-        supply_slew_a_per_s: slew,
-        slew_binding: binding,
-        supply_fit_rms_a: fit_rms,
-        transport_ticks: transport,
+        supply_tau_s: f64::NAN,
+        supply_slew_a_per_s: f64::NAN,
+        slew_binding: false,
+        supply_fit_rms_a: f64::NAN,
+        transport_ticks: 0,
         sigma_i_a: sigma_i,
         sigma_y_m: sigma_y,
         y_rest_m: y_rest,
@@ -340,7 +342,41 @@ pub fn identify<I: CalIo>(io: &mut I, s: TuneSettings) -> Result<Identified, Tun
         dead_band_u,
         dead_band_s: s.beta * dead_band_u / s.alpha,
         duration_s: t,
-    })
+    };
+    Ok(Measured { id, step: fit_from.map(|from| (cmd[from..].to_vec(), meas[from..].to_vec(), meas)), i_max: s.i_max })
+}
+
+/// What [`measure`]'s experiments recorded, before the supply's fit: the fit is a grid
+/// search that takes far longer than a control period, and a rig in real time must not be
+/// left waiting for it (supply-proc's watchdog would cut it).
+pub struct Measured {
+    id: Identified,
+    /// The step's commands and measured currents from the fit's start, and every measured
+    /// current (None without a current measurement).
+    step: Option<(Vec<f64>, Vec<f64>, Vec<f64>)>,
+    i_max: f64,
+}
+
+impl Measured {
+    /// The supply model fitted to the recorded step: everything identified.
+    pub fn fit(self) -> Identified {
+        let Measured { mut id, step, i_max } = self;
+        let Some((cmd, meas, all)) = step else { return id };
+        let dt = id.dt;
+        let (ft, fs, fd, e) = fit_supply(&cmd, &meas, dt, i_max);
+        let e_free = sse_unlimited(&cmd, &meas, dt, i_max, fd);
+        id.slew_binding = fs.is_finite() && e_free > 1.05 * e;
+        id.supply_tau_s = ft;
+        id.transport_ticks = fd;
+        id.supply_fit_rms_a = (e / meas.len() as f64).sqrt();
+        id.supply_slew_a_per_s = if id.slew_binding {
+            fs
+        } else {
+            // the fastest rate the step showed: the slew is at least that
+            all.windows(2).map(|w| (w[1] - w[0]).abs() / dt).fold(0.0, f64::max)
+        };
+        id
+    }
 }
 
 /// Squared error of the supply model (lag `tau`, slew limit, `d` periods of transport)
@@ -528,20 +564,28 @@ pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
     (c, rules)
 }
 
-/// Tune the configured (simulated) rig: identification on it at the config's control rate,
-/// then the derived gains. The config keeps everything else.
-pub fn tune_sim(cfg: &sma_settings::Config) -> anyhow::Result<(Identified, Compensation, Vec<Rule>)> {
-    let mut io = crate::calibrate::SimCal::new(&cfg.rig, cfg.run.rate_hz).map_err(anyhow::Error::msg)?;
+/// Tune the configured rig: identification on it at the config's control rate (the
+/// simulated rig in this process, any other backend through daq-proc and supply-proc), then
+/// the derived gains. The config keeps everything else.
+pub fn tune(cfg: &sma_settings::Config) -> anyhow::Result<(Identified, Compensation, Vec<Rule>)> {
     let s = settings_of(cfg);
-    let id = identify(&mut io, s).map_err(|e| {
-        if cfg.source.is_empty() {
-            anyhow::anyhow!("{e}")
-        } else {
-            anyhow::anyhow!("{}: {e}", cfg.source)
-        }
-    })?;
+    let id = if cfg.simulated() {
+        let mut io = crate::calibrate::SimCal::new(&cfg.rig, cfg.run.rate_hz).map_err(anyhow::Error::msg)?;
+        identify(&mut io, s)
+            .map_err(|e| if cfg.source.is_empty() { anyhow::anyhow!("{e}") } else { anyhow::anyhow!("{}: {e}", cfg.source) })?
+    } else {
+        crate::rigio::run_experiment(cfg, cfg.run.rate_hz, "tune", |io| measure(io, s))?.fit()
+    };
     let (c, rules) = derive(&id, &s);
     Ok((id, c, rules))
+}
+
+/// [`tune`] on the simulated rig of `cfg`, whatever its backend (the matrix, the sweep and
+/// the examples tune rigs they build themselves).
+pub fn tune_sim(cfg: &sma_settings::Config) -> anyhow::Result<(Identified, Compensation, Vec<Rule>)> {
+    let mut sim = cfg.clone();
+    sim.hw.backend = sma_hw::Backend::Sim;
+    tune(&sim)
 }
 
 /// Set one `[controller.comp]` key by name (`KEY=VALUE` specs in the examples that try

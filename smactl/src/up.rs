@@ -15,12 +15,53 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 /// One started process.
-struct Proc {
-    name: String,
+pub(crate) struct Proc {
+    pub(crate) name: String,
     child: Child,
     summary: PathBuf,
-    log: PathBuf,
+    pub(crate) log: PathBuf,
     status: Option<ExitStatus>,
+}
+
+impl Proc {
+    /// How it ended, once it has (without waiting): None while it runs.
+    pub(crate) fn exited(&mut self) -> Option<String> {
+        if self.status.is_none() {
+            self.status = self.child.try_wait().ok().flatten();
+        }
+        self.status.as_ref().map(describe)
+    }
+}
+
+/// Start process binary `bin` as `name`, with the common arguments, `extra`, and its summary
+/// and log (stdout and stderr) in `workdir`.
+pub(crate) fn spawn(bins: &Path, base_args: &[String], workdir: &Path, name: &str, bin: &str, extra: &[String]) -> anyhow::Result<Proc> {
+    let summary = workdir.join(format!("{name}.json"));
+    let log = workdir.join(format!("{name}.log"));
+    let _ = std::fs::remove_file(&summary);
+    let logf = std::fs::File::create(&log)?;
+    let child = Command::new(bins.join(bin))
+        .args(base_args)
+        .args(extra)
+        .arg("--summary")
+        .arg(&summary)
+        .stdin(Stdio::null())
+        .stdout(logf.try_clone()?)
+        .stderr(logf)
+        .spawn()
+        .map_err(|e| anyhow::anyhow!("cannot start {bin}: {e}"))?;
+    Ok(Proc { name: name.to_string(), child, summary, log, status: None })
+}
+
+/// The process binaries `names`, beside smactl, or an error saying how to build them.
+pub(crate) fn find_bins(names: &[&str]) -> anyhow::Result<PathBuf> {
+    let bins = bin_dir();
+    for b in names {
+        if !bins.join(b).exists() {
+            anyhow::bail!("{} not found beside smactl (build the workspace: cargo build --release)", bins.join(b).display());
+        }
+    }
+    Ok(bins)
 }
 
 /// What `smactl up` found.
@@ -52,7 +93,7 @@ fn describe(st: &ExitStatus) -> String {
     }
 }
 
-fn tail(p: &Path, lines: usize) -> String {
+pub(crate) fn tail(p: &Path, lines: usize) -> String {
     let t = std::fs::read_to_string(p).unwrap_or_default();
     let v: Vec<&str> = t.lines().collect();
     v[v.len().saturating_sub(lines)..].join("\n")
@@ -81,7 +122,7 @@ fn reap(p: &mut Proc, within: Duration) {
 }
 
 /// Stop every process in the safe order, each within `grace`.
-fn stop_all(procs: &mut [Proc], grace: Duration) {
+pub(crate) fn stop_all(procs: &mut [Proc], grace: Duration) {
     // daq first, then controllers, then supply (0 A on exit), logger last
     let rank = |n: &str| match n {
         n if n.starts_with("daq") => 0,
@@ -136,12 +177,7 @@ pub fn up_with(
     record: Option<&Path>,
     mut hooks: Hooks<'_>,
 ) -> anyhow::Result<UpReport> {
-    let bins = bin_dir();
-    for b in ["daq-proc", "ctrl-proc", "supply-proc", "logger-proc"] {
-        if !bins.join(b).exists() {
-            anyhow::bail!("{} not found beside smactl (build the workspace: cargo build --release)", bins.join(b).display());
-        }
-    }
+    let bins = find_bins(&["daq-proc", "ctrl-proc", "supply-proc", "logger-proc"])?;
     sma_os::install_signal_handlers();
     std::fs::create_dir_all(workdir)?;
     let base_args = common.to_args();
@@ -149,22 +185,9 @@ pub fn up_with(
     let start = Instant::now();
     let hook_args = std::mem::take(&mut hooks.args);
     let spawn = |name: &str, bin: &str, extra: &[String]| -> anyhow::Result<Proc> {
-        let summary = workdir.join(format!("{name}.json"));
-        let log = workdir.join(format!("{name}.log"));
-        let _ = std::fs::remove_file(&summary);
-        let logf = std::fs::File::create(&log)?;
-        let child = Command::new(bins.join(bin))
-            .args(&base_args)
-            .args(extra)
-            .args(hook_args.iter().filter(|(n, _)| n == name).flat_map(|(_, a)| a))
-            .arg("--summary")
-            .arg(&summary)
-            .stdin(Stdio::null())
-            .stdout(logf.try_clone()?)
-            .stderr(logf)
-            .spawn()
-            .map_err(|e| anyhow::anyhow!("cannot start {bin}: {e}"))?;
-        Ok(Proc { name: name.to_string(), child, summary, log, status: None })
+        let mut extra = extra.to_vec();
+        extra.extend(hook_args.iter().filter(|(n, _)| n == name).flat_map(|(_, a)| a.iter().cloned()));
+        spawn(&bins, &base_args, workdir, name, bin, &extra)
     };
     if record.is_some() && !cfg.pipeline.logger {
         anyhow::bail!("--record needs logger-proc, but pipeline.logger = false in {}", cfg.source);

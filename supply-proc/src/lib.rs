@@ -67,8 +67,9 @@ struct Outputs<P: Publisher<SimDac>> {
     dac: P,
     msg: SimDac,
     volts_per_amp: f64,
-    /// The board's analog outputs (`hw.backend = "comedi"`); the SimDac message is still
-    /// published as the record of what was written.
+    /// The board's analog outputs (`hw.backend = "comedi"` or `"fake"`); the SimDac message
+    /// is still published as the record of what was written (and, in lockstep, as the
+    /// fake board's signal that the outputs of a tick are written).
     hw: Option<sma_hw::Outputs>,
 }
 
@@ -193,13 +194,12 @@ impl Process for SupplyProcess {
 
     fn open<T: Transport>(self, cfg: &Config, tp: &T) -> Result<SupplyStage<T>, StageError> {
         // hardware first: 0 A on every output before anything else exists
-        let hw = match cfg.hw.backend {
-            sma_hw::Backend::Sim => None,
-            sma_hw::Backend::Comedi => {
-                let board = sma_hw::Board::open(&cfg.hw, |p| sma_hw::open_comedi(p, cfg.hw.calibration_file.as_deref()))
-                    .map_err(|e| StageError::Stage(format!("{}: {e}", cfg.source)))?;
-                Some(sma_hw::Outputs::new(board).map_err(|e| StageError::Stage(format!("writing 0 A at start: {e}")))?)
-            }
+        let hw = if cfg.hw.backend.has_board() {
+            let board =
+                sma_hw::Board::open(&cfg.hw, sma_hw::opener(&cfg.hw)).map_err(|e| StageError::Stage(format!("{}: {e}", cfg.source)))?;
+            Some(sma_hw::Outputs::new(board).map_err(|e| StageError::Stage(format!("writing 0 A at start: {e}")))?)
+        } else {
+            None
         };
         let n = cfg.run.channels;
         let ranges = cfg.ctrl_ranges();
