@@ -123,6 +123,21 @@ fn fresh_path(p: &std::path::Path) -> PathBuf {
     fresh
 }
 
+/// Refuse to start a run whose recording could not be written: the writer opens the file
+/// only once the pipeline runs, and a run that cannot be recorded must not start unrecorded.
+/// A probe file beside it is created and removed, so nothing is left when it can.
+fn writable_dir(p: &std::path::Path) -> Result<(), StageError> {
+    let dir = match p.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let probe = dir.join(format!(".{name}.probe-{}", std::process::id()));
+    std::fs::File::create(&probe).map_err(|e| StageError::Stage(format!("--record {}: cannot write there: {e}", p.display())))?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
 /// The recording's metadata: the config, software, host, and both clocks at the start (log
 /// times are CLOCK_MONOTONIC; recovery relates them to the file's mtime).
 fn metadata(cfg: &Config) -> BTreeMap<String, String> {
@@ -169,6 +184,9 @@ impl Process for LoggerProcess {
         let daq =
             if lockstep { tp.subscriber::<DaqFrame>(&s(names::DAQ), 1)? } else { tp.polled_subscriber::<DaqFrame>(&s(names::DAQ), 1)? };
         let record_path = self.record.as_deref().map(fresh_path);
+        if let Some(p) = &record_path {
+            writable_dir(p)?;
+        }
         // lockstep has no deadline to protect: the hand-off to the writer may wait
         let (handoff, ends) = Handoff::new(record_path.as_ref().map(|_| cfg.logger.buffer_mb), lockstep);
         let pending_writer = record_path.as_ref().map(|p| {

@@ -182,7 +182,9 @@ pub struct SupplyStage<T: Transport> {
     daq_frame: DaqFrame,
     req: SupplyControl,
     dump: Vec<f64>,
-    dump_path: Option<PathBuf>,
+    /// Where the dump goes, created at start so that a path that cannot be written stops
+    /// the run before it starts instead of losing its commands at the end.
+    dump_out: Option<(PathBuf, std::fs::File)>,
 }
 
 impl Process for SupplyProcess {
@@ -200,6 +202,13 @@ impl Process for SupplyProcess {
             Some(sma_hw::Outputs::new(board).map_err(|e| StageError::Stage(format!("writing 0 A at start: {e}")))?)
         } else {
             None
+        };
+        let dump_out = match self.dump_commands {
+            Some(p) => {
+                let f = std::fs::File::create(&p).map_err(|e| StageError::Stage(format!("--dump-commands {}: {e}", p.display())))?;
+                Some((p, f))
+            }
+            None => None,
         };
         let n = cfg.run.channels;
         let ranges = cfg.ctrl_ranges();
@@ -228,7 +237,7 @@ impl Process for SupplyProcess {
             pl.lockstep_timeout_s,
             sma_runtime::WARMUP_TICKS,
         );
-        let dump = if self.dump_commands.is_some() { Vec::with_capacity(timing.n_ticks as usize * n) } else { Vec::new() };
+        let dump = if dump_out.is_some() { Vec::with_capacity(timing.n_ticks as usize * n) } else { Vec::new() };
         let mut state = SupplyState::zeroed();
         state.n_channels = n as u32;
         Ok(SupplyStage {
@@ -270,7 +279,7 @@ impl Process for SupplyProcess {
             daq_frame: DaqFrame::zeroed(),
             req: SupplyControl::zeroed(),
             dump,
-            dump_path: self.dump_commands,
+            dump_out,
             ranges,
         })
     }
@@ -467,9 +476,10 @@ impl<T: Transport> Stage<T> for SupplyStage<T> {
     }
 
     fn finish(&mut self, stats: LoopStats, rt: RtStatus) -> Result<Summary, StageError> {
-        if let Some(p) = &self.dump_path {
+        if let Some((p, f)) = &mut self.dump_out {
+            use std::io::Write;
             let bytes: Vec<u8> = self.dump.iter().flat_map(|v| v.to_le_bytes()).collect();
-            std::fs::write(p, bytes).map_err(|e| StageError::Stage(format!("{}: {e}", p.display())))?;
+            f.write_all(&bytes).and_then(|_| f.sync_all()).map_err(|e| StageError::Stage(format!("--dump-commands {}: {e}", p.display())))?;
         }
         let c = self.safety.counts();
         let h = &self.hops;

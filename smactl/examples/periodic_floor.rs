@@ -1,0 +1,119 @@
+//! What the best periodic current can do on one of `smactl matrix`'s sine cells, found by
+//! searching the current itself on the rig (docs/controller.md, "Every rig"): the heating
+//! `u = i^2` over one period in `BINS` pieces, each within `[0, i_max^2]`, searched
+//! coordinate by coordinate from the default controller's own periodic current, scored on
+//! the wire's true displacement (no sensor noise) after two periods from the steady state
+//! the default controller left.
+//!
+//! `cargo run --release -p smactl --example periodic_floor -- MEDIUM D_MM [paper|physics] PCT`
+//! (PCT: 25, 50 or 80, the cell's percentage of the rig's bandwidth).
+//!
+//! The search knows the rig exactly and has the whole period in hand, which no controller
+//! has, so what it reaches is an upper bound of what any controller could: when it stays
+//! above the check's target, the target is beyond this rig and its current limit, not beyond
+//! this controller. It is not a proof of optimality (a coordinate search can stall).
+
+use sma_plant::{Medium, Rig, Variant};
+use sma_settings::config::ControllerMode;
+use sma_settings::config::ReferenceConfig;
+use smactl::{matrix, sim};
+
+const BINS: usize = 32;
+const DT: f64 = 1e-3;
+
+/// The RMS error (% of the sine's peak-to-peak) of the periodic heating `u` over the third
+/// period from `warm`, and the rig at the end of it.
+fn score(warm: &Rig, u: &[f64], f: f64, mid: f64, amp: f64, volts_per_amp: f64) -> (f64, Rig) {
+    let mut r = warm.clone();
+    let period = 1.0 / f;
+    let n = (3.0 * period / DT).round() as usize;
+    let n_scored = (period / DT).round() as usize;
+    let mut e2 = 0.0;
+    for k in 0..n {
+        let t = r.time();
+        let bin = (((t * f).fract() * BINS as f64) as usize).min(BINS - 1);
+        r.set_program_volts(0, u[bin].sqrt() * volts_per_amp);
+        r.advance(DT);
+        if k >= n - n_scored {
+            let e = mid + amp * (2.0 * std::f64::consts::PI * f * r.time()).sin() - r.truth(0).y;
+            e2 += e * e;
+        }
+    }
+    ((e2 / n_scored as f64).sqrt() / (2.0 * amp) * 100.0, r)
+}
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let usage = "usage: periodic_floor MEDIUM D_MM [paper|physics] PCT";
+    let medium = Medium::from_name(args.first().ok_or_else(|| anyhow::anyhow!(usage))?).ok_or_else(|| anyhow::anyhow!(usage))?;
+    let d = args.get(1).ok_or_else(|| anyhow::anyhow!(usage))?.parse::<f64>()? * 1e-3;
+    let variant = if args.get(2).map(String::as_str) == Some("physics") { Variant::Physics } else { Variant::Paper };
+    let pct: String = args.get(3).cloned().unwrap_or_else(|| "80".into());
+    let (cfg, setup) = matrix::set_up(medium, variant, d)?;
+    let (name, f, r, dur, from) = matrix::references(setup.bandwidth_hz, setup.alpha)
+        .into_iter()
+        .find(|c| c.0 == format!("sine-{pct}"))
+        .ok_or_else(|| anyhow::anyhow!("no cell sine-{pct} (25, 50 or 80)"))?;
+    let (mid, amp) = match r {
+        ReferenceConfig::Sine { offset, amplitude, .. } => (offset * 1e-3, amplitude * 1e-3),
+        _ => unreachable!("the sine cells are sines"),
+    };
+    let paper = matrix::run_cell(&cfg, ControllerMode::Paper, &r, dur, from)?.channels[0].rms_error_pct_pp;
+    // the default controller's run: its current by phase over the scored window is where
+    // the search starts, its final rig the steady state every candidate starts from
+    let mut c = cfg.clone();
+    c.controller.mode = ControllerMode::Default;
+    c.run.rate_hz = 1000.0;
+    c.reference = r.clone();
+    c.run.duration_s = dur;
+    c.run.score_from_s = from;
+    let (mut sum, mut cnt) = ([0.0; BINS], [0usize; BINS]);
+    let (res, lp) = sim::run_keep(&c, &mut |row: &sim::TraceRow| {
+        if row.t >= from {
+            let bin = (((row.t * f).fract() * BINS as f64) as usize).min(BINS - 1);
+            sum[bin] += row.out.i_cmd * row.out.i_cmd;
+            cnt[bin] += 1;
+        }
+    })?;
+    let default = res.channels[0].rms_error_pct_pp;
+    let u_max = cfg.controller.i_max * cfg.controller.i_max;
+    let vpa = cfg.rig.supply.volts_per_amp;
+    let mut u: Vec<f64> = (0..BINS).map(|b| (sum[b] / cnt[b].max(1) as f64).clamp(0.0, u_max)).collect();
+    let warm = lp.rig;
+    let (mut best, _) = score(&warm, &u, f, mid, amp, vpa);
+    let start = best;
+    let mut step = 0.25 * u_max;
+    while step > 0.004 * u_max {
+        let mut improved = false;
+        for b in 0..BINS {
+            for s in [step, -step] {
+                let old = u[b];
+                u[b] = (old + s).clamp(0.0, u_max);
+                if u[b] == old {
+                    continue;
+                }
+                let (e, _) = score(&warm, &u, f, mid, amp, vpa);
+                if e < best {
+                    best = e;
+                    improved = true;
+                    break;
+                }
+                u[b] = old;
+            }
+        }
+        if !improved {
+            step *= 0.5;
+        }
+    }
+    let at_limits = u.iter().filter(|&&v| v <= 0.0 || v >= u_max).count();
+    println!(
+        "{} {:?} {:.3} mm {name} at {f:.4} Hz: paper's law {paper:.2} %, default {default:.2} %, target {:.2} %; \
+         default's current open-loop {start:.2} %, searched {best:.2} % ({at_limits} of {BINS} pieces at 0 or i_max {:.2} A)",
+        medium.name(),
+        variant,
+        d * 1e3,
+        (0.5 * paper).max(1.0),
+        cfg.controller.i_max
+    );
+    Ok(())
+}
