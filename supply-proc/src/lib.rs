@@ -479,7 +479,9 @@ impl<T: Transport> Stage<T> for SupplyStage<T> {
         if let Some((p, f)) = &mut self.dump_out {
             use std::io::Write;
             let bytes: Vec<u8> = self.dump.iter().flat_map(|v| v.to_le_bytes()).collect();
-            f.write_all(&bytes).and_then(|_| f.sync_all()).map_err(|e| StageError::Stage(format!("--dump-commands {}: {e}", p.display())))?;
+            f.write_all(&bytes)
+                .and_then(|_| f.sync_all())
+                .map_err(|e| StageError::Stage(format!("--dump-commands {}: {e}", p.display())))?;
         }
         let c = self.safety.counts();
         let h = &self.hops;
