@@ -1,7 +1,9 @@
 //! The default controller's parts, each switched off alone, on the matrix's rigs
 //! (`smactl matrix`): which part costs accuracy where. `cargo run --release -p smactl
 //! --example matrix_ablation -- MEDIUM [D_MM] [tuned|product|KEY=VALUE,...]` (default still-air,
-//! 0.508 mm; the rig's tuned gains, `smactl tune`'s, unless a row says otherwise).
+//! 0.508 mm; the rig's tuned gains, `smactl tune`'s, unless a row says otherwise). With
+//! `TRACE=T0,T1` each command-line row also prints its ticks between T0 and T1 s; `ALPHA_X`,
+//! `KP_K` and `GAMMA` change the calibration's speed, the model's grid and the adaptation gain.
 
 use sma_settings::config::ControllerMode;
 use sma_settings::Config;
@@ -28,7 +30,21 @@ fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let medium = sma_plant::Medium::from_name(args.first().map(String::as_str).unwrap_or("still-air")).expect("a medium");
     let d = args.get(1).map(|s| s.parse::<f64>()).transpose()?.unwrap_or(0.508) * 1e-3;
-    let (cfg, setup) = matrix::set_up(medium, sma_plant::Variant::Paper, d)?;
+    let (mut cfg, setup) = matrix::set_up(medium, sma_plant::Variant::Paper, d)?;
+    // ALPHA_X=F scales the calibrated alpha and beta together (the same static gain, a
+    // faster or slower observer) for every row
+    if let Some(x) = std::env::var("ALPHA_X").ok().and_then(|v| v.parse::<f64>().ok()) {
+        cfg.controller.alpha *= x;
+        cfg.controller.beta *= x;
+    }
+    // KP_K=K and GAMMA=G: another model grid or adaptation gain for every row
+    if let Some(k) = std::env::var("KP_K").ok().and_then(|v| v.parse::<usize>().ok()) {
+        cfg.controller.kp.k = k;
+        cfg.controller.kp.w0 = 0.0254 / (k * (k + 1) / 2) as f64;
+    }
+    if let Some(g) = std::env::var("GAMMA").ok().and_then(|v| v.parse::<f64>().ok()) {
+        cfg.controller.gamma = g;
+    }
     println!("{setup:?}");
     type Edit = fn(&mut Config);
     let parts: [(&str, Edit); 8] = [
@@ -83,6 +99,40 @@ fn main() -> anyhow::Result<()> {
             cell(&res);
         }
         println!();
+        // TRACE=T0,T1: this row's ticks between T0 and T1 s, every 5th, on the first reference
+        if let Some((t0, t1)) = std::env::var("TRACE").ok().and_then(|v| {
+            let (a, b) = v.split_once(',')?;
+            Some((a.parse::<f64>().ok()?, b.parse::<f64>().ok()?))
+        }) {
+            let (_, _, r, dur, from) = &refs[0];
+            let mut t = c.clone();
+            t.controller.mode = ControllerMode::Default;
+            t.run.rate_hz = 1000.0;
+            t.reference = r.clone();
+            (t.run.duration_s, t.run.score_from_s) = (*dur, *from);
+            println!("   t_s     r_mm    y_mm   i_cmd  i_meas   t_hat     t_r       u   T_true");
+            let mut k = 0u64;
+            smactl::sim::run(&t, &mut |row: &smactl::sim::TraceRow| {
+                if row.t >= t0 && row.t <= t1 {
+                    if k % 5 == 0 {
+                        let o = &row.out;
+                        println!(
+                            "{:7.3} {:8.3} {:7.3} {:7.2} {:7.2} {:7.2} {:7.2} {:7.1} {:7.1}",
+                            row.t,
+                            o.r * 1e3,
+                            o.y * 1e3,
+                            o.i_cmd,
+                            row.i_meas,
+                            o.t_hat,
+                            o.t_r,
+                            o.u,
+                            row.truth.t
+                        );
+                    }
+                    k += 1;
+                }
+            })?;
+        }
     }
     if args.len() > 2 {
         return Ok(());

@@ -68,9 +68,80 @@ fn extreme_move(rest: &Rig, a: f64, b: f64, lead: f64, i_ext: f64, limit: f64) -
     (e2, r, t)
 }
 
-/// The floor of one rig's step sequence (RMS, % of the reference's peak-to-peak) and the
-/// best lead of each step (s).
-fn floor(medium: Medium, variant: Variant, d: f64) -> anyhow::Result<(f64, Vec<f64>)> {
+/// Pieces of the searched command of one step.
+const PIECES: usize = 40;
+
+/// The squared error of one step's window under the command `c` (PIECES pieces of `piece` s
+/// from `lead` s before the step, then `c[PIECES]` held to the window's end `span` s after its
+/// start), from rest at `a`, and the rig at the end.
+fn window(rest: &Rig, a: f64, b: f64, c: &[f64], piece: f64, lead: f64, span: f64) -> (f64, Rig) {
+    let mut r = rest.clone();
+    let (mut t, mut e2) = (0.0, 0.0);
+    while t < span - 0.5 * DT {
+        let j = ((t / piece) as usize).min(PIECES);
+        r.set_current(0, c[j]);
+        r.advance(DT);
+        t += DT;
+        let target = if t < lead { a } else { b };
+        let e = target - r.truth(0).y;
+        e2 += e * e * DT;
+    }
+    (e2, r)
+}
+
+/// A command searched coordinate by coordinate for one step (what an oracle that knows the
+/// rig's state and the whole reference could do), from the extreme move at its best lead: the
+/// squared error of the window and the rig at its end.
+#[allow(clippy::too_many_arguments)]
+fn searched(rest: &Rig, a: f64, b: f64, t0: f64, best_lead: f64, i_hold_b: f64, i_max: f64, span_after: f64) -> (f64, Rig) {
+    let piece = (t0 / 4.0).max(DT);
+    let lead = (2.0 * t0).max(best_lead);
+    let span = lead + span_after;
+    let i_ext = if b > a { i_max } else { 0.0 };
+    let i_hold_a = rest.truth(0).i;
+    // start: hold, the extreme move from the best lead until its crossing, then the new hold
+    let mut c: Vec<f64> = (0..=PIECES)
+        .map(|j| {
+            let t = j as f64 * piece;
+            if t + piece <= lead - best_lead {
+                i_hold_a
+            } else if t < lead - best_lead + t0 && j < PIECES {
+                i_ext
+            } else {
+                i_hold_b
+            }
+        })
+        .collect();
+    let (mut best, _) = window(rest, a, b, &c, piece, lead, span);
+    let mut step = 0.25 * i_max;
+    while step > 0.002 * i_max {
+        let mut improved = false;
+        for j in 0..=PIECES {
+            for s in [step, -step] {
+                let old = c[j];
+                c[j] = (old + s).clamp(0.0, i_max);
+                if c[j] == old {
+                    continue;
+                }
+                let (e2, _) = window(rest, a, b, &c, piece, lead, span);
+                if e2 < best {
+                    best = e2;
+                    improved = true;
+                    break;
+                }
+                c[j] = old;
+            }
+        }
+        if !improved {
+            step *= 0.5;
+        }
+    }
+    window(rest, a, b, &c, piece, lead, span)
+}
+
+/// The floor of one rig's step sequence (RMS, % of the reference's peak-to-peak), the best
+/// lead of each step (s) and, with `oracle`, the searched command's RMS.
+fn floor(medium: Medium, variant: Variant, d: f64, oracle: bool) -> anyhow::Result<(f64, Vec<f64>, Option<f64>)> {
     let (cfg, cal) = matrix::calibrated(medium, variant, d)?;
     let i_max = cfg.controller.i_max;
     // the matrix's step sequence (smactl/src/matrix.rs, `references`)
@@ -79,7 +150,7 @@ fn floor(medium: Medium, variant: Variant, d: f64) -> anyhow::Result<(f64, Vec<f
     let levels: Vec<f64> = LEVELS_IN.iter().map(|v| v * IN).collect();
     // from the cold start to the first level, as both controllers do
     (rig, _) = settle(&rig, levels[0], hold, i_max);
-    let (mut sum_e2, mut leads) = (0.0, Vec::new());
+    let (mut sum_e2, mut leads, mut oracle_e2) = (0.0, Vec::new(), 0.0);
     for k in 1..levels.len() {
         let (a, b) = (levels[k - 1], levels[k]);
         let i_ext = if b > a { i_max } else { 0.0 };
@@ -107,17 +178,29 @@ fn floor(medium: Medium, variant: Variant, d: f64) -> anyhow::Result<(f64, Vec<f
         let (e2, moved, took) = extreme_move(&rig, a, b, best, i_ext, hold + best);
         sum_e2 += e2;
         leads.push(best);
-        // the rest of the hold at the new level, for the next step's start
-        (rig, _) = settle(&moved, b, (hold - (took - best)).max(DT), i_max);
+        let after = hold - (took - best);
+        if oracle {
+            // the searched command's window ends where the next step's begins
+            let (_, i_b) = settle(&moved, b, after.max(DT), i_max);
+            let next_lead = 2.0 * t0;
+            let (e2s, end) = searched(&rig, a, b, t0, best, i_b, i_max, hold - next_lead);
+            oracle_e2 += e2s;
+            rig = end;
+        } else {
+            // the rest of the hold at the new level, for the next step's start
+            (rig, _) = settle(&moved, b, after.max(DT), i_max);
+        }
     }
     let scored = hold * (levels.len() - 1) as f64;
     let pp = (0.35 - 0.15) * IN;
-    Ok(((sum_e2 / scored).sqrt() / pp * 100.0, leads))
+    let pct = |e2: f64| (e2 / scored).sqrt() / pp * 100.0;
+    Ok((pct(sum_e2), leads, oracle.then(|| pct(oracle_e2))))
 }
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let laws = args.iter().any(|a| a == "--laws");
+    let oracle = args.iter().any(|a| a == "--oracle");
     let pos: Vec<&String> = args.iter().filter(|a| !a.starts_with("--")).collect();
     let media: Vec<Medium> = match pos.first().map(|s| s.as_str()) {
         None | Some("all") => Medium::ALL.to_vec(),
@@ -137,9 +220,12 @@ fn main() -> anyhow::Result<()> {
     for &m in &media {
         for &v in &variants {
             for &d in &diameters {
-                let (f, leads) = floor(m, v, d)?;
+                let (f, leads, searched) = floor(m, v, d, oracle)?;
                 let leads: Vec<String> = leads.iter().map(|l| format!("{l:.3}")).collect();
                 print!("{:<13} {:<8} {:.3} {:>7.2}  {:<31}", m.name(), format!("{v:?}").to_lowercase(), d * 1e3, f, leads.join(","));
+                if let Some(o) = searched {
+                    print!(" searched {o:>6.2}");
+                }
                 if laws {
                     let (cfg, setup) = matrix::set_up(m, v, d)?;
                     let (_, _, r, dur, from) = matrix::references(setup.bandwidth_hz, setup.alpha).swap_remove(0);
