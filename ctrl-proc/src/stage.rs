@@ -102,7 +102,7 @@ impl Process for CtrlProcess {
             std::fs::create_dir_all(dir).map_err(|e| StageError::Stage(format!("--save-models {}: {e}", dir.display())))?;
             let mut warm = Vec::new();
             for ch in b..e {
-                let template = work.controllers()[ch - b].model().clone();
+                let template = work.controller(ch - b).model().clone();
                 match checkpoint::load(dir, ch, &template) {
                     Saved::None => {}
                     Saved::Model(m) => {

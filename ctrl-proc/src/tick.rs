@@ -3,7 +3,7 @@
 
 use serde::Serialize;
 use sma_law::score::StreamScore;
-use sma_law::{ChannelController, Reference};
+use sma_law::{ChannelController, ControllerBank, Reference, TickOutput};
 use sma_settings::Config;
 use sma_wire::{CtrlState, DaqFrame, SupplyCmd};
 use std::ops::Range;
@@ -56,7 +56,9 @@ pub struct ChannelFigures {
 /// One controller instance's channels: the control law, the reference and the running scores.
 pub struct CtrlTick {
     begin: usize,
-    ctrls: Vec<ChannelController>,
+    /// The owned channels' laws, run a block of channels at a time.
+    bank: ControllerBank,
+    outs: Vec<TickOutput>,
     reference: Reference,
     scores: Vec<StreamScore>,
     max_i: Vec<f64>,
@@ -69,20 +71,29 @@ impl CtrlTick {
         let reference = cfg.reference()?;
         let ctrls = cfg.controllers(range.clone())?;
         let scores = range.clone().map(|_| StreamScore::new(reference.fundamental())).collect();
-        Ok(CtrlTick { begin: range.start, max_i: vec![0.0; range.len()], ctrls, reference, scores, score_from: cfg.run.score_from_s })
+        Ok(CtrlTick {
+            begin: range.start,
+            max_i: vec![0.0; range.len()],
+            outs: vec![TickOutput::default(); range.len()],
+            bank: ControllerBank::new(range.start, ctrls),
+            reference,
+            scores,
+            score_from: cfg.run.score_from_s,
+        })
     }
 
     /// Run the control law of every owned channel on `frame`, writing the commands into
     /// `cmd` and the telemetry into `st`. Allocation-free.
     pub fn step(&mut self, frame: &DaqFrame, cmd: &mut SupplyCmd, st: &mut CtrlState) {
         let scored = frame.t_s >= self.score_from - 1e-12;
-        for (i, c) in self.ctrls.iter_mut().enumerate() {
+        let (b, e) = (self.begin, self.begin + self.outs.len());
+        self.bank.tick(&frame.y_m[b..e], &frame.i_meas_a[b..e], &self.reference, frame.t_s, &mut self.outs);
+        for (i, o) in self.outs.iter().enumerate() {
             let ch = self.begin + i;
-            let o = c.tick(frame.y_m[ch], frame.i_meas_a[ch], &self.reference, frame.t_s, ch);
             cmd.i_cmd_a[ch] = o.i_cmd;
             cmd.t_hat_c[ch] = o.t_hat;
             cmd.y_m[ch] = frame.y_m[ch];
-            set_channel(st, ch, &o);
+            set_channel(st, ch, o);
             if scored {
                 self.scores[i].add(frame.t_s, o.r, o.y);
             }
@@ -97,22 +108,29 @@ impl CtrlTick {
         st.t_sample_ns = frame.t_sample_ns;
     }
 
-    /// The controllers (for saving their models).
-    pub fn controllers(&self) -> &[ChannelController] {
-        &self.ctrls
+    /// Owned channel `i` (counted from the first owned) as a controller of its own
+    /// (allocates).
+    pub fn controller(&self, i: usize) -> ChannelController {
+        self.bank.controller(i)
+    }
+
+    /// The controllers, each on its own (for saving their models; allocates).
+    pub fn controllers(&self) -> Vec<ChannelController> {
+        self.bank.controllers()
     }
 
     /// Restart owned channel `ch` (absolute index) from `model`'s weights (a warm start).
     pub fn warm_start(&mut self, ch: usize, model: sma_law::KpModel) -> Result<(), WarmStartError> {
-        let i = ch.checked_sub(self.begin).filter(|i| *i < self.ctrls.len()).ok_or(WarmStartError::NotOwned { channel: ch })?;
-        let p = *self.ctrls[i].params();
-        self.ctrls[i] = ChannelController::with_model(p, model).map_err(|e| WarmStartError::Law { channel: ch, why: e })?;
+        let i = ch.checked_sub(self.begin).filter(|i| *i < self.bank.len()).ok_or(WarmStartError::NotOwned { channel: ch })?;
+        let p = *self.bank.params(i);
+        let c = ChannelController::with_model(p, model).map_err(|e| WarmStartError::Law { channel: ch, why: e })?;
+        self.bank.replace(i, c);
         Ok(())
     }
 
     /// Number of weights of all owned channels together.
     pub fn weight_count(&self) -> usize {
-        self.ctrls.iter().map(|c| c.model().n()).sum()
+        (0..self.bank.len()).map(|i| self.bank.weight_count(i)).sum()
     }
 
     /// Copy every owned channel's weights, channel after channel, into `out`
@@ -120,10 +138,10 @@ impl CtrlTick {
     #[inline]
     pub fn weights_into(&self, out: &mut [f64]) {
         let mut off = 0;
-        for c in &self.ctrls {
-            let w = c.model().weights();
-            out[off..off + w.len()].copy_from_slice(w);
-            off += w.len();
+        for i in 0..self.bank.len() {
+            let n = self.bank.weight_count(i);
+            self.bank.weights_into(i, &mut out[off..off + n]);
+            off += n;
         }
     }
 

@@ -1,10 +1,11 @@
 //! One channel-tick of the controller (K = 13: inverse, law, observer, model output,
 //! adaptation), exact inverse vs. a bisection-inverse baseline, and the default controller
-//! (the paper's law plus `sma_law::comp::Compensation::product`), in the same run.
-//! `cargo bench -p sma-law --bench tick`
+//! (the paper's law plus `sma_law::comp::Compensation::product`), in the same run; and both
+//! laws on 64 channels at once (`sma_law::ControllerBank`, time per 64-channel tick: divide
+//! by 64 for a channel-tick). `cargo bench -p sma-law --bench tick`
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use sma_law::{ChannelController, Compensation, LawParams, Reference};
+use sma_law::{ChannelController, Compensation, ControllerBank, LawParams, Reference, TickOutput};
 
 fn warmed() -> (ChannelController, Reference) {
     warmed_with(Compensation::off())
@@ -20,6 +21,50 @@ fn warmed_with(comp: Compensation) -> (ChannelController, Reference) {
         c.step(y, r.value(k as f64 * 1e-3, 0));
     }
     (c, r)
+}
+
+/// 64 channels warmed like [`warmed_with`]'s one, their cooling rates spread as a rig's
+/// calibrated channels are.
+fn warmed_bank(comp: Compensation) -> (ControllerBank, Reference) {
+    let n = 64;
+    let ctrls = (0..n)
+        .map(|ch| {
+            let mut p = LawParams { dt: 1e-3, comp, ..LawParams::default() };
+            p.alpha *= 1.0 + 0.002 * ch as f64;
+            ChannelController::new(p).unwrap()
+        })
+        .collect();
+    let mut bank = ControllerBank::new(0, ctrls);
+    let r = Reference::Eq27 { freq_hz: 2.0 };
+    let mut out = vec![TickOutput::default(); n];
+    let i = vec![12.0; n];
+    let mut y = vec![0.0; n];
+    for k in 0..5000 {
+        for (c, y) in y.iter_mut().enumerate() {
+            *y = bank.y_hat(c) * 1.1;
+        }
+        bank.tick(&y, &i, &r, k as f64 * 1e-3, &mut out);
+    }
+    (bank, r)
+}
+
+fn bench_bank(g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>, name: &str, comp: Compensation) {
+    let (mut bank, r) = warmed_bank(comp);
+    let n = bank.len();
+    let mut out = vec![TickOutput::default(); n];
+    let i = vec![12.0; n];
+    let mut y = vec![0.0; n];
+    let mut k = 5000u64;
+    g.bench_function(name, |b| {
+        b.iter(|| {
+            k += 1;
+            for (c, y) in y.iter_mut().enumerate() {
+                *y = bank.y_hat(c) * 1.1;
+            }
+            bank.tick(black_box(&y), &i, &r, k as f64 * 1e-3, &mut out);
+            black_box(&out);
+        })
+    });
 }
 
 fn bench(cr: &mut Criterion) {
@@ -51,6 +96,8 @@ fn bench(cr: &mut Criterion) {
             black_box(c.tick(black_box(y), 12.0, &r, k as f64 * 1e-3, 0))
         })
     });
+    bench_bank(&mut g, "batched_paper_64", Compensation::off());
+    bench_bank(&mut g, "batched_default_64", Compensation::product());
     g.finish();
 }
 

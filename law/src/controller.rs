@@ -163,13 +163,23 @@ pub struct TickOutput {
 /// One channel's controller state.
 #[derive(Debug, Clone)]
 pub struct ChannelController {
-    p: LawParams,
+    lane: Lane,
     kp: KpModel,
+    trig: Phases,
+}
+
+/// Everything of one channel's law but its KP model: the part a batch
+/// ([`crate::batch::ControllerBank`]) keeps per channel while it lays the models out by
+/// operator across channels. One channel's controller and one lane of a batch run the same
+/// code on it, so they command the same currents.
+#[derive(Debug, Clone)]
+pub(crate) struct Lane {
+    pub(crate) p: LawParams,
     /// `F^T F` of the regressor F at the current estimate (F itself is the model's operator
     /// outputs, read from its memory when the weights step: `KpModel::step_weights`).
-    ff: f64,
-    y_hat: f64,
-    t_hat: f64,
+    pub(crate) ff: f64,
+    pub(crate) y_hat: f64,
+    pub(crate) t_hat: f64,
     ad: f64,
     bd: f64,
     u_max: f64,
@@ -189,6 +199,31 @@ pub struct ChannelController {
     sat: f64,
 }
 
+/// What the law asks of a KP model's current memory after the weights have stepped.
+pub(crate) trait ModelView {
+    /// [`KpModel::inverse`].
+    fn inverse(&self, r: f64) -> f64;
+    /// [`KpModel::inverse2`].
+    fn inverse2(&self, r1: f64, r2: f64) -> (f64, f64);
+    /// The major loop's stroke: the sum of the weights (Eq. 6 order) times the span.
+    fn stroke(&self) -> f64;
+}
+
+impl ModelView for KpModel {
+    #[inline]
+    fn inverse(&self, r: f64) -> f64 {
+        KpModel::inverse(self, r)
+    }
+    #[inline]
+    fn inverse2(&self, r1: f64, r2: f64) -> (f64, f64) {
+        KpModel::inverse2(self, r1, r2)
+    }
+    #[inline]
+    fn stroke(&self) -> f64 {
+        self.weights().iter().fold(0.0, |s, w| s + w) * self.range().span()
+    }
+}
+
 /// One learned harmonic correction `a cos(w t) + b sin(w t)` (m) at frequency `f` (Hz; 0
 /// for none).
 #[derive(Debug, Clone, Copy, Default)]
@@ -196,6 +231,46 @@ struct Harmonic {
     f: f64,
     a: f64,
     b: f64,
+}
+
+/// The cosines and sines a harmonic correction needs at one tick, kept with the arguments
+/// they were computed for: the channels of a batch usually share the reference's
+/// frequencies, the tick's time and their lead, and then compute them once.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Phases {
+    slots: [PhaseSlot; 2],
+}
+
+#[derive(Debug, Clone, Copy)]
+struct PhaseSlot {
+    /// `(f, t, lead, ff_h)` bit patterns the values belong to.
+    key: [u64; 4],
+    /// cos and sin at `t`, at `t + lead` and at `t + lead + ff_h`.
+    cs: [f64; 6],
+}
+
+impl Default for PhaseSlot {
+    fn default() -> Self {
+        // NaN bits never equal a frequency's that is used (f > 0 is checked first)
+        PhaseSlot { key: [f64::NAN.to_bits(); 4], cs: [0.0; 6] }
+    }
+}
+
+impl Phases {
+    #[inline]
+    fn get(&mut self, k: usize, wf: f64, f: f64, t: f64, lead: f64, ff_h: f64) -> [f64; 6] {
+        let key = [f.to_bits(), t.to_bits(), lead.to_bits(), ff_h.to_bits()];
+        let s = &mut self.slots[k];
+        // element by element: an array compare loads the just-built key as one vector, a
+        // store-forwarding stall on every lane
+        if !(s.key[0] == key[0] && s.key[1] == key[1] && s.key[2] == key[2] && s.key[3] == key[3]) {
+            let (s0, c0) = (wf * t).sin_cos();
+            let (s1, c1) = (wf * (t + lead)).sin_cos();
+            let (s2, c2) = (wf * (t + lead + ff_h)).sin_cos();
+            *s = PhaseSlot { key, cs: [c0, s0, c1, s1, c2, s2] };
+        }
+        s.cs
+    }
 }
 
 /// What one tick of the law takes in.
@@ -216,6 +291,194 @@ pub struct TickInput {
     pub t: f64,
     /// The reference's known frequencies (Hz; 0 for none), from [`Reference::fundamental`].
     pub freqs: [f64; 2],
+}
+
+/// The reference's known frequencies as [`TickInput::freqs`] carries them.
+#[inline]
+pub(crate) fn reference_freqs(reference: &Reference) -> [f64; 2] {
+    match reference.fundamental() {
+        Some((f, other)) => [f, other.unwrap_or(0.0)],
+        None => [0.0; 2],
+    }
+}
+
+/// The model-reference thermal law's heating (A^2) for target `t_r` moving at `dt_r` from
+/// the estimate `t_hat`, clamped to `[0, u_max]`: one expression for a channel and for a
+/// batch's lanes.
+#[inline(always)]
+pub(crate) fn heating(alpha_m: f64, alpha: f64, beta: f64, u_max: f64, t_hat: f64, t_r: f64, dt_r: f64) -> f64 {
+    ((alpha_m * (t_r - t_hat) + alpha * t_hat + dt_r) / beta).clamp(0.0, u_max)
+}
+
+impl Lane {
+    fn new(p: LawParams) -> Lane {
+        let ad = (-p.alpha * p.dt).exp();
+        let bd = p.beta / p.alpha * (1.0 - ad);
+        Lane {
+            p,
+            ff: 0.0,
+            y_hat: 0.0,
+            t_hat: 0.0,
+            ad,
+            bd,
+            u_max: p.i_max * p.i_max,
+            supply: p.comp.supply.map(|m| SupplyState::new(m, p.dt)),
+            z: 0.0,
+            ff_h: p.comp.ff_horizon_s.max(p.dt),
+            y_gains: p.comp.feedback_gains_for(p.dt, p.alpha),
+            harm: [Harmonic::default(); 2],
+            sat: 0.0,
+        }
+    }
+
+    /// The tick's input at time `t` for a measurement `y`, `i_meas`: the reference now,
+    /// `preview_s` ahead and the feed-forward's horizon beyond, each through `value` (the
+    /// reference of this lane's channel at a time).
+    #[inline]
+    pub(crate) fn input(&self, y: f64, i_meas: f64, t: f64, freqs: [f64; 2], mut value: impl FnMut(f64) -> f64) -> TickInput {
+        let r = value(t);
+        let pv = self.p.comp.preview_s;
+        let r_preview = if pv > 0.0 { value(t + pv) } else { r };
+        let r_preview_next = if self.p.comp.feedforward { value(t + pv + self.ff_h) } else { r_preview };
+        TickInput { y, i_meas, r, r_preview, r_preview_next, t, freqs }
+    }
+
+    /// The normalised prediction error of measurement `y` and the weights' gradient step
+    /// along the regressor, `(eps, dt gamma eps)`; `None` for a missing sample (no
+    /// adaptation this tick).
+    #[inline]
+    pub(crate) fn gain(&self, y: f64) -> Option<(f64, f64)> {
+        if !y.is_finite() {
+            return None;
+        }
+        let eps = (y - self.y_hat) / (1.0 + self.ff);
+        Some((eps, self.p.dt * self.p.gamma * eps))
+    }
+
+    /// Learn and evaluate the harmonic correction: returns its value at the harmonic lead
+    /// (the preview unless set apart) and at the feed-forward's horizon beyond it.
+    #[inline]
+    fn harmonics(&mut self, x: &TickInput, trig: &mut Phases) -> (f64, f64) {
+        let c = self.p.comp;
+        if c.harmonic_rate <= 0.0 {
+            return (0.0, 0.0);
+        }
+        let e = if x.y.is_finite() { x.r - x.y } else { 0.0 };
+        let (mut now, mut next) = (0.0, 0.0);
+        let w = 2.0 * std::f64::consts::PI;
+        let lead = c.harmonic_lead();
+        for (k, &f) in x.freqs.iter().enumerate() {
+            let hk = &mut self.harm[k];
+            if f != hk.f {
+                // a new frequency (or none): start over
+                *hk = Harmonic { f, ..Harmonic::default() };
+            }
+            if f.is_nan() || f <= 0.0 {
+                continue;
+            }
+            let wf = w * f;
+            let [c0, s0, c1, s1, c2, s2] = trig.get(k, wf, f, x.t, lead, self.ff_h);
+            // the learned sinusoid must move slowly against its own period (the averaging
+            // that makes the error's projection a gradient): at most a fixed fraction of
+            // the frequency, whatever the configured rate
+            let rate = c.harmonic_rate.min(crate::comp::HARMONIC_RATE_PER_RAD * wf);
+            let g = if e * self.sat > 0.0 { 0.0 } else { 2.0 * rate * self.p.dt * e };
+            hk.a += g * c0;
+            hk.b += g * s0;
+            let amp = (hk.a * hk.a + hk.b * hk.b).sqrt();
+            if amp > c.harmonic_max_m {
+                let s = c.harmonic_max_m / amp;
+                hk.a *= s;
+                hk.b *= s;
+            }
+            now += hk.a * c1 + hk.b * s1;
+            next += hk.a * c2 + hk.b * s2;
+        }
+        (now, next)
+    }
+
+    /// Everything of a tick between the weights' step and the model's update: harmonic
+    /// correction, inverse, displacement feedback, thermal law, supply inversion and the
+    /// observer. Leaves the new estimate in `t_hat`; the caller brings the model's memory to
+    /// it and stores the new `y_hat` and `ff`. (A batch runs the three parts itself, the
+    /// thermal law on all its lanes at once.)
+    #[inline]
+    pub(crate) fn control<M: ModelView>(&mut self, x: &TickInput, eps: f64, m: &M, trig: &mut Phases) -> TickOutput {
+        let (t_r, dtr) = self.target(x, m, trig);
+        let u = heating(self.p.alpha_m, self.p.alpha, self.p.beta, self.u_max, self.t_hat, t_r, dtr);
+        self.finish(x, eps, t_r, u, u.sqrt())
+    }
+
+    /// The target temperature and its rate: harmonic correction, inverse and displacement
+    /// feedback.
+    #[inline]
+    pub(crate) fn target<M: ModelView>(&mut self, x: &TickInput, m: &M, trig: &mut Phases) -> (f64, f64) {
+        let c = self.p.comp;
+        // the inverse of the reference alone: feedback added before the inverse would dither
+        // the target across the model's output, where the inverse jumps between the rising
+        // and the falling branch (the width of the dead band) from one tick to the next
+        let h = self.harmonics(x, trig);
+        // the feed-forward's second inverse is on the same memory: both in one pass over it
+        let (t_ref, t_ref_next) =
+            if c.feedforward { m.inverse2(x.r_preview + h.0, x.r_preview_next + h.1) } else { (m.inverse(x.r_preview + h.0), 0.0) };
+        // displacement feedback around the inverse, as a temperature correction scaled by the
+        // model's mean slope (input range over major-loop stroke)
+        let mut t_r = t_ref;
+        if c.y_kp > 0.0 || c.y_ki > 0.0 {
+            let e = if x.y.is_finite() { x.r - x.y } else { 0.0 };
+            let (y_kp, y_ki) = self.y_gains;
+            if e * self.sat <= 0.0 {
+                self.z = (self.z + y_ki * e * self.p.dt).clamp(-c.y_int_max, c.y_int_max);
+            }
+            let stroke = m.stroke();
+            let g = if stroke > 0.0 { (self.p.kp.s_max - self.p.kp.s_min) / stroke } else { 0.0 };
+            t_r = (t_ref + g * (y_kp * e + self.z)).clamp(self.p.kp.s_min, self.p.kp.s_max);
+        }
+        // feed-forward of the reference's motion through the inverse, both ends on this
+        // tick's memory (between ticks the memory moves, and the inverse of one r with it)
+        let dtr = if c.feedforward { (t_ref_next - t_ref) / self.ff_h } else { 0.0 };
+        (t_r, dtr)
+    }
+
+    /// The rest of the tick once the thermal law has given the heating `u` and the current
+    /// `i_want = sqrt(u)`: where the heating sits, the supply inversion, the observer.
+    #[inline]
+    pub(crate) fn finish(&mut self, x: &TickInput, eps: f64, t_r: f64, u: f64, i_want: f64) -> TickOutput {
+        let (y_hat, t_hat) = (self.y_hat, self.t_hat);
+        self.sat = if u >= self.u_max {
+            1.0
+        } else if u <= 0.0 {
+            -1.0
+        } else {
+            0.0
+        };
+        let (i_cmd, u_applied) = match self.supply.as_mut() {
+            Some(s) => s.command(i_want, x.i_meas, self.p.i_max),
+            None => (i_want, u),
+        };
+        self.observe(u_applied);
+        TickOutput { r: x.r, y: x.y, y_hat, t_hat, t_r, u, i_cmd, eps }
+    }
+
+    /// The thermal law for target `t_r` moving at `dt_r` (0 without feed-forward): clamped u
+    /// and current.
+    #[inline]
+    fn thermal_law(&self, t_r: f64, dt_r: f64) -> (f64, f64) {
+        let u = heating(self.p.alpha_m, self.p.alpha, self.p.beta, self.u_max, self.t_hat, t_r, dt_r);
+        (u, u.sqrt())
+    }
+
+    /// The heating's ceiling `i_max^2` (A^2).
+    #[inline]
+    pub(crate) fn u_max(&self) -> f64 {
+        self.u_max
+    }
+
+    /// Observer step with the applied `u`.
+    #[inline]
+    fn observe(&mut self, u: f64) {
+        self.t_hat = self.ad * self.t_hat + self.bd * u;
+    }
 }
 
 impl ChannelController {
@@ -239,32 +502,24 @@ impl ChannelController {
             *w = w.clamp(0.0, p.theta_max);
         }
         kp.reset_memory();
-        let ad = (-p.alpha * p.dt).exp();
-        let bd = p.beta / p.alpha * (1.0 - ad);
-        let supply = p.comp.supply.map(|m| SupplyState::new(m, p.dt));
-        let mut c = ChannelController {
-            p,
-            kp,
-            ff: 0.0,
-            y_hat: 0.0,
-            t_hat: 0.0,
-            ad,
-            bd,
-            u_max: p.i_max * p.i_max,
-            supply,
-            z: 0.0,
-            ff_h: p.comp.ff_horizon_s.max(p.dt),
-            y_gains: p.comp.feedback_gains_for(p.dt, p.alpha),
-            harm: [Harmonic::default(); 2],
-            sat: 0.0,
-        };
-        (c.y_hat, c.ff) = c.kp.update_with_norm(c.t_hat);
+        let mut c = ChannelController { lane: Lane::new(p), kp, trig: Phases::default() };
+        (c.lane.y_hat, c.lane.ff) = c.kp.update_with_norm(c.lane.t_hat);
         Ok(c)
+    }
+
+    /// A controller from its parts (a batch's lane and its model, memory and all).
+    pub(crate) fn from_parts(lane: Lane, kp: KpModel) -> Self {
+        ChannelController { lane, kp, trig: Phases::default() }
+    }
+
+    /// Its parts, for a batch to take in.
+    pub(crate) fn into_parts(self) -> (Lane, KpModel) {
+        (self.lane, self.kp)
     }
 
     /// Parameters.
     pub fn params(&self) -> &LawParams {
-        &self.p
+        &self.lane.p
     }
     /// The KP model (weights and memory).
     pub fn model(&self) -> &KpModel {
@@ -272,37 +527,32 @@ impl ChannelController {
     }
     /// Current temperature estimate.
     pub fn t_hat(&self) -> f64 {
-        self.t_hat
+        self.lane.t_hat
     }
     /// Current model prediction.
     pub fn y_hat(&self) -> f64 {
-        self.y_hat
+        self.lane.y_hat
     }
 
-    /// Adaptation step: normalised gradient with projection onto `[0, theta_max]`.
+    /// Adaptation step: normalised gradient with projection onto `[0, theta_max]`; 0 and no
+    /// step for a missing sample.
     #[inline]
     fn adapt(&mut self, y: f64) -> f64 {
-        let eps = (y - self.y_hat) / (1.0 + self.ff);
-        let g = self.p.dt * self.p.gamma * eps;
-        let tmax = self.p.theta_max;
-        // the memory has not moved since the last propagate: F is the regressor there
-        self.kp.step_weights(g, tmax);
-        eps
-    }
-
-    /// The thermal law for target `t_r` moving at `dt_r` (0 without feed-forward): clamped u
-    /// and current.
-    #[inline]
-    fn thermal_law(&self, t_r: f64, dt_r: f64) -> (f64, f64) {
-        let u = ((self.p.alpha_m * (t_r - self.t_hat) + self.p.alpha * self.t_hat + dt_r) / self.p.beta).clamp(0.0, self.u_max);
-        (u, u.sqrt())
+        match self.lane.gain(y) {
+            Some((eps, g)) => {
+                // the memory has not moved since the last propagate: F is the regressor there
+                self.kp.step_weights(g, self.lane.p.theta_max);
+                eps
+            }
+            None => 0.0,
+        }
     }
 
     /// Observer step with the applied `u`, then model output and regressor at the new estimate.
     #[inline]
     fn propagate(&mut self, u: f64) {
-        self.t_hat = self.ad * self.t_hat + self.bd * u;
-        (self.y_hat, self.ff) = self.kp.update_with_norm(self.t_hat);
+        self.lane.observe(u);
+        (self.lane.y_hat, self.lane.ff) = self.kp.update_with_norm(self.lane.t_hat);
     }
 
     /// One tick from a measured displacement `y` (m) and the reference `r` (m) alone: no
@@ -317,107 +567,16 @@ impl ChannelController {
     /// `preview_s` ahead and runs [`ChannelController::step_input`]. The one entry point of
     /// the pipeline, the in-process simulation and replay.
     pub fn tick(&mut self, y: f64, i_meas: f64, reference: &Reference, t: f64, ch: usize) -> TickOutput {
-        let r = reference.value(t, ch);
-        let pv = self.p.comp.preview_s;
-        let r_preview = if pv > 0.0 { reference.value(t + pv, ch) } else { r };
-        let r_preview_next = if self.p.comp.feedforward { reference.value(t + pv + self.ff_h, ch) } else { r_preview };
-        let freqs = match reference.fundamental() {
-            Some((f, other)) => [f, other.unwrap_or(0.0)],
-            None => [0.0; 2],
-        };
-        self.step_input(TickInput { y, i_meas, r, r_preview, r_preview_next, t, freqs })
-    }
-
-    /// Learn and evaluate the harmonic correction: returns its value at the harmonic lead
-    /// (the preview unless set apart) and at the feed-forward's horizon beyond it.
-    #[inline]
-    fn harmonics(&mut self, x: &TickInput) -> (f64, f64) {
-        let c = self.p.comp;
-        if c.harmonic_rate <= 0.0 {
-            return (0.0, 0.0);
-        }
-        let e = if x.y.is_finite() { x.r - x.y } else { 0.0 };
-        let (mut now, mut next) = (0.0, 0.0);
-        let w = 2.0 * std::f64::consts::PI;
-        let lead = c.harmonic_lead();
-        for (k, &f) in x.freqs.iter().enumerate() {
-            let hk = &mut self.harm[k];
-            if f != hk.f {
-                // a new frequency (or none): start over
-                *hk = Harmonic { f, ..Harmonic::default() };
-            }
-            if f.is_nan() || f <= 0.0 {
-                continue;
-            }
-            let wf = w * f;
-            let ph = wf * x.t;
-            // the learned sinusoid must move slowly against its own period (the averaging
-            // that makes the error's projection a gradient): at most a fixed fraction of
-            // the frequency, whatever the configured rate
-            let rate = c.harmonic_rate.min(crate::comp::HARMONIC_RATE_PER_RAD * wf);
-            let g = if e * self.sat > 0.0 { 0.0 } else { 2.0 * rate * self.p.dt * e };
-            hk.a += g * ph.cos();
-            hk.b += g * ph.sin();
-            let amp = (hk.a * hk.a + hk.b * hk.b).sqrt();
-            if amp > c.harmonic_max_m {
-                let s = c.harmonic_max_m / amp;
-                hk.a *= s;
-                hk.b *= s;
-            }
-            let p1 = wf * (x.t + lead);
-            let p2 = wf * (x.t + lead + self.ff_h);
-            now += hk.a * p1.cos() + hk.b * p1.sin();
-            next += hk.a * p2.cos() + hk.b * p2.sin();
-        }
-        (now, next)
+        let x = self.lane.input(y, i_meas, t, reference_freqs(reference), |t| reference.value(t, ch));
+        self.step_input(x)
     }
 
     /// One tick with everything the law may use (see the module doc and [`crate::comp`]).
     pub fn step_input(&mut self, x: TickInput) -> TickOutput {
-        let y_hat = self.y_hat;
-        let t_hat = self.t_hat;
-        let c = self.p.comp;
-        let eps = if x.y.is_finite() { self.adapt(x.y) } else { 0.0 };
-        // the inverse of the reference alone: feedback added before the inverse would dither
-        // the target across the model's output, where the inverse jumps between the rising
-        // and the falling branch (the width of the dead band) from one tick to the next
-        let h = self.harmonics(&x);
-        // the feed-forward's second inverse is on the same memory: both in one pass over it
-        let (t_ref, t_ref_next) = if c.feedforward {
-            self.kp.inverse2(x.r_preview + h.0, x.r_preview_next + h.1)
-        } else {
-            (self.kp.inverse(x.r_preview + h.0), 0.0)
-        };
-        // displacement feedback around the inverse, as a temperature correction scaled by the
-        // model's mean slope (input range over major-loop stroke)
-        let mut t_r = t_ref;
-        if c.y_kp > 0.0 || c.y_ki > 0.0 {
-            let e = if x.y.is_finite() { x.r - x.y } else { 0.0 };
-            let (y_kp, y_ki) = self.y_gains;
-            if e * self.sat <= 0.0 {
-                self.z = (self.z + y_ki * e * self.p.dt).clamp(-c.y_int_max, c.y_int_max);
-            }
-            let stroke = self.kp.weights().iter().sum::<f64>() * self.kp.range().span();
-            let g = if stroke > 0.0 { (self.p.kp.s_max - self.p.kp.s_min) / stroke } else { 0.0 };
-            t_r = (t_ref + g * (y_kp * e + self.z)).clamp(self.p.kp.s_min, self.p.kp.s_max);
-        }
-        // feed-forward of the reference's motion through the inverse, both ends on this
-        // tick's memory (between ticks the memory moves, and the inverse of one r with it)
-        let dtr = if c.feedforward { (t_ref_next - t_ref) / self.ff_h } else { 0.0 };
-        let (u, i_want) = self.thermal_law(t_r, dtr);
-        self.sat = if u >= self.u_max {
-            1.0
-        } else if u <= 0.0 {
-            -1.0
-        } else {
-            0.0
-        };
-        let (i_cmd, u_applied) = match self.supply.as_mut() {
-            Some(s) => s.command(i_want, x.i_meas, self.p.i_max),
-            None => (i_want, u),
-        };
-        self.propagate(u_applied);
-        TickOutput { r: x.r, y: x.y, y_hat, t_hat, t_r, u, i_cmd, eps }
+        let eps = self.adapt(x.y);
+        let o = self.lane.control(&x, eps, &self.kp, &mut self.trig);
+        (self.lane.y_hat, self.lane.ff) = self.kp.update_with_norm(self.lane.t_hat);
+        o
     }
 }
 
@@ -426,11 +585,11 @@ impl ChannelController {
     /// interval instead of exactly: the baseline the benchmark compares the exact inverse
     /// against. Not for control (its target temperature is only as good as `iters`).
     pub fn step_bisection_baseline(&mut self, y: f64, r: f64, iters: u32) -> TickOutput {
-        let y_hat = self.y_hat;
-        let t_hat = self.t_hat;
-        let eps = if y.is_finite() { self.adapt(y) } else { 0.0 };
+        let y_hat = self.lane.y_hat;
+        let t_hat = self.lane.t_hat;
+        let eps = self.adapt(y);
         let t_r = self.kp.inverse_bisection(r, iters);
-        let (u, i_cmd) = self.thermal_law(t_r, 0.0);
+        let (u, i_cmd) = self.lane.thermal_law(t_r, 0.0);
         self.propagate(u);
         TickOutput { r, y, y_hat, t_hat, t_r, u, i_cmd, eps }
     }

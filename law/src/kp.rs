@@ -47,7 +47,7 @@ pub enum OperatorRange {
 impl OperatorRange {
     /// Output of an operator at ridge position `p`.
     #[inline]
-    fn phi(self, p: f64) -> f64 {
+    pub(crate) fn phi(self, p: f64) -> f64 {
         match self {
             OperatorRange::Unit => p,
             OperatorRange::Signed => 2.0 * p - 1.0,
@@ -128,16 +128,16 @@ pub const fn n_operators(k: usize) -> usize {
 /// [`KpModel::update`], [`KpModel::output_at`] and [`KpModel::inverse`] allocate nothing.
 #[derive(Debug, Clone, PartialEq)]
 pub struct KpModel {
-    s_min: f64,
-    s_max: f64,
-    k: usize,
-    a: f64,
-    range: OperatorRange,
-    bias: f64,
+    pub(crate) s_min: f64,
+    pub(crate) s_max: f64,
+    pub(crate) k: usize,
+    pub(crate) a: f64,
+    pub(crate) range: OperatorRange,
+    pub(crate) bias: f64,
     /// Weights in Eq. 6 order.
-    weights: Vec<f64>,
+    pub(crate) weights: Vec<f64>,
     /// Ridge position of each operator, in [0, 1].
-    p: Vec<f64>,
+    pub(crate) p: Vec<f64>,
     /// Row (falling-threshold index i) of each operator.
     row: Vec<u8>,
     /// Column (rising-threshold index j) of each operator.
@@ -145,10 +145,10 @@ pub struct KpModel {
     /// The grid `s_min + a * j`, j < K: operator n's falling threshold s1 is
     /// `grid[row[n]]`, its rising threshold s2 `grid[col[n]]` (K values instead of two
     /// arrays of N: a 64-channel controller's per-tick working set shrinks by 93 KB).
-    grid: [f64; K_MAX],
-    inv_a: f64,
+    pub(crate) grid: [f64; K_MAX],
+    pub(crate) inv_a: f64,
     /// Last input applied through [`KpModel::update`].
-    last_input: f64,
+    pub(crate) last_input: f64,
 }
 
 impl KpModel {
@@ -389,7 +389,7 @@ impl KpModel {
     /// [`KpModel::inverse`] of two targets on the same memory (the cells are summed once).
     pub fn inverse2(&self, r1: f64, r2: f64) -> (f64, f64) {
         let c = self.cells();
-        (self.inverse_on(&c, r1), self.inverse_on(&c, r2))
+        inverse2_in(&self.geom(), |i| c.rise[i], c.y_lo, r1, r2, |n| (self.weights[n], self.p[n]))
     }
 
     /// The current memory's output at s_min and its rise across each grid cell.
@@ -427,88 +427,12 @@ impl KpModel {
     }
 
     fn inverse_on(&self, cells: &Cells, r: f64) -> f64 {
-        let k = self.k;
-        let span = self.range.span();
-        let (rise, y_lo) = (&cells.rise, cells.y_lo);
-        if !(r > y_lo) {
-            return self.s_min;
-        }
-        let mut acc = y_lo;
-        let mut cell = usize::MAX;
-        for (c, dr) in rise.iter().enumerate().take(k - 1) {
-            if acc + dr >= r {
-                cell = c;
-                break;
-            }
-            acc += dr;
-        }
-        if cell == usize::MAX {
-            return self.s_max;
-        }
-        // Inside the cell: g(tau) = sum_col w*span*max(0, tau - a*p)/a + sum_row w*span*min(tau, a*p)/a.
-        // Breakpoints at a*p with slope change +w*span/a (column op starts rising) or
-        // -w*span/a (row op stops its falling-branch contribution). At most K + 1 of them (the
-        // K - cell operators of the row, the cell + 1 of the column), so no push fails; the
-        // list is not zeroed first (the tick runs this twice).
-        let mut bp: heapless::Vec<(f64, f64), { K_MAX + 1 }> = heapless::Vec::new();
-        let mut slope = 0.0;
-        let inv_a = 1.0 / self.a;
-        // row `cell`: operators (cell, j), j >= cell, contiguous in Eq. 6 order
-        let row_start = self.index(cell, cell);
-        for n in row_start..row_start + (k - cell) {
-            let w = self.weights[n];
-            let ap = self.a * self.p[n];
-            if w != 0.0 && ap > 0.0 {
-                // contributes slope w*span/a on [0, ap)
-                slope += w * span * inv_a;
-                let _ = bp.push((ap, -w * span * inv_a));
-            }
-        }
-        // column `cell`: operators (i, cell), i <= cell
-        for i in 0..=cell {
-            let n = self.index(i, cell);
-            let w = self.weights[n];
-            let ap = self.a * self.p[n];
-            if w != 0.0 && ap < self.a {
-                // contributes slope w*span/a on [ap, a)
-                let _ = bp.push((ap, w * span * inv_a));
-            }
-        }
-        // insertion sort by position
-        let nb = bp.len();
-        for x in 1..nb {
-            let mut y = x;
-            while y > 0 && bp[y - 1].0 > bp[y].0 {
-                bp.swap(y - 1, y);
-                y -= 1;
-            }
-        }
-        let need = r - acc;
-        let mut tau = 0.0;
-        let mut got = 0.0;
-        let mut idx = 0;
-        loop {
-            let next = if idx < nb { bp[idx].0 } else { self.a };
-            let seg = (next - tau) * slope;
-            if slope > 0.0 && got + seg >= need {
-                tau += (need - got) / slope;
-                break;
-            }
-            got += seg;
-            tau = next;
-            if idx >= nb {
-                break;
-            }
-            // apply every breakpoint at this position
-            while idx < nb && bp[idx].0 <= tau {
-                slope += bp[idx].1;
-                idx += 1;
-            }
-            if slope < 0.0 {
-                slope = 0.0; // round-off guard
-            }
-        }
-        (self.grid(cell) + tau.min(self.a)).clamp(self.s_min, self.s_max)
+        inverse_in(&self.geom(), |c| cells.rise[c], cells.y_lo, r, |n| (self.weights[n], self.p[n]))
+    }
+
+    /// What [`inverse_in`] needs of the grid.
+    pub(crate) fn geom(&self) -> Geom {
+        Geom { k: self.k, a: self.a, s_min: self.s_min, s_max: self.s_max, span: self.range.span() }
     }
 
     /// Reference inverse by bisection on [`KpModel::output_at`] (the baseline the benchmark
@@ -535,6 +459,170 @@ impl KpModel {
     /// The memory (ridge positions), for saving and inspection.
     pub fn memory(&self) -> &[f64] {
         &self.p
+    }
+}
+
+/// The grid of a KP model as the inverse sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Geom {
+    pub k: usize,
+    pub a: f64,
+    pub s_min: f64,
+    pub s_max: f64,
+    pub span: f64,
+}
+
+impl Geom {
+    /// Index in Eq. 6 order of operator `(i, j)`, `i <= j < K` ([`KpModel::index`]).
+    #[inline(always)]
+    pub(crate) fn index(&self, i: usize, j: usize) -> usize {
+        i * self.k - i * i.saturating_sub(1) / 2 + (j - i)
+    }
+}
+
+/// Breakpoints of the model's output inside one grid cell: (position, slope change).
+type Breakpoints = heapless::Vec<(f64, f64), { K_MAX + 1 }>;
+
+/// The grid cell in which the memory's output reaches `r`, with the output at the cell's
+/// start; or, where `r` is outside the reachable range, the saturated input.
+#[inline(always)]
+fn find_cell(g: &Geom, rise: &impl Fn(usize) -> f64, y_lo: f64, r: f64) -> Result<(usize, f64), f64> {
+    if !(r > y_lo) {
+        return Err(g.s_min);
+    }
+    let mut acc = y_lo;
+    for c in 0..g.k - 1 {
+        let dr = rise(c);
+        if acc + dr >= r {
+            return Ok((c, acc));
+        }
+        acc += dr;
+    }
+    Err(g.s_max)
+}
+
+/// The breakpoints of the output inside `cell`, sorted by position, and the slope at its
+/// start. Inside the cell the output rises by
+/// `sum_col w*span*max(0, tau - a*p)/a + sum_row w*span*min(tau, a*p)/a`: breakpoints at
+/// `a*p` with slope change +w*span/a (a column operator starts rising) or -w*span/a (a row
+/// operator stops its falling-branch contribution). At most K + 1 of them (the K - cell
+/// operators of the row, the cell + 1 of the column), so no push fails.
+#[inline(always)]
+fn breakpoints(g: &Geom, cell: usize, wp: &impl Fn(usize) -> (f64, f64), bp: &mut Breakpoints) -> f64 {
+    let k = g.k;
+    let span = g.span;
+    bp.clear();
+    let mut slope = 0.0;
+    let inv_a = 1.0 / g.a;
+    // row `cell`: operators (cell, j), j >= cell, contiguous in Eq. 6 order
+    let row_start = g.index(cell, cell);
+    for n in row_start..row_start + (k - cell) {
+        let (w, p) = wp(n);
+        let ap = g.a * p;
+        if w != 0.0 && ap > 0.0 {
+            // contributes slope w*span/a on [0, ap)
+            slope += w * span * inv_a;
+            let _ = bp.push((ap, -w * span * inv_a));
+        }
+    }
+    // column `cell`: operators (i, cell), i <= cell
+    for i in 0..=cell {
+        let (w, p) = wp(g.index(i, cell));
+        let ap = g.a * p;
+        if w != 0.0 && ap < g.a {
+            // contributes slope w*span/a on [ap, a)
+            let _ = bp.push((ap, w * span * inv_a));
+        }
+    }
+    // insertion sort by position (stable: breakpoints at one position keep their order)
+    let nb = bp.len();
+    for x in 1..nb {
+        let mut y = x;
+        while y > 0 && bp[y - 1].0 > bp[y].0 {
+            bp.swap(y - 1, y);
+            y -= 1;
+        }
+    }
+    slope
+}
+
+/// The input in `cell` where the output has risen by `need` from the cell's start.
+#[inline(always)]
+fn walk(g: &Geom, cell: usize, bp: &Breakpoints, slope0: f64, need: f64) -> f64 {
+    let nb = bp.len();
+    let mut slope = slope0;
+    let mut tau = 0.0;
+    let mut got = 0.0;
+    let mut idx = 0;
+    loop {
+        let next = if idx < nb { bp[idx].0 } else { g.a };
+        let seg = (next - tau) * slope;
+        if slope > 0.0 && got + seg >= need {
+            tau += (need - got) / slope;
+            break;
+        }
+        got += seg;
+        tau = next;
+        if idx >= nb {
+            break;
+        }
+        // apply every breakpoint at this position
+        while idx < nb && bp[idx].0 <= tau {
+            slope += bp[idx].1;
+            idx += 1;
+        }
+        if slope < 0.0 {
+            slope = 0.0; // round-off guard
+        }
+    }
+    (g.s_min + g.a * cell as f64 + tau.min(g.a)).clamp(g.s_min, g.s_max)
+}
+
+/// The exact inverse of [`KpModel::inverse`] for a memory whose rise across cell c is
+/// `rise(c)` and whose output at `s_min` is `y_lo`, reading operator n's weight and ridge
+/// position through `wp(n)`: one channel's model and one lane of a batch ([`crate::batch`])
+/// share it, so both find the same target from the same memory.
+#[inline(always)]
+pub(crate) fn inverse_in(g: &Geom, rise: impl Fn(usize) -> f64, y_lo: f64, r: f64, wp: impl Fn(usize) -> (f64, f64)) -> f64 {
+    match find_cell(g, &rise, y_lo, r) {
+        Err(t) => t,
+        Ok((cell, acc)) => {
+            // filled in place: returned by value, its 1 KB would be copied every call
+            let mut bp = Breakpoints::new();
+            let slope = breakpoints(g, cell, &wp, &mut bp);
+            walk(g, cell, &bp, slope, r - acc)
+        }
+    }
+}
+
+/// [`inverse_in`] of two targets on one memory; where both lie in one cell (the
+/// feed-forward's two targets, a few ms of reference apart, nearly always do) its
+/// breakpoints are gathered and sorted once. The same two results as two calls.
+#[inline(always)]
+pub(crate) fn inverse2_in(
+    g: &Geom,
+    rise: impl Fn(usize) -> f64,
+    y_lo: f64,
+    r1: f64,
+    r2: f64,
+    wp: impl Fn(usize) -> (f64, f64),
+) -> (f64, f64) {
+    let (c1, c2) = (find_cell(g, &rise, y_lo, r1), find_cell(g, &rise, y_lo, r2));
+    let mut bp = Breakpoints::new();
+    let mut one = |c: Result<(usize, f64), f64>, r: f64| match c {
+        Err(t) => t,
+        Ok((cell, acc)) => {
+            let slope = breakpoints(g, cell, &wp, &mut bp);
+            walk(g, cell, &bp, slope, r - acc)
+        }
+    };
+    match (c1, c2) {
+        (Ok((a, acc1)), Ok((b, acc2))) if a == b => {
+            let mut bp = Breakpoints::new();
+            let slope = breakpoints(g, a, &wp, &mut bp);
+            (walk(g, a, &bp, slope, r1 - acc1), walk(g, a, &bp, slope, r2 - acc2))
+        }
+        _ => (one(c1, r1), one(c2, r2)),
     }
 }
 

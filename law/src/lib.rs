@@ -7,6 +7,7 @@
 //! results for identical inputs.
 #![warn(missing_docs)]
 
+pub mod batch;
 pub mod comp;
 pub mod controller;
 pub mod kp;
@@ -14,6 +15,7 @@ pub mod model_file;
 pub mod reference;
 pub mod score;
 
+pub use batch::ControllerBank;
 pub use comp::{Compensation, SupplyModel};
 pub use controller::{ChannelController, KpSettings, LawParams, TickInput, TickOutput};
 pub use kp::{KpModel, OperatorRange};

@@ -123,6 +123,11 @@ impl Reference {
         }
     }
 
+    /// Whether every channel gets the same value (all but the travelling wave).
+    pub fn same_for_every_channel(&self) -> bool {
+        !matches!(self, Reference::Wave { .. })
+    }
+
     /// Principal frequency (Hz) at which amplitude ratio and phase lag are scored, and any
     /// further component frequencies that must be fitted alongside it.
     pub fn fundamental(&self) -> Option<(f64, Option<f64>)> {

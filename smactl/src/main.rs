@@ -377,7 +377,7 @@ fn run() -> anyhow::Result<()> {
                 std::fs::write(&p, serde_json::to_string_pretty(&res)?).with_context(|| format!("cannot write {}", p.display()))?;
             }
             if let Some(p) = save_model {
-                let mf = sma_law::model_file::ModelFile::from_model(lp.ctrls[0].model());
+                let mf = sma_law::model_file::ModelFile::from_model(lp.bank.controller(0).model());
                 std::fs::write(&p, serde_json::to_string_pretty(&mf)?).with_context(|| format!("cannot write {}", p.display()))?;
                 println!("saved channel 0's adapted model to {}", p.display());
             }

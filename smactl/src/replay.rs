@@ -4,7 +4,7 @@
 //! give the same outputs.
 
 use serde::Serialize;
-use sma_law::ChannelController;
+use sma_law::{ControllerBank, TickOutput};
 use sma_recorder::read::Recording;
 use sma_settings::Config;
 
@@ -33,7 +33,8 @@ pub struct ReplayReport {
 pub fn replay(rec: &Recording, cfg: &Config) -> anyhow::Result<ReplayReport> {
     let n = cfg.run.channels;
     let reference = cfg.reference()?;
-    let mut ctrls: Vec<ChannelController> = cfg.controllers(0..n)?;
+    let mut bank = ControllerBank::new(0, cfg.controllers(0..n)?);
+    let mut outs = vec![TickOutput::default(); n];
     let ranges = cfg.ctrl_ranges();
     // recorded commands by tick, merged over the controller instances
     let max_seq = rec.daq.iter().map(|f| f.seq).max().unwrap_or(0) as usize;
@@ -59,8 +60,8 @@ pub fn replay(rec: &Recording, cfg: &Config) -> anyhow::Result<ReplayReport> {
         if !complete {
             missing += 1;
         }
-        for (ch, c) in ctrls.iter_mut().enumerate() {
-            let o = c.tick(f.y_m[ch], f.i_meas_a[ch], &reference, f.t_s, ch);
+        bank.tick(&f.y_m[..n], &f.i_meas_a[..n], &reference, f.t_s, &mut outs);
+        for (ch, o) in outs.iter().enumerate() {
             if complete {
                 let r = recorded[s][ch];
                 compared += 1;

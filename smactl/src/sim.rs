@@ -5,7 +5,7 @@
 
 use serde::Serialize;
 use sma_law::score;
-use sma_law::{ChannelController, KpModel, Reference, TickOutput};
+use sma_law::{ControllerBank, KpModel, Reference, TickOutput};
 use sma_plant::{Rig, Sample, Truth};
 use sma_settings::Config;
 use std::io::Write;
@@ -257,9 +257,12 @@ pub struct Loop {
     pub reference: Reference,
     /// Rig.
     pub rig: Rig,
-    /// One controller per channel.
-    pub ctrls: Vec<ChannelController>,
+    /// Every channel's controller, run a block of channels at a time.
+    pub bank: ControllerBank,
     samples: Vec<Sample>,
+    /// The samples' displacements and currents, as the bank reads them.
+    ys: Vec<f64>,
+    is: Vec<f64>,
     outs: Vec<TickOutput>,
     k: u64,
     /// Optional recording of every tick.
@@ -283,8 +286,10 @@ impl Loop {
             cfg: cfg.clone(),
             reference,
             rig,
-            ctrls,
+            bank: ControllerBank::new(0, ctrls),
             samples: vec![Sample::default(); n],
+            ys: vec![0.0; n],
+            is: vec![0.0; n],
             outs: vec![TickOutput::default(); n],
             k: 0,
             recorder: None,
@@ -310,9 +315,11 @@ impl Loop {
         let dt = self.dt();
         let t = self.k as f64 * dt;
         self.rig.sample(&mut self.samples);
-        for (ch, c) in self.ctrls.iter_mut().enumerate() {
-            let out = c.tick(self.samples[ch].y, self.samples[ch].i, &self.reference, t, ch);
-            self.outs[ch] = out;
+        for ((y, i), s) in self.ys.iter_mut().zip(&mut self.is).zip(&self.samples) {
+            (*y, *i) = (s.y, s.i);
+        }
+        self.bank.tick(&self.ys, &self.is, &self.reference, t, &mut self.outs);
+        for (ch, out) in self.outs.iter().enumerate() {
             self.rig.set_current(ch, out.i_cmd);
         }
         if let Some(g) = self.guard.as_mut() {
@@ -339,7 +346,7 @@ impl Loop {
             }
         }
         self.rig.advance(dt);
-        for ch in 0..self.ctrls.len() {
+        for ch in 0..self.outs.len() {
             sink.row(&TraceRow { t, ch, out: self.outs[ch], i_meas: self.samples[ch].i, truth: self.rig.truth(ch) });
         }
         self.k += 1;

@@ -226,7 +226,7 @@ fn physics_preset_calibration_matches_the_design_study() {
 fn a_saved_model_warm_starts_a_controller() {
     let dir = tempfile::tempdir().unwrap();
     let (_, lp) = sim::run_keep(&scenario::find("fig11").unwrap().config(), &mut |_: &TraceRow| {}).unwrap();
-    let mf = sma_law::model_file::ModelFile::from_model(lp.ctrls[0].model());
+    let mf = sma_law::model_file::ModelFile::from_model(lp.bank.controller(0).model());
     let path = dir.path().join("model.json");
     std::fs::write(&path, serde_json::to_string(&mf).unwrap()).unwrap();
     let cold = run("fig11", |c| c.run.score_from_s = 0.0).channels[0].rms_error_pct_pp;
