@@ -186,7 +186,8 @@ impl Soa {
             if SIGNED {
                 y_lo = v::add(y_lo, v::mul(wn, v::splat(-1.0)));
             }
-            let ws = v::mul(wn, span);
+            // with operators on [0, 1] the span is 1 and w * 1 is w
+            let ws = if SIGNED { v::mul(wn, span) } else { wn };
             let mut own = v::add(rise[i], v::mul(ws, p));
             own = v::add(own, v::mul(ws, v::sub(one, p)));
             n += 1;
@@ -199,7 +200,7 @@ impl Soa {
                 if SIGNED {
                     y_lo = v::add(y_lo, v::mul(wn, v::splat(-1.0)));
                 }
-                let ws = v::mul(wn, span);
+                let ws = if SIGNED { v::mul(wn, span) } else { wn };
                 own = v::add(own, v::mul(ws, p));
                 *r = v::add(*r, v::mul(ws, v::sub(one, p)));
                 n += 1;
@@ -237,15 +238,24 @@ impl Soa {
                 let w = self.w[n];
                 let q = v::clamp(self.p[n], *lo, hi);
                 self.p[n] = q;
-                y = v::add(y, v::mul(v::mul(w, q), span));
-                sum_w = v::add(sum_w, w);
+                if SIGNED {
+                    y = v::add(y, v::mul(v::mul(w, q), span));
+                    sum_w = v::add(sum_w, w);
+                } else {
+                    // span 1; and the sum of the weights only enters as 0 x sum (+0, the
+                    // weights being finite and >= 0), added below
+                    y = v::add(y, v::mul(w, q));
+                }
                 let phi = if SIGNED { v::sub(v::mul(two, q), one) } else { q };
                 ff = v::add(ff, v::mul(phi, phi));
                 n += 1;
             }
         }
-        let lo_phi = v::splat(if SIGNED { -1.0 } else { 0.0 });
-        (v::add(y, v::mul(lo_phi, sum_w)), ff)
+        if SIGNED {
+            (v::add(y, v::mul(v::splat(-1.0), sum_w)), ff)
+        } else {
+            (v::add(y, zero), ff)
+        }
     }
 }
 
@@ -351,10 +361,6 @@ struct Block {
 }
 
 impl Block {
-    fn fits(&self, kp: &KpModel) -> bool {
-        self.lanes.len() < LANES && self.soa.geom == kp.geom() && self.soa.range == kp.range()
-    }
-
     fn new(kp: &KpModel) -> Block {
         let n = kp.n();
         Block {
@@ -436,14 +442,37 @@ impl RefMemo {
     }
 }
 
+/// Fewest channels a block runs with: below it the operator passes over all [`LANES`]
+/// lanes cost more than running the channels one at a time (measured with
+/// `cargo bench -p sma-law --bench tick`: a block's passes cost about what four channels'
+/// do alone), so such channels run as [`ChannelController`]s.
+pub const MIN_LANES: usize = 4;
+
+/// Consecutive channels of a bank: a block of lanes, or one channel on its own.
+#[derive(Debug, Clone)]
+enum Group {
+    Lanes(Box<Block>),
+    Single(Box<ChannelController>),
+}
+
+impl Group {
+    fn lane(&self, l: usize) -> &Lane {
+        match self {
+            Group::Lanes(b) => &b.lanes[l],
+            Group::Single(c) => c.lane(),
+        }
+    }
+}
+
 /// The controllers of many channels, run a block of [`LANES`] at a time. Built from
 /// per-channel controllers (any mix of parameters; channels whose KP grids differ go into
-/// different blocks) and equal to running each of them on its own.
+/// different blocks, and fewer than [`MIN_LANES`] left over run one at a time) and equal to
+/// running each of them on its own.
 #[derive(Debug, Clone)]
 pub struct ControllerBank {
     first: usize,
-    blocks: Vec<Block>,
-    /// (block, lane) of each channel.
+    groups: Vec<Group>,
+    /// (group, lane) of each channel.
     at: Vec<(usize, usize)>,
     simd: Simd,
     trig: Phases,
@@ -460,20 +489,36 @@ impl ControllerBank {
     /// to [`Simd::Portable`].
     pub fn with_simd(first: usize, ctrls: Vec<ChannelController>, simd: Simd) -> Self {
         let simd = if simd.available() { simd } else { Simd::Portable };
-        let mut blocks: Vec<Block> = Vec::new();
-        let mut at = Vec::with_capacity(ctrls.len());
+        // runs of up to LANES consecutive channels on one grid
+        let mut runs: Vec<Vec<ChannelController>> = Vec::new();
         for c in ctrls {
-            let (lane, kp) = c.into_parts();
-            if !blocks.last().is_some_and(|b| b.fits(&kp)) {
-                blocks.push(Block::new(&kp));
+            let same = runs
+                .last()
+                .is_some_and(|r| r.len() < LANES && r[0].model().geom() == c.model().geom() && r[0].model().range() == c.model().range());
+            if !same {
+                runs.push(Vec::with_capacity(LANES));
             }
-            let bi = blocks.len() - 1;
-            let b = &mut blocks[bi];
-            let l = b.lanes.len();
-            b.set(l, lane, &kp);
-            at.push((bi, l));
+            runs.last_mut().expect("pushed").push(c);
         }
-        ControllerBank { first, blocks, at, simd, trig: Phases::default() }
+        let mut groups = Vec::new();
+        let mut at = Vec::new();
+        for run in runs {
+            if run.len() < MIN_LANES {
+                for c in run {
+                    at.push((groups.len(), 0));
+                    groups.push(Group::Single(Box::new(c)));
+                }
+            } else {
+                let mut b = Block::new(run[0].model());
+                for (l, c) in run.into_iter().enumerate() {
+                    let (lane, kp) = c.into_parts();
+                    b.set(l, lane, &kp);
+                    at.push((groups.len(), l));
+                }
+                groups.push(Group::Lanes(Box::new(b)));
+            }
+        }
+        ControllerBank { first, groups, at, simd, trig: Phases::default() }
     }
 
     /// The instruction set the operator passes run on.
@@ -491,42 +536,66 @@ impl ControllerBank {
         self.at.is_empty()
     }
 
+    /// Number of channels that run in blocks of lanes (the rest run one at a time).
+    pub fn batched(&self) -> usize {
+        self.groups
+            .iter()
+            .map(|g| match g {
+                Group::Lanes(b) => b.lanes.len(),
+                Group::Single(_) => 0,
+            })
+            .sum()
+    }
+
+    fn lane(&self, i: usize) -> &Lane {
+        let (g, l) = self.at[i];
+        self.groups[g].lane(l)
+    }
+
     /// Channel `i`'s (counted from the bank's first) parameters.
     pub fn params(&self, i: usize) -> &LawParams {
-        let (b, l) = self.at[i];
-        &self.blocks[b].lanes[l].p
+        &self.lane(i).p
     }
 
     /// Channel `i`'s temperature estimate.
     pub fn t_hat(&self, i: usize) -> f64 {
-        let (b, l) = self.at[i];
-        self.blocks[b].lanes[l].t_hat
+        self.lane(i).t_hat
     }
 
     /// Channel `i`'s model prediction.
     pub fn y_hat(&self, i: usize) -> f64 {
-        let (b, l) = self.at[i];
-        self.blocks[b].lanes[l].y_hat
+        self.lane(i).y_hat
     }
 
     /// Number of weights of channel `i`.
     pub fn weight_count(&self, i: usize) -> usize {
-        self.blocks[self.at[i].0].soa.w.len()
+        match &self.groups[self.at[i].0] {
+            Group::Lanes(b) => b.soa.w.len(),
+            Group::Single(c) => c.model().n(),
+        }
     }
 
     /// Copy channel `i`'s weights (Eq. 6 order) into `out` (`weight_count(i)` long).
     /// Allocation-free.
     pub fn weights_into(&self, i: usize, out: &mut [f64]) {
-        let (b, l) = self.at[i];
-        for (o, w) in out.iter_mut().zip(&self.blocks[b].soa.w) {
-            *o = w[l];
+        let (g, l) = self.at[i];
+        match &self.groups[g] {
+            Group::Lanes(b) => {
+                for (o, w) in out.iter_mut().zip(&b.soa.w) {
+                    *o = w[l];
+                }
+            }
+            Group::Single(c) => out.copy_from_slice(c.model().weights()),
         }
     }
 
     /// Channel `i` as a controller of its own, weights, memory and state (allocates).
     pub fn controller(&self, i: usize) -> ChannelController {
-        let (b, l) = self.at[i];
-        self.blocks[b].controller(l)
+        let (g, l) = self.at[i];
+        match &self.groups[g] {
+            Group::Lanes(b) => b.controller(l),
+            Group::Single(c) => (**c).clone(),
+        }
     }
 
     /// Every channel as a controller of its own (allocates).
@@ -537,15 +606,18 @@ impl ControllerBank {
     /// Replace channel `i`'s controller (a warm start). Where its KP grid is not its block's,
     /// the bank is laid out anew (allocates).
     pub fn replace(&mut self, i: usize, c: ChannelController) {
-        let (b, l) = self.at[i];
-        let block = &mut self.blocks[b];
-        if block.soa.geom == c.model().geom() && block.soa.range == c.model().range() {
-            let (lane, kp) = c.into_parts();
-            block.set(l, lane, &kp);
-        } else {
-            let mut all = self.controllers();
-            all[i] = c;
-            *self = ControllerBank::with_simd(self.first, all, self.simd);
+        let (g, l) = self.at[i];
+        match &mut self.groups[g] {
+            Group::Single(s) => **s = c,
+            Group::Lanes(b) if b.soa.geom == c.model().geom() && b.soa.range == c.model().range() => {
+                let (lane, kp) = c.into_parts();
+                b.set(l, lane, &kp);
+            }
+            Group::Lanes(_) => {
+                let mut all = self.controllers();
+                all[i] = c;
+                *self = ControllerBank::with_simd(self.first, all, self.simd);
+            }
         }
     }
 
@@ -557,7 +629,15 @@ impl ControllerBank {
         let shared = reference.same_for_every_channel();
         let mut memo = RefMemo::new();
         let mut ch = 0;
-        for b in &mut self.blocks {
+        for g in &mut self.groups {
+            let b = match g {
+                Group::Single(c) => {
+                    out[ch] = c.tick(y[ch], i_meas[ch], reference, t, self.first + ch);
+                    ch += 1;
+                    continue;
+                }
+                Group::Lanes(b) => b,
+            };
             let used = b.lanes.len();
             let mut g = [0.0; LANES];
             let mut w_max = [1.0; LANES];
@@ -633,8 +713,8 @@ mod tests {
         let r = Reference::Wave { offset: 0.006, amplitude: 0.002, freq_hz: 3.0, phase_step_rad: 0.4 };
         for simd in [Simd::Portable, Simd::Avx2, Simd::Avx512] {
             for range in [OperatorRange::Unit, OperatorRange::Signed] {
-                // 11 channels: one full block and a partial one
-                let n = 11;
+                // 19 channels: a full block and three that run on their own
+                let n = 19;
                 let (mut bank, mut ctrls) = bank_and_scalars(n, simd, range);
                 let mut out = vec![TickOutput::default(); n];
                 for k in 0..3000 {
@@ -668,18 +748,25 @@ mod tests {
 
     #[test]
     fn a_warm_start_on_another_grid_lays_the_bank_out_anew() {
-        let (mut bank, _) = bank_and_scalars(3, Simd::detect(), OperatorRange::Unit);
-        let p = *bank.params(1);
+        let n = 12;
+        let (mut bank, mut ctrls) = bank_and_scalars(n, Simd::detect(), OperatorRange::Unit);
+        assert_eq!((bank.groups.len(), bank.batched()), (1, 12));
+        let p = *bank.params(6);
         let other = KpModel::uniform(-5.0, 70.0, 9, OperatorRange::Unit, 1e-4).unwrap();
         let c = ChannelController::with_model(p, other.clone()).unwrap();
-        bank.replace(1, c.clone());
-        assert_eq!(bank.blocks.len(), 3, "grids 13, 9, 13 are three blocks");
-        assert_eq!(bank.weight_count(1), other.n());
-        let (mut alone, mut out) = (c, vec![TickOutput::default(); 3]);
+        bank.replace(6, c.clone());
+        ctrls[6] = c;
+        // channels 0-5 and 7-11 on the 13-point grid, 6 on the 9-point one alone
+        assert_eq!((bank.groups.len(), bank.batched()), (3, 11));
+        assert_eq!(bank.weight_count(6), other.n());
+        let mut out = vec![TickOutput::default(); n];
         let r = Reference::Constant { value: 0.005 };
         for k in 0..200 {
-            bank.tick(&[0.004; 3], &[1.0; 3], &r, k as f64 * 1e-3, &mut out);
-            assert_eq!(bits(&out[1]), bits(&alone.tick(0.004, 1.0, &r, k as f64 * 1e-3, 1)));
+            let t = k as f64 * 1e-3;
+            bank.tick(&[0.004; 12], &[1.0; 12], &r, t, &mut out);
+            for (c, s) in ctrls.iter_mut().enumerate() {
+                assert_eq!(bits(&out[c]), bits(&s.tick(0.004, 1.0, &r, t, c)), "tick {k} channel {c}");
+            }
         }
     }
 }

@@ -512,6 +512,11 @@ impl ChannelController {
         ChannelController { lane, kp, trig: Phases::default() }
     }
 
+    /// Its law without the model.
+    pub(crate) fn lane(&self) -> &Lane {
+        &self.lane
+    }
+
     /// Its parts, for a batch to take in.
     pub(crate) fn into_parts(self) -> (Lane, KpModel) {
         (self.lane, self.kp)

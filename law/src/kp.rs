@@ -480,8 +480,19 @@ impl Geom {
     }
 }
 
-/// Breakpoints of the model's output inside one grid cell: (position, slope change).
-type Breakpoints = heapless::Vec<(f64, f64), { K_MAX + 1 }>;
+/// Breakpoints of the model's output inside one grid cell, (position, slope change), the
+/// first `n` of `at` in use.
+struct Breakpoints {
+    at: [(f64, f64); K_MAX + 1],
+    n: usize,
+}
+
+impl Breakpoints {
+    #[inline(always)]
+    fn new() -> Self {
+        Breakpoints { at: [(0.0, 0.0); K_MAX + 1], n: 0 }
+    }
+}
 
 /// The grid cell in which the memory's output reaches `r`, with the output at the cell's
 /// start; or, where `r` is outside the reachable range, the saturated input.
@@ -506,12 +517,14 @@ fn find_cell(g: &Geom, rise: &impl Fn(usize) -> f64, y_lo: f64, r: f64) -> Resul
 /// `sum_col w*span*max(0, tau - a*p)/a + sum_row w*span*min(tau, a*p)/a`: breakpoints at
 /// `a*p` with slope change +w*span/a (a column operator starts rising) or -w*span/a (a row
 /// operator stops its falling-branch contribution). At most K + 1 of them (the K - cell
-/// operators of the row, the cell + 1 of the column), so no push fails.
+/// operators of the row, the cell + 1 of the column). Each is written whether it counts or
+/// not and counted by its condition: a branch per operator on its memory would be
+/// mispredicted about every other time.
 #[inline(always)]
 fn breakpoints(g: &Geom, cell: usize, wp: &impl Fn(usize) -> (f64, f64), bp: &mut Breakpoints) -> f64 {
     let k = g.k;
     let span = g.span;
-    bp.clear();
+    let mut nb = 0;
     let mut slope = 0.0;
     let inv_a = 1.0 / g.a;
     // row `cell`: operators (cell, j), j >= cell, contiguous in Eq. 6 order
@@ -519,37 +532,38 @@ fn breakpoints(g: &Geom, cell: usize, wp: &impl Fn(usize) -> (f64, f64), bp: &mu
     for n in row_start..row_start + (k - cell) {
         let (w, p) = wp(n);
         let ap = g.a * p;
-        if w != 0.0 && ap > 0.0 {
-            // contributes slope w*span/a on [0, ap)
-            slope += w * span * inv_a;
-            let _ = bp.push((ap, -w * span * inv_a));
-        }
+        let on = w != 0.0 && ap > 0.0;
+        // contributes slope w*span/a on [0, ap)
+        slope += if on { w * span * inv_a } else { 0.0 };
+        bp.at[nb] = (ap, -w * span * inv_a);
+        nb += on as usize;
     }
     // column `cell`: operators (i, cell), i <= cell
     for i in 0..=cell {
         let (w, p) = wp(g.index(i, cell));
         let ap = g.a * p;
-        if w != 0.0 && ap < g.a {
-            // contributes slope w*span/a on [ap, a)
-            let _ = bp.push((ap, w * span * inv_a));
-        }
+        // contributes slope w*span/a on [ap, a)
+        bp.at[nb] = (ap, w * span * inv_a);
+        nb += (w != 0.0 && ap < g.a) as usize;
     }
     // insertion sort by position (stable: breakpoints at one position keep their order)
-    let nb = bp.len();
+    let at = &mut bp.at[..nb];
     for x in 1..nb {
         let mut y = x;
-        while y > 0 && bp[y - 1].0 > bp[y].0 {
-            bp.swap(y - 1, y);
+        while y > 0 && at[y - 1].0 > at[y].0 {
+            at.swap(y - 1, y);
             y -= 1;
         }
     }
+    bp.n = nb;
     slope
 }
 
 /// The input in `cell` where the output has risen by `need` from the cell's start.
 #[inline(always)]
 fn walk(g: &Geom, cell: usize, bp: &Breakpoints, slope0: f64, need: f64) -> f64 {
-    let nb = bp.len();
+    let nb = bp.n;
+    let bp = &bp.at[..nb];
     let mut slope = slope0;
     let mut tau = 0.0;
     let mut got = 0.0;

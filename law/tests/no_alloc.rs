@@ -72,3 +72,43 @@ fn ten_thousand_closed_loop_ticks_allocate_nothing() {
     assert!(i_sum > 0.0, "the loop did work");
     assert_eq!(after - before, 0, "allocations in 10 000 ticks");
 }
+
+#[test]
+fn ten_thousand_batched_ticks_allocate_nothing() {
+    // a block of 16 channels and 3 on their own, every part of the default controller on
+    let n = 19;
+    let p = LawParams { dt: 1e-3, comp: sma_law::Compensation::product(), ..LawParams::default() };
+    let ctrls: Vec<ChannelController> = (0..n).map(|_| ChannelController::new(p).unwrap()).collect();
+    let mut bank = sma_law::ControllerBank::new(0, ctrls);
+    assert_eq!(bank.batched(), 16);
+    let mut rig = Rig::new(&RigParams::default(), n).unwrap();
+    let reference = Reference::Wave { offset: 0.006, amplitude: 0.002, freq_hz: 2.0, phase_step_rad: 0.3 };
+    let mut samples = vec![Sample::default(); n];
+    let (mut y, mut i) = (vec![0.0; n], vec![0.0; n]);
+    let mut out = vec![sma_law::TickOutput::default(); n];
+    let mut tick = |k: u64, rig: &mut Rig, out: &mut [sma_law::TickOutput]| {
+        rig.sample(&mut samples);
+        for (c, s) in samples.iter().enumerate() {
+            (y[c], i[c]) = (s.y, s.i);
+        }
+        bank.tick(&y, &i, &reference, k as f64 * 1e-3, out);
+        for (ch, o) in out.iter().enumerate() {
+            rig.set_current(ch, o.i_cmd);
+        }
+        rig.advance(1e-3);
+    };
+    for k in 0..10 {
+        tick(k, &mut rig, &mut out);
+    }
+    WATCHED.with(|w| w.set(true));
+    let before = ALLOCS.load(Ordering::SeqCst);
+    let mut i_sum = 0.0;
+    for k in 10..10_010 {
+        tick(k, &mut rig, &mut out);
+        i_sum += out.iter().map(|o| o.i_cmd).sum::<f64>();
+    }
+    let after = ALLOCS.load(Ordering::SeqCst);
+    WATCHED.with(|w| w.set(false));
+    assert!(i_sum > 0.0, "the loop did work");
+    assert_eq!(after - before, 0, "allocations in 10 000 batched ticks");
+}
