@@ -413,14 +413,30 @@ impl Lane {
     /// feedback.
     #[inline]
     pub(crate) fn target<M: ModelView>(&mut self, x: &TickInput, m: &M, trig: &mut Phases) -> (f64, f64) {
-        let c = self.p.comp;
+        let (r1, r2) = self.targets(x, trig);
+        // the feed-forward's second inverse is on the same memory: both in one pass over it
+        let (t_ref, t_ref_next) = if self.p.comp.feedforward { m.inverse2(r1, r2) } else { (m.inverse(r1), 0.0) };
+        self.target_from(x, || m.stroke(), t_ref, t_ref_next)
+    }
+
+    /// What the inverse is taken of: the previewed reference with the harmonic correction,
+    /// and the same at the feed-forward's horizon beyond (used with feed-forward only).
+    #[inline]
+    pub(crate) fn targets(&mut self, x: &TickInput, trig: &mut Phases) -> (f64, f64) {
         // the inverse of the reference alone: feedback added before the inverse would dither
         // the target across the model's output, where the inverse jumps between the rising
         // and the falling branch (the width of the dead band) from one tick to the next
         let h = self.harmonics(x, trig);
-        // the feed-forward's second inverse is on the same memory: both in one pass over it
-        let (t_ref, t_ref_next) =
-            if c.feedforward { m.inverse2(x.r_preview + h.0, x.r_preview_next + h.1) } else { (m.inverse(x.r_preview + h.0), 0.0) };
+        (x.r_preview + h.0, x.r_preview_next + h.1)
+    }
+
+    /// The target temperature and its rate from the inverse's temperatures `t_ref` and (with
+    /// feed-forward) `t_ref_next`: displacement feedback around the inverse, with `stroke`
+    /// giving the model's major-loop stroke ([`ModelView::stroke`]; asked for only with the
+    /// feedback on).
+    #[inline]
+    pub(crate) fn target_from(&mut self, x: &TickInput, stroke: impl FnOnce() -> f64, t_ref: f64, t_ref_next: f64) -> (f64, f64) {
+        let c = self.p.comp;
         // displacement feedback around the inverse, as a temperature correction scaled by the
         // model's mean slope (input range over major-loop stroke)
         let mut t_r = t_ref;
@@ -430,7 +446,7 @@ impl Lane {
             if e * self.sat <= 0.0 {
                 self.z = (self.z + y_ki * e * self.p.dt).clamp(-c.y_int_max, c.y_int_max);
             }
-            let stroke = m.stroke();
+            let stroke = stroke();
             let g = if stroke > 0.0 { (self.p.kp.s_max - self.p.kp.s_min) / stroke } else { 0.0 };
             t_r = (t_ref + g * (y_kp * e + self.z)).clamp(self.p.kp.s_min, self.p.kp.s_max);
         }
