@@ -515,29 +515,36 @@ impl Wire {
         };
         let stack = &self.s.reversals[..self.s.open];
         let top = memory.map_or((0.0, 0.0), |w| p.top(stack, heating, w));
-        let xi_of = |x: f64| -> f64 {
+        // the fraction at x and how many reversal points stay open there; every evaluation
+        // below is of this, and the one at the solution is kept rather than made again
+        let branch_at = |x: f64| -> (f64, usize) {
             match memory {
-                Some(w) => p.branch(stack, heating, w, top, x).0,
-                None if heating => xi0.min(self.s.xi_ra * (p.f_a(x) / f_ra).min(1.0)),
-                None => xi0.max(1.0 - (1.0 - self.s.xi_rm) * (p.g_m(x) / g_rm).min(1.0)),
+                Some(w) => p.branch(stack, heating, w, top, x),
+                None if heating => (xi0.min(self.s.xi_ra * (p.f_a(x) / f_ra).min(1.0)), self.s.open),
+                None => (xi0.max(1.0 - (1.0 - self.s.xi_rm) * (p.g_m(x) / g_rm).min(1.0)), self.s.open),
             }
         };
-        let (x, xi) = if xi_of(x0) == xi0 {
-            (x0, xi0)
+        let at_x0 = branch_at(x0);
+        let (x, (xi, still_open)) = if at_x0.0 == xi0 {
+            (x0, (xi0, at_x0.1))
         } else {
             // bracket [x_old, x0] (heating) or [x0, x_old] (cooling); f increasing in x
-            let (mut lo, mut hi) = if heating { (x_old, x0) } else { (x0, x_old) };
-            let mut f_lo = self.residual(lo, xi_of(lo));
-            let mut f_hi = self.residual(hi, xi_of(hi));
+            let at_old = branch_at(x_old);
+            let (mut lo, mut hi, at_lo, at_hi) = if heating { (x_old, x0, at_old, at_x0) } else { (x0, x_old, at_x0, at_old) };
+            let mut f_lo = self.residual(lo, at_lo.0);
+            let mut f_hi = self.residual(hi, at_hi.0);
             let mut side = 0i8;
             let mut x = 0.5 * (lo + hi);
+            // overwritten by the first of the (at least one) iterations
+            let mut at = at_lo;
             for _ in 0..100 {
                 // Illinois regula falsi, falls back to bisection on a degenerate secant
                 x = if f_hi - f_lo > 0.0 { lo - f_lo * (hi - lo) / (f_hi - f_lo) } else { 0.5 * (lo + hi) };
                 if !(x > lo && x < hi) {
                     x = 0.5 * (lo + hi);
                 }
-                let f = self.residual(x, xi_of(x));
+                at = branch_at(x);
+                let f = self.residual(x, at.0);
                 if f.abs() < 1e-7 || hi - lo < 1e-11 {
                     break;
                 }
@@ -557,11 +564,11 @@ impl Wire {
                     side = 1;
                 }
             }
-            (x, xi_of(x))
+            (x, at)
         };
         // loops closed on the way are forgotten (wiping-out)
-        let still_open = memory.map(|w| (p.branch(stack, heating, w, top, x).1, w));
-        if let Some((n, w)) = still_open {
+        if let Some(w) = memory {
+            let n = still_open;
             // a loop closed off the branch it interrupted (a forgotten loop in between):
             // that branch now begins at the closing point, as `branch` took it this step
             if n >= 1 && n < self.s.open {
