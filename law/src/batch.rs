@@ -169,44 +169,48 @@ impl Soa {
     fn adapt_and_sum<const SIGNED: bool>(&mut self, g: &Lanes, w_max: &Lanes) {
         let k = self.geom.k;
         let span = v::splat(self.geom.span);
-        let (zero, one, two) = (v::splat(0.0), v::splat(1.0), v::splat(2.0));
+        let (zero, one) = (v::splat(0.0), v::splat(1.0));
         let (g, w_max) = (*g, *w_max);
         let rise = &mut self.rise[..k];
         rise.fill(zero);
-        let mut y_lo = self.bias;
-        let mut stroke = zero;
-        let phi_of = |p: Lanes| if SIGNED { v::sub(v::mul(two, p), one) } else { p };
+        // operator n's weight step, with the stroke's and y_lo's terms; gives the weight
+        // times the span (with operators on [0, 1] the span is 1 and w * 1 is w)
+        #[inline(always)]
+        fn step<const SIGNED: bool>(w: &mut Lanes, p: Lanes, g: Lanes, w_max: Lanes, span: Lanes, sums: &mut [Lanes; 2]) -> Lanes {
+            let phi = if SIGNED { v::sub(v::mul(v::splat(2.0), p), v::splat(1.0)) } else { p };
+            let wn = v::clamp(v::add(*w, v::mul(g, phi)), v::splat(0.0), w_max);
+            *w = wn;
+            sums[0] = v::add(sums[0], wn);
+            if SIGNED {
+                sums[1] = v::add(sums[1], v::mul(wn, v::splat(-1.0)));
+            }
+            if SIGNED {
+                v::mul(wn, span)
+            } else {
+                wn
+            }
+        }
+        // the stroke and y_lo
+        let mut sums = [zero, self.bias];
         let mut n = 0;
         for i in 0..k {
             // the diagonal operator (i, i) falls and rises in cell i
             let p = self.p[n];
-            let wn = v::clamp(v::add(self.w[n], v::mul(g, phi_of(p))), zero, w_max);
-            self.w[n] = wn;
-            stroke = v::add(stroke, wn);
-            if SIGNED {
-                y_lo = v::add(y_lo, v::mul(wn, v::splat(-1.0)));
-            }
-            // with operators on [0, 1] the span is 1 and w * 1 is w
-            let ws = if SIGNED { v::mul(wn, span) } else { wn };
+            let ws = step::<SIGNED>(&mut self.w[n], p, g, w_max, span, &mut sums);
             let mut own = v::add(rise[i], v::mul(ws, p));
             own = v::add(own, v::mul(ws, v::sub(one, p)));
             n += 1;
             // operators (i, j > i) fall in cell i and rise in cell j
             for r in &mut rise[i + 1..k] {
                 let p = self.p[n];
-                let wn = v::clamp(v::add(self.w[n], v::mul(g, phi_of(p))), zero, w_max);
-                self.w[n] = wn;
-                stroke = v::add(stroke, wn);
-                if SIGNED {
-                    y_lo = v::add(y_lo, v::mul(wn, v::splat(-1.0)));
-                }
-                let ws = if SIGNED { v::mul(wn, span) } else { wn };
+                let ws = step::<SIGNED>(&mut self.w[n], p, g, w_max, span, &mut sums);
                 own = v::add(own, v::mul(ws, p));
                 *r = v::add(*r, v::mul(ws, v::sub(one, p)));
                 n += 1;
             }
             rise[i] = own;
         }
+        let [stroke, mut y_lo] = sums;
         if !SIGNED {
             // with operators on [0, 1] every term of the scalar's sum is +0
             y_lo = v::add(y_lo, zero);
