@@ -12,12 +12,13 @@
 //! AVX-512 and AVX2 besides the portable build, and the processor's best is picked when the
 //! bank is built.
 //!
-//! The rest of a tick (the harmonic correction, the inverse's search in its cell, the
-//! feedback, the thermal law, the supply inversion and the observer) branches per channel
-//! and runs per lane, on the same code as [`ChannelController`]
-//! (`controller::Lane`), reading the lane's operators where they lie. What every channel of
-//! a tick shares is computed once: the reference's value where it is the same on every
-//! channel, and the cosines and sines of the harmonic correction.
+//! The thermal law (a division and a square root per channel, whose latencies one channel
+//! after another would wait out) runs on all lanes at once too. The rest of a tick (the
+//! harmonic correction, the inverse's search in its cell, the feedback, the supply inversion
+//! and the observer) branches per channel and runs per lane, on the same code as
+//! [`ChannelController`] (`controller::Lane`), reading the lane's operators where they lie.
+//! What every channel of a tick shares is computed once: the reference's value where it is
+//! the same on every channel, and the cosines and sines of the harmonic correction.
 //!
 //! Floating point is not reassociated anywhere (Rust never fuses or reorders additions
 //! unless told), which is what keeps the batch equal to the scalar law.
@@ -26,7 +27,9 @@ use crate::controller::{heating, reference_freqs, ChannelController, Lane, LawPa
 use crate::kp::{inverse2_in, inverse_in, Geom, KpModel, OperatorRange, K_MAX};
 use crate::reference::Reference;
 
-/// Channels laid side by side in one block: one AVX-512 register of f64, two of AVX2.
+/// Channels laid side by side in one block: two AVX-512 registers of f64 (four of AVX2),
+/// two independent chains per sum, which hides an addition's latency (8 lanes measured 10 %
+/// slower, 32 about 5 % faster at twice the padding).
 pub const LANES: usize = 16;
 
 type Lanes = [f64; LANES];
