@@ -450,9 +450,10 @@ impl RefMemo {
 }
 
 /// Fewest channels a block runs with: below it the operator passes over all [`LANES`]
-/// lanes cost more than running the channels one at a time (measured with
-/// `cargo bench -p sma-law --bench tick`: a block's passes cost about what four channels'
-/// do alone), so such channels run as [`ChannelController`]s.
+/// lanes cost more than running the channels one at a time. Measured with the default
+/// controller on the 2-vCPU VM: a block with every lane in use 1.13-1.26 us a tick, a lone
+/// channel 0.36 us, three 1.09 us, four 1.44 us; so from four channels a block is cheaper,
+/// and such few channels run as [`ChannelController`]s.
 pub const MIN_LANES: usize = 4;
 
 /// Consecutive channels of a bank: a block of lanes, or one channel on its own.
