@@ -405,8 +405,8 @@ impl Lane {
     #[inline]
     pub(crate) fn control<M: ModelView>(&mut self, x: &TickInput, eps: f64, m: &M, trig: &mut Phases) -> TickOutput {
         let (t_r, dtr) = self.target(x, m, trig);
-        let u = heating(self.p.alpha_m, self.p.alpha, self.p.beta, self.u_max, self.t_hat, t_r, dtr);
-        self.finish(x, eps, t_r, u, u.sqrt())
+        let (u, i_want) = self.thermal_law(t_r, dtr);
+        self.finish(x, eps, t_r, u, i_want)
     }
 
     /// The target temperature and its rate: harmonic correction, inverse and displacement

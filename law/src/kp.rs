@@ -128,14 +128,14 @@ pub const fn n_operators(k: usize) -> usize {
 /// [`KpModel::update`], [`KpModel::output_at`] and [`KpModel::inverse`] allocate nothing.
 #[derive(Debug, Clone, PartialEq)]
 pub struct KpModel {
-    pub(crate) s_min: f64,
-    pub(crate) s_max: f64,
-    pub(crate) k: usize,
-    pub(crate) a: f64,
-    pub(crate) range: OperatorRange,
-    pub(crate) bias: f64,
+    s_min: f64,
+    s_max: f64,
+    k: usize,
+    a: f64,
+    range: OperatorRange,
+    bias: f64,
     /// Weights in Eq. 6 order.
-    pub(crate) weights: Vec<f64>,
+    weights: Vec<f64>,
     /// Ridge position of each operator, in [0, 1].
     pub(crate) p: Vec<f64>,
     /// Row (falling-threshold index i) of each operator.
@@ -256,7 +256,7 @@ impl KpModel {
     /// Index in Eq. 6 order of operator `(i, j)`, `i <= j < K`.
     pub fn index(&self, i: usize, j: usize) -> usize {
         debug_assert!(i <= j && j < self.k);
-        i * self.k - i * i.saturating_sub(1) / 2 + (j - i)
+        self.geom().index(i, j)
     }
 
     /// Reset the memory to "far below s_min" (every operator at its lowest output).
@@ -592,21 +592,28 @@ fn walk(g: &Geom, cell: usize, bp: &Breakpoints, slope0: f64, need: f64) -> f64 
     (g.s_min + g.a * cell as f64 + tau.min(g.a)).clamp(g.s_min, g.s_max)
 }
 
+/// The inverse of `r` once its cell is found (or its saturated input, from [`find_cell`]),
+/// with `bp` as the breakpoints' room.
+#[inline(always)]
+fn inverse_from(g: &Geom, found: Result<(usize, f64), f64>, r: f64, wp: &impl Fn(usize) -> (f64, f64), bp: &mut Breakpoints) -> f64 {
+    match found {
+        Err(t) => t,
+        Ok((cell, acc)) => {
+            let slope = breakpoints(g, cell, wp, bp);
+            walk(g, cell, bp, slope, r - acc)
+        }
+    }
+}
+
 /// The exact inverse of [`KpModel::inverse`] for a memory whose rise across cell c is
 /// `rise(c)` and whose output at `s_min` is `y_lo`, reading operator n's weight and ridge
 /// position through `wp(n)`: one channel's model and one lane of a batch ([`crate::batch`])
 /// share it, so both find the same target from the same memory.
 #[inline(always)]
 pub(crate) fn inverse_in(g: &Geom, rise: impl Fn(usize) -> f64, y_lo: f64, r: f64, wp: impl Fn(usize) -> (f64, f64)) -> f64 {
-    match find_cell(g, &rise, y_lo, r) {
-        Err(t) => t,
-        Ok((cell, acc)) => {
-            // filled in place: returned by value, its 1 KB would be copied every call
-            let mut bp = Breakpoints::new();
-            let slope = breakpoints(g, cell, &wp, &mut bp);
-            walk(g, cell, &bp, slope, r - acc)
-        }
-    }
+    // filled in place: returned by value, its 1 KB would be copied every call
+    let mut bp = Breakpoints::new();
+    inverse_from(g, find_cell(g, &rise, y_lo, r), r, &wp, &mut bp)
 }
 
 /// [`inverse_in`] of two targets on one memory; where both lie in one cell (the
@@ -623,20 +630,12 @@ pub(crate) fn inverse2_in(
 ) -> (f64, f64) {
     let (c1, c2) = (find_cell(g, &rise, y_lo, r1), find_cell(g, &rise, y_lo, r2));
     let mut bp = Breakpoints::new();
-    let mut one = |c: Result<(usize, f64), f64>, r: f64| match c {
-        Err(t) => t,
-        Ok((cell, acc)) => {
-            let slope = breakpoints(g, cell, &wp, &mut bp);
-            walk(g, cell, &bp, slope, r - acc)
-        }
-    };
     match (c1, c2) {
         (Ok((a, acc1)), Ok((b, acc2))) if a == b => {
-            let mut bp = Breakpoints::new();
             let slope = breakpoints(g, a, &wp, &mut bp);
             (walk(g, a, &bp, slope, r1 - acc1), walk(g, a, &bp, slope, r2 - acc2))
         }
-        _ => (one(c1, r1), one(c2, r2)),
+        _ => (inverse_from(g, c1, r1, &wp, &mut bp), inverse_from(g, c2, r2, &wp, &mut bp)),
     }
 }
 
