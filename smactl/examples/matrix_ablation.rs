@@ -114,7 +114,7 @@ fn main() -> anyhow::Result<()> {
             let mut k = 0u64;
             smactl::sim::run(&t, &mut |row: &smactl::sim::TraceRow| {
                 if row.t >= t0 && row.t <= t1 {
-                    if k % 5 == 0 {
+                    if k.is_multiple_of(5) {
                         let o = &row.out;
                         println!(
                             "{:7.3} {:8.3} {:7.3} {:7.2} {:7.2} {:7.2} {:7.2} {:7.1} {:7.1}",

@@ -13,6 +13,10 @@
 //! above the check's target, the target is beyond this rig and its current limit, not beyond
 //! this controller. It is not a proof of optimality (a coordinate search can stall).
 
+#[path = "common/coordinate_search.rs"]
+mod coordinate_search;
+
+use coordinate_search::coordinate_search;
 use sma_plant::{Medium, Rig, Variant};
 use sma_settings::config::ControllerMode;
 use sma_settings::config::ReferenceConfig;
@@ -80,31 +84,8 @@ fn main() -> anyhow::Result<()> {
     let vpa = cfg.rig.supply.volts_per_amp;
     let mut u: Vec<f64> = (0..BINS).map(|b| (sum[b] / cnt[b].max(1) as f64).clamp(0.0, u_max)).collect();
     let warm = lp.rig;
-    let (mut best, _) = score(&warm, &u, f, mid, amp, vpa);
-    let start = best;
-    let mut step = 0.25 * u_max;
-    while step > 0.004 * u_max {
-        let mut improved = false;
-        for b in 0..BINS {
-            for s in [step, -step] {
-                let old = u[b];
-                u[b] = (old + s).clamp(0.0, u_max);
-                if u[b] == old {
-                    continue;
-                }
-                let (e, _) = score(&warm, &u, f, mid, amp, vpa);
-                if e < best {
-                    best = e;
-                    improved = true;
-                    break;
-                }
-                u[b] = old;
-            }
-        }
-        if !improved {
-            step *= 0.5;
-        }
-    }
+    let (start, _) = score(&warm, &u, f, mid, amp, vpa);
+    let best = coordinate_search(&mut u, u_max, 0.004, start, |u| score(&warm, u, f, mid, amp, vpa).0);
     let at_limits = u.iter().filter(|&&v| v <= 0.0 || v >= u_max).count();
     println!(
         "{} {:?} {:.3} mm {name} at {f:.4} Hz: paper's law {paper:.2} %, default {default:.2} %, target {:.2} %; \

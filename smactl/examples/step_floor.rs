@@ -14,6 +14,10 @@
 //! controllers' favour. What it assumes: the wire rests at the old level before its move
 //! (a move that overshoots or starts slowly only adds error).
 
+#[path = "common/coordinate_search.rs"]
+mod coordinate_search;
+
+use coordinate_search::coordinate_search;
 use sma_plant::{Medium, Rig, Variant};
 use sma_settings::config::ControllerMode;
 use smactl::matrix;
@@ -112,30 +116,8 @@ fn searched(rest: &Rig, a: f64, b: f64, t0: f64, best_lead: f64, i_hold_b: f64, 
             }
         })
         .collect();
-    let (mut best, _) = window(rest, a, b, &c, piece, lead, span);
-    let mut step = 0.25 * i_max;
-    while step > 0.002 * i_max {
-        let mut improved = false;
-        for j in 0..=PIECES {
-            for s in [step, -step] {
-                let old = c[j];
-                c[j] = (old + s).clamp(0.0, i_max);
-                if c[j] == old {
-                    continue;
-                }
-                let (e2, _) = window(rest, a, b, &c, piece, lead, span);
-                if e2 < best {
-                    best = e2;
-                    improved = true;
-                    break;
-                }
-                c[j] = old;
-            }
-        }
-        if !improved {
-            step *= 0.5;
-        }
-    }
+    let (best, _) = window(rest, a, b, &c, piece, lead, span);
+    coordinate_search(&mut c, i_max, 0.002, best, |c| window(rest, a, b, c, piece, lead, span).0);
     window(rest, a, b, &c, piece, lead, span)
 }
 
