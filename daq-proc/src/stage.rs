@@ -59,6 +59,7 @@ pub struct DaqStage<T: Transport> {
     n: usize,
     n_inst: usize,
     logger: bool,
+    bridge: bool,
     clock: ClockMode,
     rate_hz: f64,
     rt: RtConfig,
@@ -119,6 +120,7 @@ impl Process for DaqProcess {
             n,
             n_inst: cfg.ctrl_ranges().len(),
             logger: cfg.pipeline.logger,
+            bridge: cfg.pipeline.bridge,
             clock: cfg.run.clock,
             rate_hz: cfg.run.rate_hz,
             rt: cfg.rt.daq.clone(),
@@ -254,17 +256,22 @@ impl<T: Transport> Stage<T> for DaqStage<T> {
         self.rt.clone()
     }
 
-    // every controller instance, supply-proc (its frame watchdog) and the logger
-    // subscribed, supply-proc publishing
+    // every controller instance, supply-proc (its frame watchdog), the logger and the
+    // bridge subscribed, supply-proc publishing
     fn missing_peers(&self) -> Option<String> {
-        let want = self.n_inst + 1 + self.logger as usize;
+        let want = self.n_inst + 1 + self.logger as usize + self.bridge as usize;
         let (subs, pubs) = (self.daq.subscribers(), self.dac.publishers());
         (subs < want || pubs < 1).then(|| {
             format!(
                 "service `{}` has {subs} of {want} subscribers (ctrl-proc x{}{} and supply-proc) and service `{}` has {pubs} publisher(s) (supply-proc)",
                 self.daq.name(),
                 self.n_inst,
-                if self.logger { ", logger-proc" } else { "" },
+                match (self.logger, self.bridge) {
+                    (true, true) => ", logger-proc, bridge-proc",
+                    (true, false) => ", logger-proc",
+                    (false, true) => ", bridge-proc",
+                    _ => "",
+                },
                 self.dac.name()
             )
         })

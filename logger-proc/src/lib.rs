@@ -9,10 +9,11 @@
 use serde::Serialize;
 use sma_ipc::{Publisher, Subscriber, Transport};
 use sma_os::rt::{RtConfig, RtStatus};
-use sma_recorder::batch::{self, Handoff, Kind, WriterEnds, WriterSettings};
+use sma_recorder::batch::{self, Handoff, WriterEnds, WriterSettings};
 use sma_runtime::{LoopStats, Process, Stage, StageError, Tick, Turn};
 use sma_settings::{ClockMode, Config};
-use sma_wire::{names, role, CtrlState, DaqFrame, Health, LoggerProgress, SimDac, SimTruth, SupplyCmd, SupplyState};
+use sma_tap::{Account, Tap, TapSpec};
+use sma_wire::{names, role, LoggerProgress};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -22,37 +23,6 @@ use std::time::Duration;
 /// so 5 ms leaves a 20x margin by default; waking on every
 /// DAQ frame instead cost the logger about 40 % of a core at 10 kHz (top, 64 channels).
 const POLL_NS: u64 = 5_000_000;
-
-/// Sample and gap counts of one service, per publishing instance.
-#[derive(Debug, Clone, Serialize)]
-pub struct Account {
-    service: String,
-    samples: u64,
-    gaps: u64,
-    #[serde(skip)]
-    last: Vec<Option<u64>>,
-}
-
-impl Account {
-    fn new(service: &str, publishers: usize) -> Self {
-        Account { service: service.to_string(), samples: 0, gaps: 0, last: vec![None; publishers.max(1)] }
-    }
-    #[inline]
-    fn see(&mut self, publisher: usize, seq: u64) {
-        self.samples += 1;
-        if seq == u64::MAX {
-            return; // a write that answers no tick (supply-proc's 0 A writes)
-        }
-        let idx = publisher.min(self.last.len() - 1);
-        let slot = &mut self.last[idx];
-        match *slot {
-            Some(l) if seq > l + 1 => self.gaps += seq - l - 1,
-            None => self.gaps += seq, // ticks 0..seq never arrived
-            _ => {}
-        }
-        *slot = Some(seq);
-    }
-}
 
 /// What logger-proc reports when it stops.
 #[derive(Serialize)]
@@ -81,26 +51,9 @@ pub struct LoggerStage<T: Transport> {
     lockstep: bool,
     rt: RtConfig,
     n_ticks: u64,
-    daq: T::Sub<DaqFrame>,
-    cmd: T::Sub<SupplyCmd>,
-    st: T::Sub<CtrlState>,
-    sup: T::Sub<SupplyState>,
-    dac: T::Sub<SimDac>,
-    /// The simulated rig's hidden state (simulated backend only).
-    truth: Option<T::Sub<SimTruth>>,
-    healths: Vec<T::Sub<Health>>,
-    health_services: Vec<String>,
+    tap: Tap<T>,
     progress_out: T::Pub<LoggerProgress>,
     progress: LoggerProgress,
-    acc: Vec<Account>,
-    h_acc: Vec<u64>,
-    f_daq: DaqFrame,
-    f_cmd: SupplyCmd,
-    f_st: CtrlState,
-    f_sup: SupplyState,
-    f_dac: SimDac,
-    f_truth: SimTruth,
-    f_h: Health,
     handoff: Option<Handoff>,
     /// The writer's settings until its thread starts (at the first turn, after the
     /// real-time setup, so it shares the logger's CPUs but never its priority).
@@ -163,26 +116,14 @@ impl Process for LoggerProcess {
     }
 
     fn open<T: Transport>(self, cfg: &Config, tp: &T) -> Result<LoggerStage<T>, StageError> {
-        let n_inst = cfg.ctrl_ranges().len();
-        let s = |leaf: &str| cfg.ipc.service(leaf);
         // every port is polled (no waits, so no publisher wakes the logger), except the
         // DAQ frames in lockstep, where the logger keeps pace with daq-proc frame by frame
         let lockstep = cfg.run.clock == ClockMode::Lockstep;
-        let cmd = tp.polled_subscriber::<SupplyCmd>(&s(names::SUPPLY_CMD), n_inst)?;
-        let st = tp.polled_subscriber::<CtrlState>(&s(names::CTRL_STATE), n_inst)?;
-        let sup = tp.polled_subscriber::<SupplyState>(&s(names::SUPPLY_STATE), 1)?;
-        let dac = tp.polled_subscriber::<SimDac>(&s(names::SIM_DAC), 1)?;
         let sim = cfg.simulated() && cfg.logger.record_truth;
-        let truth = if sim { Some(tp.polled_subscriber::<SimTruth>(&s(names::SIM_TRUTH), 1)?) } else { None };
-        let mut health_names: Vec<String> = vec!["daq".into(), "supply".into()];
-        health_names.extend((0..n_inst).map(|i| format!("ctrl{i}")));
-        let health_services: Vec<String> = health_names.iter().map(|h| s(&format!("{}/{h}", names::HEALTH))).collect();
-        let healths = health_services.iter().map(|h| tp.polled_subscriber::<Health>(h, 1)).collect::<Result<Vec<_>, _>>()?;
-        let progress_out = tp.publisher::<LoggerProgress>(&s(names::LOGGER_PROGRESS), 1)?;
-        // daq last: daq-proc starts ticking when it sees this subscriber, so every other
-        // subscription must already exist by then
-        let daq =
-            if lockstep { tp.subscriber::<DaqFrame>(&s(names::DAQ), 1)? } else { tp.polled_subscriber::<DaqFrame>(&s(names::DAQ), 1)? };
+        // before the tap: its DAQ subscription, last, is what lets daq-proc start
+        let progress_out = tp.publisher::<LoggerProgress>(&cfg.ipc.service(names::LOGGER_PROGRESS), 1)?;
+        let spec = TapSpec { daq_wakes: lockstep, truth: sim, health_leaves: TapSpec::loop_health_leaves(cfg) };
+        let tap = Tap::open(cfg, tp, &spec)?;
         let record_path = self.record.as_deref().map(fresh_path);
         if let Some(p) = &record_path {
             writable_dir(p)?;
@@ -199,41 +140,15 @@ impl Process for LoggerProcess {
                 zstd_level: cfg.logger.zstd_level,
                 sim_truth: sim,
             };
-            (p.clone(), metadata(cfg), health_names.iter().map(|h| format!("/health/{h}")).collect(), ws, ends)
+            (p.clone(), metadata(cfg), tap.health_topics().to_vec(), ws, ends)
         });
-        let mut acc = vec![
-            Account::new(daq.name(), 1),
-            Account::new(cmd.name(), n_inst),
-            Account::new(st.name(), n_inst),
-            Account::new(sup.name(), 1),
-            Account::new(dac.name(), 1),
-        ];
-        if let Some(t) = &truth {
-            acc.push(Account::new(t.name(), 1));
-        }
         Ok(LoggerStage {
             lockstep,
             rt: cfg.rt.logger.clone(),
             n_ticks: (cfg.run.duration_s * cfg.run.rate_hz).round() as u64,
-            h_acc: vec![0; healths.len()],
-            daq,
-            cmd,
-            st,
-            sup,
-            dac,
-            truth,
-            healths,
-            health_services,
+            tap,
             progress_out,
             progress: LoggerProgress::zeroed(),
-            acc,
-            f_daq: DaqFrame::zeroed(),
-            f_cmd: SupplyCmd::zeroed(),
-            f_st: CtrlState::zeroed(),
-            f_sup: SupplyState::zeroed(),
-            f_dac: SimDac::zeroed(),
-            f_truth: SimTruth::zeroed(),
-            f_h: Health::zeroed(),
             handoff: Some(handoff),
             pending_writer,
             writer: None,
@@ -247,42 +162,9 @@ impl<T: Transport> LoggerStage<T> {
     /// Drain every topic into the batches; returns the DAQ frames taken.
     fn drain(&mut self) -> Result<u64, StageError> {
         let Some(ho) = self.handoff.as_mut() else { return Ok(0) };
-        let mut got = 0;
-        while self.daq.take(&mut self.f_daq)? {
-            self.acc[0].see(0, self.f_daq.seq);
-            ho.push(Kind::Daq, 0, self.f_daq.seq, self.f_daq.t_sample_ns, &self.f_daq);
-            got += 1;
-        }
-        if got > 0 {
-            self.progress.daq_seq = self.f_daq.seq;
-        }
-        while self.cmd.take(&mut self.f_cmd)? {
-            self.acc[1].see(self.f_cmd.instance as usize, self.f_cmd.seq);
-            ho.push(Kind::Cmd, 0, self.f_cmd.seq, self.f_cmd.t_sample_ns, &self.f_cmd);
-        }
-        while self.st.take(&mut self.f_st)? {
-            self.acc[2].see(self.f_st.instance as usize, self.f_st.seq);
-            ho.push(Kind::State, 0, self.f_st.seq, self.f_st.t_sample_ns, &self.f_st);
-        }
-        while self.sup.take(&mut self.f_sup)? {
-            self.acc[3].see(0, self.f_sup.seq);
-            ho.push(Kind::Sup, 0, self.f_sup.seq, self.f_sup.t_sample_ns, &self.f_sup);
-        }
-        while self.dac.take(&mut self.f_dac)? {
-            self.acc[4].see(0, self.f_dac.seq);
-            ho.push(Kind::Dac, 0, self.f_dac.seq, self.f_dac.t_apply_ns, &self.f_dac);
-        }
-        if let Some(truth) = &self.truth {
-            while truth.take(&mut self.f_truth)? {
-                self.acc[5].see(0, self.f_truth.seq);
-                ho.push(Kind::Truth, 0, self.f_truth.seq, self.f_truth.t_sample_ns, &self.f_truth);
-            }
-        }
-        for (i, h) in self.healths.iter().enumerate() {
-            while h.take(&mut self.f_h)? {
-                self.h_acc[i] += 1;
-                ho.push(Kind::Health, i as u8, self.f_h.ticks, sma_os::now_ns(), &self.f_h);
-            }
+        let got = self.tap.drain(ho, sma_os::now_ns())?;
+        if let Some(seq) = self.tap.last_daq_seq() {
+            self.progress.daq_seq = seq;
         }
         Ok(got)
     }
@@ -316,6 +198,8 @@ impl<T: Transport> Stage<T> for LoggerStage<T> {
                     // (and, past the pool, in counted drops), never in lost samples upstream. The writer
                     // never runs under SCHED_FIFO, even when `[rt.logger]` gives the receive loop a priority
                     // (it computes for as long as there is data: it must not hold a core).
+                    // compression and file I/O allocate: they are not the receive loop's
+                    sma_os::alloc::exempt_this_thread();
                     // SAFETY: sched_setscheduler and setpriority on our own thread id, with a param we own.
                     unsafe {
                         let tid = nix::libc::syscall(nix::libc::SYS_gettid) as nix::libc::pid_t;
@@ -329,7 +213,7 @@ impl<T: Transport> Stage<T> for LoggerStage<T> {
             self.writer = Some(w);
         }
         if self.lockstep {
-            self.daq.wait_until(t.timer, sma_os::now_ns() + 50_000_000);
+            self.tap.daq().wait_until(t.timer, sma_os::now_ns() + 50_000_000);
         } else {
             // a fixed grid; a late wake-up starts it again from now (no burst of catch-up polls)
             self.next_poll = (self.next_poll + POLL_NS).max(sma_os::now_ns());
@@ -354,7 +238,7 @@ impl<T: Transport> Stage<T> for LoggerStage<T> {
         if got > 0 {
             let _ = self.progress_out.send(&self.progress);
         }
-        t.stats.gaps = self.acc.iter().map(|a| a.gaps).sum();
+        t.stats.gaps = self.tap.gaps();
         t.health(sma_os::now_ns(), 0);
         Ok(Turn::Go)
     }
@@ -363,11 +247,8 @@ impl<T: Transport> Stage<T> for LoggerStage<T> {
         // the last samples of the run
         std::thread::sleep(Duration::from_millis(50));
         stats.ticks += self.drain()?;
-        stats.gaps = self.acc.iter().map(|a| a.gaps).sum();
-        let mut acc = self.acc.clone();
-        for (svc, c) in self.health_services.iter().zip(&self.h_acc) {
-            acc.push(Account { service: svc.clone(), samples: *c, gaps: 0, last: vec![] });
-        }
+        stats.gaps = self.tap.gaps();
+        let acc = self.tap.accounts();
         // the rest goes to the writer, which then sees its input close
         let drops = self.handoff.take().map(Handoff::finish).unwrap_or(0);
         let (mut recorded, mut segments) = (0, 0u32);

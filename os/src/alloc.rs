@@ -18,7 +18,9 @@
 //!
 //! A helper thread that does I/O off the tick path (ctrl-proc's model saver) calls
 //! [`exempt_this_thread`]: its allocations go to the system allocator uncounted, so the
-//! counts stay those of the tick loop's thread.
+//! counts stay those of the tick loop's thread. A process whose libraries start threads it
+//! cannot reach (bridge-proc's network engines) calls [`count_only_this_thread`] from its
+//! loop's thread instead: every other thread is then exempt.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::UnsafeCell;
@@ -44,9 +46,12 @@ static ARMED: AtomicBool = AtomicBool::new(false);
 static SYS: AtomicU64 = AtomicU64::new(0);
 static POOLED: AtomicU64 = AtomicU64::new(0);
 
+static ONLY_MARKED: AtomicBool = AtomicBool::new(false);
+
 thread_local! {
     // const-initialised, no destructor: safe to read from inside the allocator
     static EXEMPT: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    static MARKED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
 
 /// Take this thread's allocations out of the counts and the pool (helper threads only).
@@ -54,9 +59,16 @@ pub fn exempt_this_thread() {
     EXEMPT.with(|e| e.set(true));
 }
 
+/// Count (and serve from the pool) this thread's allocations only: every other thread of
+/// the process, started before or after, is exempt.
+pub fn count_only_this_thread() {
+    MARKED.with(|m| m.set(true));
+    ONLY_MARKED.store(true, Ordering::Relaxed);
+}
+
 #[inline]
 fn exempt() -> bool {
-    EXEMPT.try_with(|e| e.get()).unwrap_or(false)
+    EXEMPT.try_with(|e| e.get()).unwrap_or(false) || (ONLY_MARKED.load(Ordering::Relaxed) && !MARKED.try_with(|m| m.get()).unwrap_or(false))
 }
 
 fn base() -> usize {

@@ -71,6 +71,8 @@ pub struct Handoff {
     /// Lockstep: wait for the writer instead of dropping (there is no deadline to protect).
     wait: bool,
     drops: u64,
+    /// A batch holding samples is handed over once it is this old (ns).
+    age_ns: u64,
 }
 
 /// The writer's ends of the hand-off: full batches in, empty batches back.
@@ -92,7 +94,16 @@ impl Handoff {
         for _ in 1..n {
             free_tx.send(batch()).expect("the pool's channel holds every batch");
         }
-        let h = Handoff { enabled: buffer_mb.is_some(), cur: batch(), cur_since_ns: 0, full: full_tx, free: free_rx, wait, drops: 0 };
+        let h = Handoff {
+            enabled: buffer_mb.is_some(),
+            cur: batch(),
+            cur_since_ns: 0,
+            full: full_tx,
+            free: free_rx,
+            wait,
+            drops: 0,
+            age_ns: BATCH_AGE_NS,
+        };
         (h, (full_rx, free_tx))
     }
 
@@ -117,13 +128,24 @@ impl Handoff {
         self.cur.extend_from_slice(crate::as_bytes(v));
     }
 
+    /// Hand batches over once they are `ns` old instead of [`BATCH_AGE_NS`] (a live view
+    /// wants its samples sooner than a file does).
+    pub fn set_age_ns(&mut self, ns: u64) {
+        self.age_ns = ns;
+    }
+
+    /// Samples dropped so far because the consumer was too far behind.
+    pub fn drops(&self) -> u64 {
+        self.drops
+    }
+
     /// After a poll: hand the batch over once it is half full or old enough.
     pub fn poll_done(&mut self, now_ns: u64) {
         // the batch's age counts from the first poll that found it holding samples
         if self.cur_since_ns == 0 && !self.cur.is_empty() {
             self.cur_since_ns = now_ns;
         }
-        if self.cur.len() >= BATCH_BYTES / 2 || (!self.cur.is_empty() && now_ns >= self.cur_since_ns + BATCH_AGE_NS) {
+        if self.cur.len() >= BATCH_BYTES / 2 || (!self.cur.is_empty() && now_ns >= self.cur_since_ns + self.age_ns) {
             self.hand_over();
         }
     }

@@ -163,6 +163,33 @@ pub struct Overview {
     pub i_cmd: f64,
 }
 
+impl Overview {
+    /// Channel `ch` of controller state `st`, whose ticks are `dt` s apart.
+    pub fn of(st: &CtrlState, ch: usize, dt: f64) -> Overview {
+        Overview {
+            seq: st.seq,
+            t_sample_ns: st.t_sample_ns,
+            t_s: st.seq as f64 * dt,
+            r: st.r[ch],
+            y: st.y[ch],
+            y_hat: st.y_hat[ch],
+            t_hat: st.t_hat[ch],
+            t_r: st.t_r[ch],
+            i_cmd: st.i_cmd[ch],
+        }
+    }
+
+    /// Whether tick `seq` carries an overview when one is taken every `every` ticks.
+    pub fn due(seq: u64, every: u64) -> bool {
+        seq % every == 0
+    }
+
+    /// Ticks between two overview messages at `overview_hz` (None when it is 0: no overview).
+    pub fn every(rate_hz: f64, overview_hz: f64) -> Option<u64> {
+        (overview_hz > 0.0).then(|| (rate_hz / overview_hz).round().max(1.0) as u64)
+    }
+}
+
 impl Schema for Overview {
     const NAME: &'static str = "sma/Overview";
     fn definition() -> String {
@@ -185,10 +212,9 @@ impl OverviewTopics {
     /// Add `/overview/ch00`.. for `n` channels, one message per channel every
     /// `rate_hz / overview_hz` ticks (none when `overview_hz` is 0).
     pub fn new(r: &mut Recorder, n: usize, rate_hz: f64, overview_hz: f64) -> Result<OverviewTopics, RecordError> {
-        if !(overview_hz > 0.0) {
+        let Some(every) = Overview::every(rate_hz, overview_hz) else {
             return Ok(OverviewTopics { channels: Vec::new(), every: u64::MAX, dt: 1.0 / rate_hz });
-        }
-        let every = (rate_hz / overview_hz).round().max(1.0) as u64;
+        };
         let channels = (0..n).map(|c| r.channel::<Overview>(&format!("/overview/ch{c:02}"))).collect::<Result<_, _>>()?;
         Ok(OverviewTopics { channels, every, dt: 1.0 / rate_hz })
     }
@@ -200,22 +226,11 @@ impl OverviewTopics {
 
     /// Write the overview of the channels `st` carries, on every `every`-th tick.
     pub fn write(&self, r: &mut Recorder, st: &CtrlState) -> Result<(), RecordError> {
-        if self.channels.is_empty() || st.seq % self.every != 0 {
+        if self.channels.is_empty() || !Overview::due(st.seq, self.every) {
             return Ok(());
         }
         for ch in st.ch_begin as usize..(st.ch_end as usize).min(self.channels.len()) {
-            let o = Overview {
-                seq: st.seq,
-                t_sample_ns: st.t_sample_ns,
-                t_s: st.seq as f64 * self.dt,
-                r: st.r[ch],
-                y: st.y[ch],
-                y_hat: st.y_hat[ch],
-                t_hat: st.t_hat[ch],
-                t_r: st.t_r[ch],
-                i_cmd: st.i_cmd[ch],
-            };
-            r.write(self.channels[ch], st.seq as u32, st.t_sample_ns, &o)?;
+            r.write(self.channels[ch], st.seq as u32, st.t_sample_ns, &Overview::of(st, ch, self.dt))?;
         }
         Ok(())
     }

@@ -48,6 +48,10 @@ pub struct CommonArgs {
     /// (`smactl bench --interleave` runs two chains half a period apart).
     #[arg(long, default_value_t = 0, hide = true)]
     pub tick_phase_ns: u64,
+    /// Serve the run live (bridge-proc: the Foxglove view and Zenoh, set up by `[live]`):
+    /// sets pipeline.bridge, so `smactl up` starts bridge-proc and daq-proc waits for it.
+    #[arg(long)]
+    pub live: bool,
     /// An experiment run (`smactl calibrate` and `smactl tune` on a backend other than the
     /// in-process simulation): one controller over every channel, which is smactl, and no
     /// logger-proc.
@@ -129,12 +133,16 @@ impl CommonArgs {
             cfg.run.duration_s = 1e12;
         }
         if self.no_rt {
-            for r in [&mut cfg.rt.daq, &mut cfg.rt.ctrl, &mut cfg.rt.supply, &mut cfg.rt.logger] {
+            for r in [&mut cfg.rt.daq, &mut cfg.rt.ctrl, &mut cfg.rt.supply, &mut cfg.rt.logger, &mut cfg.rt.bridge] {
                 r.enabled = false;
             }
         }
+        if self.live {
+            cfg.pipeline.bridge = true;
+        }
         if self.experiment {
             cfg.pipeline.logger = false;
+            cfg.pipeline.bridge = false;
             cfg.pipeline.ctrl_instances.clear();
             cfg.rt.ctrl_instance_cpus.clear();
         }
@@ -180,6 +188,9 @@ impl CommonArgs {
         }
         if self.transport != TransportKind::Iox {
             v.extend(["--transport".to_string(), self.transport.name().to_string()]);
+        }
+        if self.live {
+            v.push("--live".to_string());
         }
         if self.experiment {
             v.push("--experiment".to_string());

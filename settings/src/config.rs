@@ -74,6 +74,10 @@ pub struct PipelineConfig {
     pub lockstep_timeout_s: f64,
     /// Whether logger-proc is part of the run (daq-proc waits for it before the first tick).
     pub logger: bool,
+    /// Whether bridge-proc (the live view, `[live]`) is part of the run: `smactl up` starts
+    /// it and daq-proc waits for its subscription before the first tick, so a live view
+    /// sees the run from its start (`smactl up --live` turns it on).
+    pub bridge: bool,
     /// How often ctrl-proc checkpoints its adapted KP models when run with `--save-models`
     /// (s); 0: only at a clean stop.
     pub model_save_s: f64,
@@ -88,6 +92,7 @@ impl Default for PipelineConfig {
             peer_timeout_s: 10.0,
             lockstep_timeout_s: 2.0,
             logger: true,
+            bridge: false,
             model_save_s: 10.0,
         }
     }
@@ -111,6 +116,8 @@ pub struct RtSection {
     pub supply: sma_os::rt::RtConfig,
     /// logger-proc (normally off: the logger must never compete with the loop).
     pub logger: sma_os::rt::RtConfig,
+    /// bridge-proc: never SCHED_FIFO (priority 0); `cpus` gives it cores of its own.
+    pub bridge: sma_os::rt::RtConfig,
     /// CPUs of each ctrl-proc instance, in `pipeline.ctrl_instances` order, in place of
     /// `rt.ctrl.cpus` (e.g. `[[1], [0]]` spreads two instances over two cores); empty: every
     /// instance uses `rt.ctrl.cpus`.
@@ -131,7 +138,15 @@ impl RtSection {
 impl Default for RtSection {
     fn default() -> Self {
         let at = |priority| sma_os::rt::RtConfig { priority, ..sma_os::rt::RtConfig::default() };
-        RtSection { daq: at(78), ctrl: at(79), supply: at(80), logger: sma_os::rt::RtConfig::default(), ctrl_instance_cpus: Vec::new() }
+        let bridge = sma_os::rt::RtConfig { priority: 0, cpus: Vec::new(), mlockall: false, ..sma_os::rt::RtConfig::default() };
+        RtSection {
+            daq: at(78),
+            ctrl: at(79),
+            supply: at(80),
+            logger: sma_os::rt::RtConfig::default(),
+            bridge,
+            ctrl_instance_cpus: Vec::new(),
+        }
     }
 }
 
@@ -155,6 +170,8 @@ pub struct Config {
     pub pipeline: PipelineConfig,
     /// `[logger]`.
     pub logger: sma_recorder::LoggerConfig,
+    /// `[live]`: bridge-proc's servers (the live view).
+    pub live: sma_live::LiveConfig,
     /// `[safety]`.
     pub safety: sma_safety::SafetyConfig,
     /// `[ipc]`.
@@ -324,6 +341,17 @@ impl Config {
             return Err(err(f, "pipeline.ctrl_instances", format!("channel {ch} has no controller instance")));
         }
         self.logger.validate().map_err(|(k, m)| err(f, format!("logger.{k}"), m))?;
+        self.live.validate().map_err(|(k, m)| err(f, format!("live.{k}"), m))?;
+        if self.live.allow_remote_commands && !self.live_users_file().is_file() {
+            return Err(err(f, "live.users_file", format!("{}: no such file", self.live_users_file().display())));
+        }
+        if self.rt.bridge.priority != 0 {
+            return Err(err(
+                f,
+                "rt.bridge.priority",
+                "bridge-proc never runs under SCHED_FIFO: leave it at 0 (give it cores with rt.bridge.cpus)",
+            ));
+        }
         self.safety.validate().map_err(|(k, m)| err(f, format!("safety.{k}"), m))?;
         if !(pl.model_save_s.is_finite() && pl.model_save_s >= 0.0) {
             return Err(err(f, "pipeline.model_save_s", "must be 0 (only at stop) or a positive number of seconds"));
@@ -334,7 +362,13 @@ impl Config {
         if !(pl.peer_timeout_s > 0.0) || !(pl.lockstep_timeout_s > 0.0) {
             return Err(err(f, "pipeline.peer_timeout_s", "timeouts must be positive"));
         }
-        for (n, rt) in [("daq", &self.rt.daq), ("ctrl", &self.rt.ctrl), ("supply", &self.rt.supply), ("logger", &self.rt.logger)] {
+        for (n, rt) in [
+            ("daq", &self.rt.daq),
+            ("ctrl", &self.rt.ctrl),
+            ("supply", &self.rt.supply),
+            ("logger", &self.rt.logger),
+            ("bridge", &self.rt.bridge),
+        ] {
             if rt.priority > 99 {
                 return Err(err(f, format!("rt.{n}.priority"), "SCHED_FIFO priorities are 1..99"));
             }
@@ -400,6 +434,11 @@ impl Config {
             t_max_c: self.safety.t_wire_max_c,
             reset_below_c: self.safety.t_wire_max_c - self.safety.reset_margin_c,
         })
+    }
+
+    /// `live.users_file`, resolved against the config file's directory.
+    pub fn live_users_file(&self) -> PathBuf {
+        self.base_dir.join(&self.live.users_file)
     }
 
     /// Whether the rig is the simulated one (`hw.backend = "sim"`), which has a hidden

@@ -274,6 +274,8 @@ pub mod role {
     pub const SUPPLY: u32 = 3;
     /// logger-proc.
     pub const LOGGER: u32 = 4;
+    /// bridge-proc.
+    pub const BRIDGE: u32 = 5;
 }
 
 /// Each type's stable name, and an inherent `zeroed()` so callers need not import the trait.

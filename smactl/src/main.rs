@@ -173,7 +173,8 @@ fn run() -> anyhow::Result<()> {
             if let Some(p) = json {
                 std::fs::write(&p, serde_json::to_string_pretty(&st)?).with_context(|| format!("cannot write {}", p.display()))?;
             }
-            let bad: Vec<&str> = st.iter().filter(|p| !p.alive && p.name != "logger").map(|p| p.name.as_str()).collect();
+            let bad: Vec<&str> =
+                st.iter().filter(|p| !p.alive && p.name != "logger" && p.name != "bridge").map(|p| p.name.as_str()).collect();
             if !bad.is_empty() {
                 anyhow::bail!("not heard from: {}", bad.join(", "));
             }

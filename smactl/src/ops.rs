@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 /// What `smactl status` found for one process.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct ProcStatus {
-    /// Health service leaf (daq, supply, ctrl0, ..., logger).
+    /// Health service leaf (daq, supply, ctrl0, ..., logger, bridge).
     pub name: String,
     /// Heard from within the window.
     pub alive: bool,
@@ -41,6 +41,9 @@ pub fn status(cfg: &Config, window: Duration) -> anyhow::Result<Vec<ProcStatus>>
     let mut leaves = vec!["daq".to_string(), "supply".to_string()];
     leaves.extend((0..cfg.ctrl_ranges().len()).map(|i| format!("ctrl{i}")));
     leaves.push("logger".into());
+    if cfg.pipeline.bridge {
+        leaves.push("bridge".into());
+    }
     let ins: Vec<In<Health>> = leaves
         .iter()
         .map(|l| In::<Health>::open(&node, &cfg.ipc.service(&format!("{}/{l}", names::HEALTH)), 1))

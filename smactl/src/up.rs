@@ -177,7 +177,11 @@ pub fn up_with(
     record: Option<&Path>,
     mut hooks: Hooks<'_>,
 ) -> anyhow::Result<UpReport> {
-    let bins = find_bins(&["daq-proc", "ctrl-proc", "supply-proc", "logger-proc"])?;
+    let mut need = vec!["daq-proc", "ctrl-proc", "supply-proc", "logger-proc"];
+    if cfg.pipeline.bridge {
+        need.push("bridge-proc");
+    }
+    let bins = find_bins(&need)?;
     sma_os::install_signal_handlers();
     std::fs::create_dir_all(workdir)?;
     let base_args = common.to_args();
@@ -198,6 +202,9 @@ pub fn up_with(
             None => vec![],
         };
         procs.push(spawn("logger", "logger-proc", &extra)?);
+    }
+    if cfg.pipeline.bridge {
+        procs.push(spawn("bridge", "bridge-proc", &[])?);
     }
     let supply_extra: Vec<String> = match dump_commands {
         Some(p) => vec!["--dump-commands".into(), p.display().to_string()],
@@ -233,8 +240,13 @@ pub fn up_with(
                         daq_done |= p.name == "daq";
                     } else if !hooks.may_exit.contains(&p.name) {
                         failures.push((p.name.clone(), describe(&st), tail(&p.log, 5)));
-                        // the logger is not part of the loop: losing it costs the recording, not the run
-                        died |= p.name != "logger";
+                        // the logger and the bridge are not part of the loop: losing one costs
+                        // the recording or the live view, not the run
+                        let watcher = p.name == "logger" || p.name == "bridge";
+                        if watcher {
+                            eprintln!("smactl: {} {}: the run goes on without it (its log: {})", p.name, describe(&st), p.log.display());
+                        }
+                        died |= !watcher;
                     }
                     // else a drill's doing: the run goes on without it
                 }
@@ -372,6 +384,18 @@ pub fn print(report: &UpReport, cfg: &Config) {
         if let Some(r) = lg["record"].as_str() {
             println!("recorded {} messages to {r} ({} dropped for backlog)", lg["recorded_messages"], lg["backlog_drops"]);
         }
+    }
+    if let Some(b) = p.get("bridge").filter(|b| !b.is_null()) {
+        let sv = &b["served"];
+        println!(
+            "live view: {} Foxglove messages to at most {} client(s){}, {} Zenoh samples as sma/{}/**; {} samples lost before serving",
+            sv["foxglove_messages"],
+            sv["foxglove_clients_max"],
+            b["foxglove"].as_str().map(|a| format!(" on ws://{a}")).unwrap_or_default(),
+            sv["zenoh_samples"],
+            b["rig"].as_str().unwrap_or("?"),
+            b["stats"]["gaps"]
+        );
     }
     for w in warnings(p, cfg) {
         println!("warning: {w}");
