@@ -108,7 +108,10 @@ impl Process for BridgeProcess {
             Some(fox::Fox::start(&live.foxglove, live.client_backlog, &format!("sma {}", live.rig), &topics)?)
         };
         let zcfg = zen::session_config(&live.zenoh_listen, &live.zenoh_connect, live.scouting)?;
-        let zen = Some(zen::Zen::start(zcfg, &live.rig, &topics)?);
+        let mut meta = sma_tap::run_metadata(cfg);
+        meta.insert("rig".into(), live.rig.clone());
+        let meta = serde_json::to_vec(&meta).map_err(|e| StageError::Stage(format!("metadata: {e}")))?;
+        let zen = Some(zen::Zen::start(zcfg, &live.rig, &topics, meta)?);
         if let Some(f) = &fox {
             eprintln!("bridge-proc: Foxglove live view on ws://{}", f.addr);
         }

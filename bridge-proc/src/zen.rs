@@ -6,7 +6,7 @@
 //! Samples are put with congestion control `Drop`: a slow network or host loses samples
 //! inside Zenoh instead of blocking the serving thread.
 
-use sma_live::{Topic, ENCODING, SCHEMA_ENCODING};
+use sma_live::{SchemaReply, Topic, ENCODING, SCHEMA_ENCODING};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use zenoh::matching::MatchingListener;
@@ -15,30 +15,9 @@ use zenoh::qos::CongestionControl;
 use zenoh::query::Queryable;
 use zenoh::{Session, Wait};
 
-/// The JSON a schema query answers with.
-#[derive(Debug, serde::Serialize, serde::Deserialize)]
-pub struct SchemaReply {
-    /// The topic (`/daq`).
-    pub topic: String,
-    /// Schema name (`sma/DaqFrame`).
-    pub schema_name: String,
-    /// `ros1msg`.
-    pub schema_encoding: String,
-    /// `ros1`.
-    pub message_encoding: String,
-    /// The message definition.
-    pub schema: String,
-}
-
-/// A Zenoh session's settings as JSON5 (what `zenoh::Config` reads).
+/// A Zenoh session's settings (peer mode on the given endpoints).
 pub fn session_config(listen: &[String], connect: &[String], scouting: bool) -> Result<zenoh::Config, String> {
-    let list = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
-    let text = format!(
-        r#"{{ mode: "peer", listen: {{ endpoints: {} }}, connect: {{ endpoints: {} }}, scouting: {{ multicast: {{ enabled: {scouting} }} }} }}"#,
-        list(listen),
-        list(connect)
-    );
-    zenoh::Config::from_json5(&text).map_err(|e| format!("zenoh settings: {e}"))
+    zenoh::Config::from_json5(&sma_live::session_json5(listen, connect, scouting)).map_err(|e| format!("zenoh settings: {e}"))
 }
 
 /// The open session and its publishers, in the catalogue's order.
@@ -48,11 +27,13 @@ pub struct Zen {
     matching: Vec<Arc<AtomicBool>>,
     _listeners: Vec<MatchingListener<()>>,
     _schemas: Queryable<()>,
+    _recording: Queryable<()>,
 }
 
 impl Zen {
-    /// Open the session on `cfg`'s endpoints and declare every topic of `rig`.
-    pub fn start(config: zenoh::Config, rig: &str, topics: &[Topic]) -> Result<Zen, String> {
+    /// Open the session on `cfg`'s endpoints and declare every topic of `rig`, its schemas
+    /// and the run's metadata (`metadata`, JSON) as queryables.
+    pub fn start(config: zenoh::Config, rig: &str, topics: &[Topic], metadata: Vec<u8>) -> Result<Zen, String> {
         let session = zenoh::open(config).wait().map_err(|e| format!("live.zenoh_listen: cannot open the Zenoh session: {e}"))?;
         let mut pubs = Vec::with_capacity(topics.len());
         let mut matching = Vec::with_capacity(topics.len());
@@ -100,7 +81,16 @@ impl Zen {
             })
             .wait()
             .map_err(|e| format!("zenoh schema queryable: {e}"))?;
-        Ok(Zen { session, pubs, matching, _listeners: listeners, _schemas: schemas })
+        let rec_key = sma_live::recording_key(rig);
+        let k = rec_key.clone();
+        let recording = session
+            .declare_queryable(&rec_key)
+            .callback(move |q| {
+                let _ = q.reply(k.as_str(), metadata.clone()).wait();
+            })
+            .wait()
+            .map_err(|e| format!("zenoh metadata queryable: {e}"))?;
+        Ok(Zen { session, pubs, matching, _listeners: listeners, _schemas: schemas, _recording: recording })
     }
 
     /// Whether a subscriber anywhere matches topic `i`.
@@ -123,6 +113,7 @@ impl Zen {
     /// Close the session.
     pub fn stop(self) {
         drop(self._schemas);
+        drop(self._recording);
         drop(self._listeners);
         drop(self.pubs);
         let _ = self.session.close().wait();

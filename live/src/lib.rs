@@ -119,6 +119,32 @@ impl LiveConfig {
     }
 }
 
+/// The JSON a schema query (`sma/<rig>/schema/...`) answers with, one reply per topic.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SchemaReply {
+    /// The topic (`/daq`).
+    pub topic: String,
+    /// Schema name (`sma/DaqFrame`).
+    pub schema_name: String,
+    /// `ros1msg`.
+    pub schema_encoding: String,
+    /// `ros1`.
+    pub message_encoding: String,
+    /// The message definition.
+    pub schema: String,
+}
+
+/// A Zenoh peer session's settings as JSON5 (what `zenoh::Config::from_json5` reads):
+/// listening on `listen`, connecting to `connect`, multicast scouting on or off.
+pub fn session_json5(listen: &[String], connect: &[String], scouting: bool) -> String {
+    let list = |v: &[String]| format!("[{}]", v.iter().map(|e| format!("{e:?}")).collect::<Vec<_>>().join(", "));
+    format!(
+        r#"{{ mode: "peer", listen: {{ endpoints: {} }}, connect: {{ endpoints: {} }}, scouting: {{ multicast: {{ enabled: {scouting} }} }} }}"#,
+        list(listen),
+        list(connect)
+    )
+}
+
 /// One served topic: its name and schema.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Topic {
@@ -174,6 +200,11 @@ pub fn schema_key(rig: &str, topic: &str) -> String {
     format!("sma/{rig}/schema/{}", topic.trim_start_matches('/'))
 }
 
+/// Where the run's metadata (the recording's `recording` record, as JSON) is queryable.
+pub fn recording_key(rig: &str) -> String {
+    format!("sma/{rig}/recording")
+}
+
 /// Where commands go: `sma/<rig>/cmd/<what>` (`reference`, `reset`).
 pub fn command_key(rig: &str, what: &str) -> String {
     format!("sma/{rig}/cmd/{what}")
@@ -183,7 +214,7 @@ pub fn command_key(rig: &str, what: &str) -> String {
 pub fn parse_key(key: &str) -> Option<(&str, String)> {
     let rest = key.strip_prefix("sma/")?;
     let (rig, topic) = rest.split_once('/')?;
-    if topic.is_empty() || topic.starts_with("schema/") || topic.starts_with("cmd/") || !rig_name_ok(rig) {
+    if topic.is_empty() || topic == "recording" || topic.starts_with("schema/") || topic.starts_with("cmd/") || !rig_name_ok(rig) {
         return None;
     }
     Some((rig, format!("/{topic}")))
@@ -219,7 +250,7 @@ mod tests {
         assert_eq!(schema_key("rig0", "/daq"), "sma/rig0/schema/daq");
         assert_eq!(parse_key("sma/rig0/overview/ch00"), Some(("rig0", "/overview/ch00".to_string())));
         assert_eq!(parse_key("sma/tunnel-2/health/ctrl1"), Some(("tunnel-2", "/health/ctrl1".to_string())));
-        for not_data in ["sma/rig0/schema/daq", "sma/rig0/cmd/reset", "other/rig0/daq", "sma/rig0", "sma/r*g/daq"] {
+        for not_data in ["sma/rig0/schema/daq", "sma/rig0/cmd/reset", "sma/rig0/recording", "other/rig0/daq", "sma/rig0", "sma/r*g/daq"] {
             assert_eq!(parse_key(not_data), None, "{not_data}");
         }
     }

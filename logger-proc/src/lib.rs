@@ -91,23 +91,6 @@ fn writable_dir(p: &std::path::Path) -> Result<(), StageError> {
     Ok(())
 }
 
-/// The recording's metadata: the config, software, host, and both clocks at the start (log
-/// times are CLOCK_MONOTONIC; recovery relates them to the file's mtime).
-fn metadata(cfg: &Config) -> BTreeMap<String, String> {
-    let mut meta = BTreeMap::new();
-    meta.insert("config_toml".to_string(), cfg.to_toml());
-    meta.insert("config_source".to_string(), cfg.source.clone());
-    meta.insert("software".to_string(), format!("sma-control {}", env!("CARGO_PKG_VERSION")));
-    meta.insert("host".to_string(), nix::unistd::gethostname().map(|h| h.to_string_lossy().into_owned()).unwrap_or_default());
-    meta.insert("channels".to_string(), cfg.run.channels.to_string());
-    meta.insert("rate_hz".to_string(), cfg.run.rate_hz.to_string());
-    meta.insert("clock".to_string(), format!("{:?}", cfg.run.clock).to_lowercase());
-    meta.insert("monotonic_ns_at_start".to_string(), sma_os::now_ns().to_string());
-    let unix = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
-    meta.insert("unix_ns_at_start".to_string(), unix.to_string());
-    meta
-}
-
 impl Process for LoggerProcess {
     type Stage<T: Transport> = LoggerStage<T>;
 
@@ -140,7 +123,7 @@ impl Process for LoggerProcess {
                 zstd_level: cfg.logger.zstd_level,
                 sim_truth: sim,
             };
-            (p.clone(), metadata(cfg), tap.health_topics().to_vec(), ws, ends)
+            (p.clone(), sma_tap::run_metadata(cfg), tap.health_topics().to_vec(), ws, ends)
         });
         Ok(LoggerStage {
             lockstep,

@@ -320,8 +320,14 @@ impl Recorder {
 
     /// Add a topic carrying `T`.
     pub fn channel<T: Schema>(&mut self, topic: &str) -> Result<u16, RecordError> {
+        self.raw_channel(topic, T::NAME, &T::definition())
+    }
+
+    /// Add a topic whose ROS 1 schema is `schema_name` with definition `definition` (a
+    /// schema learnt at run time, e.g. from a live bridge).
+    pub fn raw_channel(&mut self, topic: &str, schema_name: &str, definition: &str) -> Result<u16, RecordError> {
         let mc = |source| RecordError::Mcap { path: self.path.clone(), source };
-        let sid = self.w.add_schema(T::NAME, "ros1msg", T::definition().as_bytes()).map_err(mc)?;
+        let sid = self.w.add_schema(schema_name, "ros1msg", definition.as_bytes()).map_err(mc)?;
         let mc = |source| RecordError::Mcap { path: self.path.clone(), source };
         self.w.add_channel(sid, topic, "ros1", &BTreeMap::new()).map_err(mc)
     }

@@ -312,6 +312,30 @@ pub(crate) enum Cmd {
         /// Only these channels' PNGs (comma-separated; metrics always cover every channel).
         #[arg(long, value_delimiter = ',')]
         channels: Option<Vec<usize>>,
+        /// The rig to report on, in a file recorded from several (`smactl record --rig '*'`);
+        /// a file holding one rig needs none.
+        #[arg(long)]
+        rig: Option<String>,
+    },
+    /// Record a running rig from another process or host through its bridge (bridge-proc,
+    /// `smactl up --live`): every topic it serves, into one MCAP file `smactl report` reads.
+    Record {
+        /// The Zenoh endpoint of a rig's bridge (tcp/HOST:7447); repeat for several hosts.
+        #[arg(long, required = true)]
+        zenoh: Vec<String>,
+        /// The rig (`live.rig` in its config), or '*' for every rig reachable (topics are
+        /// then prefixed by the rig: /rig0/ctrl/state).
+        #[arg(long, default_value = "*")]
+        rig: String,
+        /// The MCAP file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Stop after this long (s); without it, at Ctrl-C or SIGTERM.
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Write the report as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
     },
     /// Salvage every complete chunk (and the metadata) of a recording whose writer was
     /// killed, into a new indexed file; says how much was lost.

@@ -154,8 +154,24 @@ fn run() -> anyhow::Result<()> {
                 println!("wrote {}", p.display());
             }
         }
-        Cmd::Report { file, out, channels } => {
-            let m = smactl::report::report(&file, &out, channels.as_deref())?;
+        Cmd::Record { zenoh, rig, out, duration, json } => {
+            let r = smactl::record::record(&zenoh, &rig, &out, duration)?;
+            let total: u64 = r.messages.values().sum();
+            println!(
+                "{}: {total} messages of {} topic(s) from rig(s) {} in {:.1} s; {} dropped (writer behind), {} unreadable",
+                r.file,
+                r.messages.len(),
+                r.rigs.join(", "),
+                r.seconds,
+                r.dropped,
+                r.unreadable
+            );
+            if let Some(p) = json {
+                std::fs::write(&p, serde_json::to_string_pretty(&r)?).with_context(|| format!("cannot write {}", p.display()))?;
+            }
+        }
+        Cmd::Report { file, out, channels, rig } => {
+            let m = smactl::report::report_rig(&file, &out, channels.as_deref(), rig.as_deref())?;
             let worst = m.channels.iter().map(|c| c.rms_error_pct_pp).fold(f64::NAN, f64::max);
             println!(
                 "{}: {} ticks, {} channels; worst RMS error {:.2} % of p-p; wrote plots, metrics.json and plots.json to {}",

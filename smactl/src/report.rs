@@ -86,22 +86,54 @@ fn pairs(x: &[f64], y: &[f64]) -> Vec<(f64, f64)> {
 
 /// Read `file`, write the PNGs, `metrics.json` and `plots.json` into `out`.
 pub fn report(file: &Path, out: &Path, only: Option<&[usize]>) -> anyhow::Result<Metrics> {
+    report_rig(file, out, only, None)
+}
+
+/// The recorded configuration and the topics' prefix of rig `rig` in a recording: a
+/// recording of one rig has its configuration in the `recording` metadata and plain topics;
+/// one made from several (`smactl record --rig '*'`) has `recording/<rig>` and topics
+/// under `/<rig>`.
+fn recorded_config(bytes: &[u8], file: &Path, rig: Option<&str>) -> anyhow::Result<(String, String)> {
+    let mut single = None;
+    let mut rigs: std::collections::BTreeMap<String, String> = Default::default();
+    for rec in mcap::read::LinearReader::new(bytes).map_err(|e| anyhow::anyhow!("{}: not an MCAP file: {e}", file.display()))? {
+        if let Ok(mcap::records::Record::Metadata(md)) = rec {
+            if let Some(cfg) = md.metadata.get("config_toml") {
+                if md.name == "recording" {
+                    single = Some(cfg.clone());
+                } else if let Some(r) = md.name.strip_prefix("recording/") {
+                    rigs.insert(r.to_string(), cfg.clone());
+                }
+            }
+        }
+    }
+    let names = || rigs.keys().cloned().collect::<Vec<_>>().join(", ");
+    match (rig, single) {
+        (Some(r), _) if rigs.contains_key(r) => Ok((rigs[r].clone(), format!("/{r}"))),
+        (Some(r), Some(c)) if rigs.is_empty() => {
+            let _ = r; // a one-rig file: its rig's name is not in its topics
+            Ok((c, String::new()))
+        }
+        (Some(r), _) => anyhow::bail!("{}: no rig `{r}` in this recording (it holds: {})", file.display(), names()),
+        (None, Some(c)) => Ok((c, String::new())),
+        (None, None) if rigs.len() == 1 => {
+            let (r, c) = rigs.into_iter().next().expect("one rig");
+            Ok((c, format!("/{r}")))
+        }
+        (None, None) if rigs.len() > 1 => anyhow::bail!("{}: holds rigs {}: pick one with --rig", file.display(), names()),
+        (None, None) => anyhow::bail!("{}: no recorded configuration (not a recording of this software?)", file.display()),
+    }
+}
+
+/// [`report`] of rig `rig` of a recording made from several (None: the only one).
+pub fn report_rig(file: &Path, out: &Path, only: Option<&[usize]>, rig: Option<&str>) -> anyhow::Result<Metrics> {
     let all = std::fs::read(file).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
     let bytes = sma_recorder::safe_prefix(&all);
     if bytes.len() < all.len() {
         anyhow::bail!("{}: damaged after byte {} of {}: run `smactl recover` first", file.display(), bytes.len(), all.len());
     }
-    // the recorded configuration
-    let mut cfg_text = None;
-    for rec in mcap::read::LinearReader::new(bytes).map_err(|e| anyhow::anyhow!("{}: not an MCAP file: {e}", file.display()))? {
-        if let Ok(mcap::records::Record::Metadata(md)) = rec {
-            if md.name == "recording" {
-                cfg_text = md.metadata.get("config_toml").cloned();
-            }
-        }
-    }
-    let cfg_text =
-        cfg_text.ok_or_else(|| anyhow::anyhow!("{}: no recorded configuration (not a recording of this software?)", file.display()))?;
+    let (cfg_text, prefix) = recorded_config(bytes, file, rig)?;
+    let (t_state, t_supply) = (format!("{prefix}/ctrl/state"), format!("{prefix}/supply/state"));
     let cfg = Config::parse(&cfg_text, &format!("{} (recorded config)", file.display()), Path::new("."))?;
     let n = cfg.run.channels;
     let reference = cfg.reference()?;
@@ -113,7 +145,7 @@ pub fn report(file: &Path, out: &Path, only: Option<&[usize]>) -> anyhow::Result
         .map(|(s, st)| {
             s.channels
                 .iter()
-                .filter(|(_, c)| c.topic == "/ctrl/state")
+                .filter(|(_, c)| c.topic == t_state)
                 .map(|(id, _)| st.channel_message_counts.get(id).copied().unwrap_or(0))
                 .sum()
         })
@@ -149,8 +181,9 @@ pub fn report(file: &Path, out: &Path, only: Option<&[usize]>) -> anyhow::Result
     };
     for m in mcap::MessageStream::new(bytes)? {
         let m = m.map_err(|e| anyhow::anyhow!("{}: {e} (try smactl recover)", file.display()))?;
-        match m.channel.topic.as_str() {
-            "/ctrl/state" => {
+        let topic = m.channel.topic.as_str();
+        match () {
+            _ if topic == t_state => {
                 decode(&m.data, std::mem::size_of::<CtrlState>(), "/ctrl/state")?;
                 // SAFETY: CtrlState is a padding-free repr(C) struct of integers and floats (every
                 // bit pattern valid); the length was checked; read_unaligned handles any offset.
@@ -177,7 +210,7 @@ pub fn report(file: &Path, out: &Path, only: Option<&[usize]>) -> anyhow::Result
                     }
                 }
             }
-            "/supply/state" => {
+            _ if topic == t_supply => {
                 decode(&m.data, std::mem::size_of::<SupplyState>(), "/supply/state")?;
                 // SAFETY: as above, for SupplyState.
                 let sp: SupplyState = unsafe { std::ptr::read_unaligned(m.data.as_ptr() as *const SupplyState) };

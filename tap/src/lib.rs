@@ -13,6 +13,7 @@ use sma_ipc::{IpcError, Subscriber, Transport};
 use sma_recorder::batch::{Handoff, Kind};
 use sma_settings::Config;
 use sma_wire::{names, CtrlState, DaqFrame, Health, SimDac, SimTruth, SupplyCmd, SupplyState};
+use std::collections::BTreeMap;
 
 /// Sample and gap counts of one service, per publishing instance.
 #[derive(Debug, Clone, Serialize)]
@@ -218,4 +219,22 @@ impl<T: Transport> Tap<T> {
         }
         Ok(got)
     }
+}
+
+/// A run's metadata, as a recording's `recording` record holds it: the config, software,
+/// host, and both clocks at the start (log times are CLOCK_MONOTONIC; recovery relates them
+/// to the file's mtime).
+pub fn run_metadata(cfg: &Config) -> BTreeMap<String, String> {
+    let mut meta = BTreeMap::new();
+    meta.insert("config_toml".to_string(), cfg.to_toml());
+    meta.insert("config_source".to_string(), cfg.source.clone());
+    meta.insert("software".to_string(), format!("sma-control {}", env!("CARGO_PKG_VERSION")));
+    meta.insert("host".to_string(), nix::unistd::gethostname().map(|h| h.to_string_lossy().into_owned()).unwrap_or_default());
+    meta.insert("channels".to_string(), cfg.run.channels.to_string());
+    meta.insert("rate_hz".to_string(), cfg.run.rate_hz.to_string());
+    meta.insert("clock".to_string(), format!("{:?}", cfg.run.clock).to_lowercase());
+    meta.insert("monotonic_ns_at_start".to_string(), sma_os::now_ns().to_string());
+    let unix = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+    meta.insert("unix_ns_at_start".to_string(), unix.to_string());
+    meta
 }

@@ -18,12 +18,26 @@ static BUILD: Once = Once::new();
 pub fn bin(name: &str) -> PathBuf {
     BUILD.call_once(|| {
         let dir = bin_dir();
-        let names = ["smactl", "daq-proc", "ctrl-proc", "supply-proc", "logger-proc"];
+        let names = ["smactl", "daq-proc", "ctrl-proc", "supply-proc", "logger-proc", "bridge-proc"];
         if names.iter().any(|n| !dir.join(n).exists()) {
             let release = dir.ends_with("release");
             let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
             let mut c = Command::new(cargo);
-            c.args(["build", "-p", "smactl", "-p", "daq-proc", "-p", "ctrl-proc", "-p", "supply-proc", "-p", "logger-proc"]);
+            c.args([
+                "build",
+                "-p",
+                "smactl",
+                "-p",
+                "daq-proc",
+                "-p",
+                "ctrl-proc",
+                "-p",
+                "supply-proc",
+                "-p",
+                "logger-proc",
+                "-p",
+                "bridge-proc",
+            ]);
             if release {
                 c.arg("--release");
             }

@@ -1,0 +1,208 @@
+//! `smactl record --zenoh ENDPOINT --out FILE.mcap`: record one rig, or every rig, from
+//! another host through the rigs' bridges (bridge-proc's Zenoh side).
+//!
+//! The recorder asks each rig for its schemas (`sma/<rig>/schema/**`) and its run's
+//! metadata (`sma/<rig>/recording`), subscribes to `sma/<rig>/**`, and writes every sample
+//! with the sequence and log time its header carries, so the file reads like logger-proc's:
+//! one rig's topics as they are (`/ctrl/state`), several rigs' prefixed by the rig
+//! (`/rig0/ctrl/state`, each rig's metadata as `recording/<rig>`). `smactl report` reads
+//! both (`--rig` picks a rig of a file holding several).
+
+use sma_live::SchemaReply;
+use sma_recorder::Recorder;
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, TrySendError};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+/// What a recording from Zenoh wrote.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RecordReport {
+    /// The file.
+    pub file: String,
+    /// Rigs recorded.
+    pub rigs: Vec<String>,
+    /// Messages written, by (prefixed) topic.
+    pub messages: BTreeMap<String, u64>,
+    /// Samples dropped because the writer fell behind (bounded queue full).
+    pub dropped: u64,
+    /// Samples without a valid header, or of a topic no schema was had for.
+    pub unreadable: u64,
+    /// Seconds recorded.
+    pub seconds: f64,
+}
+
+/// One sample on its way to the writer.
+struct Got {
+    key: String,
+    payload: Vec<u8>,
+    header: Option<Vec<u8>>,
+}
+
+/// What every rig answered: its schemas by topic and its metadata.
+#[derive(Default)]
+struct Rig {
+    schemas: HashMap<String, SchemaReply>,
+    metadata: Option<BTreeMap<String, String>>,
+}
+
+fn ask_rigs(session: &zenoh::Session, rig: &str, timeout: Duration, rigs: &mut BTreeMap<String, Rig>) -> anyhow::Result<()> {
+    let replies =
+        session.get(format!("sma/{rig}/schema/**")).timeout(timeout).wait().map_err(|e| anyhow::anyhow!("zenoh schema query: {e}"))?;
+    while let Ok(r) = replies.recv() {
+        let Ok(sample) = r.result() else { continue };
+        let key = sample.key_expr().as_str().to_string();
+        let Some(name) = key.strip_prefix("sma/").and_then(|k| k.split('/').next()) else { continue };
+        if let Ok(s) = serde_json::from_slice::<SchemaReply>(&sample.payload().to_bytes()) {
+            rigs.entry(name.to_string()).or_default().schemas.insert(s.topic.clone(), s);
+        }
+    }
+    let replies =
+        session.get(format!("sma/{rig}/recording")).timeout(timeout).wait().map_err(|e| anyhow::anyhow!("zenoh metadata query: {e}"))?;
+    while let Ok(r) = replies.recv() {
+        let Ok(sample) = r.result() else { continue };
+        let key = sample.key_expr().as_str().to_string();
+        let Some(name) = key.strip_prefix("sma/").and_then(|k| k.split('/').next()) else { continue };
+        if let Ok(m) = serde_json::from_slice::<BTreeMap<String, String>>(&sample.payload().to_bytes()) {
+            rigs.entry(name.to_string()).or_default().metadata = Some(m);
+        }
+    }
+    Ok(())
+}
+
+/// Record from `endpoints` into `out`: rig `rig` (`*`: every rig), for `duration` (None:
+/// until SIGINT or SIGTERM).
+pub fn record(endpoints: &[String], rig: &str, out: &Path, duration: Option<f64>) -> anyhow::Result<RecordReport> {
+    if rig != "*" && !sma_live::rig_name_ok(rig) {
+        anyhow::bail!("--rig `{rig}`: a rig name (letters, digits, - and _) or '*' for every rig");
+    }
+    if endpoints.is_empty() {
+        anyhow::bail!("--zenoh: give the endpoint of a rig's bridge (tcp/HOST:7447)");
+    }
+    let cfg = zenoh::Config::from_json5(&sma_live::session_json5(&[], endpoints, false))
+        .map_err(|e| anyhow::anyhow!("--zenoh {}: {e}", endpoints.join(", ")))?;
+    let session = zenoh::open(cfg).wait().map_err(|e| anyhow::anyhow!("cannot open a Zenoh session to {}: {e}", endpoints.join(", ")))?;
+    sma_os::install_signal_handlers();
+    // the rigs: asked until one answers (a bridge may still be starting)
+    let mut rigs: BTreeMap<String, Rig> = BTreeMap::new();
+    let give_up = Instant::now() + Duration::from_secs(15);
+    while rigs.values().all(|r| r.schemas.is_empty()) {
+        ask_rigs(&session, rig, Duration::from_secs(2), &mut rigs)?;
+        if rigs.values().all(|r| r.schemas.is_empty()) {
+            if Instant::now() >= give_up || sma_os::stop_requested() {
+                anyhow::bail!(
+                    "no rig {} answered at {} within 15 s (is bridge-proc running: smactl up --live?)",
+                    if rig == "*" { "at all".into() } else { format!("`{rig}`") },
+                    endpoints.join(", ")
+                );
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+    let prefixed = rig == "*";
+    // the samples: a bounded queue between Zenoh's threads and the writer
+    let (tx, rx) = sync_channel::<Got>(1 << 16);
+    let dropped = Arc::new(AtomicU64::new(0));
+    let d = dropped.clone();
+    let sub = session
+        .declare_subscriber(format!("sma/{rig}/**"))
+        .callback(move |s| {
+            let g = Got {
+                key: s.key_expr().as_str().to_string(),
+                payload: s.payload().to_bytes().into_owned(),
+                header: s.attachment().map(|a| a.to_bytes().into_owned()),
+            };
+            if let Err(TrySendError::Full(_)) = tx.try_send(g) {
+                d.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("zenoh subscriber: {e}"))?;
+    let mut meta = if prefixed {
+        let mut m = BTreeMap::new();
+        m.insert("software".to_string(), format!("sma-control {}", env!("CARGO_PKG_VERSION")));
+        m.insert("source".to_string(), format!("zenoh {}", endpoints.join(", ")));
+        m
+    } else {
+        rigs.get(rig).and_then(|r| r.metadata.clone()).unwrap_or_default()
+    };
+    meta.insert("recorded_from".to_string(), format!("zenoh {}", endpoints.join(", ")));
+    let mut rec = Recorder::create(out, meta).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let started = Instant::now();
+    let r = write_loop(&rx, &session, rig, prefixed, &mut rigs, &mut rec, started, duration);
+    drop(sub);
+    let _ = session.close().wait();
+    let (messages, unreadable) = r?;
+    rec.finish().map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(RecordReport {
+        file: out.display().to_string(),
+        rigs: rigs.iter().filter(|(_, r)| !r.schemas.is_empty()).map(|(n, _)| n.clone()).collect(),
+        messages,
+        dropped: dropped.load(Ordering::Relaxed),
+        unreadable,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn write_loop(
+    rx: &Receiver<Got>,
+    session: &zenoh::Session,
+    rig: &str,
+    prefixed: bool,
+    rigs: &mut BTreeMap<String, Rig>,
+    rec: &mut Recorder,
+    started: Instant,
+    duration: Option<f64>,
+) -> anyhow::Result<(BTreeMap<String, u64>, u64)> {
+    let mut channels: HashMap<String, u16> = HashMap::new();
+    let mut counts: BTreeMap<String, u64> = BTreeMap::new();
+    let mut with_meta: Vec<String> = Vec::new();
+    let mut unreadable = 0u64;
+    let mut last_ask = Instant::now();
+    loop {
+        if sma_os::stop_requested() || duration.is_some_and(|d| started.elapsed().as_secs_f64() >= d) {
+            break;
+        }
+        let Ok(g) = rx.recv_timeout(Duration::from_millis(100)) else {
+            rec.maybe_sync().map_err(|e| anyhow::anyhow!("{e}"))?;
+            continue;
+        };
+        let Some((name, topic)) = sma_live::parse_key(&g.key) else { continue };
+        let Some((seq, log_time)) = g.header.as_deref().and_then(sma_live::parse_header) else {
+            unreadable += 1;
+            continue;
+        };
+        let file_topic = if prefixed { format!("/{name}{topic}") } else { topic.clone() };
+        let id = match channels.get(&file_topic) {
+            Some(id) => *id,
+            None => {
+                // a rig that came up after the start: ask it (at most twice a second)
+                if !rigs.get(name).is_some_and(|r| r.schemas.contains_key(&topic)) && last_ask.elapsed() > Duration::from_millis(500) {
+                    last_ask = Instant::now();
+                    ask_rigs(session, rig, Duration::from_secs(1), rigs)?;
+                }
+                let Some(s) = rigs.get(name).and_then(|r| r.schemas.get(&topic)) else {
+                    unreadable += 1;
+                    continue;
+                };
+                if prefixed && !with_meta.iter().any(|n| n == name) {
+                    if let Some(m) = rigs.get(name).and_then(|r| r.metadata.clone()) {
+                        rec.metadata(&format!("recording/{name}"), m).map_err(|e| anyhow::anyhow!("{e}"))?;
+                    }
+                    with_meta.push(name.to_string());
+                }
+                let id = rec.raw_channel(&file_topic, &s.schema_name, &s.schema).map_err(|e| anyhow::anyhow!("{e}"))?;
+                channels.insert(file_topic.clone(), id);
+                id
+            }
+        };
+        rec.write_bytes(id, seq, log_time, &g.payload).map_err(|e| anyhow::anyhow!("{e}"))?;
+        *counts.entry(file_topic).or_default() += 1;
+        rec.maybe_sync().map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    Ok((counts, unreadable))
+}

@@ -1,0 +1,262 @@
+//! The live view, watched the way a lab would: `smactl up --clock realtime --live` with an
+//! independent Foxglove-protocol client (Python `websockets`), an independent Zenoh client
+//! (Python `eclipse-zenoh`) and `smactl record --zenoh` from other processes, each compared
+//! with the run's own recording; two rigs recorded into one file; and a bridge killed with
+//! SIGKILL while its rig runs.
+
+use serde_json::Value;
+use sma_tests::{bin, Isolated};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// The independent clients (PyPI is one of the reachable registries).
+fn ensure_clients() {
+    let ok = Command::new("python3").args(["-c", "import websockets, zenoh"]).status().map(|s| s.success()).unwrap_or(false);
+    if !ok {
+        let st = Command::new("python3")
+            .args(["-m", "pip", "install", "-q", "websockets", "eclipse-zenoh==1.10.2"])
+            .status()
+            .expect("python3 -m pip");
+        assert!(st.success(), "could not install the independent clients (pip install websockets eclipse-zenoh)");
+    }
+}
+
+fn script(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("live").join(name)
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// config/fig11.toml with a `[live]` section on ports of its own.
+fn config(dir: &Path, name: &str, rig: &str) -> (PathBuf, u16, u16) {
+    let (fox, zen) = (free_port(), free_port());
+    let base = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/fig11.toml")).unwrap();
+    let p = dir.join(format!("{name}.toml"));
+    std::fs::write(
+        &p,
+        format!("{base}\n[live]\nrig = \"{rig}\"\nfoxglove = \"127.0.0.1:{fox}\"\nzenoh_listen = [\"tcp/127.0.0.1:{zen}\"]\n"),
+    )
+    .unwrap();
+    (p, fox, zen)
+}
+
+fn up(cfg: &Path, iso: &Isolated, duration: f64, dir: &Path, tag: &str) -> (Child, PathBuf, PathBuf) {
+    let rec = dir.join(format!("{tag}.mcap"));
+    let json = dir.join(format!("{tag}-up.json"));
+    let child = Command::new(bin("smactl"))
+        .args(["up", "--clock", "realtime", "--live", "--duration", &duration.to_string(), "--config"])
+        .arg(cfg)
+        .arg("--record")
+        .arg(&rec)
+        .arg("--json")
+        .arg(&json)
+        .arg("--workdir")
+        .arg(dir.join(format!("{tag}-work")))
+        .args(iso.args())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    (child, rec, json)
+}
+
+fn finish(child: Child, json: &Path) -> Value {
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap()
+}
+
+/// A run in which a process failed: smactl up says so in its status, and its summary
+/// still has every other process's figures.
+fn finish_failed(child: Child, json: &Path) -> Value {
+    let out = child.wait_with_output().unwrap();
+    assert!(!out.status.success(), "a failed process should fail the run's status: {}", String::from_utf8_lossy(&out.stdout));
+    serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap()
+}
+
+fn python(args: &[&str]) -> Child {
+    Command::new("python3").args(args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()
+}
+
+fn json_of(c: Child, what: &str) -> Value {
+    let out = c.wait_with_output().unwrap();
+    assert!(out.status.success(), "{what}: {}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{what}: {e}: {}", String::from_utf8_lossy(&out.stdout)))
+}
+
+/// A recording's messages on `topic`, by sequence: their payload bytes.
+fn recorded(file: &Path, topic: &str) -> HashMap<u32, Vec<u8>> {
+    let bytes = std::fs::read(file).unwrap();
+    let mut m = HashMap::new();
+    for msg in mcap::MessageStream::new(&bytes).unwrap() {
+        let msg = msg.unwrap();
+        if msg.channel.topic == topic {
+            m.insert(msg.sequence, msg.data.to_vec());
+        }
+    }
+    m
+}
+
+fn unhex(s: &str) -> Vec<u8> {
+    (0..s.len()).step_by(2).map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap()).collect()
+}
+
+/// An overview message's fields (seq, t_sample_ns, then t_s, r, y, y_hat, t_hat, t_r, i_cmd).
+fn fields(b: &[u8]) -> (u64, u64, [f64; 7]) {
+    let u = |i: usize| u64::from_le_bytes(b[i..i + 8].try_into().unwrap());
+    let mut f = [0.0; 7];
+    for (k, x) in f.iter_mut().enumerate() {
+        *x = f64::from_le_bytes(b[16 + 8 * k..24 + 8 * k].try_into().unwrap());
+    }
+    (u(0), u(8), f)
+}
+
+#[test]
+fn foxglove_and_zenoh_clients_see_the_run_as_its_recording_holds_it() {
+    let _serial = sma_tests::serial();
+    ensure_clients();
+    let iso = Isolated::new("live");
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, fox, zen) = config(dir.path(), "live", "rig0");
+    // fig11 runs at 100 Hz with the overview at 20 Hz (logger.overview_hz): every 5th tick
+    let (child, rec, json) = up(&cfg, &iso, 72.0, dir.path(), "run");
+    let endpoint = format!("tcp/127.0.0.1:{zen}");
+    let fx = python(&[
+        script("foxglove_client.py").to_str().unwrap(),
+        &format!("ws://127.0.0.1:{fox}"),
+        "--topic",
+        "/overview/ch00",
+        "--seconds",
+        "5",
+    ]);
+    let zc = python(&[script("zenoh_client.py").to_str().unwrap(), &endpoint, "sma/rig0/overview/ch00", "--seconds", "60"]);
+    let zfile = dir.path().join("remote.mcap");
+    let zrec = Command::new(bin("smactl"))
+        .args(["record", "--zenoh", &endpoint, "--rig", "rig0", "--duration", "10", "--out"])
+        .arg(&zfile)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let f = json_of(fx, "the Foxglove client");
+    let z = json_of(zc, "the Zenoh client");
+    let zr = zrec.wait_with_output().unwrap();
+    assert!(zr.status.success(), "smactl record --zenoh: {}", String::from_utf8_lossy(&zr.stderr));
+    let report = finish(child, &json);
+
+    let overview = recorded(&rec, "/overview/ch00");
+    assert!(overview.len() > 1000, "{} overview messages recorded", overview.len());
+
+    // Foxglove: every topic advertised with the recordings' ros1msg schemas
+    let adv = f["advertised"].as_array().unwrap();
+    for (topic, schema) in [
+        ("/daq", "sma/DaqFrame"),
+        ("/supply/cmd", "sma/SupplyCmd"),
+        ("/ctrl/state", "sma/CtrlState"),
+        ("/supply/state", "sma/SupplyState"),
+        ("/overview/ch00", "sma/Overview"),
+        ("/health/supply", "sma/Health"),
+    ] {
+        let a = adv.iter().find(|a| a["topic"] == topic).unwrap_or_else(|| panic!("{topic} not advertised: {adv:?}"));
+        assert_eq!(a["schemaName"], schema, "{a}");
+        assert_eq!(a["encoding"], "ros1", "{a}");
+        assert_eq!(a["schemaEncoding"], "ros1msg", "{a}");
+    }
+    let ov = adv.iter().find(|a| a["topic"] == "/overview/ch00").unwrap();
+    assert_eq!(ov["schema"].as_str().unwrap(), <sma_recorder::Overview as sma_recorder::Schema>::definition());
+    // at its rate (20 Hz for 5 s), each message decoding to the recorded one's fields
+    let msgs = f["messages"]["/overview/ch00"].as_array().unwrap();
+    assert!((95..=102).contains(&msgs.len()), "{} overview messages in 5 s at 20 Hz", msgs.len());
+    for m in msgs {
+        let live = unhex(m["payload_hex"].as_str().unwrap());
+        let (seq, _, live_f) = fields(&live);
+        let want = overview.get(&(seq as u32)).unwrap_or_else(|| panic!("tick {seq} not in the recording"));
+        assert_eq!(fields(want), (seq, fields(want).1, live_f), "tick {seq}: live and recorded fields differ");
+        assert_eq!(&live, want, "tick {seq}");
+    }
+    let seqs: Vec<u64> = msgs.iter().map(|m| fields(&unhex(m["payload_hex"].as_str().unwrap())).0).collect();
+    assert!(seqs.windows(2).all(|w| w[1] == w[0] + 5), "the live view skipped overview ticks: {seqs:?}");
+
+    // Zenoh: 60 s at 20 Hz with none lost, the payload the recording's message
+    let s = z["samples"].as_array().unwrap();
+    let zseq: Vec<u64> = s.iter().map(|x| x["seq"].as_u64().expect("a header on every sample")).collect();
+    assert!(zseq.len() >= 1199, "{} samples in 60 s at 20 Hz", zseq.len());
+    let lost: Vec<_> = zseq.windows(2).filter(|w| w[1] != w[0] + 5).collect();
+    assert!(lost.is_empty(), "samples lost or repeated between: {lost:?}");
+    for x in s {
+        let want = overview.get(&(x["seq"].as_u64().unwrap() as u32)).expect("recorded");
+        assert_eq!(&unhex(x["payload_hex"].as_str().unwrap()), want);
+    }
+    assert_eq!(z["schema"]["schema_name"], "sma/Overview");
+    assert_eq!(z["schema"]["schema_encoding"], "ros1msg");
+
+    // smactl record --zenoh from another process: a file smactl report reads
+    let zov = recorded(&zfile, "/overview/ch00");
+    assert!((190..=202).contains(&zov.len()), "{} overview messages in 10 s", zov.len());
+    for (seq, b) in &zov {
+        assert_eq!(overview.get(seq), Some(b), "tick {seq}");
+    }
+    let out = Command::new(bin("smactl")).arg("report").arg(&zfile).arg("--out").arg(dir.path().join("rep")).output().unwrap();
+    assert!(out.status.success(), "smactl report of the Zenoh recording: {}", String::from_utf8_lossy(&out.stderr));
+    let m: Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("rep/metrics.json")).unwrap()).unwrap();
+    assert!(m["ticks"].as_u64().unwrap() > 900, "{m}");
+
+    // the bridge never held the loop back, and lost nothing at this rate
+    let b = &report["processes"]["bridge"];
+    assert_eq!(b["stats"]["gaps"].as_u64(), Some(0), "{b}");
+    assert_eq!(b["stats"]["loop_allocs"].as_u64(), Some(0), "{b}");
+    assert!(b["served"]["foxglove_clients_max"].as_u64().unwrap() >= 1, "{b}");
+    assert_eq!(report["processes"]["supply"]["watchdog_trips"].as_u64(), Some(0));
+}
+
+#[test]
+fn two_rigs_go_into_one_file_and_a_killed_bridge_costs_its_rig_nothing() {
+    let _serial = sma_tests::serial();
+    let dir = tempfile::tempdir().unwrap();
+    let (iso_a, iso_b) = (Isolated::new("liveA"), Isolated::new("liveB"));
+    let (cfg_a, _, zen_a) = config(dir.path(), "a", "tank-a");
+    let (cfg_b, _, zen_b) = config(dir.path(), "b", "tank-b");
+    let (child_a, _, json_a) = up(&cfg_a, &iso_a, 14.0, dir.path(), "a");
+    let (child_b, _, json_b) = up(&cfg_b, &iso_b, 14.0, dir.path(), "b");
+    let both = dir.path().join("both.mcap");
+    let out = Command::new(bin("smactl"))
+        .args(["record", "--zenoh", &format!("tcp/127.0.0.1:{zen_a}"), "--zenoh", &format!("tcp/127.0.0.1:{zen_b}"), "--rig", "*"])
+        .args(["--duration", "5", "--out"])
+        .arg(&both)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // rig b's bridge dies mid-run
+    let pid = Command::new("pgrep").args(["-f", &format!("bridge-proc.*{}", iso_b.prefix)]).output().unwrap();
+    let pid: i32 = String::from_utf8_lossy(&pid.stdout).trim().lines().next().expect("rig b's bridge-proc").parse().unwrap();
+    let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid), nix::sys::signal::Signal::SIGKILL);
+    let t_kill = Instant::now();
+    let ra = finish(child_a, &json_a);
+    let rb = finish_failed(child_b, &json_b);
+    assert!(t_kill.elapsed() > Duration::from_secs(1), "the run should have outlived the bridge");
+
+    for (rig, r) in [("tank-a", &ra), ("tank-b", &rb)] {
+        let st = recorded(&both, &format!("/{rig}/ctrl/state"));
+        assert!(st.len() >= 450, "{rig}: {} controller states in 5 s at 100 Hz", st.len());
+        assert!(!recorded(&both, &format!("/{rig}/overview/ch00")).is_empty(), "{rig}");
+        // the loop went on, whole
+        let p = &r["processes"];
+        assert_eq!(p["supply"]["watchdog_trips"].as_u64(), Some(0), "{rig}");
+        for n in ["daq", "ctrl0", "supply", "logger"] {
+            assert_eq!(p[n]["stats"]["gaps"].as_u64(), Some(0), "{rig} {n}");
+            assert_eq!(p[n]["stats"]["ticks"].as_u64(), Some(1400), "{rig} {n}");
+        }
+    }
+    assert!(rb["failures"].as_array().unwrap().iter().any(|f| f[0] == "bridge"), "the dead bridge is reported: {}", rb["failures"]);
+    // report picks one rig of the two
+    let out = Command::new(bin("smactl")).arg("report").arg(&both).arg("--out").arg(dir.path().join("r")).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("pick one with --rig"), "{}", String::from_utf8_lossy(&out.stderr));
+    let out =
+        Command::new(bin("smactl")).arg("report").arg(&both).args(["--rig", "tank-a", "--out"]).arg(dir.path().join("r")).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
