@@ -7,7 +7,7 @@ cd "$(dirname "$0")/.."
 cfg="${1:-config/fish-wave-realtime.toml}"
 cargo build --release --workspace
 install -d /usr/local/bin /etc/sma /usr/local/share/doc/sma /var/lib/sma
-for b in smactl daq-proc ctrl-proc supply-proc logger-proc; do
+for b in smactl daq-proc ctrl-proc supply-proc logger-proc bridge-proc; do
     install -m 0755 "target/release/$b" /usr/local/bin/
 done
 if [ ! -e /etc/sma/rig.toml ]; then
@@ -37,3 +37,4 @@ udevadm control --reload 2>/dev/null && udevadm trigger 2>/dev/null || true
 install -m 0644 deploy/systemd/*.service deploy/systemd/*.target /etc/systemd/system/
 systemctl daemon-reload
 echo "installed; start with: systemctl start sma.target   (journal: journalctl -u 'sma-*' -f)"
+echo "live view (docs/live.md): set pipeline.bridge = true in /etc/sma/rig.toml, then systemctl enable --now sma-bridge"

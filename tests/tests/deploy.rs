@@ -31,7 +31,7 @@ fn every_unit_passes_systemd_analyze_verify() {
         }
     }
     names.sort();
-    assert_eq!(names, ["sma-ctrl@0.service", "sma-daq.service", "sma-logger.service", "sma-supply.service", "sma.target"]);
+    assert_eq!(names, ["sma-bridge.service", "sma-ctrl@0.service", "sma-daq.service", "sma-logger.service", "sma-supply.service", "sma.target"]);
     let out = Command::new("systemd-analyze")
         .arg("verify")
         .args(&names)
@@ -41,7 +41,7 @@ fn every_unit_passes_systemd_analyze_verify() {
     let err = String::from_utf8_lossy(&out.stderr);
     let ours: Vec<&str> = err.lines().filter(|l| l.contains("sma")).collect();
     assert!(out.status.success() && ours.is_empty(), "systemd-analyze verify: {}\n{err}", out.status);
-    for n in ["sma-supply.service", "sma-daq.service", "sma-logger.service", "sma-ctrl@0.service"] {
+    for n in ["sma-supply.service", "sma-daq.service", "sma-logger.service", "sma-ctrl@0.service", "sma-bridge.service"] {
         let t = std::fs::read_to_string(dir.path().join(n)).unwrap();
         for key in [
             "Type=notify",
@@ -58,7 +58,7 @@ fn every_unit_passes_systemd_analyze_verify() {
         }
         // only the loops get privileges, and only the two they need
         let caps = t.lines().find(|l| l.starts_with("AmbientCapabilities=")).unwrap_or("AmbientCapabilities=");
-        let expected = if n == "sma-logger.service" { "AmbientCapabilities=" } else { "AmbientCapabilities=CAP_SYS_NICE CAP_IPC_LOCK" };
+        let expected = if n == "sma-logger.service" || n == "sma-bridge.service" { "AmbientCapabilities=" } else { "AmbientCapabilities=CAP_SYS_NICE CAP_IPC_LOCK" };
         assert_eq!(caps, expected, "{n}");
     }
 }
