@@ -342,9 +342,6 @@ impl Config {
         }
         self.logger.validate().map_err(|(k, m)| err(f, format!("logger.{k}"), m))?;
         self.live.validate().map_err(|(k, m)| err(f, format!("live.{k}"), m))?;
-        if self.live.allow_remote_commands && !self.live_users_file().is_file() {
-            return Err(err(f, "live.users_file", format!("{}: no such file", self.live_users_file().display())));
-        }
         if self.rt.bridge.priority != 0 {
             return Err(err(
                 f,
@@ -434,11 +431,6 @@ impl Config {
             t_max_c: self.safety.t_wire_max_c,
             reset_below_c: self.safety.t_wire_max_c - self.safety.reset_margin_c,
         })
-    }
-
-    /// `live.users_file`, resolved against the config file's directory.
-    pub fn live_users_file(&self) -> PathBuf {
-        self.base_dir.join(&self.live.users_file)
     }
 
     /// Whether the rig is the simulated one (`hw.backend = "sim"`), which has a hidden

@@ -31,7 +31,10 @@ fn every_unit_passes_systemd_analyze_verify() {
         }
     }
     names.sort();
-    assert_eq!(names, ["sma-bridge.service", "sma-ctrl@0.service", "sma-daq.service", "sma-logger.service", "sma-supply.service", "sma.target"]);
+    assert_eq!(
+        names,
+        ["sma-bridge.service", "sma-ctrl@0.service", "sma-daq.service", "sma-logger.service", "sma-supply.service", "sma.target"]
+    );
     let out = Command::new("systemd-analyze")
         .arg("verify")
         .args(&names)
@@ -58,7 +61,11 @@ fn every_unit_passes_systemd_analyze_verify() {
         }
         // only the loops get privileges, and only the two they need
         let caps = t.lines().find(|l| l.starts_with("AmbientCapabilities=")).unwrap_or("AmbientCapabilities=");
-        let expected = if n == "sma-logger.service" || n == "sma-bridge.service" { "AmbientCapabilities=" } else { "AmbientCapabilities=CAP_SYS_NICE CAP_IPC_LOCK" };
+        let expected = if n == "sma-logger.service" || n == "sma-bridge.service" {
+            "AmbientCapabilities="
+        } else {
+            "AmbientCapabilities=CAP_SYS_NICE CAP_IPC_LOCK"
+        };
         assert_eq!(caps, expected, "{n}");
     }
 }
