@@ -9,6 +9,7 @@
 //! by seq), a full batch pool drops and counts the newest, and each Foxglove client's and
 //! Zenoh's own queues drop beyond their bounds. Killing the bridge costs the loop nothing.
 
+pub mod commands;
 pub mod fox;
 pub mod serve;
 pub mod zen;
@@ -60,10 +61,11 @@ pub struct BridgeStage<T: Transport> {
     /// The serving threads still have to be moved onto the bridge's CPUs (after the
     /// runtime's real-time setup, which pins only the loop's thread).
     spread_cpus: bool,
-    next_poll: u64,
+    grid: sma_tap::PollGrid,
     foxglove: Option<String>,
     zenoh_listen: Vec<String>,
     rig: String,
+    commands: Option<commands::Commands>,
 }
 
 /// Pin every thread of this process to the calling thread's CPUs (the engines' runtimes
@@ -111,7 +113,22 @@ impl Process for BridgeProcess {
         let mut meta = sma_tap::run_metadata(cfg);
         meta.insert("rig".into(), live.rig.clone());
         let meta = serde_json::to_vec(&meta).map_err(|e| StageError::Stage(format!("metadata: {e}")))?;
-        let zen = Some(zen::Zen::start(zcfg, &live.rig, &topics, meta)?);
+        let zen = zen::Zen::start(zcfg, &live.rig, &topics, meta)?;
+        let commands = commands::Commands::start(
+            zen.session(),
+            &live.zenoh_listen,
+            &live.rig,
+            live.allow_remote_commands,
+            &live.command_listen,
+            &cfg.live_users_file(),
+            cfg.ipc.clone(),
+            cfg.run.channels,
+            cfg.ctrl_ranges().len(),
+        )?;
+        if live.allow_remote_commands {
+            eprintln!("bridge-proc: remote commands on {} (authenticated: {})", live.command_listen, cfg.live_users_file().display());
+        }
+        let zen = Some(zen);
         if let Some(f) = &fox {
             eprintln!("bridge-proc: Foxglove live view on ws://{}", f.addr);
         }
@@ -138,10 +155,11 @@ impl Process for BridgeProcess {
             handoff: Some(handoff),
             server: Some(server),
             spread_cpus: cfg.rt.bridge.enabled && !cfg.rt.bridge.cpus.is_empty(),
-            next_poll: 0,
+            grid: sma_tap::PollGrid::new(POLL_NS),
             foxglove: (!live.foxglove.is_empty()).then(|| live.foxglove.clone()),
             zenoh_listen: live.zenoh_listen.clone(),
             rig: live.rig.clone(),
+            commands: Some(commands),
         })
     }
 }
@@ -190,18 +208,11 @@ impl<T: Transport> Stage<T> for BridgeStage<T> {
             };
             return Err(StageError::Stage(format!("the serving thread ended: {why}")));
         }
-        // a fixed grid; a late wake-up starts it again from now (no burst of catch-up polls)
-        self.next_poll = (self.next_poll + POLL_NS).max(sma_os::now_ns());
-        sma_os::sleep_until_ns(self.next_poll);
+        self.grid.sleep();
         t.warm_up();
-        let t_poll = sma_os::now_ns();
-        t.stats.mark(t_poll);
-        let got = self.drain()?;
         if let Some(ho) = self.handoff.as_mut() {
-            ho.poll_done(sma_os::now_ns());
+            self.tap.poll(ho, t.stats)?;
         }
-        t.stats.worst_cycle_ns = t.stats.worst_cycle_ns.max(sma_os::now_ns() - t_poll);
-        t.stats.ticks += got;
         t.stats.gaps = self.lost();
         t.health(sma_os::now_ns(), 0);
         Ok(Turn::Go)
@@ -210,6 +221,9 @@ impl<T: Transport> Stage<T> for BridgeStage<T> {
     fn finish(&mut self, mut stats: LoopStats, rt: RtStatus) -> Result<Summary, StageError> {
         stats.ticks += self.drain()?;
         stats.gaps = self.lost();
+        if let Some(c) = self.commands.take() {
+            c.stop();
+        }
         let queue_drops = self.handoff.take().map(Handoff::finish).unwrap_or(0);
         let served = match self.server.take().map(|s| s.join()) {
             Some(Ok(r)) => r.map_err(StageError::Stage)?,

@@ -8,7 +8,7 @@ use sma_ipc::{Publisher, Subscriber, Transport};
 use sma_os::rt::{RtConfig, RtStatus};
 use sma_runtime::{LoopStats, Process, Stage, StageError, Tick, Timing, Turn};
 use sma_settings::Config;
-use sma_wire::{names, role, CtrlState, DaqFrame, SupplyCmd};
+use sma_wire::{names, role, CtrlCommand, CtrlState, DaqFrame, SupplyCmd};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -22,6 +22,8 @@ pub struct Summary {
     stats: LoopStats,
     compute_p50_ns: u64,
     compute_max_ns: u64,
+    /// Operators' commands applied (holds and releases of owned channels).
+    commands_applied: u64,
     figures: Vec<ChannelFigures>,
     rt: RtStatus,
 }
@@ -50,6 +52,10 @@ pub struct CtrlStage<T: Transport> {
     timing: Timing,
     work: CtrlTick,
     daq: T::Sub<DaqFrame>,
+    /// Operators' commands (bridge-proc's remote commands), polled once a turn.
+    commands: T::Sub<CtrlCommand>,
+    command: CtrlCommand,
+    commands_applied: u64,
     cmd_out: T::Pub<SupplyCmd>,
     state_out: T::Pub<CtrlState>,
     /// What every command starts from; the law fills in the rest of each.
@@ -130,6 +136,7 @@ impl Process for CtrlProcess {
         }
         let n_inst = ranges.len();
         let svc = |leaf| cfg.ipc.service(leaf);
+        let commands = tp.polled_subscriber::<CtrlCommand>(&svc(names::CTRL_COMMAND), sma_wire::ctrl_command::PUBLISHERS)?;
         let daq = tp.subscriber::<DaqFrame>(&svc(names::DAQ), 1)?;
         let cmd_out = tp.publisher::<SupplyCmd>(&svc(names::SUPPLY_CMD), n_inst)?;
         let state_out = tp.publisher::<CtrlState>(&svc(names::CTRL_STATE), n_inst)?;
@@ -146,6 +153,9 @@ impl Process for CtrlProcess {
             timing,
             work,
             daq,
+            commands,
+            command: CtrlCommand::zeroed(),
+            commands_applied: 0,
             cmd_out,
             state_out,
             cmd,
@@ -207,6 +217,13 @@ impl<T: Transport> Stage<T> for CtrlStage<T> {
         // in phase with a frame (a timeout there would delay the frame's wake-up), and
         // after the DAQ tick whose timer is armed, so that arming it does not reprogram the
         // CPU's clock event (sma_os::Ticker); a lost wake-up costs at most 1.5 periods
+        // an operator's command applies from the next frame on (the channel's owner takes it;
+        // every instance sees every command)
+        while self.commands.take(&mut self.command)? {
+            if self.work.command(&self.command) {
+                self.commands_applied += 1;
+            }
+        }
         let now = sma_os::now_ns();
         let step = if realtime && self.next_due > now { self.next_due - now } else { self.wait_step_ns };
         if !self.daq.wait_until(t.timer, now + step) {
@@ -305,6 +322,7 @@ impl<T: Transport> Stage<T> for CtrlStage<T> {
             stats,
             compute_p50_ns: self.compute.value_at_quantile(0.5),
             compute_max_ns: self.compute.max(),
+            commands_applied: self.commands_applied,
             figures: self.work.figures(),
             rt,
         })

@@ -60,6 +60,10 @@ pub struct CtrlTick {
     bank: ControllerBank,
     outs: Vec<TickOutput>,
     reference: Reference,
+    /// The reference with the operators' holds ([`CtrlTick::command`]); used while any
+    /// channel is held, so that a run without commands takes the configured one's path.
+    held: Reference,
+    any_held: bool,
     scores: Vec<StreamScore>,
     max_i: Vec<f64>,
     score_from: f64,
@@ -76,6 +80,8 @@ impl CtrlTick {
             max_i: vec![0.0; range.len()],
             outs: vec![TickOutput::default(); range.len()],
             bank: ControllerBank::new(range.start, ctrls),
+            held: reference.clone().holdable(range.start, range.len()),
+            any_held: false,
             reference,
             scores,
             score_from: cfg.run.score_from_s,
@@ -87,7 +93,8 @@ impl CtrlTick {
     pub fn step(&mut self, frame: &DaqFrame, cmd: &mut SupplyCmd, st: &mut CtrlState) {
         let scored = frame.t_s >= self.score_from - 1e-12;
         let (b, e) = (self.begin, self.begin + self.outs.len());
-        self.bank.tick(&frame.y_m[b..e], &frame.i_meas_a[b..e], &self.reference, frame.t_s, &mut self.outs);
+        let r = if self.any_held { &self.held } else { &self.reference };
+        self.bank.tick(&frame.y_m[b..e], &frame.i_meas_a[b..e], r, frame.t_s, &mut self.outs);
         for (i, o) in self.outs.iter().enumerate() {
             let ch = self.begin + i;
             cmd.i_cmd_a[ch] = o.i_cmd;
@@ -106,6 +113,20 @@ impl CtrlTick {
         cmd.t_daq_publish_ns = frame.t_publish_ns;
         st.seq = frame.seq;
         st.t_sample_ns = frame.t_sample_ns;
+    }
+
+    /// Apply an operator's command (allocation-free): hold a channel's reference at a
+    /// displacement, or release it. Returns false for a channel this instance does not own
+    /// (another instance's) or a command it does not know.
+    pub fn command(&mut self, c: &sma_wire::CtrlCommand) -> bool {
+        let ch = c.channel as usize;
+        let ok = match c.command {
+            sma_wire::ctrl_command::HOLD => self.held.set_hold(ch, Some(c.value_m)),
+            sma_wire::ctrl_command::RELEASE => self.held.set_hold(ch, None),
+            _ => false,
+        };
+        self.any_held = self.held.any_held();
+        ok
     }
 
     /// Owned channel `i` (counted from the first owned) as a controller of its own

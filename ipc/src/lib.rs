@@ -23,6 +23,7 @@ use sma_wire::WireType;
 
 pub use sma_wire::names;
 
+pub mod control;
 pub mod transport;
 pub mod uds;
 

@@ -29,6 +29,10 @@ pub enum Reference {
     /// A travelling wave across channels: channel `c` gets
     /// `offset + amplitude * sin(2 pi f t - c * phase_step_rad)`.
     Wave { offset: f64, amplitude: f64, freq_hz: f64, phase_step_rad: f64 },
+    /// `base`, with channels held at a constant (an operator's command): channel `c` holds
+    /// `hold[c - first]` where that is a number, and follows `base` where it is NaN (or
+    /// outside the list). Changing a hold is an assignment: no allocation.
+    Held { base: Box<Reference>, first: usize, hold: Vec<f64> },
 }
 
 /// A reference that cannot be tracked as given.
@@ -120,12 +124,43 @@ impl Reference {
             Reference::Wave { offset, amplitude, freq_hz, phase_step_rad } => {
                 offset + amplitude * (2.0 * PI * freq_hz * t - channel as f64 * phase_step_rad).sin()
             }
+            Reference::Held { base, first, hold } => match hold.get(channel.wrapping_sub(*first)) {
+                Some(h) if h.is_finite() => *h,
+                _ => base.value(t, channel),
+            },
         }
+    }
+
+    /// `self` with room to hold channels `first..first + n` (none held yet).
+    pub fn holdable(self, first: usize, n: usize) -> Reference {
+        Reference::Held { base: Box::new(self), first, hold: vec![f64::NAN; n] }
+    }
+
+    /// Hold channel `channel` at `value` (None: follow the base again). Returns whether the
+    /// reference has room for that channel ([`Reference::holdable`]) and the value is finite.
+    pub fn set_hold(&mut self, channel: usize, value: Option<f64>) -> bool {
+        let Reference::Held { first, hold, .. } = self else { return false };
+        let Some(slot) = hold.get_mut(channel.wrapping_sub(*first)) else { return false };
+        match value {
+            Some(v) if v.is_finite() => *slot = v,
+            Some(_) => return false,
+            None => *slot = f64::NAN,
+        }
+        true
+    }
+
+    /// Whether any channel is held.
+    pub fn any_held(&self) -> bool {
+        matches!(self, Reference::Held { hold, .. } if hold.iter().any(|h| h.is_finite()))
     }
 
     /// Whether every channel gets the same value (all but the travelling wave).
     pub fn same_for_every_channel(&self) -> bool {
-        !matches!(self, Reference::Wave { .. })
+        match self {
+            Reference::Wave { .. } => false,
+            Reference::Held { base, hold, .. } => base.same_for_every_channel() && hold.iter().all(|h| !h.is_finite()),
+            _ => true,
+        }
     }
 
     /// Principal frequency (Hz) at which amplitude ratio and phase lag are scored, and any
@@ -136,6 +171,7 @@ impl Reference {
             // Eq. 27 has two incommensurate components; its named frequency f is the faster,
             // the one the paper scores its phase lag at.
             Reference::Eq27 { freq_hz } => Some((*freq_hz, Some(freq_hz / 10f64.sqrt()))),
+            Reference::Held { base, .. } => base.fundamental(),
             _ => None,
         }
     }
@@ -193,6 +229,7 @@ impl Reference {
                 fin("phase_step", None, *phase_step_rad)?;
                 positive("freq", *freq_hz)
             }
+            Reference::Held { base, .. } => base.validate(),
         }
     }
 
@@ -242,6 +279,29 @@ mod tests {
         assert!((lo - 0.10).abs() < 1e-3 && (hi - 0.40).abs() < 1e-3, "{lo} {hi}");
         // at t = 0: 0.25 + 0.15*(-1 + -1)/2 = 0.10 in
         assert!((r.value(0.0, 0) / INCH - 0.10).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_held_channel_holds_and_the_others_follow_the_base() {
+        let base = Reference::Wave { offset: 0.006, amplitude: 0.002, freq_hz: 1.0, phase_step_rad: 0.5 };
+        let mut r = base.clone().holdable(8, 4);
+        assert!(!r.any_held());
+        for (t, ch) in [(0.1, 8), (0.37, 9), (1.2, 11)] {
+            assert_eq!(r.value(t, ch).to_bits(), base.value(t, ch).to_bits());
+        }
+        assert!(r.set_hold(9, Some(0.004)));
+        assert!(r.any_held() && !r.same_for_every_channel());
+        assert_eq!(r.value(0.37, 9), 0.004);
+        assert_eq!(r.value(0.37, 10), base.value(0.37, 10));
+        // outside its channels, and a value that is not a number, are refused
+        assert!(!r.set_hold(12, Some(0.004)));
+        assert!(!r.set_hold(7, Some(0.004)));
+        assert!(!r.set_hold(10, Some(f64::NAN)));
+        assert!(!base.clone().set_hold(9, Some(0.004)));
+        assert!(r.set_hold(9, None));
+        assert!(!r.any_held());
+        assert_eq!(r.value(0.37, 9), base.value(0.37, 9));
+        assert_eq!(r.fundamental(), base.fundamental());
     }
 
     #[test]

@@ -23,6 +23,15 @@ pub struct LiveConfig {
     pub zenoh_connect: Vec<String>,
     /// The rig's name in every Zenoh key (`sma/<rig>/...`): letters, digits, `-` and `_`.
     pub rig: String,
+    /// Accept commands from other hosts (hold a channel's reference, reset latched faults).
+    /// Needs `users_file`: commands are taken only on `command_listen`, where Zenoh
+    /// authenticates every peer against that file.
+    pub allow_remote_commands: bool,
+    /// The Zenoh endpoint commands are accepted on (user/password authenticated).
+    pub command_listen: String,
+    /// Zenoh's user/password dictionary for `command_listen`: one `user:password` a line.
+    /// A relative path resolves against the config file's directory.
+    pub users_file: String,
     /// Memory for samples on their way from the pipeline's services to the servers (MiB,
     /// at least 2): what lets a slow client or network cost counted drops, never the loop.
     pub queue_mb: usize,
@@ -40,6 +49,9 @@ impl Default for LiveConfig {
             zenoh_listen: vec!["tcp/127.0.0.1:7447".into()],
             zenoh_connect: Vec::new(),
             rig: "rig0".into(),
+            allow_remote_commands: false,
+            command_listen: "tcp/127.0.0.1:7448".into(),
+            users_file: String::new(),
             queue_mb: 16,
             client_backlog: 1024,
             scouting: false,
@@ -84,6 +96,18 @@ impl LiveConfig {
         }
         if !rig_name_ok(&self.rig) {
             return Err(("rig", format!("`{}`: use 1-64 letters, digits, `-` or `_` (it is part of every Zenoh key)", self.rig)));
+        }
+        endpoint_ok(&self.command_listen).map_err(|m| ("command_listen", m))?;
+        if self.allow_remote_commands {
+            if self.users_file.is_empty() {
+                return Err((
+                    "allow_remote_commands",
+                    "needs live.users_file, Zenoh's user/password dictionary: commands are taken only from authenticated peers".into(),
+                ));
+            }
+            if self.zenoh_listen.contains(&self.command_listen) {
+                return Err(("command_listen", "must differ from every live.zenoh_listen endpoint (that one is unauthenticated)".into()));
+            }
         }
         if !(2..=4096).contains(&self.queue_mb) {
             return Err(("queue_mb", format!("{} MiB: use 2 to 4096 (16 by default)", self.queue_mb)));
@@ -181,6 +205,26 @@ pub fn recording_key(rig: &str) -> String {
     format!("sma/{rig}/recording")
 }
 
+/// Where commands go: `sma/<rig>/cmd/<what>` (`reference`, `reset`).
+pub fn command_key(rig: &str, what: &str) -> String {
+    format!("sma/{rig}/cmd/{what}")
+}
+
+/// A remote command's body (JSON), as a Zenoh query's payload to `sma/<rig>/cmd/reference`
+/// (`channel` and `hold_m`, or `release`) or `sma/<rig>/cmd/reset` (no fields needed).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RemoteCommand {
+    /// The channel (reference commands).
+    pub channel: Option<u32>,
+    /// Hold the channel's reference at this displacement (m).
+    pub hold_m: Option<f64>,
+    /// Let the channel follow the configured reference again.
+    pub release: bool,
+    /// Who sends it (free text, for the rig's log).
+    pub from: String,
+}
+
 /// A data key's rig and topic (None for schema and command keys and foreign keys).
 pub fn parse_key(key: &str) -> Option<(&str, String)> {
     let rest = key.strip_prefix("sma/")?;
@@ -258,6 +302,15 @@ mod tests {
         assert_eq!(bad(|c| c.zenoh_connect = vec!["tcp/127.0.0.1".into()]), "zenoh_connect");
         assert_eq!(bad(|c| c.rig = "rig/0".into()), "rig");
         assert_eq!(bad(|c| c.rig = "*".into()), "rig");
+        assert_eq!(bad(|c| c.allow_remote_commands = true), "allow_remote_commands");
+        assert_eq!(
+            bad(|c| {
+                c.allow_remote_commands = true;
+                c.users_file = "users.txt".into();
+                c.command_listen = c.zenoh_listen[0].clone();
+            }),
+            "command_listen"
+        );
         assert_eq!(bad(|c| c.queue_mb = 1), "queue_mb");
         // the Foxglove server may be off
         let c = LiveConfig { foxglove: String::new(), ..LiveConfig::default() };

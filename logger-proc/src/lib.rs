@@ -60,7 +60,7 @@ pub struct LoggerStage<T: Transport> {
     pending_writer: Option<(PathBuf, BTreeMap<String, String>, Vec<String>, WriterSettings, WriterEnds)>,
     writer: Option<Writer>,
     record_path: Option<PathBuf>,
-    next_poll: u64,
+    grid: sma_tap::PollGrid,
 }
 
 /// A restarted logger never overwrites the recording of the run before: it starts a new
@@ -136,7 +136,7 @@ impl Process for LoggerProcess {
             pending_writer,
             writer: None,
             record_path,
-            next_poll: 0,
+            grid: sma_tap::PollGrid::new(POLL_NS),
         })
     }
 }
@@ -198,21 +198,16 @@ impl<T: Transport> Stage<T> for LoggerStage<T> {
         if self.lockstep {
             self.tap.daq().wait_until(t.timer, sma_os::now_ns() + 50_000_000);
         } else {
-            // a fixed grid; a late wake-up starts it again from now (no burst of catch-up polls)
-            self.next_poll = (self.next_poll + POLL_NS).max(sma_os::now_ns());
-            sma_os::sleep_until_ns(self.next_poll);
+            self.grid.sleep();
         }
         t.warm_up();
-        // `max dt` in the summaries: the longest time between two polls (a logger that was
-        // held back for longer than its queues hold shows up here beside its gaps)
-        let t_poll = sma_os::now_ns();
-        t.stats.mark(t_poll);
-        let got = self.drain()?;
-        if let Some(ho) = self.handoff.as_mut() {
-            ho.poll_done(sma_os::now_ns());
+        let got = match self.handoff.as_mut() {
+            Some(ho) => self.tap.poll(ho, t.stats)?,
+            None => 0,
+        };
+        if let Some(seq) = self.tap.last_daq_seq() {
+            self.progress.daq_seq = seq;
         }
-        t.stats.worst_cycle_ns = t.stats.worst_cycle_ns.max(sma_os::now_ns() - t_poll);
-        t.stats.ticks += got;
         if t.stats.ticks >= self.n_ticks {
             // the run's last frame is in: stop counting (its peers now leave, and iceoryx2
             // allocates to rebuild its connection lists)

@@ -433,6 +433,11 @@ impl Config {
         })
     }
 
+    /// `live.users_file`, resolved against the config file's directory.
+    pub fn live_users_file(&self) -> PathBuf {
+        self.base_dir.join(&self.live.users_file)
+    }
+
     /// Whether the rig is the simulated one (`hw.backend = "sim"`), which has a hidden
     /// truth to publish and record.
     pub fn simulated(&self) -> bool {

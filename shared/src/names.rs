@@ -20,3 +20,5 @@ pub const SUPPLY_CONTROL: &str = "supply/control";
 pub const SUPPLY_CONTROL_REPLY: &str = "supply/control/reply";
 /// logger-proc's progress (lockstep flow control).
 pub const LOGGER_PROGRESS: &str = "logger/progress";
+/// Operators' commands to the controllers ([`crate::CtrlCommand`]).
+pub const CTRL_COMMAND: &str = "ctrl/command";

@@ -190,6 +190,32 @@ pub mod control {
     pub const RESET: u32 = 1;
 }
 
+/// An operator's command to the controllers (a remote command through bridge-proc): hold a
+/// channel's reference at a displacement, or let it follow the configured reference again.
+/// The ctrl-proc instance owning the channel applies it before its next tick.
+#[repr(C)]
+#[derive(Debug, Clone, Copy)]
+pub struct CtrlCommand {
+    /// Command number (for the log).
+    pub seq: u64,
+    /// [`ctrl_command::HOLD`] or [`ctrl_command::RELEASE`].
+    pub command: u32,
+    /// The channel.
+    pub channel: u32,
+    /// HOLD: the displacement to hold (m).
+    pub value_m: f64,
+}
+
+/// [`CtrlCommand`] commands.
+pub mod ctrl_command {
+    /// Hold the channel's reference at `value_m`.
+    pub const HOLD: u32 = 1;
+    /// Follow the configured reference again.
+    pub const RELEASE: u32 = 2;
+    /// Publishers the service admits (bridge-proc, and room for a local tool).
+    pub const PUBLISHERS: usize = 4;
+}
+
 /// The simulated DAC: supply-proc's programming voltages for the rig in daq-proc.
 #[repr(C)]
 #[derive(Debug, Clone, Copy)]
@@ -300,6 +326,7 @@ wire_types! {
     CtrlState = "sma::CtrlState<64>",
     SupplyState = "sma::SupplyState<64>",
     SupplyControl = "sma::SupplyControl",
+    CtrlCommand = "sma::CtrlCommand",
     SimDac = "sma::SimDac<64>",
     SimTruth = "sma::SimTruth<64>",
     Health = "sma::Health",
@@ -318,6 +345,7 @@ mod tests {
         assert_eq!(size_of::<DaqFrame>(), 8 * 3 + 8 + 4 * 2 + 8 * M * 2 + 2 * M * 2);
         assert_eq!(size_of::<SupplyCmd>(), 8 * 5 + 4 * 4 + 8 * M * 3);
         assert_eq!(size_of::<SupplyControl>(), 8 + 4 * 4);
+        assert_eq!(size_of::<CtrlCommand>(), 8 + 4 * 2 + 8);
         assert_eq!(size_of::<CtrlState>(), 8 * 3 + 4 * 4 + 8 * M * 8);
         assert_eq!(size_of::<SupplyState>(), 8 * 4 + 4 * 2 + 8 + 8 * M * 2);
         assert_eq!(size_of::<SimDac>(), 8 * 2 + 8 * M);

@@ -2,9 +2,9 @@
 //! faults, from the health services) and `smactl reset` (ask supply-proc to clear the faults
 //! whose cause is gone).
 
-use sma_ipc::{self as ipc, names, In, Out};
+use sma_ipc::{self as ipc, names, In};
 use sma_settings::Config;
-use sma_wire::{control, FaultSet, Health, SupplyControl};
+use sma_wire::{FaultSet, Health, SupplyControl};
 use std::time::{Duration, Instant};
 
 /// What `smactl status` found for one process.
@@ -106,26 +106,5 @@ pub fn print_status(v: &[ProcStatus]) {
 
 /// Ask supply-proc to clear the latched faults whose cause is gone; returns its answer.
 pub fn reset(cfg: &Config, timeout: Duration) -> anyhow::Result<SupplyControl> {
-    let node = ipc::node(&cfg.ipc, &format!("smactl-reset-{}", std::process::id())).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let reply = In::<SupplyControl>::open(&node, &cfg.ipc.service(names::SUPPLY_CONTROL_REPLY), 1).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let req_out = Out::<SupplyControl>::open(&node, &cfg.ipc.service(names::SUPPLY_CONTROL), 4).map_err(|e| anyhow::anyhow!("{e}"))?;
-    if !sma_runtime::proc::wait_for(timeout.as_secs_f64(), || req_out.subscribers() >= 1 && reply.publishers() >= 1) {
-        anyhow::bail!("supply-proc is not running (nobody listens on `{}` with prefix {})", req_out.name(), cfg.ipc.prefix);
-    }
-    // let supply-proc's reply publisher see our subscriber
-    std::thread::sleep(Duration::from_millis(50));
-    let seq = (sma_os::now_ns() & 0xffff_ffff) | 1;
-    let req = SupplyControl { seq, command: control::RESET, fault: 0, refused: 0, answered: 0 };
-    req_out.send(&req).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut ans = SupplyControl::zeroed();
-    let end = Instant::now() + timeout;
-    while Instant::now() < end {
-        while reply.take(&mut ans).map_err(|e| anyhow::anyhow!("{e}"))? {
-            if ans.seq == seq && ans.answered == 1 {
-                return Ok(ans);
-            }
-        }
-        reply.wait(Duration::from_millis(20));
-    }
-    anyhow::bail!("supply-proc did not answer the reset request within {:.1} s", timeout.as_secs_f64())
+    sma_ipc::control::request_reset(&cfg.ipc, &format!("smactl-reset-{}", std::process::id()), timeout).map_err(anyhow::Error::msg)
 }

@@ -11,6 +11,7 @@
 use serde::Serialize;
 use sma_ipc::{IpcError, Subscriber, Transport};
 use sma_recorder::batch::{Handoff, Kind};
+use sma_runtime::LoopStats;
 use sma_settings::Config;
 use sma_wire::{names, CtrlState, DaqFrame, Health, SimDac, SimTruth, SupplyCmd, SupplyState};
 use std::collections::BTreeMap;
@@ -49,6 +50,26 @@ impl Account {
             _ => {}
         }
         *slot = Some(seq);
+    }
+}
+
+/// A fixed grid of polls `every_ns` apart; a late wake-up starts it again from now (no
+/// burst of catch-up polls).
+pub struct PollGrid {
+    next: u64,
+    every: u64,
+}
+
+impl PollGrid {
+    /// Polls `every_ns` apart.
+    pub fn new(every_ns: u64) -> PollGrid {
+        PollGrid { next: 0, every: every_ns }
+    }
+
+    /// Sleep until the next poll is due.
+    pub fn sleep(&mut self) {
+        self.next = (self.next + self.every).max(sma_os::now_ns());
+        sma_os::sleep_until_ns(self.next);
     }
 }
 
@@ -175,6 +196,20 @@ impl<T: Transport> Tap<T> {
             acc.push(Account { service: svc.clone(), samples: *c, gaps: 0, last: vec![] });
         }
         acc
+    }
+
+    /// One poll of a tap's loop: everything waiting into `ho`, the batch handed on when due,
+    /// and the poll timed into `stats` (`max dt`: the longest time between two polls, which
+    /// shows a tap held back beside its gaps; worst cycle: the longest poll; a DAQ frame
+    /// taken counts as a tick). Returns the DAQ frames taken.
+    pub fn poll(&mut self, ho: &mut Handoff, stats: &mut LoopStats) -> Result<u64, IpcError> {
+        let t_poll = sma_os::now_ns();
+        stats.mark(t_poll);
+        let got = self.drain(ho, t_poll)?;
+        ho.poll_done(sma_os::now_ns());
+        stats.worst_cycle_ns = stats.worst_cycle_ns.max(sma_os::now_ns() - t_poll);
+        stats.ticks += got;
+        Ok(got)
     }
 
     /// Take everything waiting on every service into `ho` (allocation-free); returns the

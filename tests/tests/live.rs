@@ -31,17 +31,29 @@ fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
-/// config/fig11.toml with a `[live]` section on ports of its own.
-fn config(dir: &Path, name: &str, rig: &str) -> (PathBuf, u16, u16) {
-    let (fox, zen) = (free_port(), free_port());
+/// config/fig11.toml with a `[live]` section on ports of its own (and, with `commands`,
+/// remote commands on a third port for user `operator`, password `s3cret`).
+fn config(dir: &Path, name: &str, rig: &str, commands: bool) -> (PathBuf, u16, u16, u16) {
+    let (fox, zen, cmd) = (free_port(), free_port(), free_port());
     let base = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/fig11.toml")).unwrap();
     let p = dir.join(format!("{name}.toml"));
-    std::fs::write(
-        &p,
-        format!("{base}\n[live]\nrig = \"{rig}\"\nfoxglove = \"127.0.0.1:{fox}\"\nzenoh_listen = [\"tcp/127.0.0.1:{zen}\"]\n"),
-    )
-    .unwrap();
-    (p, fox, zen)
+    let mut live = format!("[live]\nrig = \"{rig}\"\nfoxglove = \"127.0.0.1:{fox}\"\nzenoh_listen = [\"tcp/127.0.0.1:{zen}\"]\n");
+    if commands {
+        std::fs::write(dir.join(format!("{name}-users.txt")), "operator:s3cret\n").unwrap();
+        live += &format!("allow_remote_commands = true\ncommand_listen = \"tcp/127.0.0.1:{cmd}\"\nusers_file = \"{name}-users.txt\"\n");
+    }
+    std::fs::write(&p, format!("{base}\n{live}")).unwrap();
+    (p, fox, zen, cmd)
+}
+
+/// One remote command by the independent Zenoh client.
+fn command(endpoint: &str, key: &str, body: &str, creds: bool) -> Value {
+    let mut a = vec![script("zenoh_command.py").display().to_string(), endpoint.into(), key.into(), body.into()];
+    if creds {
+        a.extend(["--user", "operator", "--password", "s3cret"].map(String::from));
+    }
+    let a: Vec<&str> = a.iter().map(String::as_str).collect();
+    json_of(python(&a), "the Zenoh command client")
 }
 
 fn up(cfg: &Path, iso: &Isolated, duration: f64, dir: &Path, tag: &str) -> (Child, PathBuf, PathBuf) {
@@ -121,7 +133,7 @@ fn foxglove_and_zenoh_clients_see_the_run_as_its_recording_holds_it() {
     ensure_clients();
     let iso = Isolated::new("live");
     let dir = tempfile::tempdir().unwrap();
-    let (cfg, fox, zen) = config(dir.path(), "live", "rig0");
+    let (cfg, fox, zen, cmd) = config(dir.path(), "live", "rig0", true);
     // fig11 runs at 100 Hz with the overview at 20 Hz (logger.overview_hz): every 5th tick
     let (child, rec, json) = up(&cfg, &iso, 72.0, dir.path(), "run");
     let endpoint = format!("tcp/127.0.0.1:{zen}");
@@ -143,6 +155,14 @@ fn foxglove_and_zenoh_clients_see_the_run_as_its_recording_holds_it() {
         .spawn()
         .unwrap();
     let f = json_of(fx, "the Foxglove client");
+    // remote commands: refused without credentials (on the open endpoint: answered and
+    // logged; on the command endpoint the handshake itself fails), applied with them
+    let hold = r#"{"channel": 0, "hold_m": 0.005, "from": "test"}"#;
+    let open_try = command(&endpoint, "sma/rig0/cmd/reference", hold, false);
+    let cmd_ep = format!("tcp/127.0.0.1:{cmd}");
+    let no_creds = command(&cmd_ep, "sma/rig0/cmd/reference", hold, false);
+    let held = command(&cmd_ep, "sma/rig0/cmd/reference", hold, true);
+    let reset = command(&cmd_ep, "sma/rig0/cmd/reset", r#"{"from": "test"}"#, true);
     let z = json_of(zc, "the Zenoh client");
     let zr = zrec.wait_with_output().unwrap();
     assert!(zr.status.success(), "smactl record --zenoh: {}", String::from_utf8_lossy(&zr.stderr));
@@ -205,6 +225,31 @@ fn foxglove_and_zenoh_clients_see_the_run_as_its_recording_holds_it() {
     let m: Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("rep/metrics.json")).unwrap()).unwrap();
     assert!(m["ticks"].as_u64().unwrap() > 900, "{m}");
 
+    // the commands
+    assert!(open_try["ok"].as_array().unwrap().is_empty(), "{open_try}");
+    assert!(open_try["err"][0].as_str().unwrap().contains("refused"), "{open_try}");
+    assert!(no_creds["ok"].as_array().unwrap().is_empty(), "a command without credentials was answered: {no_creds}");
+    let ans: Value = serde_json::from_str(held["ok"][0].as_str().unwrap_or_else(|| panic!("{held}"))).unwrap();
+    println!("without credentials on the open endpoint: {open_try}\non the command endpoint: {no_creds}\nwith them: {ans}");
+    let (sent, applied) = (ans["sent_after_tick"].as_u64().unwrap(), ans["applied_at_tick"].as_u64().unwrap());
+    assert!(applied > sent && applied - sent <= 3, "applied at tick {applied}, sent after tick {sent}: {ans}");
+    let states = recorded(&rec, "/ctrl/state");
+    let r0 = |seq: u64| -> f64 {
+        let b = &states[&(seq as u32)];
+        // SAFETY: a recorded CtrlState's bytes (any bit pattern is valid); unaligned read
+        let st: sma_wire::CtrlState = unsafe { std::ptr::read_unaligned(b.as_ptr() as *const sma_wire::CtrlState) };
+        st.r[0]
+    };
+    assert_ne!(r0(applied - 1), 0.005, "the hold showed before the tick the bridge reported");
+    for seq in applied..applied + 200 {
+        assert_eq!(r0(seq), 0.005, "tick {seq}: channel 0 not held");
+    }
+    assert!(reset["ok"][0].as_str().unwrap_or_else(|| panic!("{reset}")).contains("\"reset\":true"), "{reset}");
+    let blog = std::fs::read_to_string(dir.path().join("run-work/bridge.log")).unwrap();
+    assert!(blog.contains("refused remote command sma/rig0/cmd/reference") && blog.contains("unauthenticated"), "{blog}");
+    assert!(blog.contains("remote command from `test`, authenticated") && blog.contains("hold channel 0 at 0.005 m"), "{blog}");
+    assert!(blog.contains("remote reset from `test`"), "{blog}");
+
     // the bridge never held the loop back, and lost nothing at this rate
     let b = &report["processes"]["bridge"];
     assert_eq!(b["stats"]["gaps"].as_u64(), Some(0), "{b}");
@@ -218,8 +263,8 @@ fn two_rigs_go_into_one_file_and_a_killed_bridge_costs_its_rig_nothing() {
     let _serial = sma_tests::serial();
     let dir = tempfile::tempdir().unwrap();
     let (iso_a, iso_b) = (Isolated::new("liveA"), Isolated::new("liveB"));
-    let (cfg_a, _, zen_a) = config(dir.path(), "a", "tank-a");
-    let (cfg_b, _, zen_b) = config(dir.path(), "b", "tank-b");
+    let (cfg_a, _, zen_a, _) = config(dir.path(), "a", "tank-a", false);
+    let (cfg_b, _, zen_b, _) = config(dir.path(), "b", "tank-b", false);
     let (child_a, _, json_a) = up(&cfg_a, &iso_a, 14.0, dir.path(), "a");
     let (child_b, _, json_b) = up(&cfg_b, &iso_b, 14.0, dir.path(), "b");
     let both = dir.path().join("both.mcap");
