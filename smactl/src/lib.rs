@@ -9,7 +9,6 @@ pub mod kptool;
 pub mod matrix;
 pub mod ops;
 pub mod plot;
-#[cfg(feature = "live")]
 pub mod record;
 pub mod recover;
 pub mod replay;

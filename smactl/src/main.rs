@@ -154,9 +154,6 @@ fn run() -> anyhow::Result<()> {
                 println!("wrote {}", p.display());
             }
         }
-        #[cfg(not(feature = "live"))]
-        Cmd::Record { .. } => anyhow::bail!("this smactl was built without the live view (cargo feature `live`)"),
-        #[cfg(feature = "live")]
         Cmd::Record { zenoh, rig, out, duration, json } => {
             let r = smactl::record::record(&zenoh, &rig, &out, duration)?;
             let total: u64 = r.messages.values().sum();
