@@ -201,6 +201,24 @@ fn foxglove_and_zenoh_clients_see_the_run_as_its_recording_holds_it() {
         assert_eq!(fields(want), (seq, fields(want).1, live_f), "tick {seq}: live and recorded fields differ");
         assert_eq!(&live, want, "tick {seq}");
     }
+    // and equal a lockstep run's of the same config (the fields but the sample clock: the
+    // realtime run tracks exactly as lockstep does while no deadline is missed; the Foxglove
+    // client's seconds end before the remote hold below changes channel 0)
+    let lockstep = dir.path().join("lockstep.mcap");
+    let out = Command::new(bin("smactl"))
+        .args(["up", "--duration", &(zenoh_s + 12.0).to_string(), "--config"])
+        .arg(&cfg)
+        .arg("--record")
+        .arg(&lockstep)
+        .args(iso.args())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "the lockstep run: {}", String::from_utf8_lossy(&out.stderr));
+    let ls = recorded(&lockstep, "/overview/ch00");
+    for m in msgs {
+        let (seq, _, live_f) = fields(&unhex(m["payload_hex"].as_str().unwrap()));
+        assert_eq!(fields(&ls[&(seq as u32)]).2, live_f, "tick {seq}: the live view and the lockstep recording differ");
+    }
     let seqs: Vec<u64> = msgs.iter().map(|m| fields(&unhex(m["payload_hex"].as_str().unwrap())).0).collect();
     assert!(seqs.windows(2).all(|w| w[1] == w[0] + 5), "the live view skipped overview ticks: {seqs:?}");
 
