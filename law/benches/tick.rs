@@ -2,7 +2,7 @@
 //! adaptation), exact inverse vs. a bisection-inverse baseline, and the default controller
 //! (the paper's law plus `sma_law::comp::Compensation::product`), in the same run; and both
 //! laws on 64 channels at once (`sma_law::ControllerBank`, time per 64-channel tick: divide
-//! by 64 for a channel-tick). `cargo bench -p sma-law --bench tick`
+//! by 64 for a channel-tick). `cargo bench -p sma-law --features bench --bench tick`
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use sma_law::{ChannelController, Compensation, ControllerBank, LawParams, Reference, TickOutput};

@@ -36,7 +36,7 @@
 //! The gains were set on the wide-band rig (docs/plant.md section 0). Measured effect of each
 //! part there, switched off alone (water 0.415 m/s paper-matched, 1 kHz, fig11 case / 10 Hz
 //! at half the reachable amplitude; RMS error % of p-p;
-//! `cargo run --release -p smactl --example ablation -- wide-band`): all on 4.6 % / 10.9 %; preview off
+//! `cargo run --release -p smactl --features examples --example ablation -- wide-band`): all on 4.6 % / 10.9 %; preview off
 //! 4.5 % / 212 %; feed-forward off 4.4 % (current step 0.74 A instead of 0.38 A) / 188 %;
 //! displacement feedback off 8.6 % / 10.9 %; supply inversion off 7.5 % / 322 %; harmonic
 //! learning off 10.4 % (amplitude ratio 1.43) / 11.0 %. The paper's law: 17.9 % (100 Hz) /
@@ -61,7 +61,7 @@ use serde::{Deserialize, Serialize};
 /// references of air-cooled rigs (0.01-0.1 Hz) the learner ran many times faster than a
 /// period and became a resonant feedback: still air, 0.508 mm wire, a sine at a quarter of
 /// the rig's bandwidth (0.012 Hz): 14.9 % RMS unbounded, 0.17 % with this bound and
-/// [`Y_KI_PER_ALPHA`] (the paper's law: 0.26 %; `cargo run --release -p smactl --example
+/// [`Y_KI_PER_ALPHA`] (the paper's law: 0.26 %; `cargo run --release -p smactl --features examples --example
 /// matrix_ablation`). A phase advance for the learner, from an online estimate of the
 /// loop's lag, was tried and dropped: it gained little once bounded, and unbounded it tipped
 /// a marginal case (the wide-band rig at 100 Hz with alpha halved) into chatter.
@@ -74,7 +74,7 @@ pub const HARMONIC_RATE_PER_RAD: f64 = 0.3;
 /// also had a phase-advanced harmonic learner (since dropped): in vortex-cooled air (alpha
 /// 0.6/s, 0.508 mm wire, sine at a quarter of the rig's bandwidth) the bound took the RMS
 /// error from 1.22 % to 0.84 %, in still air (alpha 0.06/s, Eq. 27) from 4.20 % to 0.36 %
-/// (`cargo run --release -p smactl --example matrix_ablation`; now 0.71 % and 0.21 %).
+/// (`cargo run --release -p smactl --features examples --example matrix_ablation`; now 0.71 % and 0.21 %).
 pub const Y_KI_PER_ALPHA: f64 = 1.0;
 
 /// The supply model used to invert the supply's lag.

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 ///
 /// zstd's negative ("fast") levels trade a little ratio for speed, and at 10 kHz x 64 the
 /// logger needs 50 000 messages/s (88 MB/s of message data) on a machine whose loops already
-/// use most of both cores; `cargo bench -p sma-recorder` measures the levels against level
+/// use most of both cores; `cargo bench -p sma-recorder --features bench` measures the levels against level
 /// 1 (docs/recordings.md).
 pub const DEFAULT_ZSTD_LEVEL: i32 = -3;
 

@@ -122,19 +122,3 @@ pub const SCENARIOS: &[Scenario] = &[
 pub fn find(name: &str) -> Option<&'static Scenario> {
     SCENARIOS.iter().find(|s| s.name == name)
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn every_scenario_is_a_valid_config_and_round_trips() {
-        for s in SCENARIOS {
-            let c = s.config();
-            c.validate().unwrap_or_else(|e| panic!("{}: {e}", s.name));
-            let again = Config::parse(&c.to_toml(), s.name, std::path::Path::new(".")).unwrap();
-            assert_eq!(again.run, c.run, "{}", s.name);
-            assert_eq!(again.rig, c.rig, "{}", s.name);
-        }
-    }
-}

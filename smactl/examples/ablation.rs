@@ -2,7 +2,7 @@
 //! 2 Hz, 35 s, the last 10 s scored) and on 60 s of a 10 Hz sine at half the amplitude the
 //! rig can reach there: the table in docs/controller.md and in `sma_law::comp`.
 //!
-//! `cargo run --release -p smactl --example ablation [HEADROOM] [wide-band]` (water
+//! `cargo run --release -p smactl --features examples --example ablation [HEADROOM] [wide-band]` (water
 //! 0.415 m/s, paper-matched, 1 kHz; about 30 s). HEADROOM sets `controller.kp.headroom`
 //! (default: the default mode's); `wide-band` runs on the wide-band rig instead of the
 //! measured one (docs/plant.md section 0).

@@ -1,7 +1,7 @@
 //! What the calibration's cut-and-fall sees on one wire of the simulated rig, beside the
 //! lumped alpha = 4h/(rho c d) at the hot end (docs/controller.md, Known limits).
 //!
-//! `cargo run --release -p smactl --example fall_probe -- MEDIUM [paper|physics] AMPS`
+//! `cargo run --release -p smactl --features examples --example fall_probe -- MEDIUM [paper|physics] AMPS`
 //! holds AMPS for 400 s, prints the state and the film coefficient there, cuts the current and
 //! prints T, the martensite fraction and the displacement until the displacement is back to
 //! 5 % of its stroke, with the alpha the procedure would read from that fall.

@@ -7,7 +7,7 @@
 //! in for iceoryx2, as ctrl-proc does). The four cases run in alternating segments and the
 //! one-way latency (send stamp -> the receiver has read the payload) is printed per case.
 //!
-//! `sudo cargo run --release -p smactl --example hop -- [SAMPLES] [TOUCH_KB]`
+//! `sudo cargo run --release -p smactl --features examples --example hop -- [SAMPLES] [TOUCH_KB]`
 //! (`HOP_RECEIVER_CPU=0` puts the receiver on CPU 0: a wake-up across CPUs)
 //!
 //! Between processes every switch changes the address space; between threads it does not.

@@ -1,7 +1,7 @@
 //! The four cases that opened the controller issue, on today's rig: the paper's law (100 Hz)
 //! against the default controller (1 kHz) with the product's untuned gains and with the
 //! gains `smactl tune` derives on that rig (Table 1's alpha and beta of each medium in the law, as a
-//! new user would start). `cargo run --release -p smactl --example issue_cases`
+//! new user would start). `cargo run --release -p smactl --features examples --example issue_cases`
 use sma_plant::{Medium, Variant};
 use sma_settings::config::{ControllerMode, ReferenceConfig};
 use sma_settings::Config;

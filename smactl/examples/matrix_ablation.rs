@@ -1,6 +1,6 @@
 //! The default controller's parts, each switched off alone, on the matrix's rigs
 //! (`smactl matrix`): which part costs accuracy where. `cargo run --release -p smactl
-//! --example matrix_ablation -- MEDIUM [D_MM] [tuned|product|KEY=VALUE,...]` (default still-air,
+//! --features examples --example matrix_ablation -- MEDIUM [D_MM] [tuned|product|KEY=VALUE,...]` (default still-air,
 //! 0.508 mm; the rig's tuned gains, `smactl tune`'s, unless a row says otherwise). With
 //! `TRACE=T0,T1` each command-line row also prints its ticks between T0 and T1 s; `ALPHA_X`,
 //! `KP_K` and `GAMMA` change the calibration's speed, the model's grid and the adaptation gain.

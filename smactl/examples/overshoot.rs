@@ -3,7 +3,7 @@
 //! on the measured rig and on the wide-band one (docs/plant.md section 10). Prints RMS % of
 //! p-p, phase lag at the fundamental and amplitude ratio.
 //!
-//! `cargo run --release -p smactl --example overshoot [FILTER]` (about 20 s).
+//! `cargo run --release -p smactl --features examples --example overshoot [FILTER]` (about 20 s).
 
 use sma_plant::supply::SupplyModel;
 use sma_plant::RigModel;

@@ -5,7 +5,7 @@
 //! the wire's true displacement (no sensor noise) after two periods from the steady state
 //! the default controller left.
 //!
-//! `cargo run --release -p smactl --example periodic_floor -- MEDIUM D_MM [paper|physics] PCT`
+//! `cargo run --release -p smactl --features examples --example periodic_floor -- MEDIUM D_MM [paper|physics] PCT`
 //! (PCT: 25, 50 or 80, the cell's percentage of the rig's bandwidth).
 //!
 //! The search knows the rig exactly and has the whole period in hand, which no controller

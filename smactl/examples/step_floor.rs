@@ -4,7 +4,7 @@
 //! counted as perfect from the moment the wire reaches the new level. Beside it, both laws
 //! on the same cell (docs/controller.md, "Every rig").
 //!
-//! `cargo run --release -p smactl --example step_floor -- [MEDIUM|all] [D_MM|all] [paper|physics|all] [--laws]`
+//! `cargo run --release -p smactl --features examples --example step_floor -- [MEDIUM|all] [D_MM|all] [paper|physics|all] [--laws]`
 //!
 //! Why this is a floor: the rig is order-preserving (more heating at every instant never
 //! leaves the wire cooler, and a hotter wire's displacement is never smaller along its

@@ -1,5 +1,5 @@
 //! Wall time of each in-process tick (rig and controller of every channel), for telling a
-//! stall of the machine from our own work: `cargo run --release -p smactl --example
+//! stall of the machine from our own work: `cargo run --release -p smactl --features examples --example
 //! tick_cost -- CONFIG.toml` prints the percentiles and the ten slowest ticks.
 
 use std::time::Instant;

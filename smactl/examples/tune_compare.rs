@@ -1,6 +1,6 @@
 //! The product's default `[controller.comp]` against the one `smactl tune` derives, on the
 //! sweep's rig: the fig11 case and 10 Hz at half the reachable amplitude.
-//! `cargo run --release -p smactl --example tune_compare -- [MEDIUM] [wide-band|measured]`
+//! `cargo run --release -p smactl --features examples --example tune_compare -- [MEDIUM] [wide-band|measured]`
 use sma_plant::{Medium, RigModel};
 use sma_settings::config::{ControllerMode, ReferenceConfig};
 use smactl::sweep;

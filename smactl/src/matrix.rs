@@ -351,42 +351,47 @@ pub fn plot(m: &Matrix, path: &std::path::Path) -> anyhow::Result<()> {
     let refs = ["steps", "eq27", "sine-25", "sine-50", "sine-80"];
     let rigs: Vec<String> = m.rigs.iter().map(|r| format!("{} {} {:.3}", r.medium, r.variant, r.wire_d_mm)).collect();
     let h = 80 + 22 * rigs.len() as u32;
-    let root = BitMapBackend::new(path, (900, h.max(300))).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption("default / paper RMS error (green: passes, red: does not)", ("sans-serif", 18))
-        .margin(10)
-        .x_label_area_size(30)
-        .y_label_area_size(230)
-        .build_cartesian_2d(-0.5..refs.len() as f64 - 0.5, -0.5..rigs.len() as f64 - 0.5)
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    chart
-        .configure_mesh()
-        .disable_mesh()
-        .x_labels(refs.len())
-        .y_labels(rigs.len())
-        .x_label_formatter(&|x| {
-            refs.get(x.round() as usize).filter(|_| (x - x.round()).abs() < 1e-6).map(|s| s.to_string()).unwrap_or_default()
-        })
-        .y_label_formatter(&|y| rigs.get(y.round() as usize).filter(|_| (y - y.round()).abs() < 1e-6).cloned().unwrap_or_default())
-        .draw()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    for (p, d) in &cs {
-        let Some(x) = refs.iter().position(|r| *r == p.reference) else { continue };
-        let Some(y) = rigs.iter().position(|r| *r == format!("{} {} {:.3}", p.medium, p.variant, p.wire_d_mm)) else { continue };
-        let ratio = d.rms_error_pct_pp / p.rms_error_pct_pp.max(1e-9);
-        let ok = cell_passes(p.rms_error_pct_pp, d.rms_error_pct_pp);
-        // green to red on log2 of the ratio
-        let t = ((ratio.log2() + 2.0) / 4.0).clamp(0.0, 1.0);
-        let color = if ok { RGBColor((80.0 + 100.0 * t) as u8, 190, 90) } else { RGBColor(220, (160.0 * (1.0 - t)) as u8, 70) };
-        let (x, y) = (x as f64, y as f64);
-        chart
-            .draw_series(std::iter::once(Rectangle::new([(x - 0.48, y - 0.45), (x + 0.48, y + 0.45)], color.filled())))
+    let (w, h) = (900, h.max(300));
+    let mut buf = crate::plot::rgb_buffer(w, h);
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption("default / paper RMS error (green: passes, red: does not)", ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(230)
+            .build_cartesian_2d(-0.5..refs.len() as f64 - 0.5, -0.5..rigs.len() as f64 - 0.5)
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         chart
-            .draw_series(std::iter::once(Text::new(format!("{ratio:.2}"), (x - 0.1, y + 0.1), ("sans-serif", 13))))
+            .configure_mesh()
+            .disable_mesh()
+            .x_labels(refs.len())
+            .y_labels(rigs.len())
+            .x_label_formatter(&|x| {
+                refs.get(x.round() as usize).filter(|_| (x - x.round()).abs() < 1e-6).map(|s| s.to_string()).unwrap_or_default()
+            })
+            .y_label_formatter(&|y| rigs.get(y.round() as usize).filter(|_| (y - y.round()).abs() < 1e-6).cloned().unwrap_or_default())
+            .draw()
             .map_err(|e| anyhow::anyhow!("{e}"))?;
+        for (p, d) in &cs {
+            let Some(x) = refs.iter().position(|r| *r == p.reference) else { continue };
+            let Some(y) = rigs.iter().position(|r| *r == format!("{} {} {:.3}", p.medium, p.variant, p.wire_d_mm)) else { continue };
+            let ratio = d.rms_error_pct_pp / p.rms_error_pct_pp.max(1e-9);
+            let ok = cell_passes(p.rms_error_pct_pp, d.rms_error_pct_pp);
+            // green to red on log2 of the ratio
+            let t = ((ratio.log2() + 2.0) / 4.0).clamp(0.0, 1.0);
+            let color = if ok { RGBColor((80.0 + 100.0 * t) as u8, 190, 90) } else { RGBColor(220, (160.0 * (1.0 - t)) as u8, 70) };
+            let (x, y) = (x as f64, y as f64);
+            chart
+                .draw_series(std::iter::once(Rectangle::new([(x - 0.48, y - 0.45), (x + 0.48, y + 0.45)], color.filled())))
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            chart
+                .draw_series(std::iter::once(Text::new(format!("{ratio:.2}"), (x - 0.1, y + 0.1), ("sans-serif", 13))))
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
     }
-    root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
+    crate::plot::write_png(path, &buf, w, h)?;
     Ok(())
 }

@@ -101,11 +101,34 @@ pub struct Axes<'a> {
 /// A line chart of `lines` written to `path` (PNG, `w` x `h` pixels).
 pub fn line_chart(path: &Path, w: u32, h: u32, axes: &Axes, lines: &[Line]) -> anyhow::Result<()> {
     ensure_font()?;
-    let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    draw_lines(&root, axes, lines).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    root.present().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    Ok(())
+    let mut buf = rgb_buffer(w, h);
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        draw_lines(&root, axes, lines).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        root.present().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    }
+    write_png(path, &buf, w, h)
+}
+
+/// A `w` x `h` RGB canvas for plotters' `BitMapBackend::with_buffer`.
+pub fn rgb_buffer(w: u32, h: u32) -> Vec<u8> {
+    vec![255; w as usize * h as usize * 3]
+}
+
+/// Write an RGB canvas as an 8-bit PNG. Encoded here rather than through plotters' image
+/// encoder: the `image` crate behind it is 16 s of a 2-core build for one file format.
+pub fn write_png(path: &Path, rgb: &[u8], w: u32, h: u32) -> anyhow::Result<()> {
+    let named = |e: &dyn std::fmt::Display| anyhow::anyhow!("{}: {e}", path.display());
+    let f = std::fs::File::create(path).map_err(|e| named(&e))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(f), w, h);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    // a filter chosen per row: plots are mostly flat colour, and this halves their files
+    enc.set_adaptive_filter(png::AdaptiveFilterType::Adaptive);
+    let mut wr = enc.write_header().map_err(|e| named(&e))?;
+    wr.write_image_data(rgb).map_err(|e| named(&e))?;
+    wr.finish().map_err(|e| named(&e))
 }
 
 /// Draw a line chart into a drawing area (for multi-panel figures).

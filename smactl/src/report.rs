@@ -287,15 +287,20 @@ pub fn report_rig(file: &Path, out: &Path, only: Option<&[usize]>, rig: Option<&
             ),
         ];
         {
-            let root = BitMapBackend::new(&path, (1200, 1500)).into_drawing_area();
-            root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
-            let areas = root.split_evenly((3, 2));
-            for (area, (title, xl, yl, xr, yr, lines)) in areas.iter().zip(&spec) {
-                let ls: Vec<Line> = lines.iter().map(|(l, p)| Line { label: l, points: p }).collect();
-                let axes = Axes { title, x_label: xl, y_label: yl, x: *xr, y: (yr[0], yr[1]), log_x: false, log_y: false };
-                draw_lines(area, &axes, &ls).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+            let (w, h) = (1200, 1500);
+            let mut buf = crate::plot::rgb_buffer(w, h);
+            {
+                let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+                root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+                let areas = root.split_evenly((3, 2));
+                for (area, (title, xl, yl, xr, yr, lines)) in areas.iter().zip(&spec) {
+                    let ls: Vec<Line> = lines.iter().map(|(l, p)| Line { label: l, points: p }).collect();
+                    let axes = Axes { title, x_label: xl, y_label: yl, x: *xr, y: (yr[0], yr[1]), log_x: false, log_y: false };
+                    draw_lines(area, &axes, &ls).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+                }
+                root.present().map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
             }
-            root.present().map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+            crate::plot::write_png(&path, &buf, w, h)?;
         }
         for (title, xl, yl, xr, yr, _) in &spec {
             panels.push(Panel {
@@ -327,29 +332,34 @@ pub fn report_rig(file: &Path, out: &Path, only: Option<&[usize]>, rig: Option<&
         let lag: Vec<(f64, f64)> = metrics.iter().filter_map(|m| m.phase_lag_deg.map(|l| (m.channel as f64, l))).collect();
         let maxi: Vec<(f64, f64)> = metrics.iter().map(|m| (m.channel as f64, m.max_current_a)).collect();
         let path = out.join("overview.png");
-        let root = BitMapBackend::new(&path, (1200, 900)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("overview.png: {e}"))?;
-        let areas = root.split_evenly((3, 1));
-        let xr = (-0.5, n as f64 - 0.5);
-        let specs = [
-            ("RMS tracking error per channel", "% of p-p", rms),
-            ("phase lag at the fundamental per channel", "deg", lag),
-            ("largest commanded current per channel", "A", maxi),
-        ];
-        for (area, (title, yl, pts)) in areas.iter().zip(specs.iter()) {
-            let yr = range_of(pts.iter().map(|p| p.1).chain([0.0]));
-            let axes = Axes { title, x_label: "channel", y_label: yl, x: xr, y: (yr[0], yr[1]), log_x: false, log_y: false };
-            draw_lines(area, &axes, &[Line { label: "", points: pts }]).map_err(|e| anyhow::anyhow!("overview.png: {e}"))?;
-            panels.push(Panel {
-                file: "overview.png".into(),
-                title: title.to_string(),
-                x_label: "channel".into(),
-                y_label: yl.to_string(),
-                x: [xr.0, xr.1],
-                y: yr,
-            });
+        let (w, h) = (1200, 900);
+        let mut buf = crate::plot::rgb_buffer(w, h);
+        {
+            let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+            root.fill(&WHITE).map_err(|e| anyhow::anyhow!("overview.png: {e}"))?;
+            let areas = root.split_evenly((3, 1));
+            let xr = (-0.5, n as f64 - 0.5);
+            let specs = [
+                ("RMS tracking error per channel", "% of p-p", rms),
+                ("phase lag at the fundamental per channel", "deg", lag),
+                ("largest commanded current per channel", "A", maxi),
+            ];
+            for (area, (title, yl, pts)) in areas.iter().zip(specs.iter()) {
+                let yr = range_of(pts.iter().map(|p| p.1).chain([0.0]));
+                let axes = Axes { title, x_label: "channel", y_label: yl, x: xr, y: (yr[0], yr[1]), log_x: false, log_y: false };
+                draw_lines(area, &axes, &[Line { label: "", points: pts }]).map_err(|e| anyhow::anyhow!("overview.png: {e}"))?;
+                panels.push(Panel {
+                    file: "overview.png".into(),
+                    title: title.to_string(),
+                    x_label: "channel".into(),
+                    y_label: yl.to_string(),
+                    x: [xr.0, xr.1],
+                    y: yr,
+                });
+            }
+            root.present().map_err(|e| anyhow::anyhow!("overview.png: {e}"))?;
         }
-        root.present().map_err(|e| anyhow::anyhow!("overview.png: {e}"))?;
+        crate::plot::write_png(&path, &buf, w, h)?;
     }
     let end_to_end = if lat.is_empty() { None } else { Some(sma_runtime::stats::Percentiles::of(&lat)) };
     if !lat.is_empty() {

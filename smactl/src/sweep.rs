@@ -490,54 +490,59 @@ pub fn plot(s: &Sweep, ref_amp_mm: f64, path: &std::path::Path) -> anyhow::Resul
     let fmax = s.rows.iter().map(|r| r.freq_hz).fold(1.0, f64::max) * 1.1;
     let fmin = s.rows.iter().map(|r| r.freq_hz).fold(f64::INFINITY, f64::min) * 0.9;
     let ymax = amp_p.iter().chain(&amp_d).chain(&amp_l).map(|p| p.1).fold(1.2, f64::max).min(10.0) * 1.1;
-    let root = BitMapBackend::new(path, (1000, 800)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let (top, bottom) = root.split_vertically(400);
-    let title = format!("Tracking amplitude, {} (reference {:.2} mm)", s.medium, ref_amp_mm);
-    let ax = crate::plot::Axes {
-        title: &title,
-        x_label: "frequency (Hz)",
-        y_label: "amplitude ratio (limit: reachable / reference)",
-        x: (fmin, fmax),
-        y: (0.05, ymax),
-        log_x: true,
-        log_y: true,
-    };
-    let band = [(fmin, 0.708), (fmax, 0.708)];
-    crate::plot::draw_lines(
-        &top,
-        &ax,
-        &[
-            crate::plot::Line { label: "paper (100 Hz, no compensation)", points: &amp_p },
-            crate::plot::Line { label: "default (1 kHz, compensated)", points: &amp_d },
-            crate::plot::Line { label: "physical limit (bang-bang 0/30 A)", points: &amp_l },
-            crate::plot::Line { label: "-3 dB", points: &band },
-        ],
-    )
-    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let lmax = lag_p.iter().chain(&lag_d).map(|p| p.1).fold(60.0, f64::max).min(360.0) * 1.1;
-    let lmin = lag_p.iter().chain(&lag_d).map(|p| p.1).fold(-10.0, f64::min).max(-180.0) * 1.1;
-    let ax = crate::plot::Axes {
-        title: "Phase lag",
-        x_label: "frequency (Hz)",
-        y_label: "phase lag (deg)",
-        x: (fmin, fmax),
-        y: (lmin, lmax),
-        log_x: true,
-        log_y: false,
-    };
-    let l45 = [(fmin, 45.0), (fmax, 45.0)];
-    crate::plot::draw_lines(
-        &bottom,
-        &ax,
-        &[
-            crate::plot::Line { label: "paper", points: &lag_p },
-            crate::plot::Line { label: "default", points: &lag_d },
-            crate::plot::Line { label: "", points: &[] }, // keeps the limit row's colour slot: 45 deg matches -3 dB
-            crate::plot::Line { label: "45 deg", points: &l45 },
-        ],
-    )
-    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    root.present().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let (w, h) = (1000, 800);
+    let mut buf = crate::plot::rgb_buffer(w, h);
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let (top, bottom) = root.split_vertically(400);
+        let title = format!("Tracking amplitude, {} (reference {:.2} mm)", s.medium, ref_amp_mm);
+        let ax = crate::plot::Axes {
+            title: &title,
+            x_label: "frequency (Hz)",
+            y_label: "amplitude ratio (limit: reachable / reference)",
+            x: (fmin, fmax),
+            y: (0.05, ymax),
+            log_x: true,
+            log_y: true,
+        };
+        let band = [(fmin, 0.708), (fmax, 0.708)];
+        crate::plot::draw_lines(
+            &top,
+            &ax,
+            &[
+                crate::plot::Line { label: "paper (100 Hz, no compensation)", points: &amp_p },
+                crate::plot::Line { label: "default (1 kHz, compensated)", points: &amp_d },
+                crate::plot::Line { label: "physical limit (bang-bang 0/30 A)", points: &amp_l },
+                crate::plot::Line { label: "-3 dB", points: &band },
+            ],
+        )
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let lmax = lag_p.iter().chain(&lag_d).map(|p| p.1).fold(60.0, f64::max).min(360.0) * 1.1;
+        let lmin = lag_p.iter().chain(&lag_d).map(|p| p.1).fold(-10.0, f64::min).max(-180.0) * 1.1;
+        let ax = crate::plot::Axes {
+            title: "Phase lag",
+            x_label: "frequency (Hz)",
+            y_label: "phase lag (deg)",
+            x: (fmin, fmax),
+            y: (lmin, lmax),
+            log_x: true,
+            log_y: false,
+        };
+        let l45 = [(fmin, 45.0), (fmax, 45.0)];
+        crate::plot::draw_lines(
+            &bottom,
+            &ax,
+            &[
+                crate::plot::Line { label: "paper", points: &lag_p },
+                crate::plot::Line { label: "default", points: &lag_d },
+                crate::plot::Line { label: "", points: &[] }, // keeps the limit row's colour slot: 45 deg matches -3 dB
+                crate::plot::Line { label: "45 deg", points: &l45 },
+            ],
+        )
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        root.present().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    }
+    crate::plot::write_png(path, &buf, w, h)?;
     Ok(())
 }

@@ -219,6 +219,7 @@ fn foxglove_and_zenoh_clients_see_the_run_as_its_recording_holds_it() {
         let (seq, _, live_f) = fields(&unhex(m["payload_hex"].as_str().unwrap()));
         assert_eq!(fields(&ls[&(seq as u32)]).2, live_f, "tick {seq}: the live view and the lockstep recording differ");
     }
+    println!("Foxglove client: {} /overview/ch00 messages in 5 s, each equal to the recording's and the lockstep run's", msgs.len());
     let seqs: Vec<u64> = msgs.iter().map(|m| fields(&unhex(m["payload_hex"].as_str().unwrap())).0).collect();
     assert!(seqs.windows(2).all(|w| w[1] == w[0] + 5), "the live view skipped overview ticks: {seqs:?}");
 
