@@ -6,7 +6,8 @@ prints what arrives as one JSON document.
     foxglove_client.py ws://127.0.0.1:8765 --topic /overview/ch00 --seconds 5
 
 Output: {"advertised": [{topic, encoding, schemaName, schemaEncoding}], "messages":
-{topic: [{"log_time_ns": .., "payload_hex": ..}]}, "subprotocol": ..}.
+{topic: [{"log_time_ns": .., "payload_hex": ..}]}, "subprotocol": ..}; with --count-only,
+"counts": {topic: n} instead of "messages".
 """
 import argparse
 import asyncio
@@ -24,6 +25,7 @@ async def main():
     ap.add_argument("--topic", action="append", default=[])
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--connect-timeout", type=float, default=20.0)
+    ap.add_argument("--count-only", action="store_true", help="print message counts per topic, not the messages")
     a = ap.parse_args()
     deadline = time.monotonic() + a.connect_timeout
     while True:
@@ -39,6 +41,7 @@ async def main():
             await asyncio.sleep(0.1)
     channels = {}
     messages = {t: [] for t in a.topic}
+    counts = {}
     subs = {}
     next_sub = 1
     end = None
@@ -74,12 +77,18 @@ async def main():
                 cid = subs.get(sub)
                 if cid is None:
                     continue
-                messages[channels[cid]["topic"]].append({"log_time_ns": log_time, "payload_hex": m[13:].hex()})
+                if a.count_only:
+                    counts[channels[cid]["topic"]] = counts.get(channels[cid]["topic"], 0) + 1
+                else:
+                    messages[channels[cid]["topic"]].append({"log_time_ns": log_time, "payload_hex": m[13:].hex()})
     adv = [
         {k: c[k] for k in ("topic", "encoding", "schemaName", "schemaEncoding", "schema")}
         for c in channels.values()
     ]
-    print(json.dumps({"subprotocol": ws.subprotocol, "advertised": adv, "messages": messages}))
+    if a.count_only:
+        print(json.dumps({"subprotocol": ws.subprotocol, "advertised": adv, "counts": counts}))
+    else:
+        print(json.dumps({"subprotocol": ws.subprotocol, "advertised": adv, "messages": messages}))
 
 
 asyncio.run(main())

@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """An independent Zenoh client (the eclipse-zenoh Python binding): subscribes to one key
 for a while and prints, as one JSON document, every sample's header (seq, log time) and
-arrival time, plus the schema the rig serves for that topic.
+arrival time, plus the schema the rig serves for that topic (with --count-only, the number
+of samples per key instead).
 
     zenoh_client.py tcp/127.0.0.1:7447 sma/rig0/overview/ch00 --seconds 60
 """
@@ -21,6 +22,7 @@ def main():
     ap.add_argument("key")
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--wait-first", type=float, default=20.0)
+    ap.add_argument("--count-only", action="store_true", help="print sample counts per key, not the samples")
     a = ap.parse_args()
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
@@ -28,6 +30,7 @@ def main():
     conf.insert_json5("listen/endpoints", "[]")
     conf.insert_json5("scouting/multicast/enabled", "false")
     got = []
+    counts = {}
     lock = threading.Lock()
     first = threading.Event()
 
@@ -39,6 +42,11 @@ def main():
             if len(b) == 12:
                 seq, log_time = struct.unpack("<IQ", b)
         with lock:
+            if a.count_only:
+                k = str(s.key_expr)
+                counts[k] = counts.get(k, 0) + 1
+                first.set()
+                return
             got.append({"seq": seq, "log_time_ns": log_time, "t": time.monotonic(), "payload_hex": s.payload.to_bytes().hex()})
         first.set()
 
@@ -56,6 +64,9 @@ def main():
                 schema = json.loads(r.ok.payload.to_bytes())
     with lock:
         out = list(got)
+    if a.count_only:
+        print(json.dumps({"counts": counts, "schema": schema}))
+        return
     t0 = out[0]["t"]
     for g in out:
         g["t"] -= t0
