@@ -14,6 +14,7 @@ import threading
 import time
 
 import zenoh
+import zpeer
 
 
 def main():
@@ -24,11 +25,7 @@ def main():
     ap.add_argument("--wait-first", type=float, default=20.0)
     ap.add_argument("--count-only", action="store_true", help="print sample counts per key, not the samples")
     a = ap.parse_args()
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("connect/endpoints", json.dumps([a.endpoint]))
-    conf.insert_json5("listen/endpoints", "[]")
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf = zpeer.peer(a.endpoint)
     got = []
     counts = {}
     lock = threading.Lock()

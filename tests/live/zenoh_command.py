@@ -9,6 +9,7 @@ import argparse
 import json
 
 import zenoh
+import zpeer
 
 
 def main():
@@ -20,14 +21,7 @@ def main():
     ap.add_argument("--password")
     ap.add_argument("--timeout", type=float, default=5.0)
     a = ap.parse_args()
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("connect/endpoints", json.dumps([a.endpoint]))
-    conf.insert_json5("listen/endpoints", "[]")
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    if a.user:
-        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(a.user))
-        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(a.password))
+    conf = zpeer.peer(a.endpoint, a.user, a.password)
     out = {"ok": [], "err": [], "opened": False}
     try:
         session = zenoh.open(conf)
