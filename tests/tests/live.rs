@@ -283,8 +283,10 @@ fn foxglove_and_zenoh_clients_see_the_run_as_its_recording_holds_it() {
 
 #[test]
 fn two_rigs_go_into_one_file_and_a_killed_bridge_costs_its_rig_nothing() {
-    // no serial lock: the other test here is a 100 Hz run that leaves the CPU idle, and
-    // running beside it keeps the test command short
+    // the serial lock: beside another test's 1 kHz x 64 realtime pipeline on the same CPU,
+    // these two 100 Hz rigs are starved past their watchdogs (seen once in CI), and that is
+    // the test machine, not what a killed bridge costs
+    let _serial = sma_tests::serial();
     let dir = tempfile::tempdir().unwrap();
     let (iso_a, iso_b) = (Isolated::new("liveA"), Isolated::new("liveB"));
     let (cfg_a, _, zen_a, _) = config(dir.path(), "a", "tank-a", false);
