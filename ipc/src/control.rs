@@ -25,24 +25,13 @@ pub enum ResetError {
     NoAnswer(f64),
 }
 
-fn wait_until(deadline: Instant, mut ok: impl FnMut() -> bool) -> bool {
-    while !ok() {
-        if Instant::now() >= deadline {
-            return false;
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    true
-}
-
 /// Ask supply-proc to clear the latched faults whose cause is gone, from a node named
 /// `node_name`; returns its answer (what is still latched, what it refused to clear).
 pub fn request_reset(ipc: &IpcConfig, node_name: &str, timeout: Duration) -> Result<SupplyControl, ResetError> {
     let node = crate::node(ipc, node_name)?;
     let reply = In::<SupplyControl>::open(&node, &ipc.service(names::SUPPLY_CONTROL_REPLY), 1)?;
     let req_out = Out::<SupplyControl>::open(&node, &ipc.service(names::SUPPLY_CONTROL), 4)?;
-    let end = Instant::now() + timeout;
-    if !wait_until(end, || req_out.subscribers() >= 1 && reply.publishers() >= 1) {
+    if !sma_os::wait_for(timeout.as_secs_f64(), || req_out.subscribers() >= 1 && reply.publishers() >= 1) {
         return Err(ResetError::NoSupply { service: req_out.name().to_string(), prefix: ipc.prefix.clone() });
     }
     // let supply-proc's reply publisher see our subscriber
@@ -51,6 +40,7 @@ pub fn request_reset(ipc: &IpcConfig, node_name: &str, timeout: Duration) -> Res
     let req = SupplyControl { seq, command: control::RESET, fault: 0, refused: 0, answered: 0 };
     req_out.send(&req)?;
     let mut ans = SupplyControl::zeroed();
+    let end = Instant::now() + timeout;
     while Instant::now() < end {
         while reply.take(&mut ans)? {
             if ans.seq == seq && ans.answered == 1 {

@@ -9,5 +9,5 @@ pub mod signal;
 pub mod time;
 pub mod wake;
 
-pub use signal::{install_signal_handlers, request_stop, stop_requested};
+pub use signal::{install_signal_handlers, request_stop, stop_requested, wait_for};
 pub use time::{grid_tick, now_ns, sleep_until_ns, Ticker, WaitTimer};

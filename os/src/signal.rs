@@ -27,6 +27,22 @@ pub fn stop_requested() -> bool {
     STOP.load(Ordering::Relaxed)
 }
 
+/// Wait (sleeping, never spinning) until `cond` holds or `timeout_s` passes; gives up early,
+/// false, once a stop is requested.
+pub fn wait_for(timeout_s: f64, mut cond: impl FnMut() -> bool) -> bool {
+    let end = std::time::Instant::now() + std::time::Duration::from_secs_f64(timeout_s);
+    while std::time::Instant::now() < end {
+        if cond() {
+            return true;
+        }
+        if stop_requested() {
+            return false;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+    cond()
+}
+
 /// Request a stop (tests, internal fatal paths).
 pub fn request_stop() {
     STOP.store(true, Ordering::SeqCst);

@@ -410,20 +410,7 @@ pub fn write_summary<T: Serialize>(path: Option<&std::path::Path>, value: &T) {
     }
 }
 
-/// Wait (sleeping, never spinning) until `cond` holds or `timeout_s` passes.
-pub fn wait_for(timeout_s: f64, mut cond: impl FnMut() -> bool) -> bool {
-    let end = std::time::Instant::now() + std::time::Duration::from_secs_f64(timeout_s);
-    while std::time::Instant::now() < end {
-        if cond() {
-            return true;
-        }
-        if sma_os::stop_requested() {
-            return false;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(2));
-    }
-    cond()
-}
+pub use sma_os::wait_for;
 
 #[cfg(test)]
 mod tests {
