@@ -57,7 +57,7 @@ pub struct CommandOut {
     out: Out<CtrlCommand>,
     seq: u64,
     // the node outlives its port (declared after it)
-    _node: iceoryx2::prelude::Node<crate::Svc>,
+    _node: crate::Node,
 }
 
 impl CommandOut {

@@ -10,10 +10,15 @@
 //! descriptors on every call.)
 
 use iceoryx2::config::Config as IoxConfig;
-use iceoryx2::port::publisher::Publisher as IoxPublisher;
-use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
-use iceoryx2::prelude::*;
+use iceoryx2::prelude::{
+    ipc, FileName, NodeBuilder, NodeName, Path, PortFactory, SemanticString, ServiceName, SignalHandlingMode, ZeroCopySend,
+};
+use iceoryx2::service::marker::{CustomHeaderMarker, CustomPayloadMarker};
+use iceoryx2::service::static_config::message_type_details::{TypeDetail, TypeVariant};
+use std::cell::RefCell;
 use std::fmt::Debug;
+use std::marker::PhantomData;
+use std::mem::{ManuallyDrop, MaybeUninit};
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
@@ -229,13 +234,15 @@ impl IpcConfig {
 }
 
 /// Create a node for `name` with our own signal handling (see [`install_signal_handlers`]).
-pub fn node(cfg: &IpcConfig, name: &str) -> Result<Node<Svc>, IpcError> {
+pub fn node(cfg: &IpcConfig, name: &str) -> Result<Node, IpcError> {
     let ic = cfg.iceoryx()?;
     let nn: NodeName = name.try_into().map_err(|e| IpcError::Name { service: name.to_string(), why: format!("{e:?}") })?;
-    NodeBuilder::new().name(&nn).config(&ic).signal_handling_mode(SignalHandlingMode::Disabled).create::<Svc>().map_err(|e| {
-        access_denied(cfg, name)
-            .unwrap_or_else(|| IpcError::Open { service: name.to_string(), why: format!("cannot create the iceoryx2 node: {e:?}") })
-    })
+    let node =
+        NodeBuilder::new().name(&nn).config(&ic).signal_handling_mode(SignalHandlingMode::Disabled).create::<Svc>().map_err(|e| {
+            access_denied(cfg, name)
+                .unwrap_or_else(|| IpcError::Open { service: name.to_string(), why: format!("cannot create the iceoryx2 node: {e:?}") })
+        })?;
+    Ok(Node { node: ManuallyDrop::new(node) })
 }
 
 /// When the IPC root exists but this user may not write into it (another user's pipeline),
@@ -302,46 +309,60 @@ fn explain_open<E: Debug>(service: &str, e: E) -> IpcError {
     }
 }
 
-/// A publisher with its service's wake-up word ([`sma_os::wake`]).
-pub struct Out<T: WireType> {
-    name: String,
-    factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, Payload<T>, ()>,
-    /// The next sample's chunk, loaned after the previous send (see [`Out::publish`]);
-    /// before the publisher, so that it is dropped first.
-    spare: std::cell::RefCell<Option<Spare<T>>>,
-    publisher: IoxPublisher<Svc, Payload<T>, ()>,
-    wake: Wake,
+/// A service's payload as iceoryx2 sees it here: bytes, of the wire type's size, alignment
+/// and name (its [`TypeDetail`], which iceoryx2 compares when a port opens the service, so
+/// a peer with another layout is still refused).
+///
+/// Why not iceoryx2's typed ports (`publish_subscribe::<Payload<T>>()`): iceoryx2 is
+/// generic over the payload and the service variant, and Rust compiles a generic function
+/// again in every crate that uses it, so each process binary, smactl and each test crate
+/// compiled its own copy of the service builders, the ports and the TOML code of
+/// iceoryx2's configuration (about three quarters of a process binary's code, about 20 s
+/// of compile each on a 2-core machine). With one payload type every iceoryx2 function is
+/// compiled once, in this crate, behind the non-generic [`RawOut`] and [`RawIn`]; the typed
+/// [`Out`] and [`In`] only cast the bytes. This is iceoryx2's interface for payloads whose
+/// type is described at run time (what its C and C++ bindings use).
+type Bytes = [CustomPayloadMarker];
+type Factory = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, Bytes, CustomHeaderMarker>;
+type Loan = iceoryx2::sample_mut_uninit::SampleMutUninit<Svc, [MaybeUninit<CustomPayloadMarker>], CustomHeaderMarker>;
+type Received = iceoryx2::sample::Sample<Svc, Bytes, CustomHeaderMarker>;
+
+/// An iceoryx2 node of this process (one per process).
+pub struct Node {
+    // dropped by hand in Drop, here: see RawOut
+    node: ManuallyDrop<iceoryx2::node::Node<Svc>>,
 }
 
-/// A chunk loaned ahead of its send: blank for [`Out::publish`], which copies the whole
-/// value in, or holding a template for [`Out::publish_in_place`], whose caller writes the
-/// rest into it.
-enum Spare<T: WireType> {
-    Blank(iceoryx2::sample_mut_uninit::SampleMutUninit<Svc, std::mem::MaybeUninit<Payload<T>>, ()>),
-    Filled(iceoryx2::sample_mut::SampleMut<Svc, Payload<T>, ()>),
+impl Node {
+    /// The iceoryx2 node, for what only iceoryx2 has (its typed ports, in tests).
+    pub fn iceoryx(&self) -> &iceoryx2::node::Node<Svc> {
+        &self.node
+    }
 }
 
-/// A subscriber with its service's wake-up word ([`sma_os::wake`]).
-pub struct In<T: WireType> {
-    name: String,
-    factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, Payload<T>, ()>,
-    /// The sample last taken, released by the next wait or take (see [`In::take`]); before
-    /// the subscriber, so that it is dropped first.
-    held: std::cell::RefCell<Option<iceoryx2::sample::Sample<Svc, Payload<T>, ()>>>,
-    subscriber: IoxSubscriber<Svc, Payload<T>, ()>,
-    /// None for a polled port ([`In::open_polled`]).
-    wake: Option<Wake>,
+impl Drop for Node {
+    fn drop(&mut self) {
+        // SAFETY: dropped once, here, and never used after
+        unsafe { ManuallyDrop::drop(&mut self.node) }
+    }
 }
 
-fn pubsub<T: WireType>(
-    node: &Node<Svc>,
-    name: &str,
-    max_publishers: usize,
-) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, Payload<T>, ()>, IpcError> {
+impl Debug for Node {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Node({})", self.node.name().as_str())
+    }
+}
+
+fn pubsub(node: &Node, name: &str, max_publishers: usize, payload: &TypeDetail) -> Result<Factory, IpcError> {
     let sn: ServiceName = name.try_into().map_err(|e| IpcError::Name { service: name.to_string(), why: format!("{e:?}") })?;
-    node.service_builder(&sn)
-        .publish_subscribe::<Payload<T>>()
-        .max_publishers(max_publishers)
+    let b = node.node.service_builder(&sn).publish_subscribe::<Bytes>().user_header::<CustomHeaderMarker>();
+    // SAFETY: every port of the service is built here with the same details, and the
+    // chunks are read and written only as the type they describe (Out and In)
+    let b = unsafe {
+        b.__internal_set_payload_type_details(payload)
+            .__internal_set_user_header_type_details(&TypeDetail::new::<()>(TypeVariant::FixedSize))
+    };
+    b.max_publishers(max_publishers)
         .max_subscribers(8)
         .subscriber_max_buffer_size(queue_depth())
         .subscriber_max_borrowed_samples(2)
@@ -351,28 +372,247 @@ fn pubsub<T: WireType>(
         .map_err(|e| explain_open(name, e))
 }
 
-fn wake(node: &Node<Svc>, name: &str) -> Result<Wake, IpcError> {
-    Wake::open(&node.config().global.prefix.to_string(), name).map_err(|e| IpcError::Wake { service: name.to_string(), source: e })
+fn wake(node: &Node, name: &str) -> Result<Wake, IpcError> {
+    Wake::open(&node.node.config().global.prefix.to_string(), name).map_err(|e| IpcError::Wake { service: name.to_string(), source: e })
+}
+
+/// The chunk loaned ahead of its send, and whether it holds a template already
+/// ([`Out::publish_in_place`]).
+struct Spare {
+    loan: Loan,
+    filled: bool,
+}
+
+/// The iceoryx2 side of an [`Out`]: a publisher of chunks of one size.
+struct OutPorts {
+    factory: Factory,
+    /// The next sample's chunk, loaned after the previous send (see [`Out::publish`]);
+    /// before the publisher, so that it is dropped first.
+    spare: RefCell<Option<Spare>>,
+    publisher: iceoryx2::port::publisher::Publisher<Svc, Bytes, CustomHeaderMarker>,
+}
+
+/// A publisher of one service's chunks, with its wake-up word ([`sma_os::wake`]).
+pub struct RawOut {
+    name: String,
+    // dropped by hand (Drop below): a field with iceoryx2's own drop glue would have that
+    // glue compiled in every crate that drops an Out
+    ports: ManuallyDrop<OutPorts>,
+    wake: Wake,
+}
+
+impl Drop for RawOut {
+    fn drop(&mut self) {
+        // SAFETY: dropped once, here, and never used after
+        unsafe { ManuallyDrop::drop(&mut self.ports) }
+    }
+}
+
+impl RawOut {
+    fn open(node: &Node, name: &str, max_publishers: usize, payload: &TypeDetail) -> Result<RawOut, IpcError> {
+        let factory = pubsub(node, name, max_publishers, payload)?;
+        let publisher = factory.publisher_builder().max_loaned_samples(2).create().map_err(|e| explain_open(name, e))?;
+        let wake = wake(node, name)?;
+        let ports = OutPorts { factory, spare: RefCell::new(None), publisher };
+        Ok(RawOut { name: name.to_string(), ports: ManuallyDrop::new(ports), wake })
+    }
+
+    fn loan(&self) -> Result<Loan, IpcError> {
+        // SAFETY: one element of a fixed-size payload (the service's type variant)
+        unsafe { self.ports.publisher.loan_custom_payload(1) }.map_err(|e| IpcError::Io {
+            service: self.name.clone(),
+            op: "loan",
+            why: format!("{e:?}"),
+        })
+    }
+
+    /// The spare chunk (loaned now if there is none): where its payload lies, and whether
+    /// it holds a template already.
+    fn chunk(&self) -> Result<(*mut u8, bool), IpcError> {
+        let mut spare = self.ports.spare.borrow_mut();
+        if spare.is_none() {
+            *spare = Some(Spare { loan: self.loan()?, filled: false });
+        }
+        let s = spare.as_mut().expect("loaned above");
+        Ok((s.loan.payload_mut().as_mut_ptr() as *mut u8, s.filled))
+    }
+
+    /// Send the spare chunk (written through [`RawOut::chunk`]'s pointer) and notify when
+    /// `notify`.
+    fn send_chunk(&self, notify: bool) -> Result<usize, IpcError> {
+        let spare = self.ports.spare.borrow_mut().take().expect("a chunk is loaned before it is sent");
+        // SAFETY: the caller wrote the whole payload through the chunk's pointer
+        let sample = unsafe { spare.loan.assume_init() };
+        let n = sample.send().map_err(|e| IpcError::Io { service: self.name.clone(), op: "send", why: format!("{e:?}") })?;
+        SENDS.fetch_add(1, Ordering::Relaxed);
+        if notify {
+            self.wake.notify();
+        }
+        Ok(n)
+    }
+
+    /// Give the spare chunk back unsent.
+    fn discard_chunk(&self) {
+        drop(self.ports.spare.borrow_mut().take());
+    }
+
+    /// Loan the next chunk, with `template` written into it when given. A loan that fails
+    /// now is retried, and reported, by the next publish.
+    fn reloan(&self, template: Option<&[u8]>) {
+        let Ok(mut loan) = self.loan() else { return };
+        let filled = template.is_some();
+        if let Some(t) = template {
+            let dst = loan.payload_mut();
+            debug_assert_eq!(dst.len(), t.len());
+            // SAFETY: the chunk holds the payload's size in bytes (the service's details)
+            unsafe { std::ptr::copy_nonoverlapping(t.as_ptr(), dst.as_mut_ptr() as *mut u8, t.len()) };
+        }
+        *self.ports.spare.borrow_mut() = Some(Spare { loan, filled });
+    }
+
+    fn subscribers(&self) -> usize {
+        self.ports.factory.dynamic_config().number_of_subscribers()
+    }
+
+    fn update_connections(&self) {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        let _ = self.ports.publisher.update_connections();
+    }
+}
+
+/// A publisher of `T` with its service's wake-up word ([`sma_os::wake`]).
+pub struct Out<T: WireType> {
+    raw: RawOut,
+    _t: PhantomData<T>,
+}
+
+/// The iceoryx2 side of an [`In`].
+struct InPorts {
+    factory: Factory,
+    /// The sample last taken, released by the next wait or take (see [`In::take`]); before
+    /// the subscriber, so that it is dropped first.
+    held: RefCell<Option<Received>>,
+    subscriber: iceoryx2::port::subscriber::Subscriber<Svc, Bytes, CustomHeaderMarker>,
+}
+
+/// A subscriber of one service's chunks, with its wake-up word ([`sma_os::wake`]).
+pub struct RawIn {
+    name: String,
+    // dropped by hand, as RawOut's
+    ports: ManuallyDrop<InPorts>,
+    /// None for a polled port ([`In::open_polled`]).
+    wake: Option<Wake>,
+}
+
+impl Drop for RawIn {
+    fn drop(&mut self) {
+        // SAFETY: dropped once, here, and never used after
+        unsafe { ManuallyDrop::drop(&mut self.ports) }
+    }
+}
+
+impl RawIn {
+    fn open(node: &Node, name: &str, max_publishers: usize, payload: &TypeDetail, polled: bool) -> Result<RawIn, IpcError> {
+        let factory = pubsub(node, name, max_publishers, payload)?;
+        let subscriber = factory.subscriber_builder().buffer_size(queue_depth()).create().map_err(|e| explain_open(name, e))?;
+        let wake = if polled { None } else { Some(wake(node, name)?) };
+        let ports = InPorts { factory, held: RefCell::new(None), subscriber };
+        Ok(RawIn { name: name.to_string(), ports: ManuallyDrop::new(ports), wake })
+    }
+
+    /// Release the sample last taken and take the next one, holding it; whether one came.
+    fn receive(&self) -> Result<bool, IpcError> {
+        self.release();
+        match self.ports.subscriber.receive().map_err(|e| IpcError::Io {
+            service: self.name.clone(),
+            op: "receive",
+            why: format!("{e:?}"),
+        })? {
+            Some(s) => {
+                *self.ports.held.borrow_mut() = Some(s);
+                Ok(true)
+            }
+            None => Ok(false),
+        }
+    }
+
+    /// The payload of the sample held, where it lies.
+    fn held(&self) -> Option<std::cell::Ref<'_, [u8]>> {
+        std::cell::Ref::filter_map(self.ports.held.borrow(), |h| {
+            h.as_ref().map(|s| {
+                let p = s.payload();
+                // SAFETY: CustomPayloadMarker is a byte
+                unsafe { std::slice::from_raw_parts(p.as_ptr() as *const u8, p.len()) }
+            })
+        })
+        .ok()
+    }
+
+    fn release(&self) {
+        drop(self.ports.held.borrow_mut().take());
+    }
+
+    fn pending(&self) -> bool {
+        self.ports.subscriber.has_samples().unwrap_or(false)
+    }
+
+    fn publishers(&self) -> usize {
+        self.ports.factory.dynamic_config().number_of_publishers()
+    }
+
+    /// Release the sample last taken, read the service's word, and unless a sample is
+    /// waiting already, sleep on it until a notification or `deadline_ns`. None for a
+    /// polled port.
+    ///
+    /// The release comes first, not after the wake-up, so that it runs after the tick's
+    /// work. Reading the word before looking for a sample loses no wake-up: a publish
+    /// after the look moves the word on before it notifies.
+    fn sleep(&self, deadline_ns: u64) -> Option<Woken> {
+        let wake = self.wake.as_ref()?;
+        self.release();
+        let seen = wake.seq();
+        if self.pending() {
+            return Some(Woken::Notified);
+        }
+        Some(wake.wait(seen, deadline_ns))
+    }
+}
+
+/// A subscriber of `T` with its service's wake-up word ([`sma_os::wake`]).
+pub struct In<T: WireType> {
+    raw: RawIn,
+    _t: PhantomData<T>,
+}
+
+/// How iceoryx2 describes `T` on its service: what a typed port of `Payload<T>` would
+/// register, so the check of a peer's layout is the same.
+fn detail<T: WireType>() -> TypeDetail {
+    TypeDetail::new::<Payload<T>>(TypeVariant::FixedSize)
 }
 
 impl<T: WireType> Out<T> {
     /// Open (or create) service `name` and a publisher on it. `max_publishers` is the most
     /// publishers the service will ever have (e.g. the number of controller instances).
-    pub fn open(node: &Node<Svc>, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
-        let ps = pubsub::<T>(node, name, max_publishers)?;
-        let publisher = ps.publisher_builder().max_loaned_samples(2).create().map_err(|e| explain_open(name, e))?;
-        let wake = wake(node, name)?;
-        Ok(Out { name: name.to_string(), factory: ps, spare: std::cell::RefCell::new(None), publisher, wake })
+    pub fn open(node: &Node, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
+        Ok(Out { raw: RawOut::open(node, name, max_publishers, &detail::<T>())?, _t: PhantomData })
     }
 
     /// Service name.
     pub fn name(&self) -> &str {
-        &self.name
+        &self.raw.name
     }
 
     /// Copy `value` into a loaned sample, send it, notify. Returns the subscribers reached.
     pub fn send(&self, value: &T) -> Result<usize, IpcError> {
         self.publish(value, true)
+    }
+
+    /// The spare chunk as a `T`, and whether it holds a template.
+    #[inline]
+    fn chunk(&self) -> Result<(*mut T, bool), IpcError> {
+        let (p, filled) = self.raw.chunk()?;
+        debug_assert_eq!(p as usize % std::mem::align_of::<T>(), 0, "iceoryx2 aligns the payload as its details say");
+        Ok((p as *mut T, filled))
     }
 
     /// [`Out::send`], notifying only when `notify`: without the notification the sample is
@@ -386,17 +626,12 @@ impl<T: WireType> Out<T> {
     /// woken stage has taken the CPU and given it back (docs/performance.md). The first
     /// publish loans twice.
     pub fn publish(&self, value: &T, notify: bool) -> Result<usize, IpcError> {
-        let sample = match self.spare.borrow_mut().take() {
-            Some(Spare::Blank(s)) => s.write_payload(Payload(*value)),
-            Some(Spare::Filled(mut s)) => {
-                s.payload_mut().0 = *value;
-                s
-            }
-            None => self.loan()?.write_payload(Payload(*value)),
-        };
-        let n = self.send_sample(sample, notify)?;
-        // a loan that fails now is retried, and reported, by the next publish
-        *self.spare.borrow_mut() = self.loan().ok().map(Spare::Blank);
+        let (p, _) = self.chunk()?;
+        // SAFETY: the chunk is T's size and alignment (the service's details), and T is
+        // plain data (WireType)
+        unsafe { p.write(*value) };
+        let n = self.raw.send_chunk(notify)?;
+        self.raw.reloan(None);
         Ok(n)
     }
 
@@ -411,75 +646,57 @@ impl<T: WireType> Out<T> {
     /// (the template's) happens after the notification, when the next chunk is set up
     /// (docs/performance.md).
     pub fn publish_in_place(&self, template: &T, write: impl FnOnce(&mut T) -> Option<bool>) -> Result<usize, IpcError> {
-        let mut sample = match self.spare.borrow_mut().take() {
-            Some(Spare::Filled(s)) => s,
-            Some(Spare::Blank(s)) => s.write_payload(Payload(*template)),
-            None => self.loan()?.write_payload(Payload(*template)),
-        };
-        let n = match write(&mut sample.payload_mut().0) {
-            Some(notify) => self.send_sample(sample, notify)?,
+        let (p, filled) = self.chunk()?;
+        if !filled {
+            // SAFETY: as in publish
+            unsafe { p.write(*template) };
+        }
+        // SAFETY: initialised above or by reloan; nothing else refers to the chunk until
+        // it is sent or discarded below
+        let n = match write(unsafe { &mut *p }) {
+            Some(notify) => self.raw.send_chunk(notify)?,
             None => {
-                drop(sample);
+                self.raw.discard_chunk();
                 0
             }
         };
-        // a loan that fails now is retried, and reported, by the next publish
-        *self.spare.borrow_mut() = self.loan().ok().map(|s| Spare::Filled(s.write_payload(Payload(*template))));
-        Ok(n)
-    }
-
-    fn loan(&self) -> Result<iceoryx2::sample_mut_uninit::SampleMutUninit<Svc, std::mem::MaybeUninit<Payload<T>>, ()>, IpcError> {
-        self.publisher.loan_uninit().map_err(|e| IpcError::Io { service: self.name.clone(), op: "loan", why: format!("{e:?}") })
-    }
-
-    fn send_sample(&self, sample: iceoryx2::sample_mut::SampleMut<Svc, Payload<T>, ()>, notify: bool) -> Result<usize, IpcError> {
-        let n = sample.send().map_err(|e| IpcError::Io { service: self.name.clone(), op: "send", why: format!("{e:?}") })?;
-        SENDS.fetch_add(1, Ordering::Relaxed);
-        if notify {
-            self.wake.notify();
-        }
+        self.raw.reloan(Some(template.as_bytes()));
         Ok(n)
     }
 
     /// Subscribers currently on the service.
     pub fn subscribers(&self) -> usize {
-        self.factory.dynamic_config().number_of_subscribers()
+        self.raw.subscribers()
     }
 
     /// Make new subscribers known to the publisher (call after peers appear).
     pub fn update_connections(&self) {
-        use iceoryx2::port::update_connections::UpdateConnections;
-        let _ = self.publisher.update_connections();
+        self.raw.update_connections()
     }
 }
 
 impl<T: WireType> In<T> {
     /// Open (or create) service `name` and a subscriber on it.
-    pub fn open(node: &Node<Svc>, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
-        let ps = pubsub::<T>(node, name, max_publishers)?;
-        let subscriber = ps.subscriber_builder().buffer_size(queue_depth()).create().map_err(|e| explain_open(name, e))?;
-        let wake = wake(node, name)?;
-        Ok(In { name: name.to_string(), factory: ps, subscriber, wake: Some(wake), held: std::cell::RefCell::new(None) })
+    pub fn open(node: &Node, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
+        Ok(In { raw: RawIn::open(node, name, max_publishers, &detail::<T>(), false)?, _t: PhantomData })
     }
 
     /// A subscriber that never waits, for a port that is only polled (`take`) from a loop
     /// woken by something else. [`In::wait`] on it returns false at once. (Since nobody
     /// sleeps on the service's word for it, a notification costs its publisher no syscall
     /// on its account.)
-    pub fn open_polled(node: &Node<Svc>, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
-        let ps = pubsub::<T>(node, name, max_publishers)?;
-        let subscriber = ps.subscriber_builder().buffer_size(queue_depth()).create().map_err(|e| explain_open(name, e))?;
-        Ok(In { name: name.to_string(), factory: ps, subscriber, wake: None, held: std::cell::RefCell::new(None) })
+    pub fn open_polled(node: &Node, name: &str, max_publishers: usize) -> Result<Self, IpcError> {
+        Ok(In { raw: RawIn::open(node, name, max_publishers, &detail::<T>(), true)?, _t: PhantomData })
     }
 
     /// Service name.
     pub fn name(&self) -> &str {
-        &self.name
+        &self.raw.name
     }
 
     /// Publishers currently on the service.
     pub fn publishers(&self) -> usize {
-        self.factory.dynamic_config().number_of_publishers()
+        self.raw.publishers()
     }
 
     /// Take the next sample, copying it into `out`. Non-blocking.
@@ -502,30 +719,28 @@ impl<T: WireType> In<T> {
     /// with [`In::take`]; the reference must be dropped before either (a `while let` loop
     /// does), or that call panics.
     pub fn take_ref(&self) -> Result<Option<std::cell::Ref<'_, T>>, IpcError> {
-        self.release();
-        match self.subscriber.receive().map_err(|e| IpcError::Io { service: self.name.clone(), op: "receive", why: format!("{e:?}") })? {
-            Some(s) => {
-                *self.held.borrow_mut() = Some(s);
-                Ok(std::cell::Ref::filter_map(self.held.borrow(), |h| h.as_ref().map(|s| &s.payload().0)).ok())
-            }
-            None => Ok(None),
+        if !self.raw.receive()? {
+            return Ok(None);
         }
-    }
-
-    /// Give the sample last taken back to its publisher.
-    fn release(&self) {
-        drop(self.held.borrow_mut().take());
+        Ok(self.raw.held().map(|b| {
+            std::cell::Ref::map(b, |b| {
+                debug_assert_eq!(b.len(), std::mem::size_of::<T>());
+                // SAFETY: the chunk is T's size and alignment (the service's details), and
+                // every bit pattern is a valid T (WireType)
+                unsafe { &*(b.as_ptr() as *const T) }
+            })
+        }))
     }
 
     /// Whether a sample is waiting to be taken (non-blocking; false on an error).
     pub fn pending(&self) -> bool {
-        self.subscriber.has_samples().unwrap_or(false)
+        self.raw.pending()
     }
 
     /// Block until a sample is waiting, a notification arrives or `timeout` passes (at once
     /// when a sample is waiting already). Returns false on timeout (or a signal).
     pub fn wait(&self, timeout: Duration) -> bool {
-        self.sleep(now_ns().saturating_add(timeout.as_nanos() as u64)) == Some(Woken::Notified)
+        self.raw.sleep(now_ns().saturating_add(timeout.as_nanos() as u64)) == Some(Woken::Notified)
     }
 
     /// Block until a notification arrives or the clock (CLOCK_MONOTONIC, [`now_ns`]) reaches
@@ -541,7 +756,7 @@ impl<T: WireType> In<T> {
     pub fn wait_until(&self, timer: &mut WaitTimer, deadline_ns: u64) -> bool {
         // a timer the kernel refuses costs the reprogramming, not the deadline
         let _ = timer.arm(deadline_ns);
-        match self.sleep(deadline_ns) {
+        match self.raw.sleep(deadline_ns) {
             Some(Woken::Notified) => true,
             Some(Woken::Deadline) => {
                 timer.expired();
@@ -551,27 +766,10 @@ impl<T: WireType> In<T> {
         }
     }
 
-    /// Release the sample last taken, read the service's word, and unless a sample is
-    /// waiting already, sleep on it until a notification or `deadline_ns`. None for a
-    /// polled port.
-    ///
-    /// The release comes first, not after the wake-up, so that it runs after the tick's
-    /// work. Reading the word before looking for a sample loses no wake-up: a publish
-    /// after the look moves the word on before it notifies.
-    fn sleep(&self, deadline_ns: u64) -> Option<Woken> {
-        let wake = self.wake.as_ref()?;
-        self.release();
-        let seen = wake.seq();
-        if self.pending() {
-            return Some(Woken::Notified);
-        }
-        Some(wake.wait(seen, deadline_ns))
-    }
-
     /// Release the sample last taken, without blocking (a loop that only polls this port
     /// calls it once per tick).
     pub fn release_taken(&self) {
-        self.release();
+        self.raw.release();
     }
 }
 

@@ -119,7 +119,7 @@ pub trait Transport: Sized {
 
 /// iceoryx2: one node per process.
 pub struct Iox {
-    node: iceoryx2::prelude::Node<crate::Svc>,
+    node: crate::Node,
 }
 
 impl Iox {
@@ -129,7 +129,7 @@ impl Iox {
     }
 
     /// The node (for what only iceoryx2 has).
-    pub fn node(&self) -> &iceoryx2::prelude::Node<crate::Svc> {
+    pub fn node(&self) -> &crate::Node {
         &self.node
     }
 }

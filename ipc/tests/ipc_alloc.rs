@@ -78,11 +78,16 @@ fn the_one_allocation_of_a_send_is_iceoryx2s_loan() {
     {
         let node = sma_ipc::node(&cfg, "probe2").unwrap();
         let sn: ServiceName = "p/x".try_into().unwrap();
-        let ps =
-            node.service_builder(&sn).publish_subscribe::<Payload<DaqFrame>>().subscriber_max_buffer_size(256).open_or_create().unwrap();
+        let ps = node
+            .iceoryx()
+            .service_builder(&sn)
+            .publish_subscribe::<Payload<DaqFrame>>()
+            .subscriber_max_buffer_size(256)
+            .open_or_create()
+            .unwrap();
         let publisher = ps.publisher_builder().create().unwrap();
         let sub = ps.subscriber_builder().buffer_size(256).create().unwrap();
-        let ev = node.service_builder(&sn).event().open_or_create().unwrap();
+        let ev = node.iceoryx().service_builder(&sn).event().open_or_create().unwrap();
         let notifier = ev.notifier_builder().create().unwrap();
         let _listener = ev.listener_builder().create().unwrap();
         let f = Payload(DaqFrame::zeroed());
@@ -134,7 +139,7 @@ fn a_peer_with_another_wire_layout_is_refused_naming_the_service() {
 
 /// A publisher and a subscriber of DaqFrames on one isolated service, and the wait timer
 /// and frame a test drives them with (bound in this order, the files go last).
-fn loopback(tag: &str) -> (Cleanup, iceoryx2::node::Node<sma_ipc::Svc>, Out<DaqFrame>, In<DaqFrame>, sma_os::WaitTimer, DaqFrame) {
+fn loopback(tag: &str) -> (Cleanup, sma_ipc::Node, Out<DaqFrame>, In<DaqFrame>, sma_os::WaitTimer, DaqFrame) {
     let cfg = isolated(tag, "p");
     let cleanup = Cleanup(cfg.clone());
     let node = sma_ipc::node(&cfg, tag).unwrap();
@@ -173,7 +178,7 @@ fn wait_until_ends_on_a_notification_or_its_deadline_and_allocates_nothing() {
 fn a_quiet_publish_delivers_without_waking_and_a_waiting_sample_ends_a_wait() {
     let (_cleanup, node, out, inp, mut t, mut f) = loopback("qp");
     // a second handle on the service's wake-up word, to see every notification
-    let probe = sma_os::wake::Wake::open(&node.config().global.prefix.to_string(), "p/daq").unwrap();
+    let probe = sma_os::wake::Wake::open(&node.iceoryx().config().global.prefix.to_string(), "p/daq").unwrap();
     let mut last = probe.seq();
     let mut notified = || {
         let moved = probe.seq() != last;
@@ -243,7 +248,7 @@ fn take_ref_lends_each_sample_in_place_in_order_allocating_nothing_and_gives_it_
 
 fn publish_in_place_sends_the_template_with_what_was_written_and_a_discard_sends_nothing() {
     let (_cleanup, node, out, inp, _t, _f) = loopback("ip");
-    let probe = sma_os::wake::Wake::open(&node.config().global.prefix.to_string(), "p/daq").unwrap();
+    let probe = sma_os::wake::Wake::open(&node.iceoryx().config().global.prefix.to_string(), "p/daq").unwrap();
     let mut template = DaqFrame::zeroed();
     template.n_channels = 7;
     template.y_m[40] = -1.0; // a field no write touches
