@@ -123,7 +123,7 @@ fn a_peer_with_another_wire_layout_is_refused_naming_the_service() {
     }
     // SAFETY: repr(C) plain data without padding.
     unsafe impl sma_wire::WireType for Other {
-        const TYPE_NAME: &'static str = "sma::DaqFrame<64>";
+        const TYPE_NAME: &'static str = <DaqFrame as sma_wire::WireType>::TYPE_NAME;
     }
     let cfg = isolated("wt", "sma");
     let _cleanup = Cleanup(cfg.clone());

@@ -48,8 +48,8 @@ pub unsafe trait WireType: Copy + Send + Sync + core::fmt::Debug + 'static {
     }
 }
 
-/// Compile-time channel limit.
-pub const MAX_CHANNELS: usize = 64;
+/// Compile-time channel limit: 64, or 256 with the `channels-256` feature.
+pub const MAX_CHANNELS: usize = if cfg!(feature = "channels-256") { 256 } else { 64 };
 
 /// One DAQ sample of every channel. Published by daq-proc each tick.
 #[repr(C)]
@@ -304,12 +304,17 @@ pub mod role {
     pub const BRIDGE: u32 = 5;
 }
 
-/// Each type's stable name, and an inherent `zeroed()` so callers need not import the trait.
+/// Each type's stable name (with the channel limit, `<64>` or `<256>`, for the types sized
+/// by it), and an inherent `zeroed()` so callers need not import the trait.
 macro_rules! wire_types {
-    ($($t:ident = $name:literal),* $(,)?) => {$(
+    (@name $name:literal sized) => {
+        if cfg!(feature = "channels-256") { concat!($name, "<256>") } else { concat!($name, "<64>") }
+    };
+    (@name $name:literal) => { $name };
+    ($($t:ident = $name:literal $($sized:ident)?),* $(,)?) => {$(
         // SAFETY: repr(C), integers and floats only, no padding (sizes tested below).
         unsafe impl WireType for $t {
-            const TYPE_NAME: &'static str = $name;
+            const TYPE_NAME: &'static str = wire_types!(@name $name $($sized)?);
         }
         impl $t {
             /// All fields zero.
@@ -321,14 +326,14 @@ macro_rules! wire_types {
 }
 
 wire_types! {
-    DaqFrame = "sma::DaqFrame<64>",
-    SupplyCmd = "sma::SupplyCmd<64>",
-    CtrlState = "sma::CtrlState<64>",
-    SupplyState = "sma::SupplyState<64>",
+    DaqFrame = "sma::DaqFrame" sized,
+    SupplyCmd = "sma::SupplyCmd" sized,
+    CtrlState = "sma::CtrlState" sized,
+    SupplyState = "sma::SupplyState" sized,
     SupplyControl = "sma::SupplyControl",
     CtrlCommand = "sma::CtrlCommand",
-    SimDac = "sma::SimDac<64>",
-    SimTruth = "sma::SimTruth<64>",
+    SimDac = "sma::SimDac" sized,
+    SimTruth = "sma::SimTruth" sized,
     Health = "sma::Health",
     LoggerProgress = "sma::LoggerProgress",
 }
@@ -366,7 +371,7 @@ mod tests {
 
     #[test]
     fn type_names_are_stable_and_carry_the_channel_limit() {
-        assert_eq!(DaqFrame::TYPE_NAME, "sma::DaqFrame<64>");
+        assert_eq!(DaqFrame::TYPE_NAME, format!("sma::DaqFrame<{MAX_CHANNELS}>"));
         for n in [SupplyCmd::TYPE_NAME, CtrlState::TYPE_NAME, SupplyState::TYPE_NAME, SimDac::TYPE_NAME, SimTruth::TYPE_NAME] {
             assert!(n.contains(&MAX_CHANNELS.to_string()), "{n}");
         }

@@ -80,6 +80,13 @@ pub(crate) enum Cmd {
         /// CPUs for daq, ctrl and supply (comma-separated; default: the last CPU).
         #[arg(long, value_delimiter = ',')]
         cpus: Option<Vec<usize>>,
+        /// Controller instances, each with an equal block of the channels (sharded
+        /// controllers, for channel counts one instance cannot serve in a period).
+        #[arg(long, default_value_t = 1)]
+        shards: usize,
+        /// CPUs of the controller instances (comma-separated; default: --cpus).
+        #[arg(long, value_delimiter = ',')]
+        ctrl_cpus: Option<Vec<usize>>,
         /// Also sweep the rate (iceoryx2 path, real-time on).
         #[arg(long)]
         sweep: bool,

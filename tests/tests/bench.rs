@@ -83,21 +83,36 @@ fn bench_interleaved_measures_both_chains_in_one_run() {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("bench.json");
     let mut cmd = Command::new(bin("smactl"));
-    cmd.args(["bench", "--channels", "8", "--rate", "1000", "--duration", "2", "--interleave", "--no-nort"]);
+    // and with the channels sharded over two controller instances
+    cmd.args(["bench", "--channels", "8", "--rate", "1000", "--duration", "2", "--interleave", "--no-nort", "--shards", "2"]);
     let (text, v) = run_bench(cmd, &json);
     assert!(text.contains("at once, half a period apart"), "{text}");
+    assert!(text.contains("2 controller instance(s)"), "{text}");
+    assert_eq!(v["shards"].as_u64(), Some(2), "{text}");
     assert_eq!(v["interleaved"].as_bool(), Some(true), "{text}");
     assert_eq!(v["segments"].as_u64(), Some(1), "{text}");
     assert!(v["pairs"].is_null(), "no segment pairs when interleaved: {text}");
     for path in ["iceoryx2", "uds"] {
-        // both chains sampled every tick of the 2 s at 1 kHz, none lost
-        assert_eq!(v[path]["samples"].as_u64(), Some(2000), "{path}: {text}");
+        // every tick of the 2 s at 1 kHz either applied and sampled, or (a shard's command
+        // overtaken by the other's next one on this loaded machine) counted as unapplied
+        let (samples, unapplied) = (v[path]["samples"].as_u64().unwrap(), v[path]["unapplied"].as_u64().unwrap());
+        assert_eq!(samples + unapplied, 2000, "{path}: {text}");
+        assert!(samples >= 1800, "{path}: {text}");
         assert_eq!(v[path]["gaps"].as_u64(), Some(0), "{path}: {text}");
         assert!(v[path]["hops"]["transport"]["p50_us"].as_f64().is_some_and(|x| x > 0.0), "{path}: {text}");
     }
     assert!(v["iceoryx2_nort"].is_null(), "{text}");
     let left = left_in_shm();
     assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+}
+
+#[test]
+fn bench_refuses_more_shards_than_channels_naming_the_option() {
+    let out = Command::new(bin("smactl")).args(["bench", "--channels", "4", "--shards", "5", "--duration", "1"]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("--shards 5") && err.contains("1..4"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
 }
 
 /// The benchmark's files in /dev/shm.

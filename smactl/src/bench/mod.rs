@@ -46,6 +46,10 @@ pub struct BenchArgs {
     pub duration_s: f64,
     /// CPUs for the loop processes (default: the last CPU).
     pub cpus: Option<Vec<usize>>,
+    /// Controller instances, each with an equal block of the channels.
+    pub shards: usize,
+    /// CPUs of the controller instances (default: `cpus`).
+    pub ctrl_cpus: Option<Vec<usize>>,
     /// Rates of the sweep (empty: no sweep).
     pub sweep: Vec<f64>,
     /// Length of each sweep point (s).
@@ -88,7 +92,14 @@ pub fn bench_config(a: &BenchArgs) -> anyhow::Result<Config> {
     cfg.run.score_from_s = a.duration_s * 0.5;
     cfg.run.clock = ClockMode::Realtime;
     cfg.pipeline.logger = false;
-    cfg.pipeline.ctrl_instances.clear();
+    if a.shards == 0 || a.shards > a.channels {
+        anyhow::bail!("--shards {}: must be 1..{} (the channels)", a.shards, a.channels);
+    }
+    cfg.pipeline.ctrl_instances = shard_ranges(a.channels, a.shards);
+    if a.shards == 1 {
+        // one instance over every channel is what an empty list means
+        cfg.pipeline.ctrl_instances.clear();
+    }
     let n_cpu = sma_os::rt::machine_cpus();
     let cpus = a.cpus.clone().unwrap_or_else(|| vec![n_cpu - 1]);
     for r in [&mut cfg.rt.daq, &mut cfg.rt.ctrl, &mut cfg.rt.supply] {
@@ -96,9 +107,17 @@ pub fn bench_config(a: &BenchArgs) -> anyhow::Result<Config> {
         r.cpus = cpus.clone();
         r.mlockall = true;
     }
+    if let Some(c) = &a.ctrl_cpus {
+        cfg.rt.ctrl.cpus = c.clone();
+    }
     cfg.ipc.prefix = format!("smabench{}_", std::process::id());
     cfg.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
     Ok(cfg)
+}
+
+/// `n` channels in `shards` contiguous blocks whose sizes differ by at most one.
+pub fn shard_ranges(n: usize, shards: usize) -> Vec<[usize; 2]> {
+    (0..shards).map(|i| [i * n / shards, (i + 1) * n / shards]).collect()
 }
 
 fn machine() -> String {
@@ -295,7 +314,8 @@ fn run_chain(
             f.deadline_misses += m;
         }
     }
-    f.deadline_misses += n_ticks.saturating_sub(applied);
+    f.unapplied = n_ticks.saturating_sub(applied);
+    f.deadline_misses += f.unapplied;
     for k in ["hop_daq_publish", "hop_ctrl_receive", "hop_ctrl_compute", "hop_supply_receive", "hop_apply", "hop_transport"] {
         if let Ok(h) = serde_json::from_value::<Percentiles>(sup[k].clone()) {
             f.hops.insert(k.trim_start_matches("hop_").to_string(), h);
@@ -454,6 +474,9 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
         duration_s: cfg.run.duration_s,
         machine: machine(),
         cpus: cfg.rt.daq.cpus.clone(),
+        shards: cfg.ctrl_ranges().len(),
+        ctrl_cpus: cfg.rt.ctrl.cpus.clone(),
+        max_channels: MAX_CHANNELS,
         floor,
         cyclictest,
         iceoryx2: iox,

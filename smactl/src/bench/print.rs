@@ -5,12 +5,17 @@ use super::*;
 /// Print the report as a table.
 pub fn print(r: &BenchReport) {
     println!(
-        "smactl bench: {} channels at {} Hz, {} s per path{}, CPUs {:?}",
+        "smactl bench: {} channels at {} Hz, {} s per path{}, CPUs {:?}{}",
         r.channels,
         r.rate_hz,
         r.duration_s,
         if r.segments > 1 { format!(" (iceoryx2 and uds in {} alternating segments)", r.segments) } else { String::new() },
-        r.cpus
+        r.cpus,
+        if r.shards > 1 || r.ctrl_cpus != r.cpus {
+            format!(", {} controller instance(s) on CPUs {:?}", r.shards, r.ctrl_cpus)
+        } else {
+            String::new()
+        }
     );
     println!("machine: {}", r.machine);
     println!(
@@ -48,6 +53,12 @@ pub fn print(r: &BenchReport) {
             println!("hops {name} (p50/p99 us): {}", parts.join(", "));
             let m: Vec<String> = f.stage_misses.iter().map(|(k, v)| format!("{k} {v}")).collect();
             println!("misses {name} by stage: {}", m.join(", "));
+            if f.unapplied > 0 {
+                println!(
+                    "{name}: {} tick(s) never applied (a controller instance's command overtaken by another's next one), counted as misses",
+                    f.unapplied
+                );
+            }
         }
     }
     if let (Some(b), Some(x)) = (r.checks.iceoryx2_p99_below_uds, r.checks.uds_over_iceoryx2_p99) {

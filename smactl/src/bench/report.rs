@@ -22,6 +22,11 @@ pub struct PathFigures {
     pub deadline_misses: u64,
     /// Sequence gaps (samples lost between stages).
     pub gaps: u64,
+    /// Ticks never applied (with sharded controllers, one instance's command came after
+    /// another's for the next tick, so that tick's outputs were never complete); each is
+    /// also a deadline miss.
+    #[serde(default)]
+    pub unapplied: u64,
     /// Deadline misses by stage.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub stage_misses: BTreeMap<String, u64>,
@@ -191,6 +196,16 @@ pub struct BenchReport {
     pub machine: String,
     /// CPUs the loop processes were pinned to.
     pub cpus: Vec<usize>,
+    /// Controller instances, each with an equal block of the channels.
+    #[serde(default = "one")]
+    pub shards: usize,
+    /// CPUs the controller instances were pinned to.
+    #[serde(default)]
+    pub ctrl_cpus: Vec<usize>,
+    /// The wire types' channel limit of this build (64, or 256 with sma-wire's
+    /// `channels-256` feature).
+    #[serde(default)]
+    pub max_channels: usize,
     /// Timer wake-up latency (the floor).
     pub floor: PathFigures,
     /// cyclictest with the same settings, when installed.
@@ -246,6 +261,7 @@ pub(crate) fn pool(mut parts: Vec<(PathFigures, Hists)>) -> PathFigures {
     for (f, _) in &parts {
         out.deadline_misses += f.deadline_misses;
         out.gaps += f.gaps;
+        out.unapplied += f.unapplied;
         for (k, m) in &f.stage_misses {
             *out.stage_misses.entry(k.clone()).or_default() += m;
         }
