@@ -3,20 +3,24 @@
 //! behind it) and how one tick's samples fill a [`DaqFrame`].
 
 use sma_plant::{Rig, Sample};
+
+use crate::split::{HelperStuck, RigSplit};
 use sma_wire::{DaqFrame, SimDac, SimTruth};
 
+pub mod split;
 pub mod stage;
 
 /// Where the samples come from.
 pub enum Source {
-    /// The simulated rig, driven by supply-proc's DAC values.
-    Sim { rig: Rig, samples: Vec<Sample> },
+    /// The simulated rig, driven by supply-proc's DAC values (`split` before `rig`: a helper
+    /// thread stepping its wires stops before the rig goes).
+    Sim { split: Option<RigSplit>, rig: Rig, samples: Vec<Sample> },
     /// A comedi board (the supply is driven by supply-proc directly).
     Hw(BoardInputs),
     /// The shared fake board: supply-proc writes its outputs, which program the simulated
     /// rig's supply here; the rig's sensor drives its inputs, which are read back through
     /// the board's ranges and codes like a real board's.
-    Fake { rig: Rig, samples: Vec<Sample>, inputs: BoardInputs },
+    Fake { split: Option<RigSplit>, rig: Rig, samples: Vec<Sample>, inputs: BoardInputs },
 }
 
 /// A board and the buffers one read of its inputs fills.
@@ -87,12 +91,12 @@ impl Source {
         match cfg.hw.backend {
             sma_hw::Backend::Sim => {
                 let rig = Rig::new(&cfg.rig, n).map_err(|why| SourceError::Rig { source: cfg.source.clone(), why })?;
-                Ok(Source::Sim { rig, samples: vec![Sample::default(); n] })
+                Ok(Source::Sim { split: None, rig, samples: vec![Sample::default(); n] })
             }
             sma_hw::Backend::Comedi => Ok(Source::Hw(BoardInputs::open(cfg, n)?)),
             sma_hw::Backend::Fake => {
                 let rig = Rig::new(&cfg.rig, n).map_err(|why| SourceError::Rig { source: cfg.source.clone(), why })?;
-                Ok(Source::Fake { rig, samples: vec![Sample::default(); n], inputs: BoardInputs::open(cfg, n)? })
+                Ok(Source::Fake { split: None, rig, samples: vec![Sample::default(); n], inputs: BoardInputs::open(cfg, n)? })
             }
         }
     }
@@ -114,11 +118,32 @@ impl Source {
             Source::Hw(_) => {}
         }
     }
-    /// Let the simulated rig's time pass (the real rig's passes by itself).
-    pub fn advance(&mut self, dt: f64) {
-        if let Source::Sim { rig, .. } | Source::Fake { rig, .. } = self {
-            rig.advance(dt);
+    /// Let the simulated rig's time pass (the real rig's passes by itself), half its wires on
+    /// the helper thread when one was started.
+    pub fn advance(&mut self, dt: f64) -> Result<(), HelperStuck> {
+        match self {
+            Source::Sim { split: Some(s), rig, .. } | Source::Fake { split: Some(s), rig, .. } => s.advance(rig, dt),
+            Source::Sim { rig, .. } | Source::Fake { rig, .. } => {
+                rig.advance(dt);
+                Ok(())
+            }
+            Source::Hw(_) => Ok(()),
         }
+    }
+    /// Wires the helper thread steps (0: none).
+    pub fn helper_wires(&self) -> usize {
+        match self {
+            Source::Sim { split: Some(s), rig, .. } | Source::Fake { split: Some(s), rig, .. } => s.wires(rig.n_channels()),
+            _ => 0,
+        }
+    }
+    /// Step the simulated rig's upper half of wires on a helper thread pinned to `cpus`
+    /// (nothing to split for hardware). Start it after the real-time setup: it inherits it.
+    pub fn start_split(&mut self, n: usize, cpus: Vec<usize>) -> std::io::Result<()> {
+        if let Source::Sim { split, .. } | Source::Fake { split, .. } = self {
+            *split = Some(RigSplit::start(n, cpus)?);
+        }
+        Ok(())
     }
     /// Whether the source has a hidden truth to publish (a simulated rig).
     pub fn has_truth(&self) -> bool {
@@ -133,11 +158,11 @@ impl Source {
     /// Sample every channel into the frame.
     pub fn sample(&mut self, frame: &mut DaqFrame, k: u64, t_s: f64) -> Result<(), SourceError> {
         match self {
-            Source::Sim { rig, samples } => {
+            Source::Sim { rig, samples, .. } => {
                 rig.sample(samples);
                 fill_frame(frame, samples, k, t_s);
             }
-            Source::Fake { rig, samples, inputs } => {
+            Source::Fake { rig, samples, inputs, .. } => {
                 // the rig's sensor drives the board's inputs, which are then read as on a board
                 rig.sample(samples);
                 for (ch, s) in samples.iter().enumerate() {

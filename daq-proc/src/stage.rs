@@ -27,6 +27,8 @@ pub struct Summary {
     late_commands: u64,
     rt: RtStatus,
     stopped_by_signal: bool,
+    /// Wires stepped by the rig's helper thread (`rt.daq_rig_helper_cpus`; 0: none).
+    helper_wires: usize,
 }
 
 /// daq-proc, as the runtime starts it.
@@ -63,6 +65,7 @@ pub struct DaqStage<T: Transport> {
     clock: ClockMode,
     rate_hz: f64,
     rt: RtConfig,
+    rig_helper_cpus: Vec<usize>,
     timing: Timing,
     phase_ns: u64,
     lockstep_timeout_ns: u64,
@@ -124,6 +127,7 @@ impl Process for DaqProcess {
             clock: cfg.run.clock,
             rate_hz: cfg.run.rate_hz,
             rt: cfg.rt.daq.clone(),
+            rig_helper_cpus: cfg.rt.daq_rig_helper_cpus.clone(),
             timing,
             phase_ns: self.tick_phase_ns,
             lockstep_timeout_ns: (cfg.pipeline.lockstep_timeout_s * 1e9) as u64,
@@ -278,9 +282,17 @@ impl<T: Transport> Stage<T> for DaqStage<T> {
     }
 
     fn connected(&mut self) -> String {
+        // after the real-time setup, which the helper inherits
+        let mut helper = String::new();
+        if !self.rig_helper_cpus.is_empty() && self.src.has_truth() {
+            match self.src.start_split(self.n, self.rig_helper_cpus.clone()) {
+                Ok(()) => helper = format!(", rig wires {}..{} on a helper thread on CPUs {:?}", self.n / 2, self.n, self.rig_helper_cpus),
+                Err(e) => eprintln!("warning: daq-proc: no helper thread for the rig ({e}): every wire on the loop's thread"),
+            }
+        }
         self.daq.update_connections();
         std::thread::sleep(std::time::Duration::from_millis(20));
-        format!("daq: {} channels at {} Hz, {:?} clock, peers up", self.n, self.rate_hz, self.clock)
+        format!("daq: {} channels at {} Hz, {:?} clock, peers up{helper}", self.n, self.rate_hz, self.clock)
     }
 
     fn turn(&mut self, t: &mut Tick<'_, T>) -> Result<Turn, StageError> {
@@ -314,7 +326,7 @@ impl<T: Transport> Stage<T> for DaqStage<T> {
                 flags = 1;
             }
             if k > 0 {
-                self.src.advance(dt);
+                self.src.advance(dt).map_err(|e| StageError::Stage(format!("tick {k}: {e}")))?;
             }
             // no frame on a sampling error: supply-proc's watchdog takes every output to 0 A
             (t_sample, t_publish) = sample_and_send(&self.daq, &self.frame, &mut self.src, k, k as f64 * dt, flags, self.freeze.as_mut())?
@@ -336,7 +348,7 @@ impl<T: Transport> Stage<T> for DaqStage<T> {
                 return Ok(Turn::Stop);
             }
             self.src.set_dac(&self.d, n);
-            self.src.advance(dt);
+            self.src.advance(dt).map_err(|e| StageError::Stage(format!("tick {k}: {e}")))?;
             t.done(t_sample, t_sample);
         }
         t.health(t_publish, 0);
@@ -355,6 +367,14 @@ impl<T: Transport> Stage<T> for DaqStage<T> {
             stats.loop_pool_allocs,
             stats.loop_publishes
         );
-        Ok(Summary { role: "daq", clock: self.clock, stats, late_commands: self.late, rt, stopped_by_signal: sma_os::stop_requested() })
+        Ok(Summary {
+            role: "daq",
+            clock: self.clock,
+            stats,
+            late_commands: self.late,
+            rt,
+            stopped_by_signal: sma_os::stop_requested(),
+            helper_wires: self.src.helper_wires(),
+        })
     }
 }

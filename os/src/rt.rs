@@ -102,7 +102,7 @@ pub fn machine_cpus() -> usize {
 
 /// Pin the calling thread to `cpus`, keeping its scheduling policy. The error names the CPU
 /// that does not exist or the refused call.
-fn pin_this_thread(cpus: &[usize]) -> Result<(), String> {
+pub fn pin_this_thread(cpus: &[usize]) -> Result<(), String> {
     let mut set = nix::sched::CpuSet::new();
     let n = machine_cpus();
     let missing: Vec<String> =

@@ -144,53 +144,91 @@ impl Wake {
 
     /// Wake every subscriber waiting on this service (after the sample is delivered).
     pub fn notify(&self) {
-        let w = self.words();
-        w.seq.fetch_add(1, Ordering::SeqCst);
-        // a waiter increments `waiters` before the kernel compares `seq`: either we see it
-        // here, or its compare sees our increment and it does not sleep
-        if w.waiters.load(Ordering::SeqCst) != 0 {
-            // SAFETY: a futex word in shared memory we have mapped; no timeout or second word.
-            unsafe {
-                libc::syscall(
-                    libc::SYS_futex,
-                    &w.seq as *const AtomicU32,
-                    libc::FUTEX_WAKE,
-                    i32::MAX,
-                    std::ptr::null::<libc::timespec>(),
-                    0,
-                    0,
-                )
-            };
-        }
+        post(&self.words().seq, &self.words().waiters, 0);
     }
 
     /// Sleep while the word still holds `seen` (read with [`Wake::seq`]), until a
     /// notification or the CLOCK_MONOTONIC time `deadline_ns`.
     pub fn wait(&self, seen: u32, deadline_ns: u64) -> Woken {
-        let w = self.words();
-        let ts = libc::timespec { tv_sec: (deadline_ns / 1_000_000_000) as _, tv_nsec: (deadline_ns % 1_000_000_000) as _ };
-        w.waiters.fetch_add(1, Ordering::SeqCst);
-        // FUTEX_WAIT_BITSET takes an absolute deadline, on CLOCK_MONOTONIC without
-        // FUTEX_CLOCK_REALTIME; a shared (not private) futex, since the word is
-        // SAFETY: a futex word we have mapped, a timespec we own.
-        let r = unsafe {
+        // a shared (not private) futex: the word is in a file other processes map
+        wait(&self.words().seq, &self.words().waiters, seen, deadline_ns, 0)
+    }
+}
+
+/// Move `seq` on and wake its waiters. `private` is 0, or `FUTEX_PRIVATE_FLAG` for a word
+/// only this process maps.
+fn post(seq: &AtomicU32, waiters: &AtomicU32, private: i32) {
+    seq.fetch_add(1, Ordering::SeqCst);
+    // a waiter increments `waiters` before the kernel compares `seq`: either we see it
+    // here, or its compare sees our increment and it does not sleep
+    if waiters.load(Ordering::SeqCst) != 0 {
+        // SAFETY: a futex word that outlives the call; no timeout or second word.
+        unsafe {
             libc::syscall(
                 libc::SYS_futex,
-                &w.seq as *const AtomicU32,
-                libc::FUTEX_WAIT_BITSET,
-                seen,
-                &ts as *const libc::timespec,
-                0usize,
-                libc::FUTEX_BITSET_MATCH_ANY,
+                seq as *const AtomicU32,
+                libc::FUTEX_WAKE | private,
+                i32::MAX,
+                std::ptr::null::<libc::timespec>(),
+                0,
+                0,
             )
         };
-        let err = if r == 0 { 0 } else { std::io::Error::last_os_error().raw_os_error().unwrap_or(0) };
-        w.waiters.fetch_sub(1, Ordering::SeqCst);
-        match err {
-            0 | libc::EAGAIN => Woken::Notified,
-            libc::ETIMEDOUT => Woken::Deadline,
-            _ => Woken::Interrupted,
-        }
+    }
+}
+
+/// Sleep while `seq` holds `seen`, until a [`post`] or the CLOCK_MONOTONIC time `deadline_ns`.
+fn wait(seq: &AtomicU32, waiters: &AtomicU32, seen: u32, deadline_ns: u64, private: i32) -> Woken {
+    let ts = libc::timespec { tv_sec: (deadline_ns / 1_000_000_000) as _, tv_nsec: (deadline_ns % 1_000_000_000) as _ };
+    waiters.fetch_add(1, Ordering::SeqCst);
+    // FUTEX_WAIT_BITSET takes an absolute deadline, on CLOCK_MONOTONIC without
+    // FUTEX_CLOCK_REALTIME
+    // SAFETY: a futex word that outlives the call, a timespec we own.
+    let r = unsafe {
+        libc::syscall(
+            libc::SYS_futex,
+            seq as *const AtomicU32,
+            libc::FUTEX_WAIT_BITSET | private,
+            seen,
+            &ts as *const libc::timespec,
+            0usize,
+            libc::FUTEX_BITSET_MATCH_ANY,
+        )
+    };
+    let err = if r == 0 { 0 } else { std::io::Error::last_os_error().raw_os_error().unwrap_or(0) };
+    waiters.fetch_sub(1, Ordering::SeqCst);
+    match err {
+        0 | libc::EAGAIN => Woken::Notified,
+        libc::ETIMEDOUT => Woken::Deadline,
+        _ => Woken::Interrupted,
+    }
+}
+
+/// A wake-up word between the threads of one process, as [`Wake`] is between processes: a
+/// post is an atomic increment and a `FUTEX_WAKE` only while a thread sleeps on it; a wait
+/// has an absolute CLOCK_MONOTONIC deadline. Its increment and reads are sequentially
+/// consistent, so what a thread wrote before a post is seen by a thread that saw the post.
+#[derive(Debug, Default)]
+pub struct Signal {
+    seq: AtomicU32,
+    waiters: AtomicU32,
+}
+
+impl Signal {
+    /// The word's current value: read it before the event can happen, then wait on it.
+    pub fn seq(&self) -> u32 {
+        self.seq.load(Ordering::SeqCst)
+    }
+
+    /// Signal the event and wake every thread waiting for it.
+    pub fn post(&self) {
+        post(&self.seq, &self.waiters, libc::FUTEX_PRIVATE_FLAG);
+    }
+
+    /// Sleep while the word still holds `seen`, until a [`Signal::post`] or the
+    /// CLOCK_MONOTONIC time `deadline_ns`.
+    pub fn wait(&self, seen: u32, deadline_ns: u64) -> Woken {
+        wait(&self.seq, &self.waiters, seen, deadline_ns, libc::FUTEX_PRIVATE_FLAG)
     }
 }
 
@@ -259,5 +297,25 @@ mod tests {
         assert!(std::path::Path::new(&path).exists(), "removed while a port still had it open");
         drop(b);
         assert!(!std::path::Path::new(&path).exists(), "left behind by the last port");
+    }
+
+    #[test]
+    fn a_signal_wakes_a_thread_of_the_process_and_carries_what_was_written_before_it() {
+        let sig = std::sync::Arc::new(Signal::default());
+        let seen = sig.seq();
+        let t0 = now();
+        assert_eq!(sig.wait(seen, t0 + 3_000_000), Woken::Deadline);
+        assert!(now() >= t0 + 3_000_000);
+        let data = std::sync::Arc::new(AtomicU32::new(0));
+        let (s2, d2) = (sig.clone(), data.clone());
+        let t = std::thread::spawn(move || {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+            d2.store(7, Ordering::Relaxed);
+            s2.post();
+        });
+        assert_eq!(sig.wait(seen, now() + 5_000_000_000), Woken::Notified);
+        assert_ne!(sig.seq(), seen);
+        assert_eq!(data.load(Ordering::Relaxed), 7);
+        t.join().unwrap();
     }
 }

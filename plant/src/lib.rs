@@ -11,4 +11,6 @@ pub mod sensor;
 pub mod supply;
 pub mod wire;
 
-pub use rig::{Medium, Rig, RigError, RigEvent, RigModel, RigParams, Sample, Spread, Temperatures, Truth, Variant};
+pub use rig::{
+    AdvancePlan, Medium, Rig, RigChannel, RigError, RigEvent, RigModel, RigParams, Sample, Spread, Temperatures, Truth, Variant,
+};

@@ -446,6 +446,45 @@ pub struct RigChannel {
     y_offset_m: f64,
 }
 
+/// One [`Rig::advance`] of every wire, planned by [`Rig::begin_advance`]: the sub-steps and
+/// what they need, so any part of the channels can be stepped on its own.
+#[derive(Debug, Clone, Copy)]
+pub struct AdvancePlan {
+    t0: f64,
+    dt: f64,
+    n: usize,
+    h: f64,
+    water: bool,
+}
+
+impl AdvancePlan {
+    /// Step `channels` through the planned sub-steps, commands held, and draw their sensor
+    /// noise for the end of the step.
+    pub fn run(&self, channels: &mut [RigChannel]) {
+        let t_end = self.t0 + self.dt;
+        for c in channels {
+            for k in 0..self.n {
+                let t = self.t0 + k as f64 * self.h;
+                let r = c.wire.resistance() + c.wire.p.r_lead;
+                let i0 = c.supply.i_out;
+                let i = c.supply.step(t, self.h, r);
+                c.wire.step_ramp(i0, i, self.h);
+                let tw = c.wire.s.t;
+                if tw > c.t_peak {
+                    c.t_peak = tw;
+                }
+                if self.water && tw > 100.0 {
+                    c.boiling_steps += 1;
+                }
+                if tw > 150.0 {
+                    c.overheat_steps += 1;
+                }
+            }
+            c.sensor.prepare(&mut c.rng, t_end, self.dt);
+        }
+    }
+}
+
 /// The simulated rig.
 #[derive(Debug, Clone)]
 pub struct Rig {
@@ -578,34 +617,30 @@ impl Rig {
     /// Advance by `dt` (s), sub-stepped at the internal step with the commands held (one
     /// step of `dt` when the control period is shorter than the internal step).
     pub fn advance(&mut self, dt: f64) {
+        let plan = self.begin_advance(dt);
+        plan.run(&mut self.channels);
+        self.finish_advance(&plan);
+    }
+
+    /// The first part of [`Rig::advance`]: the events due now are applied and the step is
+    /// planned. The wires are independent over a step, so the plan may then
+    /// [run](AdvancePlan::run) on the channels in parts, on several threads
+    /// ([`Rig::channels_mut`]), before [`Rig::finish_advance`]; every wire computes the same
+    /// bits as in one [`Rig::advance`].
+    pub fn begin_advance(&mut self, dt: f64) -> AdvancePlan {
         self.apply_due_events();
         let n = (dt / self.params.dt).ceil().max(1.0) as usize;
-        let h = dt / n as f64;
-        let water = self.water;
-        for k in 0..n {
-            let t = self.t + k as f64 * h;
-            for c in &mut self.channels {
-                let r = c.wire.resistance() + c.wire.p.r_lead;
-                let i0 = c.supply.i_out;
-                let i = c.supply.step(t, h, r);
-                c.wire.step_ramp(i0, i, h);
-                let tw = c.wire.s.t;
-                if tw > c.t_peak {
-                    c.t_peak = tw;
-                }
-                if water && tw > 100.0 {
-                    c.boiling_steps += 1;
-                }
-                if tw > 150.0 {
-                    c.overheat_steps += 1;
-                }
-            }
-        }
-        self.t += dt;
-        let t = self.t;
-        for c in &mut self.channels {
-            c.sensor.prepare(&mut c.rng, t, dt);
-        }
+        AdvancePlan { t0: self.t, dt, n, h: dt / n as f64, water: self.water }
+    }
+
+    /// Every channel, for an [`AdvancePlan`] to run on in parts.
+    pub fn channels_mut(&mut self) -> &mut [RigChannel] {
+        &mut self.channels
+    }
+
+    /// The last part of [`Rig::advance`], once the plan has run on every channel.
+    pub fn finish_advance(&mut self, plan: &AdvancePlan) {
+        self.t = plan.t0 + plan.dt;
     }
 
     /// Sample every channel now into `out` (length >= channels): quantisation and conversion
@@ -631,6 +666,37 @@ mod tests {
 
     fn rig(medium: Medium, variant: Variant) -> Rig {
         Rig::new(&RigParams { medium, variant, ..RigParams::default() }, 1).unwrap()
+    }
+
+    #[test]
+    fn a_rig_advanced_in_parts_is_the_rig_advanced_whole_bit_for_bit() {
+        // what daq-proc does with a helper thread: the plan run on two halves of the wires
+        let p = RigParams {
+            medium: Medium::Water0347,
+            variant: Variant::Physics,
+            spread: Spread { enabled: true, ..Spread::default() },
+            ..RigParams::default()
+        };
+        let (mut whole, mut parts) = (Rig::new(&p, 8).unwrap(), Rig::new(&p, 8).unwrap());
+        let (mut a, mut b) = (vec![Sample::default(); 8], vec![Sample::default(); 8]);
+        for k in 0..3000 {
+            for ch in 0..8 {
+                let i = 20.0 + 8.0 * (k as f64 * 6e-3 + ch as f64).sin();
+                whole.set_current(ch, i);
+                parts.set_current(ch, i);
+            }
+            whole.advance(1e-3);
+            let plan = parts.begin_advance(1e-3);
+            let (lo, hi) = parts.channels_mut().split_at_mut(3);
+            plan.run(hi);
+            plan.run(lo);
+            parts.finish_advance(&plan);
+            whole.sample(&mut a);
+            parts.sample(&mut b);
+            assert_eq!(format!("{a:?}"), format!("{b:?}"), "tick {k}");
+        }
+        assert_eq!(whole.time(), parts.time());
+        assert!(whole.truth(0).xi < 0.9, "the wires transformed");
     }
 
     #[test]

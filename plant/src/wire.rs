@@ -359,6 +359,38 @@ pub struct Wire {
     h_table: HTable,
     mass: f64,
     perimeter_len: f64,
+    top_memo: TopMemo,
+}
+
+/// [`WireParams::top`] of the last solve and what it was computed from. The open reversal
+/// points change only at a reversal or a closed loop, so most solves (two per step) find it
+/// here instead of spending two cosines on it (`cargo bench -p sma-plant --features bench`:
+/// 2-6 % of a rig tick). Keyed by value, never invalidated, so no change of state or
+/// parameters can leave it stale, and the solve's arithmetic is the same bit for bit.
+#[derive(Debug, Clone, Copy)]
+struct TopMemo {
+    heating: bool,
+    open: usize,
+    last: [(f64, f64); 2],
+    w: f64,
+    temps: [f64; 4],
+    top: (f64, f64),
+}
+
+impl TopMemo {
+    const EMPTY: TopMemo = TopMemo { heating: false, open: usize::MAX, last: [(0.0, 0.0); 2], w: 0.0, temps: [0.0; 4], top: (0.0, 0.0) };
+
+    /// `p.top(stack, heating, w)`, from the memo when its inputs are the same: `top` reads
+    /// only the last two open points and the four transformation temperatures.
+    fn top(&mut self, p: &WireParams, stack: &[(f64, f64)], heating: bool, w: f64) -> (f64, f64) {
+        let n = stack.len();
+        let last = [if n >= 2 { stack[n - 2] } else { (0.0, 0.0) }, if n >= 1 { stack[n - 1] } else { (0.0, 0.0) }];
+        let temps = [p.a_s, p.a_f, p.m_s, p.m_f];
+        if !(self.open == n && self.heating == heating && self.w == w && self.last == last && self.temps == temps) {
+            *self = TopMemo { heating, open: n, last, w, temps, top: p.top(stack, heating, w) };
+        }
+        self.top
+    }
 }
 
 impl Wire {
@@ -393,6 +425,7 @@ impl Wire {
             h_table: HTable::new(cooling, p.d, t_inf),
             mass: p.mass(),
             perimeter_len: std::f64::consts::PI * p.d * p.l_a,
+            top_memo: TopMemo::EMPTY,
         }
     }
 
@@ -514,7 +547,8 @@ impl Wire {
             Some(_) => (1.0, 1.0),
         };
         let stack = &self.s.reversals[..self.s.open];
-        let top = memory.map_or((0.0, 0.0), |w| p.top(stack, heating, w));
+        let memo = &mut self.top_memo;
+        let top = memory.map_or((0.0, 0.0), |w| memo.top(&p, stack, heating, w));
         // the fraction at x and how many reversal points stay open there; every evaluation
         // below is of this, and the one at the solution is kept rather than made again
         let branch_at = |x: f64| -> (f64, usize) {
@@ -736,6 +770,31 @@ mod tests {
             w.set_enthalpy(e);
         }
         panic!("could not reach x = {x}");
+    }
+
+    #[test]
+    fn the_memo_of_the_branch_top_changes_no_bit_of_the_state() {
+        // nested minor loops in water (the currents reverse at several depths), the alloy
+        // shifted half way: a wire that forgets its memo before every step stays identical
+        let p = WireParams { local_hysteresis_k: Some(6.0), ..WireParams::default() };
+        let mut w = Wire::new(p, water(0.347, 1.0), 20.0);
+        let mut fresh = w.clone();
+        let mut reused = 0;
+        for k in 0..40_000 {
+            let t = k as f64 * 2e-4;
+            let i = 20.0 + 8.0 * (std::f64::consts::TAU * t).sin() + 5.0 * (std::f64::consts::TAU * 6.3 * t).sin();
+            if k == 20_000 {
+                w.shift_temperatures(5.0);
+                fresh.shift_temperatures(5.0);
+            }
+            let before = w.top_memo.top;
+            fresh.top_memo = TopMemo::EMPTY;
+            w.step(i, 2e-4);
+            fresh.step(i, 2e-4);
+            reused += (w.top_memo.top == before) as usize;
+            assert_eq!(format!("{:?}", w.s), format!("{:?}", fresh.s), "step {k}");
+        }
+        assert!(w.s.open >= 2 && reused > 10_000, "loops were open ({}) and the memo served ({reused})", w.s.open);
     }
 
     #[test]

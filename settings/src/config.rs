@@ -122,6 +122,10 @@ pub struct RtSection {
     /// `rt.ctrl.cpus` (e.g. `[[1], [0]]` spreads two instances over two cores); empty: every
     /// instance uses `rt.ctrl.cpus`.
     pub ctrl_instance_cpus: Vec<Vec<usize>>,
+    /// CPUs of a helper thread of daq-proc that steps the upper half of the simulated rig's
+    /// wires each tick, beside daq-proc's own thread (for channel counts whose simulation does
+    /// not fit one core's period); empty: daq-proc steps every wire itself.
+    pub daq_rig_helper_cpus: Vec<usize>,
 }
 
 impl RtSection {
@@ -146,6 +150,7 @@ impl Default for RtSection {
             logger: sma_os::rt::RtConfig::default(),
             bridge,
             ctrl_instance_cpus: Vec::new(),
+            daq_rig_helper_cpus: Vec::new(),
         }
     }
 }
@@ -386,6 +391,12 @@ impl Config {
             if let Some(c) = cpus.iter().find(|c| **c >= n_cpu) {
                 return Err(err(f, format!("rt.ctrl_instance_cpus[{i}]"), format!("CPU {c} does not exist here (CPUs 0..{})", n_cpu - 1)));
             }
+        }
+        if let Some(c) = self.rt.daq_rig_helper_cpus.iter().find(|c| **c >= n_cpu) {
+            return Err(err(f, "rt.daq_rig_helper_cpus", format!("CPU {c} does not exist here (CPUs 0..{})", n_cpu - 1)));
+        }
+        if !self.rt.daq_rig_helper_cpus.is_empty() && self.hw.backend == sma_hw::Backend::Comedi {
+            return Err(err(f, "rt.daq_rig_helper_cpus", "a helper steps the simulated rig's wires, and hw.backend = \"comedi\" has none"));
         }
         if self.hw.backend != sma_hw::Backend::Sim {
             let i_max = (0..self.run.channels).map(|ch| self.law_params(ch).i_max).fold(0.0, f64::max);

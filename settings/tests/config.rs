@@ -243,6 +243,19 @@ fn ctrl_instance_cpus_pin_each_instance_and_bad_lists_are_named() {
 }
 
 #[test]
+fn a_rig_helper_on_a_missing_cpu_or_for_hardware_is_refused_naming_the_key() {
+    let c = parse("[rt]\ndaq_rig_helper_cpus = [0]\n").unwrap();
+    assert_eq!(c.rt.daq_rig_helper_cpus, vec![0]);
+    assert!(parse("").unwrap().rt.daq_rig_helper_cpus.is_empty(), "off unless configured");
+    let e = parse("[rt]\ndaq_rig_helper_cpus = [4096]\n").unwrap_err();
+    assert_eq!(e.key, "rt.daq_rig_helper_cpus");
+    assert!(e.problem.contains("CPU 4096 does not exist"), "{e}");
+    let e = parse("[rt]\ndaq_rig_helper_cpus = [0]\n[hw]\nbackend = \"comedi\"\n").unwrap_err();
+    assert_eq!(e.key, "rt.daq_rig_helper_cpus");
+    assert!(e.problem.contains("comedi"), "{e}");
+}
+
+#[test]
 fn round_trips_through_toml() {
     let c =
         parse("[run]\nchannels = 3\n[reference]\nkind = \"wave\"\noffset = 0.2\namplitude = 0.05\nfreq_hz = 1.0\nphase_step_deg = 22.5\n")

@@ -77,14 +77,24 @@ pub(crate) enum Cmd {
         /// Length of each measured path (s).
         #[arg(long, default_value_t = 60.0)]
         duration: f64,
-        /// CPUs for daq, ctrl and supply (comma-separated; default: the last CPU).
+        /// CPUs the loop processes may run on, each allowed on all of them (comma-separated;
+        /// default: the last CPU).
         #[arg(long, value_delimiter = ',')]
         cpus: Option<Vec<usize>>,
+        /// CPUs of daq-proc alone (comma-separated; default: --cpus), e.g. 0 with --cpus 1
+        /// puts the simulated rig on a core of its own.
+        #[arg(long, value_delimiter = ',')]
+        daq_cpus: Option<Vec<usize>>,
+        /// CPUs of a helper thread of daq-proc that steps half the simulated rig's wires
+        /// (rt.daq_rig_helper_cpus; for channel counts whose simulation does not fit a core).
+        #[arg(long, value_delimiter = ',')]
+        rig_helper_cpus: Option<Vec<usize>>,
         /// Controller instances, each with an equal block of the channels (sharded
         /// controllers, for channel counts one instance cannot serve in a period).
         #[arg(long, default_value_t = 1)]
         shards: usize,
-        /// CPUs of the controller instances (comma-separated; default: --cpus).
+        /// The CPU of each controller instance in turn (comma-separated, e.g. 0,1 puts
+        /// instance 0 on CPU 0 and 1 on CPU 1; default: --cpus).
         #[arg(long, value_delimiter = ',')]
         ctrl_cpus: Option<Vec<usize>>,
         /// Also sweep the rate (iceoryx2 path, real-time on).

@@ -15,13 +15,16 @@ fn smactl(args: &[&str], iso: &Isolated) -> (std::process::Output, Value) {
 }
 
 /// fish-wave over two controller instances for 3 s, with disturbances from 1 s on: the
-/// tunnel slows and warms, then the load, the alloy and the sensor's mount change.
+/// tunnel slows and warms, then the load, the alloy and the sensor's mount change. daq-proc
+/// steps half the rig's wires on its helper thread (`smactl sim` ignores `[rt]`), which
+/// must change no bit of what the pipeline commands.
 fn two_instance_fish_wave(dir: &std::path::Path) -> std::path::PathBuf {
     use sma_plant::rig::RigEvent;
     let mut cfg = sma_settings::scenario::find("fish-wave").unwrap().config();
     cfg.pipeline.ctrl_instances = vec![[0, 32], [32, 64]];
     cfg.run.duration_s = 3.0;
     cfg.run.score_from_s = 1.0;
+    cfg.rt.daq_rig_helper_cpus = vec![0];
     cfg.rig.event = vec![
         RigEvent { at_s: 1.0, medium: Some(sma_plant::Medium::Water0167), t_inf: Some(25.0), ..RigEvent::default() },
         RigEvent { at_s: 2.0, preload_scale: Some(1.2), temps_shift_k: Some(3.0), y_offset_m: Some(0.2e-3), ..RigEvent::default() },
@@ -75,8 +78,9 @@ fn lockstep_fish_wave_with_two_controllers_reproduces_the_simulation_bit_for_bit
     let c = cfg.display().to_string();
     let a = sim_commands(&["--config", &c]);
     let (b, v) = up_commands(&["--config", &c], &iso);
+    assert_eq!(v["processes"]["daq"]["helper_wires"].as_u64(), Some(32), "{}", v["processes"]["daq"]);
     assert_eq!(a.len(), 3000 * 64 * 8);
-    assert!(a == b, "supply commands differ between smactl sim and the two-instance pipeline");
+    assert!(a == b, "supply commands differ between smactl sim and the two-instance pipeline with the rig split");
     // the events changed the run from 1 s on, and nothing before
     let mut calm = sma_settings::Config::load(&cfg).unwrap();
     calm.rig.event.clear();

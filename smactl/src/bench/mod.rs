@@ -46,9 +46,13 @@ pub struct BenchArgs {
     pub duration_s: f64,
     /// CPUs for the loop processes (default: the last CPU).
     pub cpus: Option<Vec<usize>>,
+    /// CPUs of daq-proc (default: `cpus`).
+    pub daq_cpus: Option<Vec<usize>>,
+    /// CPUs of daq-proc's helper thread for the rig (none: no helper).
+    pub rig_helper_cpus: Option<Vec<usize>>,
     /// Controller instances, each with an equal block of the channels.
     pub shards: usize,
-    /// CPUs of the controller instances (default: `cpus`).
+    /// The CPU of each controller instance in turn (default: `cpus`).
     pub ctrl_cpus: Option<Vec<usize>>,
     /// Rates of the sweep (empty: no sweep).
     pub sweep: Vec<f64>,
@@ -107,8 +111,18 @@ pub fn bench_config(a: &BenchArgs) -> anyhow::Result<Config> {
         r.cpus = cpus.clone();
         r.mlockall = true;
     }
+    if let Some(c) = &a.daq_cpus {
+        cfg.rt.daq.cpus = c.clone();
+    }
+    if let Some(c) = &a.rig_helper_cpus {
+        cfg.rt.daq_rig_helper_cpus = c.clone();
+    }
     if let Some(c) = &a.ctrl_cpus {
-        cfg.rt.ctrl.cpus = c.clone();
+        if c.is_empty() {
+            anyhow::bail!("--ctrl-cpus: give at least one CPU");
+        }
+        // each instance on one CPU of the list in turn (one list: every instance there)
+        cfg.rt.ctrl_instance_cpus = (0..cfg.ctrl_ranges().len()).map(|i| vec![c[i % c.len()]]).collect();
     }
     cfg.ipc.prefix = format!("smabench{}_", std::process::id());
     cfg.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -473,9 +487,11 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<BenchReport> {
         channels: cfg.run.channels,
         duration_s: cfg.run.duration_s,
         machine: machine(),
-        cpus: cfg.rt.daq.cpus.clone(),
+        cpus: cfg.rt.supply.cpus.clone(),
+        daq_cpus: cfg.rt.daq.cpus.clone(),
+        rig_helper_cpus: cfg.rt.daq_rig_helper_cpus.clone(),
         shards: cfg.ctrl_ranges().len(),
-        ctrl_cpus: cfg.rt.ctrl.cpus.clone(),
+        ctrl_cpus: (0..cfg.ctrl_ranges().len()).map(|i| cfg.rt.ctrl_of(i).cpus).collect(),
         max_channels: MAX_CHANNELS,
         floor,
         cyclictest,

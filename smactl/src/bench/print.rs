@@ -11,10 +11,19 @@ pub fn print(r: &BenchReport) {
         r.duration_s,
         if r.segments > 1 { format!(" (iceoryx2 and uds in {} alternating segments)", r.segments) } else { String::new() },
         r.cpus,
-        if r.shards > 1 || r.ctrl_cpus != r.cpus {
-            format!(", {} controller instance(s) on CPUs {:?}", r.shards, r.ctrl_cpus)
-        } else {
-            String::new()
+        {
+            let mut s = String::new();
+            if !r.daq_cpus.is_empty() && r.daq_cpus != r.cpus {
+                s += &format!(", daq-proc on CPUs {:?}", r.daq_cpus);
+            }
+            if !r.rig_helper_cpus.is_empty() {
+                s += &format!(" (half the rig's wires on a helper thread on CPUs {:?})", r.rig_helper_cpus);
+            }
+            if r.shards > 1 || r.ctrl_cpus.iter().any(|c| *c != r.cpus) {
+                let c: Vec<String> = r.ctrl_cpus.iter().map(|c| format!("{c:?}")).collect();
+                s += &format!(", {} controller instance(s) on CPUs {}", r.shards, c.join(" "));
+            }
+            s
         }
     );
     println!("machine: {}", r.machine);

@@ -194,14 +194,21 @@ pub struct BenchReport {
     pub duration_s: f64,
     /// The machine it ran on.
     pub machine: String,
-    /// CPUs the loop processes were pinned to.
+    /// CPUs the loop processes were pinned to (supply-proc's; `daq_cpus` and `ctrl_cpus`
+    /// where those differ).
     pub cpus: Vec<usize>,
+    /// CPUs daq-proc was pinned to.
+    #[serde(default)]
+    pub daq_cpus: Vec<usize>,
+    /// CPUs of daq-proc's helper thread for the rig (empty: none).
+    #[serde(default)]
+    pub rig_helper_cpus: Vec<usize>,
     /// Controller instances, each with an equal block of the channels.
     #[serde(default = "one")]
     pub shards: usize,
-    /// CPUs the controller instances were pinned to.
+    /// CPUs each controller instance was pinned to.
     #[serde(default)]
-    pub ctrl_cpus: Vec<usize>,
+    pub ctrl_cpus: Vec<Vec<usize>>,
     /// The wire types' channel limit of this build (64, or 256 with sma-wire's
     /// `channels-256` feature).
     #[serde(default)]
