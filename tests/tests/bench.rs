@@ -83,11 +83,15 @@ fn bench_interleaved_measures_both_chains_in_one_run() {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("bench.json");
     let mut cmd = Command::new(bin("smactl"));
-    // and with the channels sharded over two controller instances
+    // and with the channels sharded over two controller instances, and half the rig's wires
+    // on daq-proc's helper thread (real time: the tick's step waits on the helper)
     cmd.args(["bench", "--channels", "8", "--rate", "1000", "--duration", "2", "--interleave", "--no-nort", "--shards", "2"]);
+    cmd.args(["--rig-helper-cpus", "0"]);
     let (text, v) = run_bench(cmd, &json);
     assert!(text.contains("at once, half a period apart"), "{text}");
     assert!(text.contains("2 controller instance(s)"), "{text}");
+    assert!(text.contains("half the rig's wires on a helper thread on CPUs [0]"), "{text}");
+    assert_eq!(v["rig_helper_cpus"], serde_json::json!([0]), "{text}");
     assert_eq!(v["shards"].as_u64(), Some(2), "{text}");
     assert_eq!(v["interleaved"].as_bool(), Some(true), "{text}");
     assert_eq!(v["segments"].as_u64(), Some(1), "{text}");
