@@ -387,14 +387,15 @@ impl Config {
                 format!("{} CPU lists for {} ctrl-proc instance(s) (pipeline.ctrl_instances): give one per instance", ci.len(), inst.len()),
             ));
         }
+        // every CPU list names CPUs this machine has
+        let cpus_exist = |key: String, cpus: &[usize]| match cpus.iter().find(|c| **c >= n_cpu) {
+            Some(c) => Err(err(f, key, format!("CPU {c} does not exist here (CPUs 0..{})", n_cpu - 1))),
+            None => Ok(()),
+        };
         for (i, cpus) in ci.iter().enumerate() {
-            if let Some(c) = cpus.iter().find(|c| **c >= n_cpu) {
-                return Err(err(f, format!("rt.ctrl_instance_cpus[{i}]"), format!("CPU {c} does not exist here (CPUs 0..{})", n_cpu - 1)));
-            }
+            cpus_exist(format!("rt.ctrl_instance_cpus[{i}]"), cpus)?;
         }
-        if let Some(c) = self.rt.daq_rig_helper_cpus.iter().find(|c| **c >= n_cpu) {
-            return Err(err(f, "rt.daq_rig_helper_cpus", format!("CPU {c} does not exist here (CPUs 0..{})", n_cpu - 1)));
-        }
+        cpus_exist("rt.daq_rig_helper_cpus".into(), &self.rt.daq_rig_helper_cpus)?;
         if !self.rt.daq_rig_helper_cpus.is_empty() && self.hw.backend == sma_hw::Backend::Comedi {
             return Err(err(f, "rt.daq_rig_helper_cpus", "a helper steps the simulated rig's wires, and hw.backend = \"comedi\" has none"));
         }
