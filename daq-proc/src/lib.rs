@@ -139,9 +139,9 @@ impl Source {
     }
     /// Step the simulated rig's upper half of wires on a helper thread pinned to `cpus`
     /// (nothing to split for hardware). Start it after the real-time setup: it inherits it.
-    pub fn start_split(&mut self, n: usize, cpus: Vec<usize>) -> std::io::Result<()> {
-        if let Source::Sim { split, .. } | Source::Fake { split, .. } = self {
-            *split = Some(RigSplit::start(n, cpus)?);
+    pub fn start_split(&mut self, cpus: Vec<usize>) -> std::io::Result<()> {
+        if let Source::Sim { split, rig, .. } | Source::Fake { split, rig, .. } = self {
+            *split = Some(RigSplit::start(rig.n_channels(), cpus)?);
         }
         Ok(())
     }

@@ -284,9 +284,13 @@ impl<T: Transport> Stage<T> for DaqStage<T> {
     fn connected(&mut self) -> String {
         // after the real-time setup, which the helper inherits
         let mut helper = String::new();
-        if !self.rig_helper_cpus.is_empty() && self.src.has_truth() {
-            match self.src.start_split(self.n, self.rig_helper_cpus.clone()) {
-                Ok(()) => helper = format!(", rig wires {}..{} on a helper thread on CPUs {:?}", self.n / 2, self.n, self.rig_helper_cpus),
+        if !self.rig_helper_cpus.is_empty() {
+            match self.src.start_split(self.rig_helper_cpus.clone()) {
+                Ok(()) if self.src.helper_wires() > 0 => {
+                    helper =
+                        format!(", {} of the rig's wires on a helper thread on CPUs {:?}", self.src.helper_wires(), self.rig_helper_cpus)
+                }
+                Ok(()) => {}
                 Err(e) => eprintln!("warning: daq-proc: no helper thread for the rig ({e}): every wire on the loop's thread"),
             }
         }
