@@ -99,11 +99,8 @@ pub fn bench_config(a: &BenchArgs) -> anyhow::Result<Config> {
     if a.shards == 0 || a.shards > a.channels {
         anyhow::bail!("--shards {}: must be 1..{} (the channels)", a.shards, a.channels);
     }
-    cfg.pipeline.ctrl_instances = shard_ranges(a.channels, a.shards);
-    if a.shards == 1 {
-        // one instance over every channel is what an empty list means
-        cfg.pipeline.ctrl_instances.clear();
-    }
+    // one instance over every channel is what an empty list means
+    cfg.pipeline.ctrl_instances = if a.shards == 1 { Vec::new() } else { shard_ranges(a.channels, a.shards) };
     let n_cpu = sma_os::rt::machine_cpus();
     let cpus = a.cpus.clone().unwrap_or_else(|| vec![n_cpu - 1]);
     for r in [&mut cfg.rt.daq, &mut cfg.rt.ctrl, &mut cfg.rt.supply] {
