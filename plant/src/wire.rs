@@ -308,6 +308,40 @@ fn smoothstep(s: f64) -> f64 {
     s * s * (3.0 - 2.0 * s)
 }
 
+/// The next point of the state solve's bracketed root search in `(lo, hi)`: inverse
+/// quadratic interpolation through the last three points once there are three and it lands
+/// inside the bracket (the residual is smooth, so nearly every solve then meets its tolerance
+/// on the second iteration, where regula falsi took two to four), else regula falsi on the
+/// ends' weights, else bisection.
+fn next_iterate(lo: f64, hi: f64, w_lo: f64, w_hi: f64, last: &[(f64, f64); 3]) -> f64 {
+    let [(xa, fa), (xb, fb), (xc, fc)] = *last;
+    // NaN placeholders fail every comparison, so the first iteration skips this
+    if fa != fb && fa != fc && fb != fc {
+        let q = xa * fb * fc / ((fa - fb) * (fa - fc)) + xb * fa * fc / ((fb - fa) * (fb - fc)) + xc * fa * fb / ((fc - fa) * (fc - fb));
+        if q > lo && q < hi {
+            return q;
+        }
+    }
+    let x = if w_hi - w_lo > 0.0 { lo - w_lo * (hi - lo) / (w_hi - w_lo) } else { 0.5 * (lo + hi) };
+    if x > lo && x < hi {
+        x
+    } else {
+        0.5 * (lo + hi)
+    }
+}
+
+/// The Anderson-Bjorck factor for the weight of a bracket end kept while the other end moved
+/// from residual `f_prev` to `f` (same sign): how much the residual shrank, or a half when it
+/// did not.
+fn anderson_bjorck(f: f64, f_prev: f64) -> f64 {
+    let m = 1.0 - f / f_prev;
+    if m > 0.0 {
+        m
+    } else {
+        0.5
+    }
+}
+
 /// The wire's state.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct WireState {
@@ -562,40 +596,43 @@ impl Wire {
         let (x, (xi, still_open)) = if at_x0.0 == xi0 {
             (x0, (xi0, at_x0.1))
         } else {
-            // bracket [x_old, x0] (heating) or [x0, x_old] (cooling); f increasing in x
-            let at_old = branch_at(x_old);
+            // bracket [x_old, x0] (heating) or [x0, x_old] (cooling); f increasing in x. The
+            // state is on its branch, so the branch at x_old is the state's own fraction: a
+            // reversal opens there, and a loop the step could close lies beyond x_old. Taking
+            // it from the state spares one branch evaluation in four
+            let at_old = (xi0, self.s.open);
             let (mut lo, mut hi, at_lo, at_hi) = if heating { (x_old, x0, at_old, at_x0) } else { (x0, x_old, at_x0, at_old) };
             let mut f_lo = self.residual(lo, at_lo.0);
             let mut f_hi = self.residual(hi, at_hi.0);
+            // the last three points evaluated, oldest first; the first is a placeholder until
+            // the first iteration has made three
+            let mut last = [(f64::NAN, f64::NAN), (lo, f_lo), (hi, f_hi)];
+            // the ends' weights: their residuals, scaled down while the other end moves
+            let (mut w_lo, mut w_hi) = (f_lo, f_hi);
             let mut side = 0i8;
             let mut x = 0.5 * (lo + hi);
             // overwritten by the first of the (at least one) iterations
             let mut at = at_lo;
             for _ in 0..100 {
-                // Illinois regula falsi, falls back to bisection on a degenerate secant
-                x = if f_hi - f_lo > 0.0 { lo - f_lo * (hi - lo) / (f_hi - f_lo) } else { 0.5 * (lo + hi) };
-                if !(x > lo && x < hi) {
-                    x = 0.5 * (lo + hi);
-                }
+                x = next_iterate(lo, hi, w_lo, w_hi, &last);
                 at = branch_at(x);
                 let f = self.residual(x, at.0);
                 if f.abs() < 1e-7 || hi - lo < 1e-11 {
                     break;
                 }
+                last = [last[1], last[2], (x, f)];
+                // a retained end's weight falls by the Anderson-Bjorck factor, so regula falsi
+                // does not creep up on the root from one side
                 if f < 0.0 {
-                    lo = x;
-                    f_lo = f;
                     if side == -1 {
-                        f_hi *= 0.5;
+                        w_hi *= anderson_bjorck(f, f_lo);
                     }
-                    side = -1;
+                    (lo, f_lo, w_lo, side) = (x, f, f, -1);
                 } else {
-                    hi = x;
-                    f_hi = f;
                     if side == 1 {
-                        f_lo *= 0.5;
+                        w_lo *= anderson_bjorck(f, f_hi);
                     }
-                    side = 1;
+                    (hi, f_hi, w_hi, side) = (x, f, f, 1);
                 }
             }
             (x, at)
@@ -770,6 +807,27 @@ mod tests {
             w.set_enthalpy(e);
         }
         panic!("could not reach x = {x}");
+    }
+
+    #[test]
+    fn the_solves_next_point_stays_in_its_bracket_and_interpolates_once_it_has_three() {
+        // first iteration (placeholder point): the secant of the ends
+        let first = [(f64::NAN, f64::NAN), (0.0, -1.0), (2.0, 1.0)];
+        assert_eq!(next_iterate(0.0, 2.0, -1.0, 1.0, &first), 1.0);
+        // degenerate weights: bisection
+        assert_eq!(next_iterate(0.0, 2.0, 1.0, 1.0, &first), 1.0);
+        assert_eq!(next_iterate(0.0, 2.0, -1.0, -1.0, &first), 1.0);
+        // three points of x = g(f) quadratic: the root g(0) exactly
+        let g = |f: f64| 0.3 + 0.5 * f + 0.2 * f * f;
+        let three = [(g(-1.0), -1.0), (g(0.5), 0.5), (g(-0.2), -0.2)];
+        assert!((next_iterate(g(-1.0), g(0.5), -1.0, 0.5, &three) - 0.3).abs() < 1e-15);
+        // an interpolant outside the bracket falls back to regula falsi inside it
+        let wild = [(0.0, -1.0), (1.9, 1e-3), (1.95, 2e-3)];
+        let x = next_iterate(1.0, 1.5, -0.5, 0.5, &wild);
+        assert!(x > 1.0 && x < 1.5, "{x}");
+        // a retained end's weight falls with the other end's progress, and halves without it
+        assert_eq!(anderson_bjorck(-0.25, -1.0), 0.75);
+        assert_eq!(anderson_bjorck(-2.0, -1.0), 0.5);
     }
 
     #[test]
