@@ -342,6 +342,16 @@ fn anderson_bjorck(f: f64, f_prev: f64) -> f64 {
     }
 }
 
+/// The state solve's tolerance on the residual of `c (x + sigma/C) - H xi = e` (J/kg): about
+/// 1e-10 K, so the state matches its enthalpy to round-off (the energy audit's 1e-6).
+const STATE_TOL: f64 = 1e-7;
+
+/// The tolerance of Heun's predictor solve (J/kg), about 1e-6 K: its state only gives the
+/// step's end power, where an error of this size moves the step's energy by parts in 1e11 of
+/// the step, far below the method's own error, and the predictor's solve then stops after
+/// its first iteration on most steps.
+const PREDICTOR_TOL: f64 = 1e-3;
+
 /// The wire's state.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct WireState {
@@ -502,7 +512,7 @@ impl Wire {
         let p_out1 = self.heat_loss();
         let saved = self.s;
         self.s.e += dt * (p_in1 - p_out1) / self.mass;
-        self.solve();
+        self.solve_to(PREDICTOR_TOL);
         let p_in2 = i * i * self.resistance();
         let p_out2 = self.heat_loss();
         self.s = saved;
@@ -511,7 +521,7 @@ impl Wire {
         self.s.energy_in += de;
         self.s.joule += dt * p_in;
         self.s.e += de / self.mass;
-        self.solve();
+        self.solve_to(STATE_TOL);
     }
 
     /// New surroundings (a change of medium or of its temperature), given as their film
@@ -553,6 +563,11 @@ impl Wire {
     }
 
     fn solve(&mut self) {
+        self.solve_to(STATE_TOL)
+    }
+
+    /// Solve the state for its enthalpy, to a residual below `tol` (J/kg).
+    fn solve_to(&mut self, tol: f64) {
         let p = self.p;
         let xi0 = self.s.xi;
         let x_old = self.s.x;
@@ -617,7 +632,7 @@ impl Wire {
                 x = next_iterate(lo, hi, w_lo, w_hi, &last);
                 at = branch_at(x);
                 let f = self.residual(x, at.0);
-                if f.abs() < 1e-7 || hi - lo < 1e-11 {
+                if f.abs() < tol || hi - lo < 1e-11 {
                     break;
                 }
                 last = [last[1], last[2], (x, f)];
