@@ -118,8 +118,10 @@ pub struct Supply {
     pub i_reg: f64,
     /// `hp6268b`: terminal (capacitor) voltage (V).
     pub v_out: f64,
-    line_phase: f64,
-    ripple_phase: f64,
+    /// The 60 Hz pickup's and the 120 Hz ripple's phases as (sin, cos): both waves are
+    /// made from one sine and cosine of the line's angle per step.
+    line_phase: (f64, f64),
+    ripple_phase: (f64, f64),
     cached_dt: f64,
     decay_loop: f64,
     decay_up: f64,
@@ -138,8 +140,8 @@ impl Supply {
             i_out: 0.0,
             i_reg: 0.0,
             v_out: 0.0,
-            line_phase,
-            ripple_phase,
+            line_phase: line_phase.sin_cos(),
+            ripple_phase: ripple_phase.sin_cos(),
             cached_dt: f64::NAN,
             decay_loop: 0.0,
             decay_up: 0.0,
@@ -157,7 +159,11 @@ impl Supply {
         }
         let p = &self.p;
         let r = r_load.max(1e-6);
-        let pickup = p.pickup_v * (2.0 * PI * 60.0 * t + self.line_phase).sin();
+        // sin(wt + a) and sin(2wt + b) of the line's angle wt
+        let (s, c) = (2.0 * PI * 60.0 * t).sin_cos();
+        let line = s * self.line_phase.1 + c * self.line_phase.0;
+        let ripple = 2.0 * s * c * self.ripple_phase.1 + (1.0 - 2.0 * s * s) * self.ripple_phase.0;
+        let pickup = p.pickup_v * line;
         match self.model {
             SupplyModel::FirstOrder => {
                 let i_lim = p.i_max.min(p.v_max / r);
@@ -181,7 +187,7 @@ impl Supply {
                 self.i = self.v_out / r;
             }
         }
-        self.i_out = (self.i + p.ripple_a * (2.0 * PI * 120.0 * t + self.ripple_phase).sin()).max(0.0);
+        self.i_out = (self.i + p.ripple_a * ripple).max(0.0);
         self.i_out
     }
 }
