@@ -70,51 +70,99 @@ fn frames_between(daq: &[sma_wire::DaqFrame], t0: u64, t1: u64) -> (usize, u64) 
     (ts.len(), gap)
 }
 
-/// At a point where no fault is injected: all four alive and no fault latched, except a
-/// time-watchdog trip on a stall of the machine. The development VM stops running its vCPU
-/// for 5-100 ms at times (cyclictest alone sees 5.9 ms there), and no command for that long
-/// is a fault the watchdog must catch. The test checks it was that and clears it with
-/// `smactl reset`. Evidence of a stall:
+/// At a point where no fault is injected: all four alive and no fault latched, except
+/// time-watchdog trips on stalls of the machine. The development VM stops running its vCPU
+/// for 5-100 ms at times (cyclictest alone sees 5.9 ms there), sometimes twice within a
+/// second, and no command for that long is a fault the watchdog must catch. The test checks
+/// each trip was that and clears it with `smactl reset`, up to three times a phase. Evidence
+/// of a stall:
 /// - supply-proc's newest trip is the time watchdog's. The frame watchdog trips first
 ///   whenever DAQ frames keep coming, so the frames had stopped too.
-/// - daq-proc's longest time between two samples covers the watchdog's ticks.
+/// - daq-proc's longest time between two samples covers the watchdog's ticks (checked here
+///   for the run so far, and for each trip's own tick from the recording at the end, by
+///   [`stalls_explain_trips`]).
 ///
-/// Any other fault, or a trip while daq-proc sampled on time, fails.
-fn healthy_but_for_stalls(phase: &str, cfg: &sma_settings::Config, cfg_path: &Path, iso: &Isolated, supply_log: &Path) {
+/// Any other fault, or a trip while daq-proc sampled on time, fails. Returns the ticks after
+/// which the accepted trips came.
+fn healthy_but_for_stalls(
+    phase: &str,
+    cfg: &sma_settings::Config,
+    cfg_path: &Path,
+    iso: &Isolated,
+    supply_log: &Path,
+    trips: &mut Vec<u64>,
+) {
     let json = supply_log.with_file_name("status.json");
     let json_s = json.display().to_string();
-    let (ok, st) = smactl(&["status", "--json", &json_s], cfg_path, iso);
-    if ok {
-        return;
+    for _ in 0..3 {
+        let (ok, st) = smactl(&["status", "--json", &json_s], cfg_path, iso);
+        if ok {
+            return;
+        }
+        let log = std::fs::read_to_string(supply_log).unwrap_or_default();
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap_or_default())
+            .unwrap_or_else(|e| panic!("{phase}: all four alive, no fault: {st} (no status JSON: {e})\n{log}"));
+        let procs = v.as_array().unwrap();
+        let daq = procs.iter().find(|p| p["name"] == "daq").unwrap();
+        let faults: Vec<&str> = procs.iter().flat_map(|p| p["faults"].as_array().unwrap().iter().map(|f| f.as_str().unwrap())).collect();
+        let stood_still_ms = daq["max_interval_ms"].as_f64().unwrap_or(0.0);
+        let explains = stall_explaining_trip_ms(cfg);
+        let newest_trip = log.lines().filter(|l| l.contains("supply-proc: watchdog: ")).last().unwrap_or("");
+        let tick = trip_tick(newest_trip);
+        assert!(
+            procs.iter().all(|p| p["alive"] == true)
+                && faults == ["watchdog"]
+                && newest_trip.contains("no complete command for")
+                && tick.is_some_and(|t| !trips.contains(&t))
+                && stood_still_ms >= explains,
+            "{phase}: all four alive, no fault but a time-watchdog trip on a stall of the sampling \
+             (daq-proc stood still {stood_still_ms:.2} ms at most, {explains:.1} ms would explain a trip; \
+             newest trip: {newest_trip:?}, trips accepted before after ticks {trips:?}): {st}\n{log}"
+        );
+        trips.push(tick.unwrap());
+        eprintln!(
+            "{phase}: a time-watchdog trip on a stall ({newest_trip}; daq-proc stood still {stood_still_ms:.2} ms at most); resetting\n{st}"
+        );
+        let (ok, out) = smactl(&["reset"], cfg_path, iso);
+        assert!(ok, "{phase}: reset after the stall: {out}\n{log}");
+        std::thread::sleep(Duration::from_millis(500));
     }
-    let log = std::fs::read_to_string(supply_log).unwrap_or_default();
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap_or_default())
-        .unwrap_or_else(|e| panic!("{phase}: all four alive, no fault: {st} (no status JSON: {e})\n{log}"));
-    let procs = v.as_array().unwrap();
-    let daq = procs.iter().find(|p| p["name"] == "daq").unwrap();
-    let faults: Vec<&str> = procs.iter().flat_map(|p| p["faults"].as_array().unwrap().iter().map(|f| f.as_str().unwrap())).collect();
-    let period_ms = 1e3 / cfg.run.rate_hz;
-    let stood_still_ms = daq["max_interval_ms"].as_f64().unwrap_or(0.0);
-    // the last complete command can come up to a period after its sample
-    let explains = (cfg.pipeline.watchdog_ticks as f64 - 1.0) * period_ms;
-    let newest_trip = log.lines().filter(|l| l.contains("supply-proc: watchdog: ")).last().unwrap_or("");
-    assert!(
-        procs.iter().all(|p| p["alive"] == true)
-            && faults == ["watchdog"]
-            && newest_trip.contains("no complete command for")
-            && stood_still_ms >= explains,
-        "{phase}: all four alive, no fault but a time-watchdog trip on a stall of the sampling \
-         (daq-proc stood still {stood_still_ms:.2} ms at most, {explains:.1} ms would explain a trip; \
-         newest trip: {newest_trip:?}): {st}\n{log}"
-    );
-    eprintln!(
-        "{phase}: a time-watchdog trip on a stall ({newest_trip}; daq-proc stood still {stood_still_ms:.2} ms at most); resetting\n{st}"
-    );
-    let (ok, out) = smactl(&["reset"], cfg_path, iso);
-    assert!(ok, "{phase}: reset after the stall: {out}\n{log}");
-    std::thread::sleep(Duration::from_millis(500));
     let (ok, st) = smactl(&["status"], cfg_path, iso);
-    assert!(ok, "{phase}: all four alive, no fault after the reset: {st}\n{}", std::fs::read_to_string(supply_log).unwrap_or_default());
+    assert!(ok, "{phase}: all four alive, no fault after three resets: {st}\n{}", std::fs::read_to_string(supply_log).unwrap_or_default());
+}
+
+/// How long the sampling must stand still to explain a time-watchdog trip (ms): the last
+/// complete command can come up to a period after its sample.
+fn stall_explaining_trip_ms(cfg: &sma_settings::Config) -> f64 {
+    (cfg.pipeline.watchdog_ticks as f64 - 1.0) * 1e3 / cfg.run.rate_hz
+}
+
+/// The tick after which a time-watchdog trip came, from supply-proc's message
+/// ("no complete command for X ms after tick N ...").
+fn trip_tick(msg: &str) -> Option<u64> {
+    let rest = &msg[msg.find("after tick ")? + "after tick ".len()..];
+    rest.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok()
+}
+
+/// Each accepted trip, checked against the recording: within the watchdog's ticks after the
+/// trip's tick, daq-proc published two consecutive frames at least the stall that explains a
+/// trip apart.
+fn stalls_explain_trips(daq: &[sma_wire::DaqFrame], trips: &[u64], cfg: &sma_settings::Config, log: &str) {
+    let explains_ns = (stall_explaining_trip_ms(cfg) * 1e6) as u64;
+    for &tick in trips {
+        // the frames from the trip's tick on, as many as the watchdog's ticks and two more
+        // (by order: a stall can make daq-proc skip ticks)
+        let from = daq.iter().position(|f| f.seq >= tick).unwrap_or(daq.len());
+        let near = &daq[from..daq.len().min(from + cfg.pipeline.watchdog_ticks as usize + 2)];
+        assert!(near.len() >= 2, "the recording holds the frames after the trip's tick {tick}\n{log}");
+        let gap = near.windows(2).map(|w| w[1].t_publish_ns.saturating_sub(w[0].t_publish_ns)).max().unwrap_or(0);
+        assert!(
+            gap >= explains_ns,
+            "the trip after tick {tick} came while daq-proc published on time (longest gap there {:.2} ms, {:.1} ms would explain it)\n{log}",
+            gap as f64 / 1e6,
+            explains_ns as f64 / 1e6
+        );
+    }
 }
 
 #[test]
@@ -149,7 +197,8 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
     ]);
     let (logger, supply, ctrl, daq) = (0, 1, 2, 3);
     std::thread::sleep(Duration::from_secs(3));
-    healthy_but_for_stalls("before the kill", &cfg, &cfg_path, &iso, &log("supply"));
+    let mut trips = Vec::new();
+    healthy_but_for_stalls("before the kill", &cfg, &cfg_path, &iso, &log("supply"), &mut trips);
 
     // 1. kill -9 of the controller
     let t_kill = sma_os::now_ns();
@@ -174,7 +223,7 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
     assert!(ok, "reset with the controller back: {out}");
     let t_reset = sma_os::now_ns();
     std::thread::sleep(Duration::from_secs(2));
-    healthy_but_for_stalls("before the hang", &cfg, &cfg_path, &iso, &log("supply"));
+    healthy_but_for_stalls("before the hang", &cfg, &cfg_path, &iso, &log("supply"), &mut trips);
 
     // 2. SIGSTOP of the controller (a hang)
     let t_stop = sma_os::now_ns();
@@ -185,7 +234,7 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
     let (ok, out) = smactl(&["reset"], &cfg_path, &iso);
     assert!(ok, "reset after the hang ended: {out}");
     std::thread::sleep(Duration::from_secs(1));
-    healthy_but_for_stalls("before daq-proc's kill", &cfg, &cfg_path, &iso, &log("supply"));
+    healthy_but_for_stalls("before daq-proc's kill", &cfg, &cfg_path, &iso, &log("supply"), &mut trips);
 
     // 3. kill -9 of daq-proc
     let t_daq = sma_os::now_ns();
@@ -203,6 +252,7 @@ fn a_dead_or_hung_controller_takes_every_output_to_zero_within_the_watchdog_tick
     assert!(ctrl2_log.contains("warm start: 64 of 64 channels"), "the restarted controller warm-started: {ctrl2_log}");
 
     let r = sma_recorder::read::Recording::open(&rec).unwrap_or_else(|e| panic!("{e}\n{supply_log}"));
+    stalls_explain_trips(&r.daq, &trips, &cfg, &supply_log);
     let period = (1e9 / cfg.run.rate_hz) as u64;
     let mut figures = Vec::new();
     for (what, t) in [("kill -9 ctrl-proc", t_kill), ("SIGSTOP ctrl-proc", t_stop), ("kill -9 daq-proc", t_daq)] {
