@@ -481,18 +481,23 @@ impl Geom {
 }
 
 /// Breakpoints of the model's output inside one grid cell, (position, slope change), the
-/// first `n` of `at` in use.
-struct Breakpoints {
-    at: [(f64, f64); K_MAX + 1],
+/// first `n` of `at` in use; room for `N`, at least the grid's K + 1.
+struct Breakpoints<const N: usize> {
+    at: [(f64, f64); N],
     n: usize,
 }
 
-impl Breakpoints {
+impl<const N: usize> Breakpoints<N> {
     #[inline(always)]
     fn new() -> Self {
-        Breakpoints { at: [(0.0, 0.0); K_MAX + 1], n: 0 }
+        Breakpoints { at: [(0.0, 0.0); N], n: 0 }
     }
 }
+
+/// The grids up to this K take their breakpoints' room sized for it, not for [`K_MAX`]:
+/// clearing room for 65 (1 KB) on every inverse was a twelfth of a batched tick of the
+/// paper's law at K = 13 (a `memset` call), where 17 are cleared in a few stores.
+const SMALL_K: usize = 16;
 
 /// The grid cell in which the memory's output reaches `r`, with the output at the cell's
 /// start; or, where `r` is outside the reachable range, the saturated input.
@@ -521,7 +526,7 @@ fn find_cell(g: &Geom, rise: &impl Fn(usize) -> f64, y_lo: f64, r: f64) -> Resul
 /// not and counted by its condition: a branch per operator on its memory would be
 /// mispredicted about every other time.
 #[inline(always)]
-fn breakpoints(g: &Geom, cell: usize, wp: &impl Fn(usize) -> (f64, f64), bp: &mut Breakpoints) -> f64 {
+fn breakpoints<const N: usize>(g: &Geom, cell: usize, wp: &impl Fn(usize) -> (f64, f64), bp: &mut Breakpoints<N>) -> f64 {
     let k = g.k;
     let span = g.span;
     let mut nb = 0;
@@ -561,7 +566,7 @@ fn breakpoints(g: &Geom, cell: usize, wp: &impl Fn(usize) -> (f64, f64), bp: &mu
 
 /// The input in `cell` where the output has risen by `need` from the cell's start.
 #[inline(always)]
-fn walk(g: &Geom, cell: usize, bp: &Breakpoints, slope0: f64, need: f64) -> f64 {
+fn walk<const N: usize>(g: &Geom, cell: usize, bp: &Breakpoints<N>, slope0: f64, need: f64) -> f64 {
     let nb = bp.n;
     let bp = &bp.at[..nb];
     let mut slope = slope0;
@@ -595,7 +600,13 @@ fn walk(g: &Geom, cell: usize, bp: &Breakpoints, slope0: f64, need: f64) -> f64 
 /// The inverse of `r` once its cell is found (or its saturated input, from [`find_cell`]),
 /// with `bp` as the breakpoints' room.
 #[inline(always)]
-fn inverse_from(g: &Geom, found: Result<(usize, f64), f64>, r: f64, wp: &impl Fn(usize) -> (f64, f64), bp: &mut Breakpoints) -> f64 {
+fn inverse_from<const N: usize>(
+    g: &Geom,
+    found: Result<(usize, f64), f64>,
+    r: f64,
+    wp: &impl Fn(usize) -> (f64, f64),
+    bp: &mut Breakpoints<N>,
+) -> f64 {
     match found {
         Err(t) => t,
         Ok((cell, acc)) => {
@@ -611,9 +622,13 @@ fn inverse_from(g: &Geom, found: Result<(usize, f64), f64>, r: f64, wp: &impl Fn
 /// share it, so both find the same target from the same memory.
 #[inline(always)]
 pub(crate) fn inverse_in(g: &Geom, rise: impl Fn(usize) -> f64, y_lo: f64, r: f64, wp: impl Fn(usize) -> (f64, f64)) -> f64 {
-    // filled in place: returned by value, its 1 KB would be copied every call
-    let mut bp = Breakpoints::new();
-    inverse_from(g, find_cell(g, &rise, y_lo, r), r, &wp, &mut bp)
+    let found = find_cell(g, &rise, y_lo, r);
+    // filled in place: returned by value, the breakpoints would be copied every call
+    if g.k <= SMALL_K {
+        inverse_from(g, found, r, &wp, &mut Breakpoints::<{ SMALL_K + 1 }>::new())
+    } else {
+        inverse_from(g, found, r, &wp, &mut Breakpoints::<{ K_MAX + 1 }>::new())
+    }
 }
 
 /// [`inverse_in`] of two targets on one memory; where both lie in one cell (the
@@ -629,13 +644,30 @@ pub(crate) fn inverse2_in(
     wp: impl Fn(usize) -> (f64, f64),
 ) -> (f64, f64) {
     let (c1, c2) = (find_cell(g, &rise, y_lo, r1), find_cell(g, &rise, y_lo, r2));
-    let mut bp = Breakpoints::new();
+    if g.k <= SMALL_K {
+        inverse2_from(g, c1, c2, r1, r2, &wp, &mut Breakpoints::<{ SMALL_K + 1 }>::new())
+    } else {
+        inverse2_from(g, c1, c2, r1, r2, &wp, &mut Breakpoints::<{ K_MAX + 1 }>::new())
+    }
+}
+
+/// [`inverse2_in`] once both cells are found, with `bp` as the breakpoints' room.
+#[inline(always)]
+fn inverse2_from<const N: usize>(
+    g: &Geom,
+    c1: Result<(usize, f64), f64>,
+    c2: Result<(usize, f64), f64>,
+    r1: f64,
+    r2: f64,
+    wp: &impl Fn(usize) -> (f64, f64),
+    bp: &mut Breakpoints<N>,
+) -> (f64, f64) {
     match (c1, c2) {
         (Ok((a, acc1)), Ok((b, acc2))) if a == b => {
-            let slope = breakpoints(g, a, &wp, &mut bp);
-            (walk(g, a, &bp, slope, r1 - acc1), walk(g, a, &bp, slope, r2 - acc2))
+            let slope = breakpoints(g, a, wp, bp);
+            (walk(g, a, bp, slope, r1 - acc1), walk(g, a, bp, slope, r2 - acc2))
         }
-        _ => (inverse_from(g, c1, r1, &wp, &mut bp), inverse_from(g, c2, r2, &wp, &mut bp)),
+        _ => (inverse_from(g, c1, r1, wp, bp), inverse_from(g, c2, r2, wp, bp)),
     }
 }
 
