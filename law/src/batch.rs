@@ -651,7 +651,7 @@ impl ControllerBank {
             let mut w_max = [1.0; LANES];
             let mut eps = [0.0; LANES];
             for (l, lane) in b.lanes.iter().enumerate() {
-                if let Some((e, gl)) = lane.gain(y[ch + l]) {
+                if let Some((e, gl)) = lane.gain(y[ch + l], freqs) {
                     (eps[l], g[l]) = (e, gl);
                 }
                 w_max[l] = lane.p.theta_max;

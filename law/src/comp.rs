@@ -32,6 +32,10 @@
 //!   It is evaluated `harmonic_lead_s` ahead (the preview unless set apart): the lead that
 //!   keeps its learning stable is the loop's delay, while a slow wire wants seconds of
 //!   preview, and a learner evaluated that far ahead tips over.
+//! - **the model's own adaptation gain** (`adapt_gamma`): the KP model learns at this rate
+//!   instead of the law's `gamma` where the harmonic learner does not run (a step sequence,
+//!   any reference without a known frequency). `smactl tune` sets it to the paper's step
+//!   per tick over the control period; the product's untuned default leaves it unset.
 //!
 //! The gains were set on the wide-band rig (docs/plant.md section 0). Measured effect of each
 //! part there, switched off alone (water 0.415 m/s paper-matched, 1 kHz, fig11 case / 10 Hz
@@ -134,6 +138,14 @@ pub struct Compensation {
     /// far ahead leads past its phase margin and tips over.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub harmonic_lead_s: Option<f64>,
+    /// The KP model's adaptation gain (1/s) in place of the law's `gamma` where the harmonic
+    /// learner is not learning (references without a known frequency, or `harmonic_rate`
+    /// 0); `None` keeps the law's. The normalized gradient moves the model's output by
+    /// `dt gamma ff/(1 + ff)` of its error each tick, so the paper's 20/s at its 100 Hz
+    /// learns a fifth of the error per sample and the same 20/s sampled at 1 kHz a
+    /// fiftieth. Capped at `1/dt` (a step never past the error).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adapt_gamma: Option<f64>,
 }
 
 impl Default for Compensation {
@@ -156,6 +168,7 @@ impl Compensation {
             harmonic_rate: 0.0,
             harmonic_max_m: 0.0,
             harmonic_lead_s: None,
+            adapt_gamma: None,
         }
     }
 
@@ -172,6 +185,7 @@ impl Compensation {
             harmonic_rate: 1.0,
             harmonic_max_m: 0.01,
             harmonic_lead_s: None,
+            adapt_gamma: None,
         }
     }
 
@@ -183,6 +197,15 @@ impl Compensation {
     /// The time ahead the learned harmonics are evaluated at (s).
     pub fn harmonic_lead(&self) -> f64 {
         self.harmonic_lead_s.unwrap_or(self.preview_s)
+    }
+
+    /// The adaptation gain (1/s) a law whose own is `gamma` runs at control period `dt`:
+    /// [`Compensation::adapt_gamma`] where set, at most `1/dt`; else `gamma` unchanged.
+    pub fn adaptation_gain(&self, gamma: f64, dt: f64) -> f64 {
+        match self.adapt_gamma {
+            Some(g) => g.min(1.0 / dt),
+            None => gamma,
+        }
     }
 
     /// The loop delay `y_kp` is the gain at (s): 1.5 periods of 1 kHz (the sample-and-hold's
@@ -236,6 +259,11 @@ impl Compensation {
         if let Some(l) = self.harmonic_lead_s {
             if !nonneg(l) || l > 1.0 {
                 return Err("comp.harmonic_lead_s");
+            }
+        }
+        if let Some(g) = self.adapt_gamma {
+            if !(g.is_finite() && g > 0.0) {
+                return Err("comp.adapt_gamma");
             }
         }
         if !nonneg(self.ff_horizon_s) || self.ff_horizon_s > 1.0 {
@@ -319,6 +347,21 @@ impl SupplyState {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_adaptation_gain_replaces_the_laws_only_where_set_and_never_steps_past_the_error() {
+        // unset (the paper's law, and the product's untuned default): the law's own, whatever it is
+        assert_eq!(Compensation::off().adaptation_gain(20.0, 0.01), 20.0);
+        assert_eq!(Compensation::off().adaptation_gain(500.0, 0.01), 500.0);
+        assert_eq!(Compensation::product().adaptation_gain(20.0, 0.001), 20.0);
+        let c = Compensation { adapt_gamma: Some(200.0), ..Compensation::product() };
+        assert_eq!(c.adaptation_gain(20.0, 0.001), 200.0);
+        // at 100 Hz a step of 2 x the error would overshoot it: held to one
+        assert_eq!(c.adaptation_gain(20.0, 0.01), 100.0);
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert_eq!(Compensation { adapt_gamma: Some(bad), ..c }.validate(), Err("comp.adapt_gamma"));
+        }
+    }
 
     #[test]
     fn feedback_gains_shrink_with_the_square_of_a_longer_loop_delay_and_never_grow() {

@@ -197,6 +197,9 @@ pub(crate) struct Lane {
     /// Where the last tick's heating sat: +1 at `u_max`, -1 at 0, 0 between. The learners
     /// do not learn further in a direction the heating can no longer follow.
     sat: f64,
+    /// The adaptation's step per unit of normalized error, `dt` times the gain: `[0]` the
+    /// law's own, `[1]` [`Compensation::adaptation_gain`]'s ([`Lane::gain`] picks).
+    gamma_dt: [f64; 2],
 }
 
 /// What the law asks of a KP model's current memory after the weights have stepped.
@@ -328,6 +331,7 @@ impl Lane {
             y_gains: p.comp.feedback_gains_for(p.dt, p.alpha),
             harm: [Harmonic::default(); 2],
             sat: 0.0,
+            gamma_dt: [p.dt * p.gamma, p.dt * p.comp.adaptation_gain(p.gamma, p.dt)],
         }
     }
 
@@ -345,14 +349,22 @@ impl Lane {
 
     /// The normalised prediction error of measurement `y` and the weights' gradient step
     /// along the regressor, `(eps, dt gamma eps)`; `None` for a missing sample (no
-    /// adaptation this tick).
+    /// adaptation this tick). `freqs` are the reference's known frequencies: where the
+    /// harmonic learner learns them the model adapts at the law's own gain, elsewhere at
+    /// [`Compensation::adapt_gamma`]. Both learners feed on the same error, and a model that
+    /// learns a good part of it within one period takes the periodic part the harmonic
+    /// learner is there for, and together they measured worse (water 0.415, tuned, sines of
+    /// 2-7 Hz 1.4-2.7 % -> 2.6-5.0 % with the model at 200/s, and a 1 Hz sine 5-10 s after
+    /// the flow fell to 0.167 m/s 5.3 % -> 7.0 %), while a step sequence, which the harmonic
+    /// learner never sees, wants the fast model (docs/controller.md).
     #[inline]
-    pub(crate) fn gain(&self, y: f64) -> Option<(f64, f64)> {
+    pub(crate) fn gain(&self, y: f64, freqs: [f64; 2]) -> Option<(f64, f64)> {
         if !y.is_finite() {
             return None;
         }
         let eps = (y - self.y_hat) / (1.0 + self.ff);
-        Some((eps, self.p.dt * self.p.gamma * eps))
+        let harmonics_learn = self.p.comp.harmonic_rate > 0.0 && freqs[0] > 0.0;
+        Some((eps, self.gamma_dt[usize::from(!harmonics_learn)] * eps))
     }
 
     /// Learn and evaluate the harmonic correction: returns its value at the harmonic lead
@@ -558,8 +570,8 @@ impl ChannelController {
     /// Adaptation step: normalised gradient with projection onto `[0, theta_max]`; 0 and no
     /// step for a missing sample.
     #[inline]
-    fn adapt(&mut self, y: f64) -> f64 {
-        match self.lane.gain(y) {
+    fn adapt(&mut self, y: f64, freqs: [f64; 2]) -> f64 {
+        match self.lane.gain(y, freqs) {
             Some((eps, g)) => {
                 // the memory has not moved since the last propagate: F is the regressor there
                 self.kp.step_weights(g, self.lane.p.theta_max);
@@ -594,7 +606,7 @@ impl ChannelController {
 
     /// One tick with everything the law may use (see the module doc and [`crate::comp`]).
     pub fn step_input(&mut self, x: TickInput) -> TickOutput {
-        let eps = self.adapt(x.y);
+        let eps = self.adapt(x.y, x.freqs);
         let o = self.lane.control(&x, eps, &self.kp, &mut self.trig);
         (self.lane.y_hat, self.lane.ff) = self.kp.update_with_norm(self.lane.t_hat);
         o
@@ -608,7 +620,7 @@ impl ChannelController {
     pub fn step_bisection_baseline(&mut self, y: f64, r: f64, iters: u32) -> TickOutput {
         let y_hat = self.lane.y_hat;
         let t_hat = self.lane.t_hat;
-        let eps = self.adapt(y);
+        let eps = self.adapt(y, [0.0; 2]);
         let t_r = self.kp.inverse_bisection(r, iters);
         let (u, i_cmd) = self.lane.thermal_law(t_r, 0.0);
         self.propagate(u);
@@ -692,8 +704,14 @@ mod tests {
 
     #[test]
     fn adaptation_reduces_a_constant_model_error() {
-        // a plant that is exactly the controller's observer plus a scaled KP output
-        let p = LawParams { alpha: 30.0, beta: 3.5, alpha_m: 40.0, gamma: 20.0, dt: 0.001, ..LawParams::default() };
+        let first_last = model_error_first_and_last(Compensation::off());
+        assert!(first_last.1 < 0.2 * first_last.0, "first {} last {}", first_last.0, first_last.1);
+    }
+
+    /// The model's mean prediction error over the first and the last 500 ticks of 40 s on a
+    /// plant that is exactly the controller's observer plus a scaled KP output.
+    fn model_error_first_and_last(comp: Compensation) -> (f64, f64) {
+        let p = LawParams { alpha: 30.0, beta: 3.5, alpha_m: 40.0, gamma: 20.0, dt: 0.001, comp, ..LawParams::default() };
         let mut c = ChannelController::new(p).unwrap();
         let mut truth = KpModel::uniform(-10.0, 60.0, 13, OperatorRange::Unit, 1.5 * p.kp.w0).unwrap();
         let (mut t, ad, bd) = (0.0, (-p.alpha * p.dt).exp(), p.beta / p.alpha * (1.0 - (-p.alpha * p.dt).exp()));
@@ -715,7 +733,28 @@ mod tests {
                 err_last += e;
             }
         }
-        assert!(err_last < 0.2 * err_first, "first {err_first} last {err_last}");
+        (err_first, err_last)
+    }
+
+    #[test]
+    fn the_model_adapts_at_the_laws_gain_where_the_harmonic_learner_learns() {
+        let comp = Compensation { adapt_gamma: Some(200.0), ..Compensation::product() };
+        let p = LawParams { dt: 0.001, gamma: 20.0, comp, ..LawParams::default() };
+        let lane = Lane::new(p);
+        let (_, steps) = lane.gain(0.001, [0.0; 2]).unwrap();
+        let (_, sine) = lane.gain(0.001, [1.0, 0.0]).unwrap();
+        assert!((steps / sine - 10.0).abs() < 1e-9, "{steps} {sine}");
+        // with the harmonic learner off, the fast gain for every reference
+        let lane = Lane::new(LawParams { comp: Compensation { harmonic_rate: 0.0, ..comp }, ..p });
+        assert_eq!(lane.gain(0.001, [1.0, 0.0]), lane.gain(0.001, [0.0; 2]));
+    }
+
+    #[test]
+    fn the_default_controllers_own_adaptation_gain_learns_faster_than_the_laws() {
+        // the paper's step per tick at 1 kHz (200/s) against the law's 20/s, the paper's law otherwise
+        let slow = model_error_first_and_last(Compensation::off());
+        let fast = model_error_first_and_last(Compensation { adapt_gamma: Some(200.0), ..Compensation::off() });
+        assert!(fast.0 < 0.5 * slow.0, "first 0.5 s: {} at 200/s against {} at 20/s", fast.0, slow.0);
     }
 
     #[test]

@@ -76,6 +76,10 @@ pub struct CompConfig {
     /// Time ahead the learned harmonics are evaluated at (s); unset is the preview's.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub harmonic_lead_s: Option<f64>,
+    /// The KP model's adaptation gain in this mode (1/s), in place of `controller.gamma`
+    /// (which the paper's law keeps); at most one over the control period.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub adapt_gamma: Option<f64>,
     /// Supply inversion on or off.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub supply_inversion: Option<bool>,
@@ -107,6 +111,7 @@ impl CompConfig {
             harmonic_rate: Some(c.harmonic_rate),
             harmonic_max_m: Some(c.harmonic_max_m),
             harmonic_lead_s: c.harmonic_lead_s,
+            adapt_gamma: c.adapt_gamma,
             supply_inversion: Some(c.supply.is_some()),
             supply_tau_s: c.supply.map(|m| m.tau_s),
             supply_slew_a_per_s: c.supply.map(|m| m.slew_a_per_s),
@@ -126,6 +131,7 @@ impl CompConfig {
         c.harmonic_rate = self.harmonic_rate.unwrap_or(c.harmonic_rate);
         c.harmonic_max_m = self.harmonic_max_m.unwrap_or(c.harmonic_max_m);
         c.harmonic_lead_s = self.harmonic_lead_s.or(c.harmonic_lead_s);
+        c.adapt_gamma = self.adapt_gamma.or(c.adapt_gamma);
         let on = self.supply_inversion.unwrap_or(c.supply.is_some());
         if on {
             let mut m = c.supply.unwrap_or_default();
@@ -148,6 +154,7 @@ impl CompConfig {
             "comp.harmonic_rate" => self.harmonic_rate.is_some(),
             "comp.harmonic_max_m" => self.harmonic_max_m.is_some(),
             "comp.harmonic_lead_s" => self.harmonic_lead_s.is_some(),
+            "comp.adapt_gamma" => self.adapt_gamma.is_some(),
             "comp.y_ki" => self.y_ki.is_some(),
             "comp.y_int_max" => self.y_int_max_m.is_some(),
             "comp.supply.tau_s" => self.supply_tau_s.is_some(),

@@ -3,7 +3,8 @@
 //! --features examples --example matrix_ablation -- MEDIUM [D_MM] [tuned|product|KEY=VALUE,...]` (default still-air,
 //! 0.508 mm; the rig's tuned gains, `smactl tune`'s, unless a row says otherwise). With
 //! `TRACE=T0,T1` each command-line row also prints its ticks between T0 and T1 s; `ALPHA_X`,
-//! `KP_K` and `GAMMA` change the calibration's speed, the model's grid and the adaptation gain.
+//! `KP_K`, `GAMMA` and `ALPHA_M` change the calibration's speed, the model's grid, the
+//! adaptation gain and the thermal law's reference rate.
 
 use sma_settings::config::ControllerMode;
 use sma_settings::Config;
@@ -44,6 +45,10 @@ fn main() -> anyhow::Result<()> {
     }
     if let Some(g) = std::env::var("GAMMA").ok().and_then(|v| v.parse::<f64>().ok()) {
         cfg.controller.gamma = g;
+    }
+    // ALPHA_M=R: another rate of the thermal law's reference model for every row
+    if let Some(a) = std::env::var("ALPHA_M").ok().and_then(|v| v.parse::<f64>().ok()) {
+        cfg.controller.alpha_m = a;
     }
     println!("{setup:?}");
     type Edit = fn(&mut Config);

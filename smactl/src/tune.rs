@@ -442,6 +442,21 @@ pub const Y_INT_PER_STROKE: f64 = 0.09;
 /// Each learned harmonic's bound as a fraction of the stroke (the product's 10 mm).
 pub const HARMONIC_PER_STROKE: f64 = 0.3;
 
+/// The KP model's adaptation step per tick, `dt x adapt_gamma`: the paper's own, 20/s at its
+/// 100 Hz. Kept per tick rather than per second, the default controller at 1 kHz learns at
+/// 200/s instead of 20/s wherever the harmonic learner is not learning (step sequences; the
+/// law keeps `gamma` on periodic references, `Lane::gain` says why). The model's adaptation
+/// feeds the measured displacement back into the target temperature; sampled ten times
+/// faster at the paper's rate per second it learns a tenth as much per sample and lags the
+/// wire: after each step the model chases its error for tenths of a second, the inverse's
+/// target swings with it and the loop rings. Measured on the matrix's paper-matched rigs
+/// first (15 rigs x 5 references, `matrix_ablation` with `GAMMA=`, on every reference):
+/// 20/s 60 of 75 cells, 60/s 65, 160/s 68, 320/s 68, 640/s 70, but the sweep's sines and a
+/// flow change's recovery worse from 200/s; on step sequences only, the full grid
+/// (`smactl matrix`) passes 134 of 150 cells against 123, its step sequences 25 of 30
+/// against 14 (water 0.415 m/s, 0.381 mm wire 8.89 -> 5.08 %, 0.254 mm 10.59 -> 5.58 %).
+pub const ADAPT_STEP_PER_TICK: f64 = 0.2;
+
 /// What [`derive`] chose and why, one line per gain.
 #[derive(Debug, Clone, Serialize)]
 pub struct Rule {
@@ -470,6 +485,8 @@ pub struct Rule {
 ///   simulated rig (latent heat), but bounding the integral by it measured worse: vortex air,
 ///   0.508 mm, sine at a quarter of the bandwidth 1.47 % against 0.84 % (`matrix_ablation`).
 /// - `y_int_max`, `harmonic_max_m`: fractions of the measured stroke.
+/// - `adapt_gamma`: the paper's adaptation step per tick over the control period
+///   ([`ADAPT_STEP_PER_TICK`]).
 /// - `harmonic_rate`: the product's 1/s; the law bounds it online by the reference's
 ///   frequency (`HARMONIC_RATE_PER_RAD`), which tuning cannot know.
 pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
@@ -549,6 +566,12 @@ pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
     let h_max = HARMONIC_PER_STROKE * id.y_max_m;
     rules.push(Rule { key: "harmonic_max_m", value: h_max, why: format!("{HARMONIC_PER_STROKE} x the stroke") });
     rules.push(Rule { key: "harmonic_rate", value: p.harmonic_rate, why: "bounded online by the reference's frequency".into() });
+    let adapt_gamma = ADAPT_STEP_PER_TICK / dt;
+    rules.push(Rule {
+        key: "adapt_gamma",
+        value: adapt_gamma,
+        why: format!("the paper's adaptation step per tick ({ADAPT_STEP_PER_TICK}) at {:.0} Hz", 1.0 / dt),
+    });
     let c = Compensation {
         preview_s: preview,
         feedforward: true,
@@ -560,6 +583,7 @@ pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
         harmonic_rate: p.harmonic_rate,
         harmonic_max_m: h_max,
         harmonic_lead_s: Some(lead),
+        adapt_gamma: Some(adapt_gamma),
     };
     (c, rules)
 }
@@ -602,6 +626,7 @@ pub fn set_key(cc: &mut sma_settings::controller::CompConfig, spec: &str) -> any
         "harmonic_rate" => &mut cc.harmonic_rate,
         "harmonic_max_m" => &mut cc.harmonic_max_m,
         "harmonic_lead_s" => &mut cc.harmonic_lead_s,
+        "adapt_gamma" => &mut cc.adapt_gamma,
         "supply_tau_s" => &mut cc.supply_tau_s,
         "supply_slew_a_per_s" => &mut cc.supply_slew_a_per_s,
         "supply_tau_c_s" => &mut cc.supply_tau_c_s,
