@@ -34,8 +34,8 @@
 //!   preview, and a learner evaluated that far ahead tips over.
 //! - **the model's own adaptation gain** (`adapt_gamma`): the KP model learns at this rate
 //!   instead of the law's `gamma` where the harmonic learner does not run (a step sequence,
-//!   any reference without a known frequency). `smactl tune` sets it to the paper's step
-//!   per tick over the control period; the product's untuned default leaves it unset.
+//!   any reference without a known frequency). `smactl tune` sets it to one over the
+//!   control period (the whole error per tick); the product's untuned default leaves it unset.
 //!
 //! The gains were set on the wide-band rig (docs/plant.md section 0). Measured effect of each
 //! part there, switched off alone (water 0.415 m/s paper-matched, 1 kHz, fig11 case / 10 Hz

@@ -46,6 +46,10 @@ fn main() -> anyhow::Result<()> {
     if let Some(g) = std::env::var("GAMMA").ok().and_then(|v| v.parse::<f64>().ok()) {
         cfg.controller.gamma = g;
     }
+    // NOISE_X=F scales the displacement sensor's noise (after the calibration and tuning)
+    if let Some(x) = std::env::var("NOISE_X").ok().and_then(|v| v.parse::<f64>().ok()) {
+        cfg.rig.sensor.noise_v *= x;
+    }
     // ALPHA_M=R: another rate of the thermal law's reference model for every row
     if let Some(a) = std::env::var("ALPHA_M").ok().and_then(|v| v.parse::<f64>().ok()) {
         cfg.controller.alpha_m = a;

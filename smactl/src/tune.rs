@@ -442,20 +442,22 @@ pub const Y_INT_PER_STROKE: f64 = 0.09;
 /// Each learned harmonic's bound as a fraction of the stroke (the product's 10 mm).
 pub const HARMONIC_PER_STROKE: f64 = 0.3;
 
-/// The KP model's adaptation step per tick, `dt x adapt_gamma`: the paper's own, 20/s at its
-/// 100 Hz. Kept per tick rather than per second, the default controller at 1 kHz learns at
-/// 200/s instead of 20/s wherever the harmonic learner is not learning (step sequences; the
-/// law keeps `gamma` on periodic references, `Lane::gain` says why). The model's adaptation
-/// feeds the measured displacement back into the target temperature; sampled ten times
-/// faster at the paper's rate per second it learns a tenth as much per sample and lags the
-/// wire: after each step the model chases its error for tenths of a second, the inverse's
-/// target swings with it and the loop rings. Measured on the matrix's paper-matched rigs
-/// first (15 rigs x 5 references, `matrix_ablation` with `GAMMA=`, on every reference):
-/// 20/s 60 of 75 cells, 60/s 65, 160/s 68, 320/s 68, 640/s 70, but the sweep's sines and a
-/// flow change's recovery worse from 200/s; on step sequences only, the full grid
-/// (`smactl matrix`) passes 134 of 150 cells against 123, its step sequences 25 of 30
-/// against 14 (water 0.415 m/s, 0.381 mm wire 8.89 -> 5.08 %, 0.254 mm 10.59 -> 5.58 %).
-pub const ADAPT_STEP_PER_TICK: f64 = 0.2;
+/// The KP model's adaptation step per tick, `dt x adapt_gamma`: the whole normalized error,
+/// the projection algorithm's step (the weights change the least that makes the model give
+/// the sample it was just shown; the paper's 20/s at its 100 Hz is a fifth). It applies
+/// wherever the harmonic learner is not learning (step sequences; on periodic references the
+/// law keeps `gamma`, `Lane::gain` says why). The model's adaptation feeds the measured
+/// displacement back into the target temperature; at the paper's 20/s sampled at 1 kHz it
+/// learns a fiftieth of its error per sample and lags the wire: after each step the model
+/// chases its error for tenths of a second, the inverse's target swings with it and the
+/// loop rings. Full grid (`smactl matrix`), step sequences passing: 14 of 30 at 20/s, 25 at
+/// a fifth of the error per tick, 27 at half, 29 at the whole (all 150 cells: 123, 134, 136,
+/// 138); water 0.415 m/s, 0.254 mm wire 10.59 -> 5.09 %. Thirty times the rig's displacement
+/// noise moves that cell by 0.01 point (`matrix_ablation` with `NOISE_X=30`). On every
+/// reference, the paper-matched rigs passed more cells too (75 cells, `matrix_ablation` with
+/// `GAMMA=`: 60 at 20/s, 68 at 160/s, 70 at 640/s) but the sweep's sines and a flow change's
+/// recovery measured worse.
+pub const ADAPT_STEP_PER_TICK: f64 = 1.0;
 
 /// What [`derive`] chose and why, one line per gain.
 #[derive(Debug, Clone, Serialize)]
@@ -485,8 +487,7 @@ pub struct Rule {
 ///   simulated rig (latent heat), but bounding the integral by it measured worse: vortex air,
 ///   0.508 mm, sine at a quarter of the bandwidth 1.47 % against 0.84 % (`matrix_ablation`).
 /// - `y_int_max`, `harmonic_max_m`: fractions of the measured stroke.
-/// - `adapt_gamma`: the paper's adaptation step per tick over the control period
-///   ([`ADAPT_STEP_PER_TICK`]).
+/// - `adapt_gamma`: [`ADAPT_STEP_PER_TICK`] over the control period.
 /// - `harmonic_rate`: the product's 1/s; the law bounds it online by the reference's
 ///   frequency (`HARMONIC_RATE_PER_RAD`), which tuning cannot know.
 pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
@@ -570,7 +571,7 @@ pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
     rules.push(Rule {
         key: "adapt_gamma",
         value: adapt_gamma,
-        why: format!("the paper's adaptation step per tick ({ADAPT_STEP_PER_TICK}) at {:.0} Hz", 1.0 / dt),
+        why: format!("{ADAPT_STEP_PER_TICK} x the error per tick (the projection algorithm's step) at {:.0} Hz", 1.0 / dt),
     });
     let c = Compensation {
         preview_s: preview,
