@@ -197,9 +197,10 @@ pub(crate) struct Lane {
     /// Where the last tick's heating sat: +1 at `u_max`, -1 at 0, 0 between. The learners
     /// do not learn further in a direction the heating can no longer follow.
     sat: f64,
-    /// The adaptation's step per unit of normalized error, `dt` times the gain: `[0]` the
-    /// law's own, `[1]` [`Compensation::adaptation_gain`]'s ([`Lane::gain`] picks).
-    gamma_dt: [f64; 2],
+    /// The adaptation's step per unit of normalized error, `dt` times the law's own gain.
+    gamma_dt: f64,
+    /// The same with [`Compensation::adaptation_gain`]'s ([`Lane::gain`] picks).
+    own_gamma_dt: f64,
 }
 
 /// What the law asks of a KP model's current memory after the weights have stepped.
@@ -331,7 +332,8 @@ impl Lane {
             y_gains: p.comp.feedback_gains_for(p.dt, p.alpha),
             harm: [Harmonic::default(); 2],
             sat: 0.0,
-            gamma_dt: [p.dt * p.gamma, p.dt * p.comp.adaptation_gain(p.gamma, p.dt)],
+            gamma_dt: p.dt * p.gamma,
+            own_gamma_dt: p.dt * p.comp.adaptation_gain(p.gamma, p.dt),
         }
     }
 
@@ -364,7 +366,8 @@ impl Lane {
         }
         let eps = (y - self.y_hat) / (1.0 + self.ff);
         let harmonics_learn = self.p.comp.harmonic_rate > 0.0 && freqs[0] > 0.0;
-        Some((eps, self.gamma_dt[usize::from(!harmonics_learn)] * eps))
+        let gamma_dt = if harmonics_learn { self.gamma_dt } else { self.own_gamma_dt };
+        Some((eps, gamma_dt * eps))
     }
 
     /// Learn and evaluate the harmonic correction: returns its value at the harmonic lead

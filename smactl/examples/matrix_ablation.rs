@@ -27,6 +27,11 @@ fn cell(res: &smactl::sim::SimResult) {
     }
 }
 
+/// Environment variable `name` as a number, if set and one.
+fn env_f64(name: &str) -> Option<f64> {
+    std::env::var(name).ok().and_then(|v| v.parse::<f64>().ok())
+}
+
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let medium = sma_plant::Medium::from_name(args.first().map(String::as_str).unwrap_or("still-air")).expect("a medium");
@@ -34,7 +39,7 @@ fn main() -> anyhow::Result<()> {
     let (mut cfg, setup) = matrix::set_up(medium, sma_plant::Variant::Paper, d)?;
     // ALPHA_X=F scales the calibrated alpha and beta together (the same static gain, a
     // faster or slower observer) for every row
-    if let Some(x) = std::env::var("ALPHA_X").ok().and_then(|v| v.parse::<f64>().ok()) {
+    if let Some(x) = env_f64("ALPHA_X") {
         cfg.controller.alpha *= x;
         cfg.controller.beta *= x;
     }
@@ -43,15 +48,15 @@ fn main() -> anyhow::Result<()> {
         cfg.controller.kp.k = k;
         cfg.controller.kp.w0 = 0.0254 / (k * (k + 1) / 2) as f64;
     }
-    if let Some(g) = std::env::var("GAMMA").ok().and_then(|v| v.parse::<f64>().ok()) {
+    if let Some(g) = env_f64("GAMMA") {
         cfg.controller.gamma = g;
     }
     // NOISE_X=F scales the displacement sensor's noise (after the calibration and tuning)
-    if let Some(x) = std::env::var("NOISE_X").ok().and_then(|v| v.parse::<f64>().ok()) {
+    if let Some(x) = env_f64("NOISE_X") {
         cfg.rig.sensor.noise_v *= x;
     }
     // ALPHA_M=R: another rate of the thermal law's reference model for every row
-    if let Some(a) = std::env::var("ALPHA_M").ok().and_then(|v| v.parse::<f64>().ok()) {
+    if let Some(a) = env_f64("ALPHA_M") {
         cfg.controller.alpha_m = a;
     }
     println!("{setup:?}");

@@ -315,9 +315,9 @@ fn two_rigs_go_into_one_file_and_a_killed_bridge_costs_its_rig_nothing() {
         // its 5 s: the subscription reaches two bridges over TCP after the recorder's clock
         // starts, which on a loaded machine took half a second (448 states seen in CI)
         let st = recorded(&both, &format!("/{rig}/ctrl/state"));
+        assert!(st.len() >= 400, "{rig}: {} controller states in 5 s at 100 Hz", st.len());
         let (first, last) = (st.keys().min().copied().unwrap_or(0), st.keys().max().copied().unwrap_or(0));
         assert_eq!(st.len() as u32, last - first + 1, "{rig}: states {first}..={last} with some missing");
-        assert!(st.len() >= 400, "{rig}: {} controller states in 5 s at 100 Hz", st.len());
         assert!(!recorded(&both, &format!("/{rig}/overview/ch00")).is_empty(), "{rig}");
         // the loop went on, whole
         let p = &r["processes"];
