@@ -18,7 +18,10 @@
 //!   limit-cycles (fig11 case 119 % RMS).
 //! - **reference-derivative feed-forward** (`feedforward`): the thermal law becomes
 //!   `u = (alpha_m (T_r - T_hat) + alpha T_hat + dT_r/dt) / beta`, so T_hat follows a moving
-//!   target without the reference model's lag `1/alpha_m`.
+//!   target without the reference model's lag `1/alpha_m`. A slower loop delivers that rate
+//!   late, so it is scaled like the feedback, by the square of 9.5 ms over the loop's delay
+//!   ([`Compensation::feedforward_scale_at`]): unscaled at 100 Hz, the fig11 case with alpha
+//!   halved broke into a limit cycle late in the run.
 //! - **supply inversion** (`supply`): a model of the supply (first order with time constant
 //!   `tau_s`, slew limit, `0..i_max`, cannot sink) turns the wanted current into a command
 //!   that brings the supply's output to it with the faster time constant `tau_c_s`; the model
@@ -31,7 +34,10 @@
 //!   before the inverse (adaptive feed-forward cancellation, a repetitive-control relative).
 //!   It is evaluated `harmonic_lead_s` ahead (the preview unless set apart): the lead that
 //!   keeps its learning stable is the loop's delay, while a slow wire wants seconds of
-//!   preview, and a learner evaluated that far ahead tips over.
+//!   preview, and a learner evaluated that far ahead tips over. Where the heating is
+//!   saturated in the error's direction the sinusoid only turns its phase and keeps its
+//!   amplitude (the learner's anti-windup): more of that error cannot be delivered, but when
+//!   the correction acts still moves where the saturation begins and ends.
 //! - **the model's own adaptation gain** (`adapt_gamma`): the KP model learns at this rate
 //!   instead of the law's `gamma` where the harmonic learner does not run (a step sequence,
 //!   any reference without a known frequency). `smactl tune` sets it to one over the
@@ -235,6 +241,19 @@ impl Compensation {
     pub fn feedback_gains_at(&self, dt: f64) -> (f64, f64) {
         let k = self.delay_scale(dt);
         (self.y_kp * k * k, self.y_ki * k * k)
+    }
+
+    /// How much a loop at control period `dt` scales the reference-rate feed-forward: as the
+    /// displacement feedback, by the square of the reference delay over the loop's (1 at
+    /// 1 kHz with the default inversion, 0.17 at 100 Hz). The feed-forward is the inverse's
+    /// temperature rate, and a slow loop delivers it late: at 100 Hz on the wide-band rig
+    /// with the calibrated alpha halved, the fig11 case at full feed-forward grew a current
+    /// oscillation over the run and broke into a 35 % limit cycle for alpha anywhere in
+    /// 15.37-15.39 (alpha x0.5 is 15.38; 3.7 % there, by chance); scaled, it holds
+    /// 3.0-3.1 % across them, and 6.95 % calibrated against 7.02 % at full feed-forward.
+    pub fn feedforward_scale_at(&self, dt: f64) -> f64 {
+        let k = self.delay_scale(dt);
+        k * k
     }
 
     /// [`Self::feedback_gains_at`] on a wire that cools at `alpha` (1/s, the calibrated

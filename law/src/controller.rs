@@ -189,6 +189,9 @@ pub(crate) struct Lane {
     z: f64,
     /// Horizon of the feed-forward's difference (s).
     ff_h: f64,
+    /// The feed-forward's scale at this control period
+    /// ([`Compensation::feedforward_scale_at`]).
+    ff_scale: f64,
     /// Displacement feedback gains at this period, proportional and integral
     /// ([`Compensation::feedback_gains_for`]).
     y_gains: (f64, f64),
@@ -235,6 +238,32 @@ struct Harmonic {
     f: f64,
     a: f64,
     b: f64,
+}
+
+impl Harmonic {
+    /// One step of the learner along the error's projection `(da, db)`. Where the heating
+    /// is saturated in the error's direction (`saturated`), more of this error cannot be
+    /// delivered and adding it would wind the sinusoid up against the limit (to 9.8 mm on a
+    /// 2.54 mm sine, before any anti-windup); but when the correction acts still decides
+    /// where the saturation begins and ends. So there the sinusoid only turns, by the step's
+    /// component along its phase over its amplitude, which it keeps. Freezing it instead left the
+    /// lag the saturated half-cycles cause in place: still air, 0.381 mm, sine at 80 % of
+    /// the rig's bandwidth 13.9 % frozen, 7.8 % turning (docs/controller.md).
+    #[inline]
+    fn learn(&mut self, da: f64, db: f64, saturated: bool) {
+        if !saturated {
+            self.a += da;
+            self.b += db;
+            return;
+        }
+        let n2 = self.a * self.a + self.b * self.b;
+        if n2 > 0.0 {
+            // k is the tangent of the turn; dividing by sqrt(1 + k^2) makes it a rotation
+            let k = (self.a * db - self.b * da) / n2;
+            let s = 1.0 / (1.0 + k * k).sqrt();
+            (self.a, self.b) = ((self.a - k * self.b) * s, (self.b + k * self.a) * s);
+        }
+    }
 }
 
 /// The cosines and sines a harmonic correction needs at one tick, kept with the arguments
@@ -329,6 +358,7 @@ impl Lane {
             supply: p.comp.supply.map(|m| SupplyState::new(m, p.dt)),
             z: 0.0,
             ff_h: p.comp.ff_horizon_s.max(p.dt),
+            ff_scale: p.comp.feedforward_scale_at(p.dt),
             y_gains: p.comp.feedback_gains_for(p.dt, p.alpha),
             harm: [Harmonic::default(); 2],
             sat: 0.0,
@@ -397,9 +427,8 @@ impl Lane {
             // that makes the error's projection a gradient): at most a fixed fraction of
             // the frequency, whatever the configured rate
             let rate = c.harmonic_rate.min(crate::comp::HARMONIC_RATE_PER_RAD * wf);
-            let g = if e * self.sat > 0.0 { 0.0 } else { 2.0 * rate * self.p.dt * e };
-            hk.a += g * c0;
-            hk.b += g * s0;
+            let g = 2.0 * rate * self.p.dt * e;
+            hk.learn(g * c0, g * s0, e * self.sat > 0.0);
             let amp = (hk.a * hk.a + hk.b * hk.b).sqrt();
             if amp > c.harmonic_max_m {
                 let s = c.harmonic_max_m / amp;
@@ -467,7 +496,7 @@ impl Lane {
         }
         // feed-forward of the reference's motion through the inverse, both ends on this
         // tick's memory (between ticks the memory moves, and the inverse of one r with it)
-        let dtr = if c.feedforward { (t_ref_next - t_ref) / self.ff_h } else { 0.0 };
+        let dtr = if c.feedforward { (t_ref_next - t_ref) / self.ff_h * self.ff_scale } else { 0.0 };
         (t_r, dtr)
     }
 
@@ -758,6 +787,26 @@ mod tests {
         let slow = model_error_first_and_last(Compensation::off());
         let fast = model_error_first_and_last(Compensation { adapt_gamma: Some(200.0), ..Compensation::off() });
         assert!(fast.0 < 0.5 * slow.0, "first 0.5 s: {} at 200/s against {} at 20/s", fast.0, slow.0);
+    }
+
+    #[test]
+    fn a_saturated_harmonic_learner_turns_its_sinusoid_and_keeps_its_amplitude() {
+        // the error's projection at 45 degrees, the sinusoid at 0: saturated, it turns to the
+        // error's phase and stays 1 mm; unsaturated, it takes the whole step
+        let mut h = Harmonic { f: 1.0, a: 1e-3, b: 0.0 };
+        for _ in 0..20_000 {
+            h.learn(1e-6, 1e-6, true);
+        }
+        let amp = h.a.hypot(h.b);
+        assert!((amp - 1e-3).abs() < 1e-15, "amplitude {amp}");
+        assert!((h.b.atan2(h.a) - std::f64::consts::FRAC_PI_4).abs() < 1e-6, "phase {}", h.b.atan2(h.a));
+        let mut u = Harmonic { f: 1.0, a: 1e-3, b: 0.0 };
+        u.learn(1e-6, 2e-6, false);
+        assert_eq!((u.a, u.b), (1e-3 + 1e-6, 2e-6));
+        // nothing learned has no phase to turn
+        let mut z = Harmonic { f: 1.0, ..Harmonic::default() };
+        z.learn(1e-6, 1e-6, true);
+        assert_eq!((z.a, z.b), (0.0, 0.0));
     }
 
     #[test]

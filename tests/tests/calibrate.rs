@@ -128,6 +128,13 @@ fn on_a_build_without_comedi_calibrate_and_tune_fail_naming_why_and_write_nothin
         assert!(!out.status.success(), "{cmd}: {}", String::from_utf8_lossy(&out.stdout));
         assert!(err.contains("at-mio-16xe-50.toml") && err.contains("comedi support"), "{cmd}: {err}");
         assert!(!out_path.exists(), "{cmd} wrote a config");
+        // the error names where the processes' logs were kept; they say why, and the test
+        // leaves nothing behind in the temporary directory
+        let logs = err.split("process logs in ").nth(1).and_then(|s| s.split(')').next()).map(std::path::PathBuf::from);
+        let logs = logs.unwrap_or_else(|| panic!("{cmd}: the error names no log directory: {err}"));
+        let daq = std::fs::read_to_string(logs.join("daq.log")).unwrap_or_default();
+        assert!(daq.contains("comedi support"), "{cmd}: {} says {daq:?}", logs.display());
+        let _ = std::fs::remove_dir_all(&logs);
     }
 }
 
