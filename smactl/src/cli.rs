@@ -347,7 +347,8 @@ pub(crate) enum Cmd {
         /// The MCAP file to write.
         #[arg(long)]
         out: PathBuf,
-        /// Stop after this long (s); without it, at Ctrl-C or SIGTERM.
+        /// Stop once every rig has this long recorded, from its own first sample (s);
+        /// without it, at Ctrl-C or SIGTERM.
         #[arg(long)]
         duration: Option<f64>,
         /// Write the report as JSON.

@@ -73,8 +73,47 @@ fn ask_rigs(session: &zenoh::Session, rig: &str, timeout: Duration, rigs: &mut B
     Ok(())
 }
 
-/// Record from `endpoints` into `out`: rig `rig` (`*`: every rig), for `duration` (None:
-/// until SIGINT or SIGTERM).
+/// How long a rig that answered the schema query may take to send its first sample before
+/// the recording's length is counted for it from the subscription instead (a rig whose
+/// bridge answered and then died must not hold the recording open).
+const FIRST_SAMPLE_GRACE_S: f64 = 2.0;
+
+/// When a recording of a given length is done. The length counts for each rig from its own
+/// first sample: the subscription reaches the rigs' bridges over TCP one after another,
+/// and on a loaded machine the later ones took half a second, which a clock started at the
+/// subscription took off their recording.
+#[derive(Debug)]
+struct Clock {
+    subscribed: Instant,
+    /// The rigs that answered before the subscription, with their first sample's time.
+    first: BTreeMap<String, Option<Instant>>,
+}
+
+impl Clock {
+    fn new(subscribed: Instant, rigs: impl IntoIterator<Item = String>) -> Clock {
+        Clock { subscribed, first: rigs.into_iter().map(|r| (r, None)).collect() }
+    }
+
+    /// A sample of `rig` arrived at `now`.
+    fn saw(&mut self, rig: &str, now: Instant) {
+        if let Some(t @ None) = self.first.get_mut(rig) {
+            *t = Some(now);
+        }
+    }
+
+    /// Whether every rig has `d` seconds recorded at `now` (a rig that never sent: `d`, and
+    /// at least the grace, from the subscription).
+    fn done(&self, d: f64, now: Instant) -> bool {
+        let since = |t: Instant| now.saturating_duration_since(t).as_secs_f64();
+        self.first.values().all(|t| match t {
+            Some(t) => since(*t) >= d,
+            None => since(self.subscribed) >= d.max(FIRST_SAMPLE_GRACE_S),
+        })
+    }
+}
+
+/// Record from `endpoints` into `out`: rig `rig` (`*`: every rig), for `duration` seconds
+/// from each rig's first sample (None: until SIGINT or SIGTERM).
 pub fn record(endpoints: &[String], rig: &str, out: &Path, duration: Option<f64>) -> anyhow::Result<RecordReport> {
     if rig != "*" && !sma_live::rig_name_ok(rig) {
         anyhow::bail!("--rig `{rig}`: a rig name (letters, digits, - and _) or '*' for every rig");
@@ -132,7 +171,8 @@ pub fn record(endpoints: &[String], rig: &str, out: &Path, duration: Option<f64>
     meta.insert("recorded_from".to_string(), format!("zenoh {}", endpoints.join(", ")));
     let mut rec = Recorder::create(out, meta).map_err(|e| anyhow::anyhow!("{e}"))?;
     let started = Instant::now();
-    let r = write_loop(&rx, &session, rig, prefixed, &mut rigs, &mut rec, started, duration);
+    let mut clock = Clock::new(started, rigs.iter().filter(|(_, r)| !r.schemas.is_empty()).map(|(n, _)| n.clone()));
+    let r = write_loop(&rx, &session, rig, prefixed, &mut rigs, &mut rec, &mut clock, duration);
     drop(sub);
     let _ = session.close().wait();
     let (messages, unreadable) = r?;
@@ -155,7 +195,7 @@ fn write_loop(
     prefixed: bool,
     rigs: &mut BTreeMap<String, Rig>,
     rec: &mut Recorder,
-    started: Instant,
+    clock: &mut Clock,
     duration: Option<f64>,
 ) -> anyhow::Result<(BTreeMap<String, u64>, u64)> {
     let mut channels: HashMap<String, u16> = HashMap::new();
@@ -164,7 +204,7 @@ fn write_loop(
     let mut unreadable = 0u64;
     let mut last_ask = Instant::now();
     loop {
-        if sma_os::stop_requested() || duration.is_some_and(|d| started.elapsed().as_secs_f64() >= d) {
+        if sma_os::stop_requested() || duration.is_some_and(|d| clock.done(d, Instant::now())) {
             break;
         }
         let Ok(g) = rx.recv_timeout(Duration::from_millis(100)) else {
@@ -172,6 +212,7 @@ fn write_loop(
             continue;
         };
         let Some((name, topic)) = sma_live::parse_key(&g.key) else { continue };
+        clock.saw(name, Instant::now());
         let Some((seq, log_time)) = g.header.as_deref().and_then(sma_live::parse_header) else {
             unreadable += 1;
             continue;
@@ -205,4 +246,36 @@ fn write_loop(
         rec.maybe_sync().map_err(|e| anyhow::anyhow!("{e}"))?;
     }
     Ok((counts, unreadable))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A clock subscribed now to rigs `a` and `other`, and the instant `x` s after that.
+    fn clock(other: &str) -> (Clock, impl Fn(f64) -> Instant) {
+        let t0 = Instant::now();
+        (Clock::new(t0, ["a".to_string(), other.to_string()]), move |x: f64| t0 + Duration::from_secs_f64(x))
+    }
+
+    #[test]
+    fn the_length_counts_for_each_rig_from_its_first_sample() {
+        let (mut c, s) = clock("b");
+        c.saw("a", s(0.1));
+        c.saw("a", s(0.2)); // only the first counts
+        c.saw("b", s(0.6));
+        c.saw("late", s(0.7)); // a rig that came up after the start does not hold it open
+        assert!(!c.done(5.0, s(5.2)), "b has 4.6 s");
+        assert!(c.done(5.0, s(5.6)));
+    }
+
+    #[test]
+    fn a_rig_that_never_sends_holds_the_recording_for_the_grace_only() {
+        let (mut c, s) = clock("silent");
+        c.saw("a", s(0.0));
+        assert!(!c.done(1.0, s(1.5)), "within the grace");
+        assert!(c.done(1.0, s(FIRST_SAMPLE_GRACE_S)));
+        // a long recording waits its length, not more
+        assert!(!c.done(5.0, s(4.9)) && c.done(5.0, s(5.0)));
+    }
 }

@@ -90,3 +90,37 @@ impl Drop for Isolated {
         self.ipc().remove_leftovers();
     }
 }
+
+/// How long the sampling must stand still to explain a time-watchdog trip (ms): the last
+/// complete command can come up to a period after its sample.
+pub fn stall_explaining_trip_ms(cfg: &sma_settings::Config) -> f64 {
+    (cfg.pipeline.watchdog_ticks as f64 - 1.0) * 1e3 / cfg.run.rate_hz
+}
+
+/// The tick after which a time-watchdog trip came, from supply-proc's message
+/// ("no complete command for X ms after tick N ...").
+pub fn trip_tick(msg: &str) -> Option<u64> {
+    let rest = &msg[msg.find("after tick ")? + "after tick ".len()..];
+    rest.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok()
+}
+
+/// Each accepted trip, checked against the recording: within the watchdog's ticks after the
+/// trip's tick, daq-proc published two consecutive frames at least the stall that explains a
+/// trip apart.
+pub fn stalls_explain_trips(daq: &[sma_wire::DaqFrame], trips: &[u64], cfg: &sma_settings::Config, log: &str) {
+    let explains_ns = (stall_explaining_trip_ms(cfg) * 1e6) as u64;
+    for &tick in trips {
+        // the frames from the trip's tick on, as many as the watchdog's ticks and two more
+        // (by order: a stall can make daq-proc skip ticks)
+        let from = daq.iter().position(|f| f.seq >= tick).unwrap_or(daq.len());
+        let near = &daq[from..daq.len().min(from + cfg.pipeline.watchdog_ticks as usize + 2)];
+        assert!(near.len() >= 2, "the recording holds the frames after the trip's tick {tick}\n{log}");
+        let gap = near.windows(2).map(|w| w[1].t_publish_ns.saturating_sub(w[0].t_publish_ns)).max().unwrap_or(0);
+        assert!(
+            gap >= explains_ns,
+            "the trip after tick {tick} came while daq-proc published on time (longest gap there {:.2} ms, {:.1} ms would explain it)\n{log}",
+            gap as f64 / 1e6,
+            explains_ns as f64 / 1e6
+        );
+    }
+}

@@ -6,7 +6,7 @@
 
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
-use sma_tests::{bin, Isolated};
+use sma_tests::{bin, stall_explaining_trip_ms, stalls_explain_trips, trip_tick, Isolated};
 use sma_wire::{Fault, SimDac};
 use smactl::drill::own_stalls_ms;
 use std::path::Path;
@@ -80,7 +80,7 @@ fn frames_between(daq: &[sma_wire::DaqFrame], t0: u64, t1: u64) -> (usize, u64) 
 ///   whenever DAQ frames keep coming, so the frames had stopped too.
 /// - daq-proc's longest time between two samples covers the watchdog's ticks (checked here
 ///   for the run so far, and for each trip's own tick from the recording at the end, by
-///   [`stalls_explain_trips`]).
+///   [`sma_tests::stalls_explain_trips`]).
 ///
 /// Any other fault, or a trip while daq-proc sampled on time, fails. Returns the ticks after
 /// which the accepted trips came.
@@ -129,40 +129,6 @@ fn healthy_but_for_stalls(
     }
     let (ok, st) = smactl(&["status"], cfg_path, iso);
     assert!(ok, "{phase}: all four alive, no fault after three resets: {st}\n{}", std::fs::read_to_string(supply_log).unwrap_or_default());
-}
-
-/// How long the sampling must stand still to explain a time-watchdog trip (ms): the last
-/// complete command can come up to a period after its sample.
-fn stall_explaining_trip_ms(cfg: &sma_settings::Config) -> f64 {
-    (cfg.pipeline.watchdog_ticks as f64 - 1.0) * 1e3 / cfg.run.rate_hz
-}
-
-/// The tick after which a time-watchdog trip came, from supply-proc's message
-/// ("no complete command for X ms after tick N ...").
-fn trip_tick(msg: &str) -> Option<u64> {
-    let rest = &msg[msg.find("after tick ")? + "after tick ".len()..];
-    rest.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok()
-}
-
-/// Each accepted trip, checked against the recording: within the watchdog's ticks after the
-/// trip's tick, daq-proc published two consecutive frames at least the stall that explains a
-/// trip apart.
-fn stalls_explain_trips(daq: &[sma_wire::DaqFrame], trips: &[u64], cfg: &sma_settings::Config, log: &str) {
-    let explains_ns = (stall_explaining_trip_ms(cfg) * 1e6) as u64;
-    for &tick in trips {
-        // the frames from the trip's tick on, as many as the watchdog's ticks and two more
-        // (by order: a stall can make daq-proc skip ticks)
-        let from = daq.iter().position(|f| f.seq >= tick).unwrap_or(daq.len());
-        let near = &daq[from..daq.len().min(from + cfg.pipeline.watchdog_ticks as usize + 2)];
-        assert!(near.len() >= 2, "the recording holds the frames after the trip's tick {tick}\n{log}");
-        let gap = near.windows(2).map(|w| w[1].t_publish_ns.saturating_sub(w[0].t_publish_ns)).max().unwrap_or(0);
-        assert!(
-            gap >= explains_ns,
-            "the trip after tick {tick} came while daq-proc published on time (longest gap there {:.2} ms, {:.1} ms would explain it)\n{log}",
-            gap as f64 / 1e6,
-            explains_ns as f64 / 1e6
-        );
-    }
 }
 
 #[test]

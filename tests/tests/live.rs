@@ -281,6 +281,35 @@ fn foxglove_and_zenoh_clients_see_the_run_as_its_recording_holds_it() {
     assert_eq!(report["processes"]["supply"]["watchdog_trips"].as_u64(), Some(0));
 }
 
+/// Every watchdog trip of a rig's supply-proc explained by the machine standing still, not by
+/// anything of the live view: a time-watchdog trip by daq-proc's frames standing apart in
+/// the rig's own recording, a frame-watchdog trip by the controller's longest interval
+/// between ticks reaching the frames the watchdog waits. On this shared 2-vCPU VM two 100 Hz
+/// rigs beside the rest of the suite saw one trip in a clean-clone CI run.
+fn trips_are_stalls(rig: &str, r: &Value, cfg: &sma_settings::Config, rec: &Path, supply_log: &str) {
+    let trips: Vec<&str> = supply_log.lines().filter(|l| l.contains("supply-proc: watchdog: ")).collect();
+    assert_eq!(r["processes"]["supply"]["watchdog_trips"].as_u64(), Some(trips.len() as u64), "{rig}: trips against its log\n{supply_log}");
+    if trips.is_empty() {
+        return;
+    }
+    eprintln!("{rig}: {} watchdog trip(s), checked against the recording: {trips:?}", trips.len());
+    let time_trips: Vec<u64> =
+        trips.iter().filter(|l| l.contains("no complete command for")).filter_map(|l| sma_tests::trip_tick(l)).collect();
+    if !time_trips.is_empty() {
+        let recording = sma_recorder::read::Recording::open(rec).unwrap_or_else(|e| panic!("{rig}: {e}"));
+        sma_tests::stalls_explain_trips(&recording.daq, &time_trips, cfg, supply_log);
+    }
+    if trips.iter().any(|l| l.contains("is out but no complete command")) {
+        let period_ns = 1e9 / cfg.run.rate_hz;
+        let stood = r["processes"]["ctrl0"]["stats"]["max_interval_ns"].as_f64().unwrap_or(0.0);
+        assert!(
+            stood >= (cfg.pipeline.watchdog_frames as f64 - 0.5) * period_ns,
+            "{rig}: a frame-watchdog trip while the controller ticked on time (longest interval {:.2} ms)\n{supply_log}",
+            stood / 1e6
+        );
+    }
+}
+
 #[test]
 fn two_rigs_go_into_one_file_and_a_killed_bridge_costs_its_rig_nothing() {
     // the serial lock: beside another test's 1 kHz x 64 realtime pipeline on the same CPU,
@@ -291,8 +320,8 @@ fn two_rigs_go_into_one_file_and_a_killed_bridge_costs_its_rig_nothing() {
     let (iso_a, iso_b) = (Isolated::new("liveA"), Isolated::new("liveB"));
     let (cfg_a, _, zen_a, _) = config(dir.path(), "a", "tank-a", false);
     let (cfg_b, _, zen_b, _) = config(dir.path(), "b", "tank-b", false);
-    let (child_a, _, json_a) = up(&cfg_a, &iso_a, 14.0, dir.path(), "a");
-    let (child_b, _, json_b) = up(&cfg_b, &iso_b, 14.0, dir.path(), "b");
+    let (child_a, rec_a, json_a) = up(&cfg_a, &iso_a, 14.0, dir.path(), "a");
+    let (child_b, rec_b, json_b) = up(&cfg_b, &iso_b, 14.0, dir.path(), "b");
     let both = dir.path().join("both.mcap");
     let out = Command::new(bin("smactl"))
         .args(["record", "--zenoh", &format!("tcp/127.0.0.1:{zen_a}"), "--zenoh", &format!("tcp/127.0.0.1:{zen_b}"), "--rig", "*"])
@@ -310,18 +339,20 @@ fn two_rigs_go_into_one_file_and_a_killed_bridge_costs_its_rig_nothing() {
     let rb = finish_failed(child_b, &json_b);
     assert!(t_kill.elapsed() > Duration::from_secs(1), "the run should have outlived the bridge");
 
-    for (rig, r) in [("tank-a", &ra), ("tank-b", &rb)] {
-        // every controller state from the first the recording got to its last, and most of
-        // its 5 s: the subscription reaches two bridges over TCP after the recorder's clock
-        // starts, which on a loaded machine took half a second (448 states seen in CI)
+    for (rig, r, cfg, rec, tag) in [("tank-a", &ra, &cfg_a, &rec_a, "a"), ("tank-b", &rb, &cfg_b, &rec_b, "b")] {
+        // every controller state from the first the recording got to its last, and 5 s of
+        // them from that first (the recording's length counts from each rig's first
+        // sample; 450 leaves room for a stalled machine's late deliveries)
         let st = recorded(&both, &format!("/{rig}/ctrl/state"));
-        assert!(st.len() >= 400, "{rig}: {} controller states in 5 s at 100 Hz", st.len());
+        assert!(st.len() >= 450, "{rig}: {} controller states in 5 s at 100 Hz", st.len());
         let (first, last) = (st.keys().min().copied().unwrap_or(0), st.keys().max().copied().unwrap_or(0));
         assert_eq!(st.len() as u32, last - first + 1, "{rig}: states {first}..={last} with some missing");
         assert!(!recorded(&both, &format!("/{rig}/overview/ch00")).is_empty(), "{rig}");
         // the loop went on, whole
         let p = &r["processes"];
-        assert_eq!(p["supply"]["watchdog_trips"].as_u64(), Some(0), "{rig}");
+        let log = dir.path().join(format!("{tag}-work/supply.log"));
+        let supply_log = std::fs::read_to_string(&log).unwrap_or_else(|e| panic!("{rig}: {}: {e}", log.display()));
+        trips_are_stalls(rig, r, &sma_settings::Config::load(cfg).unwrap(), rec, &supply_log);
         for n in ["daq", "ctrl0", "supply", "logger"] {
             assert_eq!(p[n]["stats"]["gaps"].as_u64(), Some(0), "{rig} {n}");
             assert_eq!(p[n]["stats"]["ticks"].as_u64(), Some(1400), "{rig} {n}");
