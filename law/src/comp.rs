@@ -248,9 +248,9 @@ impl Compensation {
     /// 1 kHz with the default inversion, 0.17 at 100 Hz). The feed-forward is the inverse's
     /// temperature rate, and a slow loop delivers it late: at 100 Hz on the wide-band rig
     /// with the calibrated alpha halved, the fig11 case at full feed-forward grew a current
-    /// oscillation over the run and broke into a 35 % limit cycle for alpha anywhere in
+    /// oscillation over the run and broke into a 20-39 % limit cycle for alpha anywhere in
     /// 15.37-15.39 (alpha x0.5 is 15.38; 3.7 % there, by chance); scaled, it holds
-    /// 3.0-3.1 % across them, and 6.95 % calibrated against 7.02 % at full feed-forward.
+    /// 2.9-3.0 % across them, and 7.3 % calibrated against 7.0 % at full feed-forward.
     pub fn feedforward_scale_at(&self, dt: f64) -> f64 {
         let k = self.delay_scale(dt);
         k * k
