@@ -293,13 +293,22 @@ fn trips_are_stalls(rig: &str, r: &Value, cfg: &sma_settings::Config, rec: &Path
         return;
     }
     eprintln!("{rig}: {} watchdog trip(s), checked against the recording: {trips:?}", trips.len());
-    let time_trips: Vec<u64> =
-        trips.iter().filter(|l| l.contains("no complete command for")).filter_map(|l| sma_tests::trip_tick(l)).collect();
+    // every trip is one of the two kinds, and a time trip names its tick: none goes unchecked
+    let (mut time_trips, mut frame_trip) = (Vec::new(), false);
+    for l in &trips {
+        if l.contains("no complete command for") {
+            time_trips.push(sma_tests::trip_tick(l).unwrap_or_else(|| panic!("{rig}: a time-watchdog trip without its tick: {l}")));
+        } else if l.contains("is out but no complete command") {
+            frame_trip = true;
+        } else {
+            panic!("{rig}: a watchdog trip of neither kind: {l}");
+        }
+    }
     if !time_trips.is_empty() {
         let recording = sma_recorder::read::Recording::open(rec).unwrap_or_else(|e| panic!("{rig}: {e}"));
         sma_tests::stalls_explain_trips(&recording.daq, &time_trips, cfg, supply_log);
     }
-    if trips.iter().any(|l| l.contains("is out but no complete command")) {
+    if frame_trip {
         let period_ns = 1e9 / cfg.run.rate_hz;
         let stood = r["processes"]["ctrl0"]["stats"]["max_interval_ns"].as_f64().unwrap_or(0.0);
         assert!(
