@@ -200,6 +200,10 @@ impl Compensation {
     /// is a configuration mistake, not a lead.
     pub const PREVIEW_MAX_S: f64 = 30.0;
 
+    /// Longest feed-forward horizon (s): a difference over more than a second is no longer a
+    /// rate of the reference but its trend over the slowest wire's response.
+    pub const FF_HORIZON_MAX_S: f64 = 1.0;
+
     /// The time ahead the learned harmonics are evaluated at (s).
     pub fn harmonic_lead(&self) -> f64 {
         self.harmonic_lead_s.unwrap_or(self.preview_s)
@@ -285,7 +289,7 @@ impl Compensation {
                 return Err("comp.adapt_gamma");
             }
         }
-        if !nonneg(self.ff_horizon_s) || self.ff_horizon_s > 1.0 {
+        if !nonneg(self.ff_horizon_s) || self.ff_horizon_s > Self::FF_HORIZON_MAX_S {
             return Err("comp.ff_horizon_s");
         }
         if !nonneg(self.y_kp) {

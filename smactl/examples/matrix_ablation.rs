@@ -1,7 +1,8 @@
 //! The default controller's parts, each switched off alone, on the matrix's rigs
 //! (`smactl matrix`): which part costs accuracy where. `cargo run --release -p smactl
 //! --features examples --example matrix_ablation -- MEDIUM [D_MM] [tuned|product|KEY=VALUE,...]` (default still-air,
-//! 0.508 mm; the rig's tuned gains, `smactl tune`'s, unless a row says otherwise). With
+//! 0.508 mm, the paper-matched variant unless `VARIANT=physics`; the rig's tuned gains,
+//! `smactl tune`'s, unless a row says otherwise). With
 //! `TRACE=T0,T1` each command-line row also prints its ticks between T0 and T1 s; `ALPHA_X`,
 //! `KP_K`, `GAMMA` and `ALPHA_M` change the calibration's speed, the model's grid, the
 //! adaptation gain and the thermal law's reference rate.
@@ -36,7 +37,12 @@ fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let medium = sma_plant::Medium::from_name(args.first().map(String::as_str).unwrap_or("still-air")).expect("a medium");
     let d = args.get(1).map(|s| s.parse::<f64>()).transpose()?.unwrap_or(0.508) * 1e-3;
-    let (mut cfg, setup) = matrix::set_up(medium, sma_plant::Variant::Paper, d)?;
+    // VARIANT=physics: the rig whose h comes from the correlations
+    let variant = match std::env::var("VARIANT").as_deref() {
+        Ok("physics") => sma_plant::Variant::Physics,
+        _ => sma_plant::Variant::Paper,
+    };
+    let (mut cfg, setup) = matrix::set_up(medium, variant, d)?;
     // ALPHA_X=F scales the calibrated alpha and beta together (the same static gain, a
     // faster or slower observer) for every row
     if let Some(x) = env_f64("ALPHA_X") {

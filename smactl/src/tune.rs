@@ -435,6 +435,23 @@ pub const LEAD_PER_MODEL_TAU: f64 = 0.25;
 /// amplitude (180 %, against 10.9 % at 12.6 ms; `tune_compare -- water-0.415 wide-band`).
 pub const PREVIEW_PER_THERMAL: f64 = 0.18;
 
+/// The feed-forward's difference spans at least this fraction of the wire's thermal time
+/// constant `1/alpha` (and at least the loop delay, which decides in water, where `1/alpha`
+/// is 30-85 ms). The feed-forward is the rate of the inverse's target between two points of
+/// the previewed reference. Over a few ms that rate carries the target's fine structure, its
+/// kink at every breakpoint of the model's memory and its jump through the dead band at a
+/// reversal, which an air-cooled wire (a response time of seconds) cannot follow and the
+/// heating saturates on. Over a tenth of its time constant the rate is the trend the wire
+/// can follow, and the difference leads by half its span. Full matrix grid
+/// (`smactl matrix --json`): 142 -> 144 of 150 cells, no water cell changed, 19 air cells
+/// better by more than 10 % and none worse (vortex air 0.508 mm sine at 50 % 1.82 -> 1.45 %,
+/// still air 0.254 mm physics sine at 50 % 1.57 -> 1.15 %, the vortex air steps of the 0.381
+/// and 0.508 mm wires 4.6-5.0 -> 3.5-4.1 %). A fifth of the time constant reached into water
+/// (0.167 m/s, 0.508 mm, sine at 25 %: 3.66 -> 6.34 %) and passed 142; 0.07 and 0.13 passed
+/// 143, the vortex air 0.254 mm steps deciding (7.40, 7.37 and 7.47 % at 0.07, 0.1 and 0.13,
+/// against a target of 7.39).
+pub const FF_HORIZON_PER_THERMAL: f64 = 0.1;
+
 /// The integral's bound as a fraction of the stroke (the product's 3 mm of the rigs' 32.7 mm):
 /// the model's residual error the integral removes scales with the stroke.
 pub const Y_INT_PER_STROKE: f64 = 0.09;
@@ -540,7 +557,7 @@ pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
     let delay = law_delay + id.transport_ticks as f64 * dt;
     let lead = (delay + LEAD_PER_MODEL_TAU / s.alpha_m).max(2.0 * dt);
     let preview = lead.max(PREVIEW_PER_THERMAL / s.alpha).min(Compensation::PREVIEW_MAX_S);
-    let horizon = delay.max(2.0 * dt);
+    let horizon = delay.max(2.0 * dt).max((FF_HORIZON_PER_THERMAL / s.alpha).min(Compensation::FF_HORIZON_MAX_S));
     rules.push(Rule {
         key: "preview_s",
         value: preview,
@@ -558,7 +575,15 @@ pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
             1e3 * LEAD_PER_MODEL_TAU / s.alpha_m
         ),
     });
-    rules.push(Rule { key: "ff_horizon_s", value: horizon, why: "the loop delay".into() });
+    rules.push(Rule {
+        key: "ff_horizon_s",
+        value: horizon,
+        why: format!(
+            "the larger of the loop delay and {FF_HORIZON_PER_THERMAL} / alpha ({:.0} ms), at most {:.0} s",
+            1e3 * FF_HORIZON_PER_THERMAL / s.alpha,
+            Compensation::FF_HORIZON_MAX_S
+        ),
+    });
     let y_kp = p.y_kp * (law_delay.max(Compensation::Y_KP_DELAY_REF_S) / delay.max(Compensation::Y_KP_DELAY_REF_S)).powi(2);
     rules.push(Rule { key: "y_kp", value: y_kp, why: format!("{:.1} x (law's delay / measured {:.1} ms)^2", p.y_kp, delay * 1e3) });
     rules.push(Rule { key: "y_ki", value: p.y_ki, why: format!("bounded online by the calibrated alpha {:.3}/s", s.alpha) });
