@@ -768,7 +768,7 @@ mod tests {
     }
 
     #[test]
-    fn the_preview_follows_the_wire_and_the_harmonic_lead_the_loop() {
+    fn the_preview_and_the_feedforward_horizon_follow_the_wire_and_the_harmonic_lead_the_loop() {
         let id = Identified {
             supply_tau_s: 0.0276,
             supply_slew_a_per_s: 485.0,
@@ -789,6 +789,14 @@ mod tests {
         let (a, _) = derive(&id, &air);
         assert!(a.preview_s > 0.5 && a.harmonic_lead_s.unwrap() < 0.05, "{a:?}");
         assert!(a.validate().is_ok() && w.validate().is_ok());
+        // the feed-forward differences over the loop delay in water, over a tenth of the
+        // wire's time constant in air, and never over more than a second
+        assert_eq!(w.ff_horizon_s, delay);
+        assert!((a.ff_horizon_s - 0.1 / 0.3).abs() < 1e-12, "{a:?}");
+        let still = TuneSettings { alpha: 0.06, ..air };
+        let (st, _) = derive(&id, &still);
+        assert_eq!(st.ff_horizon_s, Compensation::FF_HORIZON_MAX_S);
+        assert!(st.validate().is_ok());
     }
 
     #[test]
