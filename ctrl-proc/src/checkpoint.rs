@@ -107,6 +107,8 @@ pub fn write_model(path: &Path, mf: &ModelFile) -> Result<(), CheckpointError> {
 
 /// What start-up found for one channel.
 #[derive(Debug)]
+// one per channel, read once at start-up: the model's size costs nothing there
+#[allow(clippy::large_enum_variant)]
 pub enum Saved {
     /// No checkpoint.
     None,

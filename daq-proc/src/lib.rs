@@ -11,6 +11,8 @@ pub mod split;
 pub mod stage;
 
 /// Where the samples come from.
+// one per stage, built once: the fake board's inputs beside the rig cost nothing there
+#[allow(clippy::large_enum_variant)]
 pub enum Source {
     /// The simulated rig, driven by supply-proc's DAC values (`split` before `rig`: a helper
     /// thread stepping its wires stops before the rig goes).

@@ -56,9 +56,10 @@ fn solve(a: &mut [[f64; 5]; 5], b: &mut [f64; 5], m: usize) -> [f64; 5] {
         }
         for r in 0..m {
             if r != c {
+                let pivot_row = a[c];
                 let f = a[r][c] / d;
-                for k in c..m {
-                    a[r][k] -= f * a[c][k];
+                for (x, p) in a[r][c..m].iter_mut().zip(&pivot_row[c..m]) {
+                    *x -= f * p;
                 }
                 b[r] -= f * b[c];
             }

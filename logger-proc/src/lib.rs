@@ -46,6 +46,10 @@ pub struct LoggerProcess {
 
 type Writer = std::thread::JoinHandle<Result<(sma_recorder::Recorder, u64, u32), String>>;
 
+/// What the recording's writer thread is started with: the file, the run's metadata, the
+/// health topics, its settings and its ends of the hand-off.
+type PendingWriter = (PathBuf, BTreeMap<String, String>, Vec<String>, WriterSettings, WriterEnds);
+
 /// The recording stage over transport `T`.
 pub struct LoggerStage<T: Transport> {
     lockstep: bool,
@@ -57,7 +61,7 @@ pub struct LoggerStage<T: Transport> {
     handoff: Option<Handoff>,
     /// The writer's settings until its thread starts (at the first turn, after the
     /// real-time setup, so it shares the logger's CPUs but never its priority).
-    pending_writer: Option<(PathBuf, BTreeMap<String, String>, Vec<String>, WriterSettings, WriterEnds)>,
+    pending_writer: Option<PendingWriter>,
     writer: Option<Writer>,
     record_path: Option<PathBuf>,
     grid: sma_tap::PollGrid,

@@ -201,7 +201,9 @@ impl RigEvent {
         if self.at_s < prev_at {
             return Err(rig_err(key("at_s"), "is before the event above it: give the events in time order"));
         }
-        let checks: [(&str, Option<f64>, fn(f64) -> bool, &'static str); 4] = [
+        // (key, value, whether it is in range, what the range is)
+        type Check = (&'static str, Option<f64>, fn(f64) -> bool, &'static str);
+        let checks: [Check; 4] = [
             ("t_inf", self.t_inf, |v| (-5.0..=60.0).contains(&v), "must be a temperature between -5 and 60 deg C"),
             ("preload_scale", self.preload_scale, |v| (0.1..=5.0).contains(&v), "must be a factor between 0.1 and 5"),
             ("temps_shift_k", self.temps_shift_k, |v| v.abs() <= 50.0, "must be a shift within +-50 K"),

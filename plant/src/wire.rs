@@ -575,7 +575,7 @@ impl Wire {
         let x0 = (self.s.e + p.latent * xi0) / p.c - p.sigma(xi0) / p.c_stress;
         let heating = x0 > x_old;
         let memory = p.local_hysteresis_k;
-        if memory.is_some() && heating != (self.s.open % 2 == 0) && x0 != x_old {
+        if memory.is_some() && heating != self.s.open.is_multiple_of(2) && x0 != x_old {
             // a reversal: the current point opens the new branch
             if self.s.open == MAX_REVERSALS {
                 // full: forget the innermost loop under the new reversal, which began at the

@@ -181,7 +181,7 @@ impl Overview {
 
     /// Whether tick `seq` carries an overview when one is taken every `every` ticks.
     pub fn due(seq: u64, every: u64) -> bool {
-        seq % every == 0
+        seq.is_multiple_of(every)
     }
 
     /// Ticks between two overview messages at `overview_hz` (None when it is 0: no overview).

@@ -368,7 +368,7 @@ fn signal(pid: u32, s: nix::sys::signal::Signal) {
 /// commands were silent (its log names it: its own stalls do not count as silence); 0 when
 /// no trip says so.
 pub fn own_stalls_ms(supply_log: &str) -> f64 {
-    let trip = supply_log.lines().filter(|l| l.contains("no complete command for")).last().unwrap_or("");
+    let trip = supply_log.lines().rfind(|l| l.contains("no complete command for")).unwrap_or("");
     trip.split_once(" ms of it stalls of supply-proc itself")
         .and_then(|(head, _)| head.rsplit_once('(').and_then(|(_, ms)| ms.trim().parse().ok()))
         .unwrap_or(0.0)

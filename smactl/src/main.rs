@@ -573,11 +573,10 @@ fn run() -> anyhow::Result<()> {
                 );
             } else {
                 println!(
-                    "recovered {} messages covering {span:.3} s and {} metadata records into {}; lost: {} (the unfinished last chunk){}",
+                    "recovered {} messages covering {span:.3} s and {} metadata records into {}; lost: whatever came after the last complete chunk, at most the recorder's 1 s flush interval (the unfinished last chunk){}",
                     r.messages,
                     r.metadata_records,
                     fixed.display(),
-                    "whatever came after the last complete chunk, at most the recorder's 1 s flush interval".to_string(),
                     r.stopped_by.as_ref().map(|s| format!(", reading stopped at: {s}")).unwrap_or_default()
                 );
             }

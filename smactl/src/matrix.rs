@@ -157,8 +157,7 @@ pub fn set_up(medium: Medium, variant: Variant, d_m: f64) -> anyhow::Result<(Con
 /// One rig's config after its calibration: alpha, beta, the current rule's i_max, and the
 /// paper's reference-model rate for its medium.
 pub fn calibrated(medium: Medium, variant: Variant, d_m: f64) -> anyhow::Result<(Config, crate::calibrate::CalResult)> {
-    let mut cfg = Config::default();
-    cfg.rig = RigParams { medium, variant, ..RigParams::default() };
+    let mut cfg = Config { rig: RigParams { medium, variant, ..RigParams::default() }, ..Config::default() };
     cfg.rig.wire.d = d_m;
     let where_ = rig_label(medium, variant, d_m);
     let mut io = SimCal::new(&cfg.rig, 1000.0).map_err(|e| anyhow::anyhow!("{where_}: {e}"))?;

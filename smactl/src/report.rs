@@ -125,6 +125,9 @@ fn recorded_config(bytes: &[u8], file: &Path, rig: Option<&str>) -> anyhow::Resu
     }
 }
 
+/// One plot of a report: title, x label, y label, x range, y range and its named series.
+type PlotSpec<'a> = (String, &'a str, &'a str, (f64, f64), [f64; 2], Vec<(&'a str, Vec<(f64, f64)>)>);
+
 /// [`report`] of rig `rig` of a recording made from several (None: the only one).
 pub fn report_rig(file: &Path, out: &Path, only: Option<&[usize]>, rig: Option<&str>) -> anyhow::Result<Metrics> {
     let all = std::fs::read(file).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
@@ -190,11 +193,11 @@ pub fn report_rig(file: &Path, out: &Path, only: Option<&[usize]>, rig: Option<&
                 let st: CtrlState = unsafe { std::ptr::read_unaligned(m.data.as_ptr() as *const CtrlState) };
                 let t = st.seq as f64 * dt;
                 ticks = ticks.max(st.seq + 1);
-                let keep = st.seq % every == 0 && t >= t_window - 1e-12;
+                let keep = st.seq.is_multiple_of(every) && t >= t_window - 1e-12;
                 for ch in st.ch_begin as usize..(st.ch_end as usize).min(n) {
                     if t >= cfg.run.score_from_s - 1e-12 {
                         scores[ch].add(t, st.r[ch], st.y[ch]);
-                        if st.seq % every == 0 && series[ch].loop_pts.len() < 4 * MAX_POINTS {
+                        if st.seq.is_multiple_of(every) && series[ch].loop_pts.len() < 4 * MAX_POINTS {
                             series[ch].loop_pts.push((st.t_hat[ch], st.y[ch] * 1e3));
                         }
                     }
@@ -218,9 +221,9 @@ pub fn report_rig(file: &Path, out: &Path, only: Option<&[usize]>, rig: Option<&
                     lat.saturating_record(sp.t_apply_ns - sp.t_sample_ns);
                 }
                 let t = sp.seq as f64 * dt;
-                if sp.seq % every == 0 && t >= t_window - 1e-12 {
-                    for ch in 0..n.min(sp.n_channels as usize) {
-                        series[ch].i_app.push((t, sp.i_applied_a[ch]));
+                if sp.seq.is_multiple_of(every) && t >= t_window - 1e-12 {
+                    for (s, i) in series.iter_mut().zip(&sp.i_applied_a).take(n.min(sp.n_channels as usize)) {
+                        s.i_app.push((t, *i));
                     }
                 }
             }
@@ -251,7 +254,7 @@ pub fn report_rig(file: &Path, out: &Path, only: Option<&[usize]>, rig: Option<&
         let loop_y = range_of(s.loop_pts.iter().map(|p| p.1));
         let x = (t_window.max(0.0), t_end);
         let last = if t_window > 0.0 { format!(" (last {:.1} s)", t_end - t_window) } else { String::new() };
-        let spec: Vec<(String, &str, &str, (f64, f64), [f64; 2], Vec<(&str, Vec<(f64, f64)>)>)> = vec![
+        let spec: Vec<PlotSpec> = vec![
             (
                 format!("channel {ch}: reference and displacement{}", last),
                 "t (s)",

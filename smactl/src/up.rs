@@ -152,6 +152,9 @@ pub fn up(
     up_with(common, cfg, workdir, dump_commands, record, Hooks::default())
 }
 
+/// Called with every running process (name, pid) while a run lasts; true ends the run.
+pub type Monitor<'a> = &'a mut dyn FnMut(&[(String, u32)]) -> bool;
+
 /// What a caller of [`up_with`] adds to a plain run.
 #[derive(Default)]
 pub struct Hooks<'a> {
@@ -161,7 +164,7 @@ pub struct Hooks<'a> {
     pub may_exit: Vec<String>,
     /// Called with every running process (name, pid) about every 5 ms while the run
     /// lasts; returning true ends the run there.
-    pub monitor: Option<&'a mut dyn FnMut(&[(String, u32)]) -> bool>,
+    pub monitor: Option<Monitor<'a>>,
     /// Called once the processes have stopped, before the run's IPC files are removed
     /// (a caller holding ports of its own closes them here).
     pub stopped: Option<&'a mut dyn FnMut()>,

@@ -77,8 +77,8 @@ impl<P: Publisher<SimDac>> Outputs<P> {
     /// Write currents (A) to the outputs; returns t_apply.
     fn write(&mut self, seq: u64, amps: &[f64; MAX_CHANNELS], n: usize) -> Result<u64, StageError> {
         self.msg.seq = seq;
-        for ch in 0..n {
-            self.msg.v_prog[ch] = amps[ch] * self.volts_per_amp;
+        for (v, a) in self.msg.v_prog.iter_mut().zip(&amps[..n]) {
+            *v = a * self.volts_per_amp;
         }
         if let Some(hw) = self.hw.as_mut() {
             hw.write(&amps[..n]).map_err(|e| StageError::Stage(format!("writing the outputs: {e}")))?;

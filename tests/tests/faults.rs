@@ -107,7 +107,7 @@ fn healthy_but_for_stalls(
         let faults: Vec<&str> = procs.iter().flat_map(|p| p["faults"].as_array().unwrap().iter().map(|f| f.as_str().unwrap())).collect();
         let stood_still_ms = daq["max_interval_ms"].as_f64().unwrap_or(0.0);
         let explains = stall_explaining_trip_ms(cfg);
-        let newest_trip = log.lines().filter(|l| l.contains("supply-proc: watchdog: ")).last().unwrap_or("");
+        let newest_trip = log.lines().rfind(|l| l.contains("supply-proc: watchdog: ")).unwrap_or("");
         let tick = trip_tick(newest_trip);
         assert!(
             procs.iter().all(|p| p["alive"] == true)

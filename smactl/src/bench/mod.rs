@@ -86,8 +86,11 @@ pub fn bench_config(a: &BenchArgs) -> anyhow::Result<Config> {
     if a.channels == 0 || a.channels > MAX_CHANNELS {
         anyhow::bail!("--channels {}: must be 1..{MAX_CHANNELS}", a.channels);
     }
-    if !(a.rate_hz.is_finite() && a.rate_hz > 0.0) || !(a.duration_s.is_finite() && a.duration_s > 0.0) {
-        anyhow::bail!("--rate and --duration must be positive");
+    if !(a.rate_hz.is_finite() && a.rate_hz > 0.0) {
+        anyhow::bail!("--rate {}: must be a positive number of Hz", a.rate_hz);
+    }
+    if !(a.duration_s.is_finite() && a.duration_s > 0.0) {
+        anyhow::bail!("--duration {}: must be a positive number of seconds", a.duration_s);
     }
     cfg.run.channels = a.channels;
     cfg.channel.retain(|c| c.index < a.channels);
@@ -228,9 +231,9 @@ fn run_cyclictest(cfg: &Config) -> Option<PathFigures> {
     let mut overflows = 0u64;
     for l in text.lines() {
         if let Some(v) = l.strip_prefix("# Max Latencies:") {
-            max_us = v.trim().split_whitespace().next().and_then(|x| x.parse().ok()).unwrap_or(0.0);
+            max_us = v.split_whitespace().next().and_then(|x| x.parse().ok()).unwrap_or(0.0);
         } else if let Some(v) = l.strip_prefix("# Histogram Overflows:") {
-            overflows = v.trim().split_whitespace().next().and_then(|x| x.parse().ok()).unwrap_or(0);
+            overflows = v.split_whitespace().next().and_then(|x| x.parse().ok()).unwrap_or(0);
         } else if !l.starts_with('#') {
             let mut it = l.split_whitespace();
             if let (Some(a), Some(b)) = (it.next(), it.next()) {
