@@ -83,3 +83,16 @@ fn calibrate_writes_alpha_and_beta_into_a_config() {
     let cfg = sma_settings::Config::load(&out_cfg).unwrap();
     assert!((cfg.controller.alpha - 30.76).abs() / 30.76 < 0.1, "alpha {}", cfg.controller.alpha);
 }
+
+#[test]
+fn a_bad_bench_rate_or_duration_fails_naming_the_flag_before_anything_starts() {
+    let cases: [(&[&str], &str); 3] =
+        [(&["--rate", "0"], "--rate 0"), (&["--duration", "nan"], "--duration NaN"), (&["--duration=-1"], "--duration -1")];
+    for (args, flag) in cases {
+        let out = smactl().arg("bench").args(args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(flag) && err.contains("must be a positive number"), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
