@@ -3,15 +3,16 @@
 //! `u = i^2` over one period in `BINS` pieces, each within `[0, i_max^2]`, searched
 //! coordinate by coordinate from the default controller's own periodic current, scored on
 //! the wire's true displacement (no sensor noise) after two periods from the steady state
-//! the default controller left.
+//! the default controller left. With `refine` the result is split into twice as many pieces
+//! and searched again.
 //!
-//! `cargo run --release -p smactl --features examples --example periodic_floor -- MEDIUM D_MM [paper|physics] PCT`
+//! `cargo run --release -p smactl --features examples --example periodic_floor -- MEDIUM D_MM [paper|physics] PCT [refine]`
 //! (PCT: 25, 50 or 80, the cell's percentage of the rig's bandwidth).
 //!
 //! The search knows the rig exactly and has the whole period in hand, which no controller
-//! has, so what it reaches is an upper bound of what any controller could: when it stays
-//! above the check's target, the target is beyond this rig and its current limit, not beyond
-//! this controller. It is not a proof of optimality (a coordinate search can stall).
+//! has: where even it stays above the check's target, the target asks for about the best
+//! this rig and its current limit allow. It is not a proof: a coordinate search can stall,
+//! so what it reaches bounds the best periodic current's error from above, not from below.
 
 #[path = "common/coordinate_search.rs"]
 mod coordinate_search;
@@ -29,13 +30,14 @@ const DT: f64 = 1e-3;
 /// period from `warm`, and the rig at the end of it.
 fn score(warm: &Rig, u: &[f64], f: f64, mid: f64, amp: f64, volts_per_amp: f64) -> (f64, Rig) {
     let mut r = warm.clone();
+    let bins = u.len();
     let period = 1.0 / f;
     let n = (3.0 * period / DT).round() as usize;
     let n_scored = (period / DT).round() as usize;
     let mut e2 = 0.0;
     for k in 0..n {
         let t = r.time();
-        let bin = (((t * f).fract() * BINS as f64) as usize).min(BINS - 1);
+        let bin = (((t * f).fract() * bins as f64) as usize).min(bins - 1);
         r.set_program_volts(0, u[bin].sqrt() * volts_per_amp);
         r.advance(DT);
         if k >= n - n_scored {
@@ -48,7 +50,7 @@ fn score(warm: &Rig, u: &[f64], f: f64, mid: f64, amp: f64, volts_per_amp: f64) 
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let usage = "usage: periodic_floor MEDIUM D_MM [paper|physics] PCT";
+    let usage = "usage: periodic_floor MEDIUM D_MM [paper|physics] PCT [refine]";
     let medium = Medium::from_name(args.first().ok_or_else(|| anyhow::anyhow!(usage))?).ok_or_else(|| anyhow::anyhow!(usage))?;
     let d = args.get(1).ok_or_else(|| anyhow::anyhow!(usage))?.parse::<f64>()? * 1e-3;
     let variant = if args.get(2).map(String::as_str) == Some("physics") { Variant::Physics } else { Variant::Paper };
@@ -85,15 +87,22 @@ fn main() -> anyhow::Result<()> {
     let mut u: Vec<f64> = (0..BINS).map(|b| (sum[b] / cnt[b].max(1) as f64).clamp(0.0, u_max)).collect();
     let warm = lp.rig;
     let (start, _) = score(&warm, &u, f, mid, amp, vpa);
-    let best = coordinate_search(&mut u, u_max, 0.004, start, |u| score(&warm, u, f, mid, amp, vpa).0);
+    let mut best = coordinate_search(&mut u, u_max, 0.004, start, |u| score(&warm, u, f, mid, amp, vpa).0);
+    let coarse = best;
+    if args.get(4).map(String::as_str) == Some("refine") {
+        // each piece split in two, the same current, searched again at the finer grid
+        u = u.iter().flat_map(|&v| [v, v]).collect();
+        best = coordinate_search(&mut u, u_max, 0.004, best, |u| score(&warm, u, f, mid, amp, vpa).0);
+    }
     let at_limits = u.iter().filter(|&&v| v <= 0.0 || v >= u_max).count();
     println!(
         "{} {:?} {:.3} mm {name} at {f:.4} Hz: paper's law {paper:.2} %, default {default:.2} %, target {:.2} %; \
-         default's current open-loop {start:.2} %, searched {best:.2} % ({at_limits} of {BINS} pieces at 0 or i_max {:.2} A)",
+         default's current open-loop {start:.2} %, searched {coarse:.2} % ({BINS} pieces), {best:.2} % ({at_limits} of {} pieces at 0 or i_max {:.2} A)",
         medium.name(),
         variant,
         d * 1e3,
         (0.5 * paper).max(1.0),
+        u.len(),
         cfg.controller.i_max
     );
     Ok(())
