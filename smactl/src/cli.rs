@@ -347,8 +347,8 @@ pub(crate) enum Cmd {
         /// The MCAP file to write.
         #[arg(long)]
         out: PathBuf,
-        /// Stop once every rig has this long recorded, from its own first sample (s);
-        /// without it, at Ctrl-C or SIGTERM.
+        /// Keep for each rig the samples it stamped within this long of its own first sample
+        /// (s), and stop once every rig has delivered them; without it, at Ctrl-C or SIGTERM.
         #[arg(long)]
         duration: Option<f64>,
         /// Write the report as JSON.

@@ -78,15 +78,28 @@ fn ask_rigs(session: &zenoh::Session, rig: &str, timeout: Duration, rigs: &mut B
 /// bridge answered and then died must not hold the recording open).
 const FIRST_SAMPLE_GRACE_S: f64 = 2.0;
 
-/// When a recording of a given length is done. The length counts for each rig from its own
-/// first sample: the subscription reaches the rigs' bridges over TCP one after another,
-/// and on a loaded machine the later ones took half a second, which a clock started at the
-/// subscription took off their recording.
+/// How long past its length (wall time from its first sample) a recording waits for a rig's
+/// late deliveries before it ends without them (a rig whose bridge died mid-recording).
+const LATE_GRACE_S: f64 = 2.0;
+
+/// How long a recording still takes a rig's samples after its first one stamped past the
+/// length: its topics travel as separate keys, and one topic's last sample inside the
+/// length may arrive just after another's first outside it.
+const DRAIN_S: f64 = 0.2;
+
+/// Which samples a recording of a given length keeps, and when it is done. The length counts
+/// for each rig in the rig's own sample time from its first sample: the samples it stamped
+/// within the length are kept however late they arrive, and the rig is done once it has
+/// delivered one stamped past the length (and [`DRAIN_S`] has passed). Counted in wall time, a loaded machine's late
+/// deliveries were cut off at the end (a two-rig CI run kept 449 of a 100 Hz rig's 500
+/// states in 5 s), and a clock started at the subscription took off the first half second of
+/// a bridge whose link came up later.
 #[derive(Debug)]
 struct Clock {
     subscribed: Instant,
-    /// The rigs that answered before the subscription, with their first sample's time.
-    first: BTreeMap<String, Option<Instant>>,
+    /// The rigs that answered before the subscription: when their first sample arrived,
+    /// its sample time (ns), and when the first stamped past the length arrived.
+    first: BTreeMap<String, Option<(Instant, u64, Option<Instant>)>>,
 }
 
 impl Clock {
@@ -94,19 +107,30 @@ impl Clock {
         Clock { subscribed, first: rigs.into_iter().map(|r| (r, None)).collect() }
     }
 
-    /// A sample of `rig` arrived at `now`.
-    fn saw(&mut self, rig: &str, now: Instant) {
-        if let Some(t @ None) = self.first.get_mut(rig) {
-            *t = Some(now);
+    /// A sample of `rig` stamped `log_time_ns` arrived at `now`: whether it lies within
+    /// the length `d` (None: no length) of the rig's first sample and is kept. A rig that
+    /// came up after the start is kept whole and does not hold the recording open.
+    fn keep(&mut self, rig: &str, log_time_ns: u64, now: Instant, d: Option<f64>) -> bool {
+        let Some(d) = d else { return true };
+        let Some(slot) = self.first.get_mut(rig) else { return true };
+        let (_, t0, past) = slot.get_or_insert((now, log_time_ns, None));
+        // samples of other topics may arrive a little out of order: earlier ones are kept
+        let inside = (log_time_ns.saturating_sub(*t0) as f64) < d * 1e9;
+        if !inside && past.is_none() {
+            *past = Some(now);
         }
+        inside
     }
 
-    /// Whether every rig has `d` seconds recorded at `now` (a rig that never sent: `d`, and
-    /// at least the grace, from the subscription).
+    /// Whether every rig's length `d` is recorded at `now`: it delivered a sample stamped
+    /// past it at least [`DRAIN_S`] ago, or (its deliveries stopped) `d` and the grace have passed since its first
+    /// sample; a rig that never sent, `d` and at least the first sample's grace from the
+    /// subscription.
     fn done(&self, d: f64, now: Instant) -> bool {
         let since = |t: Instant| now.saturating_duration_since(t).as_secs_f64();
         self.first.values().all(|t| match t {
-            Some(t) => since(*t) >= d,
+            Some((_, _, Some(past))) => since(*past) >= DRAIN_S,
+            Some((arrived, _, None)) => since(*arrived) >= d + LATE_GRACE_S,
             None => since(self.subscribed) >= d.max(FIRST_SAMPLE_GRACE_S),
         })
     }
@@ -120,6 +144,9 @@ pub fn record(endpoints: &[String], rig: &str, out: &Path, duration: Option<f64>
     }
     if endpoints.is_empty() {
         anyhow::bail!("--zenoh: give the endpoint of a rig's bridge (tcp/HOST:7447)");
+    }
+    if let Some(d) = duration.filter(|d| !(d.is_finite() && *d > 0.0)) {
+        anyhow::bail!("--duration {d}: must be a positive number of seconds");
     }
     let cfg = zenoh::Config::from_json5(&sma_live::session_json5(&[], endpoints, false))
         .map_err(|e| anyhow::anyhow!("--zenoh {}: {e}", endpoints.join(", ")))?;
@@ -212,11 +239,13 @@ fn write_loop(
             continue;
         };
         let Some((name, topic)) = sma_live::parse_key(&g.key) else { continue };
-        clock.saw(name, Instant::now());
         let Some((seq, log_time)) = g.header.as_deref().and_then(sma_live::parse_header) else {
             unreadable += 1;
             continue;
         };
+        if !clock.keep(name, log_time, Instant::now(), duration) {
+            continue;
+        }
         let file_topic = if prefixed { format!("/{name}{topic}") } else { topic.clone() };
         let id = match channels.get(&file_topic) {
             Some(id) => *id,
@@ -258,24 +287,56 @@ mod tests {
         (Clock::new(t0, ["a".to_string(), other.to_string()]), move |x: f64| t0 + Duration::from_secs_f64(x))
     }
 
+    /// `ms` milliseconds as a sample time (ns).
+    fn ms(ms: u64) -> u64 {
+        ms * 1_000_000
+    }
+
     #[test]
-    fn the_length_counts_for_each_rig_from_its_first_sample() {
+    fn the_length_counts_for_each_rig_in_its_own_sample_time_from_its_first_sample() {
         let (mut c, s) = clock("b");
-        c.saw("a", s(0.1));
-        c.saw("a", s(0.2)); // only the first counts
-        c.saw("b", s(0.6));
-        c.saw("late", s(0.7)); // a rig that came up after the start does not hold it open
-        assert!(!c.done(5.0, s(5.2)), "b has 4.6 s");
-        assert!(c.done(5.0, s(5.6)));
+        let d = Some(5.0);
+        assert!(c.keep("a", ms(1000), s(0.1), d));
+        assert!(c.keep("b", ms(70_000), s(0.6), d)); // another clock, another start
+        assert!(c.keep("late", ms(3), s(0.7), d)); // came up after the start: kept, not waited for
+        assert!(!c.done(5.0, s(5.2)), "no rig has sent a sample past its length");
+        // a's sample stamped 4.99 s after its first arrives 1 s late: kept
+        assert!(c.keep("a", ms(5990), s(6.1), d));
+        assert!(!c.keep("a", ms(6000), s(6.2), d), "5 s after a's first: past the length");
+        assert!(!c.done(5.0, s(6.2)), "b is still inside its length");
+        assert!(c.keep("a", ms(900), s(6.3), d), "an earlier sample of another topic is kept");
+        assert!(!c.keep("b", ms(75_000), s(6.4), d));
+        assert!(!c.done(5.0, s(6.5)), "b's other topics may still bring samples inside");
+        assert!(c.keep("b", ms(74_990), s(6.5), d));
+        assert!(c.done(5.0, s(6.4 + DRAIN_S)));
+        // without a length everything is kept
+        assert!(c.keep("a", ms(99_000), s(7.0), None));
+    }
+
+    #[test]
+    fn a_rig_whose_deliveries_stop_holds_the_recording_for_the_grace_past_its_length() {
+        let (mut c, s) = clock("b");
+        let d = Some(5.0);
+        c.keep("a", ms(0), s(0.0), d);
+        c.keep("b", ms(0), s(0.0), d);
+        c.keep("a", ms(5000), s(5.0), d);
+        // b's bridge died at 3 s: b is waited for, a's drain is long over
+        assert!(!c.done(5.0, s(5.0 + LATE_GRACE_S - 0.1)));
+        assert!(c.done(5.0, s(5.0 + LATE_GRACE_S)));
     }
 
     #[test]
     fn a_rig_that_never_sends_holds_the_recording_for_the_grace_only() {
         let (mut c, s) = clock("silent");
-        c.saw("a", s(0.0));
+        c.keep("a", ms(0), s(0.0), Some(1.0));
+        c.keep("a", ms(1000), s(1.0), Some(1.0));
         assert!(!c.done(1.0, s(1.5)), "within the grace");
+        assert!(!c.done(1.0, s(FIRST_SAMPLE_GRACE_S - 0.1)));
         assert!(c.done(1.0, s(FIRST_SAMPLE_GRACE_S)));
         // a long recording waits its length, not more
-        assert!(!c.done(5.0, s(4.9)) && c.done(5.0, s(5.0)));
+        let (mut c, s) = clock("silent");
+        c.keep("a", ms(0), s(0.0), Some(5.0));
+        c.keep("a", ms(5000), s(5.0), Some(5.0));
+        assert!(!c.done(5.0, s(4.9)) && c.done(5.0, s(5.0 + DRAIN_S)));
     }
 }

@@ -96,3 +96,14 @@ fn a_bad_bench_rate_or_duration_fails_naming_the_flag_before_anything_starts() {
         assert!(!err.contains("panicked"), "{err}");
     }
 }
+
+#[test]
+fn a_bad_record_duration_fails_naming_it_before_any_connection() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_file = dir.path().join("x.mcap");
+    let out = smactl().args(["record", "--zenoh", "tcp/127.0.0.1:1", "--duration", "nan", "--out"]).arg(&out_file).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("--duration NaN: must be a positive number of seconds"), "{err}");
+    assert!(!out_file.exists(), "no file for a refused recording");
+}
