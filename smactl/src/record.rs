@@ -90,28 +90,30 @@ const DRAIN_S: f64 = 0.2;
 /// Which samples a recording of a given length keeps, and when it is done. The length counts
 /// for each rig in the rig's own sample time from its first sample: the samples it stamped
 /// within the length are kept however late they arrive, and the rig is done once it has
-/// delivered one stamped past the length (and [`DRAIN_S`] has passed). Counted in wall time, a loaded machine's late
-/// deliveries were cut off at the end (a two-rig CI run kept 449 of a 100 Hz rig's 500
-/// states in 5 s), and a clock started at the subscription took off the first half second of
-/// a bridge whose link came up later.
+/// delivered one stamped past the length (and [`DRAIN_S`] has passed). Counted in wall
+/// time, a loaded machine's late deliveries were cut off at the end (a two-rig CI run kept
+/// 449 of a 100 Hz rig's 500 states in 5 s), and a clock started at the subscription took
+/// off the first half second of a bridge whose link came up later.
 #[derive(Debug)]
 struct Clock {
     subscribed: Instant,
+    /// The length (s); None: until a signal.
+    length: Option<f64>,
     /// The rigs that answered before the subscription: when their first sample arrived,
     /// its sample time (ns), and when the first stamped past the length arrived.
     first: BTreeMap<String, Option<(Instant, u64, Option<Instant>)>>,
 }
 
 impl Clock {
-    fn new(subscribed: Instant, rigs: impl IntoIterator<Item = String>) -> Clock {
-        Clock { subscribed, first: rigs.into_iter().map(|r| (r, None)).collect() }
+    fn new(subscribed: Instant, length: Option<f64>, rigs: impl IntoIterator<Item = String>) -> Clock {
+        Clock { subscribed, length, first: rigs.into_iter().map(|r| (r, None)).collect() }
     }
 
     /// A sample of `rig` stamped `log_time_ns` arrived at `now`: whether it lies within
-    /// the length `d` (None: no length) of the rig's first sample and is kept. A rig that
-    /// came up after the start is kept whole and does not hold the recording open.
-    fn keep(&mut self, rig: &str, log_time_ns: u64, now: Instant, d: Option<f64>) -> bool {
-        let Some(d) = d else { return true };
+    /// the length of the rig's first sample and is kept (every sample without a length). A
+    /// rig that came up after the start is kept whole and does not hold the recording open.
+    fn keep(&mut self, rig: &str, log_time_ns: u64, now: Instant) -> bool {
+        let Some(d) = self.length else { return true };
         let Some(slot) = self.first.get_mut(rig) else { return true };
         let (_, t0, past) = slot.get_or_insert((now, log_time_ns, None));
         // samples of other topics may arrive a little out of order: earlier ones are kept
@@ -122,11 +124,12 @@ impl Clock {
         inside
     }
 
-    /// Whether every rig's length `d` is recorded at `now`: it delivered a sample stamped
-    /// past it at least [`DRAIN_S`] ago, or (its deliveries stopped) `d` and the grace have passed since its first
-    /// sample; a rig that never sent, `d` and at least the first sample's grace from the
-    /// subscription.
-    fn done(&self, d: f64, now: Instant) -> bool {
+    /// Whether every rig's length is recorded at `now` (never without a length): it
+    /// delivered a sample stamped past it at least [`DRAIN_S`] ago, or (its deliveries
+    /// stopped) the length and the grace have passed since its first sample; a rig that
+    /// never sent, the length and at least the first sample's grace from the subscription.
+    fn done(&self, now: Instant) -> bool {
+        let Some(d) = self.length else { return false };
         let since = |t: Instant| now.saturating_duration_since(t).as_secs_f64();
         self.first.values().all(|t| match t {
             Some((_, _, Some(past))) => since(*past) >= DRAIN_S,
@@ -198,8 +201,8 @@ pub fn record(endpoints: &[String], rig: &str, out: &Path, duration: Option<f64>
     meta.insert("recorded_from".to_string(), format!("zenoh {}", endpoints.join(", ")));
     let mut rec = Recorder::create(out, meta).map_err(|e| anyhow::anyhow!("{e}"))?;
     let started = Instant::now();
-    let mut clock = Clock::new(started, rigs.iter().filter(|(_, r)| !r.schemas.is_empty()).map(|(n, _)| n.clone()));
-    let r = write_loop(&rx, &session, rig, prefixed, &mut rigs, &mut rec, &mut clock, duration);
+    let mut clock = Clock::new(started, duration, rigs.iter().filter(|(_, r)| !r.schemas.is_empty()).map(|(n, _)| n.clone()));
+    let r = write_loop(&rx, &session, rig, prefixed, &mut rigs, &mut rec, &mut clock);
     drop(sub);
     let _ = session.close().wait();
     let (messages, unreadable) = r?;
@@ -223,7 +226,6 @@ fn write_loop(
     rigs: &mut BTreeMap<String, Rig>,
     rec: &mut Recorder,
     clock: &mut Clock,
-    duration: Option<f64>,
 ) -> anyhow::Result<(BTreeMap<String, u64>, u64)> {
     let mut channels: HashMap<String, u16> = HashMap::new();
     let mut counts: BTreeMap<String, u64> = BTreeMap::new();
@@ -231,7 +233,7 @@ fn write_loop(
     let mut unreadable = 0u64;
     let mut last_ask = Instant::now();
     loop {
-        if sma_os::stop_requested() || duration.is_some_and(|d| clock.done(d, Instant::now())) {
+        if sma_os::stop_requested() || clock.done(Instant::now()) {
             break;
         }
         let Ok(g) = rx.recv_timeout(Duration::from_millis(100)) else {
@@ -243,7 +245,7 @@ fn write_loop(
             unreadable += 1;
             continue;
         };
-        if !clock.keep(name, log_time, Instant::now(), duration) {
+        if !clock.keep(name, log_time, Instant::now()) {
             continue;
         }
         let file_topic = if prefixed { format!("/{name}{topic}") } else { topic.clone() };
@@ -281,10 +283,11 @@ fn write_loop(
 mod tests {
     use super::*;
 
-    /// A clock subscribed now to rigs `a` and `other`, and the instant `x` s after that.
-    fn clock(other: &str) -> (Clock, impl Fn(f64) -> Instant) {
+    /// A clock of length `d` subscribed now to rigs `a` and `other`, and the instant `x` s
+    /// after that.
+    fn clock(d: Option<f64>, other: &str) -> (Clock, impl Fn(f64) -> Instant) {
         let t0 = Instant::now();
-        (Clock::new(t0, ["a".to_string(), other.to_string()]), move |x: f64| t0 + Duration::from_secs_f64(x))
+        (Clock::new(t0, d, ["a".to_string(), other.to_string()]), move |x: f64| t0 + Duration::from_secs_f64(x))
     }
 
     /// `ms` milliseconds as a sample time (ns).
@@ -294,49 +297,49 @@ mod tests {
 
     #[test]
     fn the_length_counts_for_each_rig_in_its_own_sample_time_from_its_first_sample() {
-        let (mut c, s) = clock("b");
-        let d = Some(5.0);
-        assert!(c.keep("a", ms(1000), s(0.1), d));
-        assert!(c.keep("b", ms(70_000), s(0.6), d)); // another clock, another start
-        assert!(c.keep("late", ms(3), s(0.7), d)); // came up after the start: kept, not waited for
-        assert!(!c.done(5.0, s(5.2)), "no rig has sent a sample past its length");
+        let (mut c, s) = clock(Some(5.0), "b");
+        assert!(c.keep("a", ms(1000), s(0.1)));
+        assert!(c.keep("b", ms(70_000), s(0.6))); // another clock, another start
+        assert!(c.keep("late", ms(3), s(0.7))); // came up after the start: kept, not waited for
+        assert!(!c.done(s(5.2)), "no rig has sent a sample past its length");
         // a's sample stamped 4.99 s after its first arrives 1 s late: kept
-        assert!(c.keep("a", ms(5990), s(6.1), d));
-        assert!(!c.keep("a", ms(6000), s(6.2), d), "5 s after a's first: past the length");
-        assert!(!c.done(5.0, s(6.2)), "b is still inside its length");
-        assert!(c.keep("a", ms(900), s(6.3), d), "an earlier sample of another topic is kept");
-        assert!(!c.keep("b", ms(75_000), s(6.4), d));
-        assert!(!c.done(5.0, s(6.5)), "b's other topics may still bring samples inside");
-        assert!(c.keep("b", ms(74_990), s(6.5), d));
-        assert!(c.done(5.0, s(6.4 + DRAIN_S)));
-        // without a length everything is kept
-        assert!(c.keep("a", ms(99_000), s(7.0), None));
+        assert!(c.keep("a", ms(5990), s(6.1)));
+        assert!(!c.keep("a", ms(6000), s(6.2)), "5 s after a's first: past the length");
+        assert!(!c.done(s(6.2)), "b is still inside its length");
+        assert!(c.keep("a", ms(900), s(6.3)), "an earlier sample of another topic is kept");
+        assert!(!c.keep("b", ms(75_000), s(6.4)));
+        assert!(!c.done(s(6.5)), "b's other topics may still bring samples inside");
+        assert!(c.keep("b", ms(74_990), s(6.5)));
+        assert!(c.done(s(6.4 + DRAIN_S)));
+        // without a length everything is kept, and the recording is never done by itself
+        let (mut c, s) = clock(None, "b");
+        assert!(c.keep("a", ms(1000), s(0.1)) && c.keep("a", ms(99_000), s(7.0)));
+        assert!(!c.done(s(100.0)));
     }
 
     #[test]
     fn a_rig_whose_deliveries_stop_holds_the_recording_for_the_grace_past_its_length() {
-        let (mut c, s) = clock("b");
-        let d = Some(5.0);
-        c.keep("a", ms(0), s(0.0), d);
-        c.keep("b", ms(0), s(0.0), d);
-        c.keep("a", ms(5000), s(5.0), d);
+        let (mut c, s) = clock(Some(5.0), "b");
+        c.keep("a", ms(0), s(0.0));
+        c.keep("b", ms(0), s(0.0));
+        c.keep("a", ms(5000), s(5.0));
         // b's bridge died at 3 s: b is waited for, a's drain is long over
-        assert!(!c.done(5.0, s(5.0 + LATE_GRACE_S - 0.1)));
-        assert!(c.done(5.0, s(5.0 + LATE_GRACE_S)));
+        assert!(!c.done(s(5.0 + LATE_GRACE_S - 0.1)));
+        assert!(c.done(s(5.0 + LATE_GRACE_S)));
     }
 
     #[test]
     fn a_rig_that_never_sends_holds_the_recording_for_the_grace_only() {
-        let (mut c, s) = clock("silent");
-        c.keep("a", ms(0), s(0.0), Some(1.0));
-        c.keep("a", ms(1000), s(1.0), Some(1.0));
-        assert!(!c.done(1.0, s(1.5)), "within the grace");
-        assert!(!c.done(1.0, s(FIRST_SAMPLE_GRACE_S - 0.1)));
-        assert!(c.done(1.0, s(FIRST_SAMPLE_GRACE_S)));
+        let (mut c, s) = clock(Some(1.0), "silent");
+        c.keep("a", ms(0), s(0.0));
+        c.keep("a", ms(1000), s(1.0));
+        assert!(!c.done(s(1.5)), "within the grace");
+        assert!(!c.done(s(FIRST_SAMPLE_GRACE_S - 0.1)));
+        assert!(c.done(s(FIRST_SAMPLE_GRACE_S)));
         // a long recording waits its length, not more
-        let (mut c, s) = clock("silent");
-        c.keep("a", ms(0), s(0.0), Some(5.0));
-        c.keep("a", ms(5000), s(5.0), Some(5.0));
-        assert!(!c.done(5.0, s(4.9)) && c.done(5.0, s(5.0 + DRAIN_S)));
+        let (mut c, s) = clock(Some(5.0), "silent");
+        c.keep("a", ms(0), s(0.0));
+        c.keep("a", ms(5000), s(5.0));
+        assert!(!c.done(s(4.9)) && c.done(s(5.0 + DRAIN_S)));
     }
 }
