@@ -5,9 +5,6 @@
 //! is built, so the same code runs in-process ([`controller::ChannelController`] driven by
 //! `smactl sim`), in the multi-process pipeline (ctrl-proc) and in replay, with identical
 //! results for identical inputs.
-// `!(x > lo)` and its kin are how this crate rejects NaN together with an out-of-range
-// value; the `partial_cmp` form clippy proposes would hide that NaN is the point.
-#![allow(clippy::neg_cmp_op_on_partial_ord)]
 #![warn(missing_docs)]
 
 pub mod batch;

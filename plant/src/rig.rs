@@ -110,6 +110,24 @@ pub enum Variant {
     Physics,
 }
 
+impl Variant {
+    /// Both variants.
+    pub const ALL: [Variant; 2] = [Variant::Paper, Variant::Physics];
+
+    /// Config name (the serde name).
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::Paper => "paper",
+            Variant::Physics => "physics",
+        }
+    }
+
+    /// Parse a config name.
+    pub fn from_name(s: &str) -> Option<Variant> {
+        Variant::ALL.into_iter().find(|v| v.name() == s)
+    }
+}
+
 /// Which rig (docs/plant.md section 0): the one fitted to measured wires, or the one before
 /// that work, kept so a controller is tested on both.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -123,6 +141,24 @@ pub enum RigModel {
     /// every reversal), no memory, and a load-independent first-order supply: the rig before
     /// the fidelity work, kept so a controller is tested on both.
     WideBand,
+}
+
+impl RigModel {
+    /// Both rig models.
+    pub const ALL: [RigModel; 2] = [RigModel::Measured, RigModel::WideBand];
+
+    /// Config name (the serde name).
+    pub fn name(self) -> &'static str {
+        match self {
+            RigModel::Measured => "measured",
+            RigModel::WideBand => "wide-band",
+        }
+    }
+
+    /// Parse a config name.
+    pub fn from_name(s: &str) -> Option<RigModel> {
+        RigModel::ALL.into_iter().find(|m| m.name() == s)
+    }
 }
 
 /// The measured rig's local hysteresis (docs/plant.md section 2): the measured Flexinol
@@ -668,6 +704,27 @@ mod tests {
 
     fn rig(medium: Medium, variant: Variant) -> Rig {
         Rig::new(&RigParams { medium, variant, ..RigParams::default() }, 1).unwrap()
+    }
+
+    #[test]
+    fn the_command_line_names_are_the_config_names() {
+        // `--variant physics` and `variant = "physics"` must mean the same rig
+        fn serde_name<T: serde::de::DeserializeOwned>(name: &str) -> Option<T> {
+            T::deserialize(serde::de::value::StrDeserializer::<serde::de::value::Error>::new(name)).ok()
+        }
+        for v in Variant::ALL {
+            assert_eq!(Variant::from_name(v.name()), Some(v));
+            assert_eq!(serde_name::<Variant>(v.name()), Some(v));
+        }
+        for m in RigModel::ALL {
+            assert_eq!(RigModel::from_name(m.name()), Some(m));
+            assert_eq!(serde_name::<RigModel>(m.name()), Some(m));
+        }
+        for m in Medium::ALL {
+            assert_eq!(serde_name::<Medium>(m.name()), Some(m));
+        }
+        assert_eq!(Variant::from_name("Physics"), None);
+        assert_eq!(RigModel::from_name("wideband"), None);
     }
 
     #[test]

@@ -2,9 +2,6 @@
 //! limits, and (in [`core`]) the watchdogs, latch and reset as one pure state machine that
 //! supply-proc and the benchmark's supply stage drive alike. Nothing here does I/O or reads
 //! a clock: time comes in as arguments, so every path is unit-tested.
-// `!(x > lo)` and its kin are how this crate rejects NaN together with an out-of-range
-// value; the `partial_cmp` form clippy proposes would hide that NaN is the point.
-#![allow(clippy::neg_cmp_op_on_partial_ord)]
 #![warn(missing_docs)]
 
 pub mod config;

@@ -2,8 +2,6 @@
 //! stroke or NaN), silences with frames arriving and stalls of the loop itself, and reset
 //! requests, driven the way supply-proc drives it. Whenever a trip condition holds, every
 //! output is 0 A within the documented bound; a reset clears only faults whose cause is gone.
-// `!(x <= max)` is the guards' own NaN-catching form, kept so the model reads like them.
-#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 use proptest::prelude::*;
 use sma_safety::{SafetyConfig, SafetyCore, Timing};

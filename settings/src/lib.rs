@@ -4,9 +4,6 @@
 //! controller, reference and pipeline sections, and validated as a whole: every error names
 //! the file and the key. The built-in scenarios (the paper's experiments and fish-wave) are
 //! configurations too.
-// `!(x > lo)` and its kin are how this crate rejects NaN together with an out-of-range
-// value; the `partial_cmp` form clippy proposes would hide that NaN is the point.
-#![allow(clippy::neg_cmp_op_on_partial_ord)]
 #![warn(missing_docs)]
 
 pub mod config;

@@ -38,9 +38,9 @@ fn main() -> anyhow::Result<()> {
     let medium = sma_plant::Medium::from_name(args.first().map(String::as_str).unwrap_or("still-air")).expect("a medium");
     let d = args.get(1).map(|s| s.parse::<f64>()).transpose()?.unwrap_or(0.508) * 1e-3;
     // VARIANT=physics: the rig whose h comes from the correlations
-    let variant = match std::env::var("VARIANT").as_deref() {
-        Ok("physics") => sma_plant::Variant::Physics,
-        _ => sma_plant::Variant::Paper,
+    let variant = match std::env::var("VARIANT") {
+        Ok(v) => sma_plant::Variant::from_name(&v).ok_or_else(|| anyhow::anyhow!("VARIANT={v}: paper or physics"))?,
+        Err(_) => sma_plant::Variant::Paper,
     };
     let (mut cfg, setup) = matrix::set_up(medium, variant, d)?;
     // ALPHA_X=F scales the calibrated alpha and beta together (the same static gain, a

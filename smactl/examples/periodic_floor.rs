@@ -50,10 +50,10 @@ fn score(warm: &Rig, u: &[f64], f: f64, mid: f64, amp: f64, volts_per_amp: f64) 
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let usage = "usage: periodic_floor MEDIUM D_MM [paper|physics] PCT [refine]";
+    let usage = "usage: periodic_floor MEDIUM D_MM paper|physics PCT [refine]";
     let medium = Medium::from_name(args.first().ok_or_else(|| anyhow::anyhow!(usage))?).ok_or_else(|| anyhow::anyhow!(usage))?;
     let d = args.get(1).ok_or_else(|| anyhow::anyhow!(usage))?.parse::<f64>()? * 1e-3;
-    let variant = if args.get(2).map(String::as_str) == Some("physics") { Variant::Physics } else { Variant::Paper };
+    let variant = Variant::from_name(args.get(2).ok_or_else(|| anyhow::anyhow!(usage))?).ok_or_else(|| anyhow::anyhow!(usage))?;
     let pct: String = args.get(3).cloned().unwrap_or_else(|| "80".into());
     let (cfg, setup) = matrix::set_up(medium, variant, d)?;
     let (name, f, r, dur, from) = matrix::references(setup.bandwidth_hz, setup.alpha)

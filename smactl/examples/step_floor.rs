@@ -193,10 +193,8 @@ fn main() -> anyhow::Result<()> {
         Some(d) => vec![d.parse::<f64>()? * 1e-3],
     };
     let variants = match pos.get(2).map(|s| s.as_str()) {
-        None | Some("all") => vec![Variant::Paper, Variant::Physics],
-        Some("paper") => vec![Variant::Paper],
-        Some("physics") => vec![Variant::Physics],
-        Some(v) => anyhow::bail!("unknown variant `{v}` (paper, physics, all)"),
+        None | Some("all") => Variant::ALL.to_vec(),
+        Some(v) => vec![Variant::from_name(v).ok_or_else(|| anyhow::anyhow!("unknown variant `{v}` (paper, physics, all)"))?],
     };
     println!("medium        variant  d_mm  floor_%  leads_s                         paper_%  default_%  target_%");
     for &m in &media {

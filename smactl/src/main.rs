@@ -210,21 +210,24 @@ fn run() -> anyhow::Result<()> {
             let medium = sma_plant::Medium::from_name(&medium).ok_or_else(|| {
                 anyhow::anyhow!("--medium {medium}: not a medium (still-air, vortex-air, water-0.167, water-0.347, water-0.415)")
             })?;
-            let variant = match variant.as_str() {
-                "paper" => sma_plant::Variant::Paper,
-                "physics" => sma_plant::Variant::Physics,
-                v => anyhow::bail!("--variant {v}: not a variant (paper, physics)"),
-            };
-            let model = match model.as_str() {
-                "wide-band" => sma_plant::RigModel::WideBand,
-                "measured" => sma_plant::RigModel::Measured,
-                m => anyhow::bail!("--model {m}: not a rig model (wide-band, measured)"),
-            };
-            if freqs.is_empty() || freqs.iter().any(|f| !(f.is_finite() && *f > 0.0)) {
-                anyhow::bail!("--freqs: every frequency must be a positive number");
+            let variant = sma_plant::Variant::from_name(&variant)
+                .ok_or_else(|| anyhow::anyhow!("--variant {variant}: not a variant (paper, physics)"))?;
+            let model = sma_plant::RigModel::from_name(&model)
+                .ok_or_else(|| anyhow::anyhow!("--model {model}: not a rig model (measured, wide-band)"))?;
+            if freqs.is_empty() {
+                anyhow::bail!("--freqs: give at least one frequency");
             }
-            if !(amplitude_mm > 0.0 && offset_mm.is_finite() && duration > 10.0 && rate > 0.0) {
-                anyhow::bail!("--amplitude-mm must be positive, --duration above 10 s, --rate positive");
+            for f in &freqs {
+                smactl::positive("--freqs", *f, "Hz")?;
+            }
+            smactl::positive("--amplitude-mm", amplitude_mm, "mm")?;
+            smactl::positive("--rate", rate, "Hz")?;
+            if !offset_mm.is_finite() {
+                anyhow::bail!("--offset-mm {offset_mm}: must be a number of mm");
+            }
+            // the score is the last 10 s, after the learners have settled
+            if !(duration > 10.0) {
+                anyhow::bail!("--duration {duration}: must be more than the 10 s the sweep scores");
             }
             let a = smactl::sweep::SweepArgs {
                 medium,
@@ -263,9 +266,7 @@ fn run() -> anyhow::Result<()> {
                     anyhow::anyhow!("--medium {m}: not a medium of the rig (there are: {})", known.join(", "))
                 })?),
             };
-            if !(at.is_finite() && at > 0.0) {
-                anyhow::bail!("--at {at}: the injection time must be a positive number of seconds");
-            }
+            smactl::positive("--at", at, "seconds (the injection time)")?;
             let mut reports = Vec::new();
             for d in drills {
                 let dir = drill::workdir(d, workdir.as_deref());

@@ -148,8 +148,8 @@ pub fn record(endpoints: &[String], rig: &str, out: &Path, duration: Option<f64>
     if endpoints.is_empty() {
         anyhow::bail!("--zenoh: give the endpoint of a rig's bridge (tcp/HOST:7447)");
     }
-    if let Some(d) = duration.filter(|d| !(d.is_finite() && *d > 0.0)) {
-        anyhow::bail!("--duration {d}: must be a positive number of seconds");
+    if let Some(d) = duration {
+        crate::positive("--duration", d, "seconds")?;
     }
     let cfg = zenoh::Config::from_json5(&sma_live::session_json5(&[], endpoints, false))
         .map_err(|e| anyhow::anyhow!("--zenoh {}: {e}", endpoints.join(", ")))?;

@@ -98,6 +98,23 @@ fn a_bad_bench_rate_or_duration_fails_naming_the_flag_before_anything_starts() {
 }
 
 #[test]
+fn a_bad_sweep_flag_fails_naming_it_and_its_value() {
+    let cases: [(&[&str], &str); 5] = [
+        (&["--amplitude-mm", "0"], "--amplitude-mm 0: must be a positive number of mm"),
+        (&["--freqs", "2,-1"], "--freqs -1: must be a positive number of Hz"),
+        (&["--duration", "5"], "--duration 5: must be more than the 10 s the sweep scores"),
+        (&["--variant", "Physics"], "--variant Physics: not a variant"),
+        (&["--model", "wideband"], "--model wideband: not a rig model"),
+    ];
+    for (args, msg) in cases {
+        let out = smactl().arg("sweep").args(args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?}: {err}");
+        assert!(err.contains(msg), "{args:?}: {err}");
+    }
+}
+
+#[test]
 fn a_bad_record_duration_fails_naming_it_before_any_connection() {
     let dir = tempfile::tempdir().unwrap();
     let out_file = dir.path().join("x.mcap");

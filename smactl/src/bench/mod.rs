@@ -86,12 +86,8 @@ pub fn bench_config(a: &BenchArgs) -> anyhow::Result<Config> {
     if a.channels == 0 || a.channels > MAX_CHANNELS {
         anyhow::bail!("--channels {}: must be 1..{MAX_CHANNELS}", a.channels);
     }
-    if !(a.rate_hz.is_finite() && a.rate_hz > 0.0) {
-        anyhow::bail!("--rate {}: must be a positive number of Hz", a.rate_hz);
-    }
-    if !(a.duration_s.is_finite() && a.duration_s > 0.0) {
-        anyhow::bail!("--duration {}: must be a positive number of seconds", a.duration_s);
-    }
+    crate::positive("--rate", a.rate_hz, "Hz")?;
+    crate::positive("--duration", a.duration_s, "seconds")?;
     cfg.run.channels = a.channels;
     cfg.channel.retain(|c| c.index < a.channels);
     cfg.run.rate_hz = a.rate_hz;
