@@ -5,6 +5,7 @@
 
 pub mod proc;
 pub mod stage;
+pub mod startup;
 pub mod stats;
 
 pub use proc::{AllocWatch, CommonArgs, HealthPub, LoopStats, WARMUP_TICKS};
