@@ -396,9 +396,15 @@ impl Lane {
             return None;
         }
         let eps = (y - self.y_hat) / (1.0 + self.ff);
-        let harmonics_learn = self.p.comp.harmonic_rate > 0.0 && freqs[0] > 0.0;
-        let gamma_dt = if harmonics_learn { self.gamma_dt } else { self.own_gamma_dt };
+        let gamma_dt = if self.harmonics_learn(freqs) { self.gamma_dt } else { self.own_gamma_dt };
         Some((eps, gamma_dt * eps))
+    }
+
+    /// Whether the harmonic learner learns on a reference whose known frequencies are
+    /// `freqs`: it is on, and the reference has a first frequency (the rest may be 0).
+    #[inline]
+    fn harmonics_learn(&self, freqs: [f64; 2]) -> bool {
+        self.p.comp.harmonic_rate > 0.0 && freqs[0] > 0.0
     }
 
     /// Learn and evaluate the harmonic correction: returns its value at the harmonic lead
