@@ -38,6 +38,12 @@
 //!   saturated in the error's direction the sinusoid only turns its phase and keeps its
 //!   amplitude (the learner's anti-windup): more of that error cannot be delivered, but when
 //!   the correction acts still moves where the saturation begins and ends.
+//! - **the periodic table** (`periodic_rate`): where the heating spends most of a period
+//!   at its limits (a wire driven near the edge of its bandwidth, cooling at 0 A for half of
+//!   every period), one sinusoid can shift the correction but not shape when the heating
+//!   starts and stops. There a table of the target temperature's correction over one
+//!   period, learnt period after period (iterative learning control), takes over from the
+//!   sinusoid ([`PERIODIC_BINS`] and the constants beside it say when and how).
 //! - **the model's own adaptation gain** (`adapt_gamma`): the KP model learns at this rate
 //!   instead of the law's `gamma` where the harmonic learner does not run (a step sequence,
 //!   any reference without a known frequency). `smactl tune` sets it to one over the
@@ -86,6 +92,46 @@ pub const HARMONIC_RATE_PER_RAD: f64 = 0.3;
 /// error from 1.22 % to 0.84 %, in still air (alpha 0.06/s, Eq. 27) from 4.20 % to 0.36 %
 /// (`cargo run --release -p smactl --features examples --example matrix_ablation`; now 0.71 % and 0.21 %).
 pub const Y_KI_PER_ALPHA: f64 = 1.0;
+
+/// The product's periodic learning rate ([`Compensation::periodic_rate`]), 0.3 of the error
+/// a period. Measured on still air 0.381 mm, sine at 80 % of the bandwidth, the table on
+/// from the start in place of the sinusoid, unsmoothed and learning at t itself: 0.1 ->
+/// 6.35 %, 0.3 -> 5.40 %, 0.6 -> 11.7 % (the table overshoots); the sinusoid alone 7.63 %.
+pub const PERIODIC_RATE: f64 = 0.3;
+
+/// Bins of the periodic table over one period of the reference.
+pub const PERIODIC_BINS: usize = 64;
+
+/// The periodic table takes over from the harmonic sinusoid only where the supply's time
+/// constant and the harmonic lead together are below one bin of the period
+/// (`(tau_s + lead) f < 1 / PERIODIC_BINS`). The table's gain over the sinusoid is its fine
+/// structure in phase; a loop whose own lag spans more than a bin smears that structure,
+/// and the table then learns against the loop instead of through it. Measured on the
+/// matrix's rigs: still air, 0.0003-0.0095 of a period, where the table gained; vortex air
+/// and water, 0.021 and above, where it lost or went unstable (vortex air 0.254 mm sine at
+/// 80 % of the bandwidth 9.4 -> 27.8 %, water 0.167 m/s 0.381 mm 4.2 -> 87.7 %).
+pub const PERIODIC_LAG_BINS: f64 = 1.0;
+
+/// The sinusoid runs for this many periods of a new frequency; the table takes over at the
+/// end of them if the heating sat at a limit for at least [`PERIODIC_SATURATED`] of the
+/// last period's ticks. The first period is the warm-up, whose saturation says nothing.
+pub const PERIODIC_WATCH_PERIODS: f64 = 2.0;
+
+/// See [`PERIODIC_WATCH_PERIODS`]. Measured over the second period with the sinusoid on, on
+/// the still-air rigs: 0.02-0.48 at 25 and 50 % of the bandwidth, 0.70-0.87 at 80 %.
+pub const PERIODIC_SATURATED: f64 = 0.55;
+
+/// The error at time t is learnt into the bin this many periods ahead of t. Measured as
+/// for [`PERIODIC_RATE`], smoothed: at t itself 5.15 %, 0.05 ahead 4.84 %; unsmoothed, 0.03
+/// behind (a delay) 5.68 % against 5.40 % at t. Chosen by that measurement; no model of
+/// the saturated loop here predicts its sign.
+pub const PERIODIC_AHEAD_PERIODS: f64 = 0.05;
+
+/// Each period the table is smoothed this many times towards its neighbours' mean (one bin
+/// at a time, a low-pass over phase): without it the bins' independent noise grows each
+/// period. Measured as for [`PERIODIC_RATE`], learning 0.05 ahead: 0 -> 5.34 %, 1 -> 4.95 %,
+/// 3 -> 4.84 %.
+pub const PERIODIC_SMOOTH_PER_PERIOD: f64 = 3.0;
 
 /// The supply model used to invert the supply's lag.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -152,6 +198,12 @@ pub struct Compensation {
     /// fiftieth. Capped at `1/dt` (a step never past the error).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub adapt_gamma: Option<f64>,
+    /// The periodic table's learning rate: the fraction of the error (through the model's
+    /// mean slope) each bin learns per period; 0 is off, at most 1. Only on
+    /// single-frequency references, and only where [`PERIODIC_LAG_BINS`] and
+    /// [`PERIODIC_SATURATED`] let it take over from the harmonic sinusoid.
+    #[serde(default)]
+    pub periodic_rate: f64,
 }
 
 impl Default for Compensation {
@@ -175,6 +227,7 @@ impl Compensation {
             harmonic_max_m: 0.0,
             harmonic_lead_s: None,
             adapt_gamma: None,
+            periodic_rate: 0.0,
         }
     }
 
@@ -192,6 +245,7 @@ impl Compensation {
             harmonic_max_m: 0.01,
             harmonic_lead_s: None,
             adapt_gamma: None,
+            periodic_rate: PERIODIC_RATE,
         }
     }
 
@@ -307,6 +361,9 @@ impl Compensation {
         if !nonneg(self.harmonic_max_m) {
             return Err("comp.harmonic_max_m");
         }
+        if !(nonneg(self.periodic_rate) && self.periodic_rate <= 1.0) {
+            return Err("comp.periodic_rate");
+        }
         if let Some(s) = &self.supply {
             if !(s.tau_s.is_finite() && s.tau_s > 0.0) {
                 return Err("comp.supply.tau_s");
@@ -370,6 +427,16 @@ impl SupplyState {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_periodic_rate_outside_zero_to_one_is_named() {
+        for bad in [-0.1, 1.5, f64::NAN] {
+            let c = Compensation { periodic_rate: bad, ..Compensation::product() };
+            assert_eq!(c.validate(), Err("comp.periodic_rate"), "{bad}");
+        }
+        assert_eq!(Compensation { periodic_rate: 1.0, ..Compensation::product() }.validate(), Ok(()));
+        assert_eq!(Compensation::off().periodic_rate, 0.0, "the paper's mode has no table");
+    }
 
     #[test]
     fn the_adaptation_gain_replaces_the_laws_only_where_set_and_never_steps_past_the_error() {

@@ -204,6 +204,51 @@ pub(crate) struct Lane {
     gamma_dt: f64,
     /// The same with [`Compensation::adaptation_gain`]'s ([`Lane::gain`] picks).
     own_gamma_dt: f64,
+    /// The periodic table ([`Compensation::periodic_rate`]).
+    per: Periodic,
+}
+
+/// Where the periodic table stands for the reference's current frequency.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum PeriodicState {
+    /// The harmonic sinusoid runs; the heating's saturation is being counted.
+    Watching,
+    /// The table has taken over from the sinusoid.
+    Active,
+    /// The sinusoid keeps the frequency.
+    Off,
+}
+
+/// The periodic table: a correction of the target temperature (K) in
+/// [`crate::comp::PERIODIC_BINS`] bins over one period of the reference's frequency `f`,
+/// learnt from the error period after period (iterative learning control).
+#[derive(Debug, Clone)]
+struct Periodic {
+    f: f64,
+    /// Time the frequency began (s).
+    t0: f64,
+    state: PeriodicState,
+    /// Ticks, and ticks with the heating at a limit, in the watched period.
+    ticks: u32,
+    saturated: u32,
+    table: [f64; crate::comp::PERIODIC_BINS],
+}
+
+impl Periodic {
+    fn new() -> Periodic {
+        Periodic { f: 0.0, t0: 0.0, state: PeriodicState::Off, ticks: 0, saturated: 0, table: [0.0; crate::comp::PERIODIC_BINS] }
+    }
+
+    /// Bin of time `t` and the fraction of the way to the next (linear interpolation and
+    /// its transpose for learning).
+    #[inline]
+    fn bin(&self, t: f64) -> (usize, usize, f64) {
+        let n = crate::comp::PERIODIC_BINS;
+        let q = (t * self.f).rem_euclid(1.0) * n as f64;
+        let i = q.floor();
+        let b = (i as usize) % n;
+        (b, (b + 1) % n, q - i)
+    }
 }
 
 /// What the law asks of a KP model's current memory after the weights have stepped.
@@ -365,6 +410,7 @@ impl Lane {
             sat: 0.0,
             gamma_dt: p.dt * p.gamma,
             own_gamma_dt: p.dt * p.comp.adaptation_gain(p.gamma, p.dt),
+            per: Periodic::new(),
         }
     }
 
@@ -433,6 +479,10 @@ impl Lane {
             // the learned sinusoid must move slowly against its own period (the averaging
             // that makes the error's projection a gradient): at most a fixed fraction of
             // the frequency, whatever the configured rate
+            if k == 0 && self.per.state == PeriodicState::Active {
+                // the table carries this frequency (it was seeded with the sinusoid)
+                continue;
+            }
             let rate = c.harmonic_rate.min(crate::comp::HARMONIC_RATE_PER_RAD * wf);
             let g = 2.0 * rate * self.p.dt * e;
             hk.learn(g * c0, g * s0, e * self.sat > 0.0);
@@ -491,20 +541,99 @@ impl Lane {
         // displacement feedback around the inverse, as a temperature correction scaled by the
         // model's mean slope (input range over major-loop stroke)
         let mut t_r = t_ref;
-        if c.y_kp > 0.0 || c.y_ki > 0.0 {
+        let periodic = c.periodic_rate > 0.0 && x.freqs[0] > 0.0 && x.freqs[1] == 0.0;
+        if c.y_kp > 0.0 || c.y_ki > 0.0 || periodic {
             let e = if x.y.is_finite() { x.r - x.y } else { 0.0 };
-            let (y_kp, y_ki) = self.y_gains;
-            if e * self.sat <= 0.0 {
-                self.z = (self.z + y_ki * e * self.p.dt).clamp(-c.y_int_max, c.y_int_max);
-            }
             let stroke = stroke();
             let g = if stroke > 0.0 { (self.p.kp.s_max - self.p.kp.s_min) / stroke } else { 0.0 };
-            t_r = (t_ref + g * (y_kp * e + self.z)).clamp(self.p.kp.s_min, self.p.kp.s_max);
+            if c.y_kp > 0.0 || c.y_ki > 0.0 {
+                let (y_kp, y_ki) = self.y_gains;
+                if e * self.sat <= 0.0 {
+                    self.z = (self.z + y_ki * e * self.p.dt).clamp(-c.y_int_max, c.y_int_max);
+                }
+                t_r = (t_ref + g * (y_kp * e + self.z)).clamp(self.p.kp.s_min, self.p.kp.s_max);
+            }
+            if periodic {
+                t_r = (t_r + self.periodic(x, e, g)).clamp(self.p.kp.s_min, self.p.kp.s_max);
+            }
         }
         // feed-forward of the reference's motion through the inverse, both ends on this
         // tick's memory (between ticks the memory moves, and the inverse of one r with it)
         let dtr = if c.feedforward { (t_ref_next - t_ref) / self.ff_h * self.ff_scale } else { 0.0 };
         (t_r, dtr)
+    }
+
+    /// The periodic table's correction of the target temperature at this tick (K; 0 unless
+    /// the table has taken over), after watching or learning: `e` is the displacement error
+    /// and `g` the model's mean slope (K per m).
+    #[inline]
+    fn periodic(&mut self, x: &TickInput, e: f64, g: f64) -> f64 {
+        use crate::comp::{
+            PERIODIC_AHEAD_PERIODS, PERIODIC_BINS, PERIODIC_LAG_BINS, PERIODIC_SATURATED, PERIODIC_SMOOTH_PER_PERIOD,
+            PERIODIC_WATCH_PERIODS,
+        };
+        let c = self.p.comp;
+        let f = x.freqs[0];
+        let per = &mut self.per;
+        if f != per.f {
+            // a new frequency: the sinusoid first, the table only where the loop's own lag
+            // is within a bin of the period
+            let lag = (c.supply.map_or(0.0, |m| m.tau_s) + c.harmonic_lead()) * f;
+            let state = if lag < PERIODIC_LAG_BINS / PERIODIC_BINS as f64 { PeriodicState::Watching } else { PeriodicState::Off };
+            *per = Periodic { f, t0: x.t, state, ..Periodic::new() };
+        }
+        let n = PERIODIC_BINS as f64;
+        match per.state {
+            PeriodicState::Off => 0.0,
+            PeriodicState::Watching => {
+                let periods = (x.t - per.t0) * f;
+                if periods < PERIODIC_WATCH_PERIODS {
+                    if periods >= PERIODIC_WATCH_PERIODS - 1.0 {
+                        per.ticks += 1;
+                        per.saturated += u32::from(self.sat != 0.0);
+                    }
+                    return 0.0;
+                }
+                if (per.saturated as f64) < PERIODIC_SATURATED * per.ticks as f64 {
+                    per.state = PeriodicState::Off;
+                    return 0.0;
+                }
+                // taking over: the table starts as the sinusoid's correction, in temperature
+                // through the mean slope, and the sinusoid stops
+                per.state = PeriodicState::Active;
+                let h = self.harm[0];
+                let w = 2.0 * std::f64::consts::PI * f;
+                let lead = c.harmonic_lead();
+                for (b, v) in per.table.iter_mut().enumerate() {
+                    let tb = b as f64 / n / f + lead;
+                    *v = g * (h.a * (w * tb).cos() + h.b * (w * tb).sin());
+                }
+                self.harm[0] = Harmonic { f: h.f, ..Harmonic::default() };
+                self.apply_periodic(x.t)
+            }
+            PeriodicState::Active => {
+                // learn: the error now, into the bins a little ahead
+                let (i, j, w) = per.bin(x.t + PERIODIC_AHEAD_PERIODS / f);
+                let k = c.periodic_rate * n * self.p.dt * f * g * e;
+                let lim = 0.5 * (self.p.kp.s_max - self.p.kp.s_min);
+                per.table[i] = (per.table[i] + k * (1.0 - w)).clamp(-lim, lim);
+                per.table[j] = (per.table[j] + k * w).clamp(-lim, lim);
+                // smooth the bin half a period away (not the one being applied) towards its
+                // neighbours
+                let (i, ..) = per.bin(x.t);
+                let m = (i + PERIODIC_BINS / 2) % PERIODIC_BINS;
+                let mean = 0.5 * (per.table[(m + PERIODIC_BINS - 1) % PERIODIC_BINS] + per.table[(m + 1) % PERIODIC_BINS]);
+                per.table[m] += PERIODIC_SMOOTH_PER_PERIOD * n * self.p.dt * f * (mean - per.table[m]);
+                self.apply_periodic(x.t)
+            }
+        }
+    }
+
+    /// The table's value at time `t`, interpolated between its bins.
+    #[inline]
+    fn apply_periodic(&self, t: f64) -> f64 {
+        let (i, j, w) = self.per.bin(t);
+        self.per.table[i] * (1.0 - w) + self.per.table[j] * w
     }
 
     /// The rest of the tick once the thermal law has given the heating `u` and the current
@@ -815,6 +944,60 @@ mod tests {
         let mut z = Harmonic { f: 1.0, ..Harmonic::default() };
         z.learn(1e-6, 1e-6, true);
         assert_eq!((z.a, z.b), (0.0, 0.0));
+    }
+
+    /// A controller with the product's compensation and one without the periodic table,
+    /// ticked for `periods` of a sine at `f` Hz on measurements `y(t, r)`: both, and the
+    /// first tick at which their commands differed (None: never).
+    fn periodic_pair(p: LawParams, f: f64, periods: f64, y: impl Fn(f64, f64) -> f64) -> (ChannelController, Option<usize>) {
+        let p = LawParams { dt: 1e-3, comp: Compensation::product(), ..p };
+        let mut on = ChannelController::new(p).unwrap();
+        let mut off = ChannelController::new(LawParams { comp: Compensation { periodic_rate: 0.0, ..p.comp }, ..p }).unwrap();
+        let r = Reference::Sine { offset: 0.006, amplitude: 0.004, freq_hz: f, phase_rad: 0.0 };
+        let mut first = None;
+        for k in 0..(periods / f / p.dt) as usize {
+            let t = k as f64 * p.dt;
+            let yk = y(t, r.value(t, 0));
+            let (a, b) = (on.tick(yk, f64::NAN, &r, t, 0), off.tick(yk, f64::NAN, &r, t, 0));
+            if a != b && first.is_none() {
+                first = Some(k);
+            }
+        }
+        (on, first)
+    }
+
+    /// An air-cooled wire's law with 1 A to spare: holding mid-range takes a fraction of
+    /// i_max^2, swinging it at the reference model's rate takes several times i_max^2.
+    fn slow_wire() -> LawParams {
+        LawParams { alpha: 0.1, beta: 5.0, alpha_m: 1.0, i_max: 1.0, ..LawParams::default() }
+    }
+
+    #[test]
+    fn the_periodic_table_takes_over_after_two_periods_where_the_heating_saturates() {
+        // a slow wire (air-cooled) with little current to spare, asked for a sine it cannot
+        // follow: the heating sits at i_max and at 0 A, and the loop's lag (24.5 ms supply,
+        // 20 ms lead) is far below a bin of the 20 s period
+        let (c, first) = periodic_pair(slow_wire(), 0.05, 3.0, |_, _| 0.006);
+        assert_eq!(c.lane.per.state, PeriodicState::Active);
+        let k = first.expect("the table changed nothing");
+        assert!((40_000..40_010).contains(&k), "the table acted at tick {k}, not after the two watched periods");
+        // the sinusoid handed over its correction and stopped
+        assert_eq!((c.lane.harm[0].a, c.lane.harm[0].b), (0.0, 0.0));
+        assert!(c.lane.per.table.iter().any(|v| *v != 0.0));
+    }
+
+    #[test]
+    fn the_periodic_table_stays_off_where_the_loop_lags_a_bin_or_the_heating_does_not_saturate() {
+        // the same wire at 1 Hz, where it saturates more: 44.5 ms of lag is 2.8 bins of the
+        // period
+        let (c, first) = periodic_pair(slow_wire(), 1.0, 4.0, |_, _| 0.006);
+        assert_eq!((c.lane.per.state, first), (PeriodicState::Off, None));
+        assert_eq!(c.lane.per.ticks, 0, "turned off by the lag before any watching");
+        // a water-cooled wire with current to spare, following the reference at 0.05 Hz
+        let (c, first) = periodic_pair(LawParams::default(), 0.05, 3.0, |_, r| r);
+        assert_eq!((c.lane.per.state, first), (PeriodicState::Off, None));
+        let per = &c.lane.per;
+        assert!(per.ticks >= 19_999 && (per.saturated as f64) < 0.55 * per.ticks as f64, "{} of {}", per.saturated, per.ticks);
     }
 
     #[test]

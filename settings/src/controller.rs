@@ -80,6 +80,9 @@ pub struct CompConfig {
     /// (which the paper's law keeps); at most one over the control period.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub adapt_gamma: Option<f64>,
+    /// The periodic table's learning rate (fraction of the error per period, 0..1); 0 is off.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub periodic_rate: Option<f64>,
     /// Supply inversion on or off.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub supply_inversion: Option<bool>,
@@ -112,6 +115,7 @@ impl CompConfig {
             harmonic_max_m: Some(c.harmonic_max_m),
             harmonic_lead_s: c.harmonic_lead_s,
             adapt_gamma: c.adapt_gamma,
+            periodic_rate: Some(c.periodic_rate),
             supply_inversion: Some(c.supply.is_some()),
             supply_tau_s: c.supply.map(|m| m.tau_s),
             supply_slew_a_per_s: c.supply.map(|m| m.slew_a_per_s),
@@ -132,6 +136,7 @@ impl CompConfig {
         c.harmonic_max_m = self.harmonic_max_m.unwrap_or(c.harmonic_max_m);
         c.harmonic_lead_s = self.harmonic_lead_s.or(c.harmonic_lead_s);
         c.adapt_gamma = self.adapt_gamma.or(c.adapt_gamma);
+        c.periodic_rate = self.periodic_rate.unwrap_or(c.periodic_rate);
         let on = self.supply_inversion.unwrap_or(c.supply.is_some());
         if on {
             let mut m = c.supply.unwrap_or_default();
@@ -155,6 +160,7 @@ impl CompConfig {
             "comp.harmonic_max_m" => self.harmonic_max_m.is_some(),
             "comp.harmonic_lead_s" => self.harmonic_lead_s.is_some(),
             "comp.adapt_gamma" => self.adapt_gamma.is_some(),
+            "comp.periodic_rate" => self.periodic_rate.is_some(),
             "comp.y_ki" => self.y_ki.is_some(),
             "comp.y_int_max" => self.y_int_max_m.is_some(),
             "comp.supply.tau_s" => self.supply_tau_s.is_some(),

@@ -507,6 +507,9 @@ pub struct Rule {
 /// - `adapt_gamma`: [`ADAPT_STEP_PER_TICK`] over the control period.
 /// - `harmonic_rate`: the product's 1/s; the law bounds it online by the reference's
 ///   frequency (`HARMONIC_RATE_PER_RAD`), which tuning cannot know.
+/// - `periodic_rate`: the product's 0.3 a period. Whether the table takes over depends on
+///   the reference's frequency and on how the heating saturates on it, so the law decides
+///   online (`sma_law::comp::PERIODIC_SATURATED`, `PERIODIC_LAG_BINS`).
 pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
     let p = Compensation::product();
     let dt = id.dt;
@@ -598,6 +601,12 @@ pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
         value: adapt_gamma,
         why: format!("{ADAPT_STEP_PER_TICK} x the error per tick (the projection algorithm's step) at {:.0} Hz", 1.0 / dt),
     });
+    rules.push(Rule {
+        key: "periodic_rate",
+        value: p.periodic_rate,
+        why: "the product's; the table takes over from the sinusoid only where the heating saturates and the loop's lag is within a bin"
+            .into(),
+    });
     let c = Compensation {
         preview_s: preview,
         feedforward: true,
@@ -610,6 +619,7 @@ pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
         harmonic_max_m: h_max,
         harmonic_lead_s: Some(lead),
         adapt_gamma: Some(adapt_gamma),
+        periodic_rate: p.periodic_rate,
     };
     (c, rules)
 }
@@ -653,6 +663,7 @@ pub fn set_key(cc: &mut sma_settings::controller::CompConfig, spec: &str) -> any
         "harmonic_max_m" => &mut cc.harmonic_max_m,
         "harmonic_lead_s" => &mut cc.harmonic_lead_s,
         "adapt_gamma" => &mut cc.adapt_gamma,
+        "periodic_rate" => &mut cc.periodic_rate,
         "supply_tau_s" => &mut cc.supply_tau_s,
         "supply_slew_a_per_s" => &mut cc.supply_slew_a_per_s,
         "supply_tau_c_s" => &mut cc.supply_tau_c_s,
