@@ -107,9 +107,10 @@ pub const PERIODIC_BINS: usize = 64;
 /// (`(tau_s + lead) f < 1 / PERIODIC_BINS`). The table's gain over the sinusoid is its fine
 /// structure in phase; a loop whose own lag spans more than a bin smears that structure,
 /// and the table then learns against the loop instead of through it. Measured on the
-/// matrix's rigs: still air, 0.0003-0.0095 of a period, where the table gained; vortex air
-/// and water, 0.021 and above, where it lost or went unstable (vortex air 0.254 mm sine at
-/// 80 % of the bandwidth 9.4 -> 27.8 %, water 0.167 m/s 0.381 mm 4.2 -> 87.7 %).
+/// matrix's cells whose heating saturates (below): in still air the lag is 0.001-0.0095 of
+/// the period, and the table gained; in vortex air and water it is 0.021 and more, and the
+/// table lost or went unstable (vortex air 0.254 mm, sine at 80 % of the bandwidth,
+/// 9.4 -> 27.8 %; water 0.167 m/s, 0.381 mm, 4.2 -> 87.7 %).
 pub const PERIODIC_LAG_BINS: f64 = 1.0;
 
 /// The sinusoid runs for this many periods of a new frequency; the table takes over at the
