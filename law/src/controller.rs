@@ -453,6 +453,20 @@ impl Lane {
         self.p.comp.harmonic_rate > 0.0 && freqs[0] > 0.0
     }
 
+    /// Whether the periodic table runs on a reference whose known frequencies are `freqs`:
+    /// it is on, and the reference has exactly one frequency.
+    #[inline]
+    fn periodic_on(&self, freqs: [f64; 2]) -> bool {
+        self.p.comp.periodic_rate > 0.0 && freqs[0] > 0.0 && freqs[1] == 0.0
+    }
+
+    /// Whether the table has taken this reference's frequency over from the sinusoid (not
+    /// one it learnt on an earlier reference).
+    #[inline]
+    fn table_carries(&self, freqs: [f64; 2]) -> bool {
+        self.periodic_on(freqs) && self.per.state == PeriodicState::Active && self.per.f == freqs[0]
+    }
+
     /// Learn and evaluate the harmonic correction: returns its value at the harmonic lead
     /// (the preview unless set apart) and at the feed-forward's horizon beyond it.
     #[inline]
@@ -465,6 +479,7 @@ impl Lane {
         let (mut now, mut next) = (0.0, 0.0);
         let w = 2.0 * std::f64::consts::PI;
         let lead = c.harmonic_lead();
+        let carried = self.table_carries(x.freqs);
         for (k, &f) in x.freqs.iter().enumerate() {
             let hk = &mut self.harm[k];
             if f != hk.f {
@@ -474,15 +489,15 @@ impl Lane {
             if f.is_nan() || f <= 0.0 {
                 continue;
             }
+            if k == 0 && carried {
+                // the table carries this frequency (it was seeded with the sinusoid)
+                continue;
+            }
             let wf = w * f;
             let [c0, s0, c1, s1, c2, s2] = trig.get(k, wf, f, x.t, lead, self.ff_h);
             // the learned sinusoid must move slowly against its own period (the averaging
             // that makes the error's projection a gradient): at most a fixed fraction of
             // the frequency, whatever the configured rate
-            if k == 0 && self.per.state == PeriodicState::Active {
-                // the table carries this frequency (it was seeded with the sinusoid)
-                continue;
-            }
             let rate = c.harmonic_rate.min(crate::comp::HARMONIC_RATE_PER_RAD * wf);
             let g = 2.0 * rate * self.p.dt * e;
             hk.learn(g * c0, g * s0, e * self.sat > 0.0);
@@ -541,7 +556,7 @@ impl Lane {
         // displacement feedback around the inverse, as a temperature correction scaled by the
         // model's mean slope (input range over major-loop stroke)
         let mut t_r = t_ref;
-        let periodic = c.periodic_rate > 0.0 && x.freqs[0] > 0.0 && x.freqs[1] == 0.0;
+        let periodic = self.periodic_on(x.freqs);
         if c.y_kp > 0.0 || c.y_ki > 0.0 || periodic {
             let e = if x.y.is_finite() { x.r - x.y } else { 0.0 };
             let stroke = stroke();
@@ -984,6 +999,20 @@ mod tests {
         // the sinusoid handed over its correction and stopped
         assert_eq!((c.lane.harm[0].a, c.lane.harm[0].b), (0.0, 0.0));
         assert!(c.lane.per.table.iter().any(|v| *v != 0.0));
+    }
+
+    #[test]
+    fn a_table_learnt_on_a_sine_does_not_silence_the_sinusoid_on_a_later_reference() {
+        // the table takes a 0.05 Hz sine over; then Eq. 27, whose faster component is the
+        // same 0.05 Hz but which has two frequencies, where only the sinusoids learn
+        let (mut c, _) = periodic_pair(slow_wire(), 0.05, 3.0, |_, _| 0.006);
+        assert_eq!(c.lane.per.state, PeriodicState::Active);
+        let r = Reference::Eq27 { freq_hz: 0.05 };
+        for k in 60_000..62_000 {
+            c.tick(0.006, f64::NAN, &r, k as f64 * 1e-3, 0);
+        }
+        let h = c.lane.harm[0];
+        assert!(h.a != 0.0 || h.b != 0.0, "the first sinusoid stayed frozen: {h:?}");
     }
 
     #[test]
