@@ -10,7 +10,7 @@ use sma_plant::{Medium, Rig, RigParams, Variant};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let usage = "usage: fall_probe MEDIUM [paper|physics] AMPS";
+    let usage = "usage: fall_probe MEDIUM paper|physics AMPS";
     let medium = args.get(1).and_then(|m| Medium::from_name(m)).expect(usage);
     let variant = args.get(2).and_then(|v| Variant::from_name(v)).expect(usage);
     let amps: f64 = args.get(3).and_then(|a| a.parse().ok()).expect(usage);

@@ -31,7 +31,7 @@ pub fn resolve_config(config: Option<&Path>, scenario_name: Option<&str>) -> any
 
 /// A command-line number that must be finite and positive: `value`, or an error naming the
 /// flag, the value given and its `unit` (`--rate 0: must be a positive number of Hz`).
-/// `!(v > 0.0)` and not `v <= 0.0`, so that NaN is refused too.
+/// NaN and infinity are refused too.
 pub fn positive(flag: &str, value: f64, unit: &str) -> anyhow::Result<f64> {
     if value.is_finite() && value > 0.0 {
         Ok(value)
