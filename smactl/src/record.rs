@@ -88,35 +88,49 @@ const LATE_GRACE_S: f64 = 2.0;
 const DRAIN_S: f64 = 0.2;
 
 /// Which samples a recording of a given length keeps, and when it is done. The length counts
-/// for each rig in the rig's own sample time from its first sample: the samples it stamped
-/// within the length are kept however late they arrive, and the rig is done once it has
-/// delivered one stamped past the length (and [`DRAIN_S`] has passed). Counted in wall
-/// time, a loaded machine's late deliveries were cut off at the end (a two-rig CI run kept
-/// 449 of a 100 Hz rig's 500 states in 5 s), and a clock started at the subscription took
-/// off the first half second of a bridge whose link came up later.
+/// for each topic of each rig in the rig's own sample time from that topic's first sample:
+/// the samples stamped within the length are kept however late they arrive, and a rig is
+/// done once every topic it has sent has delivered one stamped past the length (and
+/// [`DRAIN_S`] has passed). Counted in wall time, a loaded machine's late deliveries were
+/// cut off at the end (a two-rig CI run kept 449 of a 100 Hz rig's 500 states in 5 s); a
+/// clock started at the subscription took off the first half second of a bridge whose link
+/// came up later; and one clock per rig, started by whichever topic came first, kept 471
+/// states where the state topic's first sample was stamped 0.29 s after another topic's.
 #[derive(Debug)]
 struct Clock {
     subscribed: Instant,
     /// The length (s); None: until a signal.
     length: Option<f64>,
-    /// The rigs that answered before the subscription: when their first sample arrived,
-    /// its sample time (ns), and when the first stamped past the length arrived.
-    first: BTreeMap<String, Option<(Instant, u64, Option<Instant>)>>,
+    /// The rigs that answered before the subscription, and what they have sent so far.
+    rigs: BTreeMap<String, Option<RigClock>>,
+}
+
+/// A rig's clock: when its first sample of any topic arrived, and per topic the sample time
+/// (ns) of its first sample and when its first stamped past the length arrived.
+#[derive(Debug)]
+struct RigClock {
+    arrived: Instant,
+    topics: BTreeMap<String, (u64, Option<Instant>)>,
 }
 
 impl Clock {
     fn new(subscribed: Instant, length: Option<f64>, rigs: impl IntoIterator<Item = String>) -> Clock {
-        Clock { subscribed, length, first: rigs.into_iter().map(|r| (r, None)).collect() }
+        Clock { subscribed, length, rigs: rigs.into_iter().map(|r| (r, None)).collect() }
     }
 
-    /// A sample of `rig` stamped `log_time_ns` arrived at `now`: whether it lies within
-    /// the length of the rig's first sample and is kept (every sample without a length). A
-    /// rig that came up after the start is kept whole and does not hold the recording open.
-    fn keep(&mut self, rig: &str, log_time_ns: u64, now: Instant) -> bool {
+    /// A sample of `rig`'s `topic` stamped `log_time_ns` arrived at `now`: whether it lies
+    /// within the length of that topic's first sample and is kept (every sample without a
+    /// length). A rig that came up after the start is kept whole and does not hold the
+    /// recording open.
+    fn keep(&mut self, rig: &str, topic: &str, log_time_ns: u64, now: Instant) -> bool {
         let Some(d) = self.length else { return true };
-        let Some(slot) = self.first.get_mut(rig) else { return true };
-        let (_, t0, past) = slot.get_or_insert((now, log_time_ns, None));
-        // samples of other topics may arrive a little out of order: earlier ones are kept
+        let Some(slot) = self.rigs.get_mut(rig) else { return true };
+        let rc = slot.get_or_insert_with(|| RigClock { arrived: now, topics: BTreeMap::new() });
+        if !rc.topics.contains_key(topic) {
+            rc.topics.insert(topic.to_string(), (log_time_ns, None));
+        }
+        let (t0, past) = rc.topics.get_mut(topic).expect("inserted above");
+        // a topic's samples may arrive a little out of order: earlier ones are kept
         let inside = (log_time_ns.saturating_sub(*t0) as f64) < d * 1e9;
         if !inside && past.is_none() {
             *past = Some(now);
@@ -124,16 +138,19 @@ impl Clock {
         inside
     }
 
-    /// Whether every rig's length is recorded at `now` (never without a length): it
-    /// delivered a sample stamped past it at least [`DRAIN_S`] ago, or (its deliveries
-    /// stopped) the length and the grace have passed since its first sample; a rig that
-    /// never sent, the length and at least the first sample's grace from the subscription.
+    /// Whether every rig's length is recorded at `now` (never without a length): each of
+    /// its topics delivered a sample stamped past it, the last of them at least [`DRAIN_S`]
+    /// ago, or (its deliveries stopped) the length and the grace have passed since its first
+    /// sample; a rig that never sent, the length and at least the first sample's grace from
+    /// the subscription.
     fn done(&self, now: Instant) -> bool {
         let Some(d) = self.length else { return false };
         let since = |t: Instant| now.saturating_duration_since(t).as_secs_f64();
-        self.first.values().all(|t| match t {
-            Some((_, _, Some(past))) => since(*past) >= DRAIN_S,
-            Some((arrived, _, None)) => since(*arrived) >= d + LATE_GRACE_S,
+        self.rigs.values().all(|r| match r {
+            Some(rc) => {
+                let all_past = rc.topics.values().all(|(_, p)| p.is_some_and(|p| since(p) >= DRAIN_S));
+                all_past || since(rc.arrived) >= d + LATE_GRACE_S
+            }
             None => since(self.subscribed) >= d.max(FIRST_SAMPLE_GRACE_S),
         })
     }
@@ -245,7 +262,7 @@ fn write_loop(
             unreadable += 1;
             continue;
         };
-        if !clock.keep(name, log_time, Instant::now()) {
+        if !clock.keep(name, &topic, log_time, Instant::now()) {
             continue;
         }
         let file_topic = if prefixed { format!("/{name}{topic}") } else { topic.clone() };
@@ -298,31 +315,31 @@ mod tests {
     #[test]
     fn the_length_counts_for_each_rig_in_its_own_sample_time_from_its_first_sample() {
         let (mut c, s) = clock(Some(5.0), "b");
-        assert!(c.keep("a", ms(1000), s(0.1)));
-        assert!(c.keep("b", ms(70_000), s(0.6))); // another clock, another start
-        assert!(c.keep("late", ms(3), s(0.7))); // came up after the start: kept, not waited for
+        assert!(c.keep("a", "/ctrl/state", ms(1000), s(0.1)));
+        assert!(c.keep("b", "/ctrl/state", ms(70_000), s(0.6))); // another clock, another start
+        assert!(c.keep("late", "/ctrl/state", ms(3), s(0.7))); // came up after the start: kept, not waited for
         assert!(!c.done(s(5.2)), "no rig has sent a sample past its length");
         // a's sample stamped 4.99 s after its first arrives 1 s late: kept
-        assert!(c.keep("a", ms(5990), s(6.1)));
-        assert!(!c.keep("a", ms(6000), s(6.2)), "5 s after a's first: past the length");
+        assert!(c.keep("a", "/ctrl/state", ms(5990), s(6.1)));
+        assert!(!c.keep("a", "/ctrl/state", ms(6000), s(6.2)), "5 s after a's first: past the length");
         assert!(!c.done(s(6.2)), "b is still inside its length");
-        assert!(c.keep("a", ms(900), s(6.3)), "an earlier sample of another topic is kept");
-        assert!(!c.keep("b", ms(75_000), s(6.4)));
+        assert!(c.keep("a", "/ctrl/state", ms(900), s(6.3)), "an earlier sample of another topic is kept");
+        assert!(!c.keep("b", "/ctrl/state", ms(75_000), s(6.4)));
         assert!(!c.done(s(6.5)), "b's other topics may still bring samples inside");
-        assert!(c.keep("b", ms(74_990), s(6.5)));
+        assert!(c.keep("b", "/ctrl/state", ms(74_990), s(6.5)));
         assert!(c.done(s(6.4 + DRAIN_S)));
         // without a length everything is kept, and the recording is never done by itself
         let (mut c, s) = clock(None, "b");
-        assert!(c.keep("a", ms(1000), s(0.1)) && c.keep("a", ms(99_000), s(7.0)));
+        assert!(c.keep("a", "/ctrl/state", ms(1000), s(0.1)) && c.keep("a", "/ctrl/state", ms(99_000), s(7.0)));
         assert!(!c.done(s(100.0)));
     }
 
     #[test]
     fn a_rig_whose_deliveries_stop_holds_the_recording_for_the_grace_past_its_length() {
         let (mut c, s) = clock(Some(5.0), "b");
-        c.keep("a", ms(0), s(0.0));
-        c.keep("b", ms(0), s(0.0));
-        c.keep("a", ms(5000), s(5.0));
+        c.keep("a", "/ctrl/state", ms(0), s(0.0));
+        c.keep("b", "/ctrl/state", ms(0), s(0.0));
+        c.keep("a", "/ctrl/state", ms(5000), s(5.0));
         // b's bridge died at 3 s: b is waited for, a's drain is long over
         assert!(!c.done(s(5.0 + LATE_GRACE_S - 0.1)));
         assert!(c.done(s(5.0 + LATE_GRACE_S)));
@@ -331,15 +348,31 @@ mod tests {
     #[test]
     fn a_rig_that_never_sends_holds_the_recording_for_the_grace_only() {
         let (mut c, s) = clock(Some(1.0), "silent");
-        c.keep("a", ms(0), s(0.0));
-        c.keep("a", ms(1000), s(1.0));
+        c.keep("a", "/ctrl/state", ms(0), s(0.0));
+        c.keep("a", "/ctrl/state", ms(1000), s(1.0));
         assert!(!c.done(s(1.5)), "within the grace");
         assert!(!c.done(s(FIRST_SAMPLE_GRACE_S - 0.1)));
         assert!(c.done(s(FIRST_SAMPLE_GRACE_S)));
         // a long recording waits its length, not more
         let (mut c, s) = clock(Some(5.0), "silent");
-        c.keep("a", ms(0), s(0.0));
-        c.keep("a", ms(5000), s(5.0));
+        c.keep("a", "/ctrl/state", ms(0), s(0.0));
+        c.keep("a", "/ctrl/state", ms(5000), s(5.0));
         assert!(!c.done(s(4.9)) && c.done(s(5.0 + DRAIN_S)));
+    }
+
+    #[test]
+    fn each_topic_gets_the_whole_length_from_its_own_first_sample() {
+        let (mut c, s) = clock(Some(5.0), "b");
+        c.keep("b", "/ctrl/state", ms(0), s(0.0));
+        c.keep("b", "/ctrl/state", ms(5000), s(5.0));
+        // a's overview came first; its states start 0.29 s later in a's own sample time
+        assert!(c.keep("a", "/overview/ch00", ms(1000), s(0.1)));
+        assert!(c.keep("a", "/ctrl/state", ms(1290), s(0.4)));
+        assert!(!c.keep("a", "/overview/ch00", ms(6000), s(5.1)), "the overview's 5 s are over");
+        assert!(c.keep("a", "/ctrl/state", ms(6280), s(5.4)), "the states' 5 s are not");
+        assert!(!c.done(s(5.5)), "a's states are still inside their length");
+        assert!(!c.keep("a", "/ctrl/state", ms(6290), s(5.5)));
+        assert!(!c.done(s(5.5 + DRAIN_S - 0.01)));
+        assert!(c.done(s(5.5 + DRAIN_S)));
     }
 }

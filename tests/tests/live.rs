@@ -350,11 +350,11 @@ fn two_rigs_go_into_one_file_and_a_killed_bridge_costs_its_rig_nothing() {
 
     for (rig, r, cfg, rec, tag) in [("tank-a", &ra, &cfg_a, &rec_a, "a"), ("tank-b", &rb, &cfg_b, &rec_b, "b")] {
         // every controller state from the first the recording got to its last, and 5 s of
-        // them from that first: the length counts in each rig's own sample time from its
-        // first sample, late deliveries included (a CI run that counted wall time kept 449);
-        // 490 leaves room for the first sample being of another topic than the states
+        // them from that first: the length counts in each rig's own sample time from each
+        // topic's first sample, late deliveries included (a CI run that counted wall time
+        // kept 449, one that started the states' 5 s at another topic's first sample 471)
         let st = recorded(&both, &format!("/{rig}/ctrl/state"));
-        assert!(st.len() >= 490, "{rig}: {} controller states in 5 s at 100 Hz", st.len());
+        assert!((500..=501).contains(&st.len()), "{rig}: {} controller states in 5 s at 100 Hz", st.len());
         let (first, last) = (st.keys().min().copied().unwrap_or(0), st.keys().max().copied().unwrap_or(0));
         assert_eq!(st.len() as u32, last - first + 1, "{rig}: states {first}..={last} with some missing");
         assert!(!recorded(&both, &format!("/{rig}/overview/ch00")).is_empty(), "{rig}");
