@@ -207,13 +207,15 @@ fn run() -> anyhow::Result<()> {
             }
         }
         Cmd::Sweep { medium, variant, model, freqs, amplitude_mm, offset_mm, duration, rate, no_checks, json, plot } => {
-            let medium = sma_plant::Medium::from_name(&medium).ok_or_else(|| {
-                anyhow::anyhow!("--medium {medium}: not a medium (still-air, vortex-air, water-0.167, water-0.347, water-0.415)")
+            let medium = medium_arg(&medium)?;
+            let variant = sma_plant::Variant::from_name(&variant).ok_or_else(|| {
+                let known: Vec<&str> = sma_plant::Variant::ALL.iter().map(|v| v.name()).collect();
+                anyhow::anyhow!("--variant {variant}: not a variant (there are: {})", known.join(", "))
             })?;
-            let variant = sma_plant::Variant::from_name(&variant)
-                .ok_or_else(|| anyhow::anyhow!("--variant {variant}: not a variant (paper, physics)"))?;
-            let model = sma_plant::RigModel::from_name(&model)
-                .ok_or_else(|| anyhow::anyhow!("--model {model}: not a rig model (measured, wide-band)"))?;
+            let model = sma_plant::RigModel::from_name(&model).ok_or_else(|| {
+                let known: Vec<&str> = sma_plant::RigModel::ALL.iter().map(|m| m.name()).collect();
+                anyhow::anyhow!("--model {model}: not a rig model (there are: {})", known.join(", "))
+            })?;
             if freqs.is_empty() {
                 anyhow::bail!("--freqs: give at least one frequency");
             }
@@ -259,13 +261,7 @@ fn run() -> anyhow::Result<()> {
                     anyhow::anyhow!("no drill `{n}` (there are: {}, all)", known.join(", "))
                 })?],
             };
-            let medium = match medium.as_deref() {
-                None => None,
-                Some(m) => Some(sma_plant::Medium::from_name(m).ok_or_else(|| {
-                    let known: Vec<&str> = sma_plant::Medium::ALL.iter().map(|m| m.name()).collect();
-                    anyhow::anyhow!("--medium {m}: not a medium of the rig (there are: {})", known.join(", "))
-                })?),
-            };
+            let medium = medium.as_deref().map(medium_arg).transpose()?;
             smactl::positive("--at", at, "seconds (the injection time)")?;
             let mut reports = Vec::new();
             for d in drills {
@@ -602,6 +598,14 @@ fn run() -> anyhow::Result<()> {
         },
     }
     Ok(())
+}
+
+/// `--medium`'s value as one of the rig's media, or an error listing them.
+fn medium_arg(m: &str) -> anyhow::Result<sma_plant::Medium> {
+    sma_plant::Medium::from_name(m).ok_or_else(|| {
+        let known: Vec<&str> = sma_plant::Medium::ALL.iter().map(|m| m.name()).collect();
+        anyhow::anyhow!("--medium {m}: not a medium of the rig (there are: {})", known.join(", "))
+    })
 }
 
 fn main() -> ExitCode {

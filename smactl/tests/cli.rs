@@ -99,12 +99,13 @@ fn a_bad_bench_rate_or_duration_fails_naming_the_flag_before_anything_starts() {
 
 #[test]
 fn a_bad_sweep_flag_fails_naming_it_and_its_value() {
-    let cases: [(&[&str], &str); 5] = [
+    let cases: [(&[&str], &str); 6] = [
         (&["--amplitude-mm", "0"], "--amplitude-mm 0: must be a positive number of mm"),
+        (&["--medium", "water"], "--medium water: not a medium of the rig (there are: still-air, vortex-air, water-0.167"),
         (&["--freqs", "2,-1"], "--freqs -1: must be a positive number of Hz"),
         (&["--duration", "5"], "--duration 5: must be more than the 10 s the sweep scores"),
-        (&["--variant", "Physics"], "--variant Physics: not a variant"),
-        (&["--model", "wideband"], "--model wideband: not a rig model"),
+        (&["--variant", "Physics"], "--variant Physics: not a variant (there are: paper, physics)"),
+        (&["--model", "wideband"], "--model wideband: not a rig model (there are: measured, wide-band)"),
     ];
     for (args, msg) in cases {
         let out = smactl().arg("sweep").args(args).output().unwrap();
