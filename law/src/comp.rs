@@ -199,6 +199,13 @@ pub struct Compensation {
     /// fiftieth. Capped at `1/dt` (a step never past the error).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub adapt_gamma: Option<f64>,
+    /// The KP model's adaptation gain (1/s) in place of the law's `gamma` where the harmonic
+    /// learner learns (a reference with known frequencies) and the periodic table has not
+    /// taken over; `None` keeps the law's. `smactl tune` raises it above the law's on wires
+    /// whose thermal time constant is long against the loop's delay
+    /// ([`Compensation::harmonic_gain`] and tune's rule say why).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub harmonic_gamma: Option<f64>,
     /// The periodic table's learning rate: the fraction of the error (through the model's
     /// mean slope) each bin learns per period; 0 is off, at most 1. Only on
     /// single-frequency references, and only where [`PERIODIC_LAG_BINS`] and
@@ -228,6 +235,7 @@ impl Compensation {
             harmonic_max_m: 0.0,
             harmonic_lead_s: None,
             adapt_gamma: None,
+            harmonic_gamma: None,
             periodic_rate: 0.0,
         }
     }
@@ -246,6 +254,7 @@ impl Compensation {
             harmonic_max_m: 0.01,
             harmonic_lead_s: None,
             adapt_gamma: None,
+            harmonic_gamma: None,
             periodic_rate: PERIODIC_RATE,
         }
     }
@@ -268,6 +277,18 @@ impl Compensation {
     /// [`Compensation::adapt_gamma`] where set, at most `1/dt`; else `gamma` unchanged.
     pub fn adaptation_gain(&self, gamma: f64, dt: f64) -> f64 {
         match self.adapt_gamma {
+            Some(g) => g.min(1.0 / dt),
+            None => gamma,
+        }
+    }
+
+    /// The adaptation gain (1/s) a law whose own is `gamma` runs at control period `dt` while
+    /// the harmonic learner learns: [`Compensation::harmonic_gamma`] where set, at most
+    /// `1/dt`; else `gamma` unchanged. Where the periodic table carries the reference the
+    /// law keeps `gamma` (`Lane::gain`): two learners of one periodic error fight, as the
+    /// table and a learning sinusoid did (docs/controller.md).
+    pub fn harmonic_gain(&self, gamma: f64, dt: f64) -> f64 {
+        match self.harmonic_gamma {
             Some(g) => g.min(1.0 / dt),
             None => gamma,
         }
@@ -342,6 +363,11 @@ impl Compensation {
         if let Some(g) = self.adapt_gamma {
             if !(g.is_finite() && g > 0.0) {
                 return Err("comp.adapt_gamma");
+            }
+        }
+        if let Some(g) = self.harmonic_gamma {
+            if !(g.is_finite() && g > 0.0) {
+                return Err("comp.harmonic_gamma");
             }
         }
         if !nonneg(self.ff_horizon_s) || self.ff_horizon_s > Self::FF_HORIZON_MAX_S {
@@ -451,6 +477,21 @@ mod tests {
         assert_eq!(c.adaptation_gain(20.0, 0.01), 100.0);
         for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
             assert_eq!(Compensation { adapt_gamma: Some(bad), ..c }.validate(), Err("comp.adapt_gamma"));
+        }
+    }
+
+    #[test]
+    fn the_harmonic_learners_model_gain_is_the_laws_unless_set_and_never_steps_past_the_error() {
+        assert_eq!(Compensation::off().harmonic_gain(20.0, 0.001), 20.0);
+        assert_eq!(Compensation::product().harmonic_gain(20.0, 0.001), 20.0);
+        // the gain on references without a frequency is another key
+        let c = Compensation { adapt_gamma: Some(1000.0), ..Compensation::product() };
+        assert_eq!(c.harmonic_gain(20.0, 0.001), 20.0);
+        let c = Compensation { harmonic_gamma: Some(160.0), ..c };
+        assert_eq!((c.harmonic_gain(20.0, 0.001), c.adaptation_gain(20.0, 0.001)), (160.0, 1000.0));
+        assert_eq!(c.harmonic_gain(20.0, 0.01), 100.0);
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert_eq!(Compensation { harmonic_gamma: Some(bad), ..c }.validate(), Err("comp.harmonic_gamma"));
         }
     }
 

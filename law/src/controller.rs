@@ -202,6 +202,8 @@ pub(crate) struct Lane {
     sat: f64,
     /// The adaptation's step per unit of normalized error, `dt` times the law's own gain.
     gamma_dt: f64,
+    /// The same with [`Compensation::harmonic_gain`]'s ([`Lane::gain`] picks).
+    harm_gamma_dt: f64,
     /// The same with [`Compensation::adaptation_gain`]'s ([`Lane::gain`] picks).
     own_gamma_dt: f64,
     /// The periodic table ([`Compensation::periodic_rate`]).
@@ -409,6 +411,7 @@ impl Lane {
             harm: [Harmonic::default(); 2],
             sat: 0.0,
             gamma_dt: p.dt * p.gamma,
+            harm_gamma_dt: p.dt * p.comp.harmonic_gain(p.gamma, p.dt),
             own_gamma_dt: p.dt * p.comp.adaptation_gain(p.gamma, p.dt),
             per: Periodic::new(),
         }
@@ -429,20 +432,29 @@ impl Lane {
     /// The normalised prediction error of measurement `y` and the weights' gradient step
     /// along the regressor, `(eps, dt gamma eps)`; `None` for a missing sample (no
     /// adaptation this tick). `freqs` are the reference's known frequencies: where the
-    /// harmonic learner learns them the model adapts at the law's own gain, elsewhere at
-    /// [`Compensation::adapt_gamma`]. Both learners feed on the same error, and a model that
-    /// learns a good part of it within one period takes the periodic part the harmonic
-    /// learner is there for, and together they measured worse (water 0.415, tuned, sines of
-    /// 2-7 Hz 1.4-2.7 % -> 2.6-5.0 % with the model at 200/s, and a 1 Hz sine 5-10 s after
-    /// the flow fell to 0.167 m/s 5.3 % -> 7.0 %), while a step sequence, which the harmonic
-    /// learner never sees, wants the fast model (docs/controller.md).
+    /// harmonic learner learns them the model adapts at [`Compensation::harmonic_gamma`]
+    /// (the law's own gain unless set, and the law's own while the periodic table carries
+    /// the reference), elsewhere at [`Compensation::adapt_gamma`]. Both learners feed on the
+    /// same error, and in water a model that learns a good part of it within one period
+    /// takes the periodic part the harmonic learner is there for, and together they measured
+    /// worse (water 0.415, tuned, sines of 2-7 Hz 1.4-2.7 % -> 2.6-5.0 % with the model at
+    /// 200/s, and a 1 Hz sine 5-10 s after the flow fell to 0.167 m/s 5.3 % -> 7.0 %), while
+    /// a step sequence, which the harmonic learner never sees, wants the fast model
+    /// (docs/controller.md). In air the error is the model's own and the fast model wins
+    /// (`smactl tune`'s rule for `harmonic_gamma`).
     #[inline]
     pub(crate) fn gain(&self, y: f64, freqs: [f64; 2]) -> Option<(f64, f64)> {
         if !y.is_finite() {
             return None;
         }
         let eps = (y - self.y_hat) / (1.0 + self.ff);
-        let gamma_dt = if self.harmonics_learn(freqs) { self.gamma_dt } else { self.own_gamma_dt };
+        let gamma_dt = if !self.harmonics_learn(freqs) {
+            self.own_gamma_dt
+        } else if self.table_carries(freqs) {
+            self.gamma_dt
+        } else {
+            self.harm_gamma_dt
+        };
         Some((eps, gamma_dt * eps))
     }
 
@@ -930,6 +942,25 @@ mod tests {
         // with the harmonic learner off, the fast gain for every reference
         let lane = Lane::new(LawParams { comp: Compensation { harmonic_rate: 0.0, ..comp }, ..p });
         assert_eq!(lane.gain(0.001, [1.0, 0.0]), lane.gain(0.001, [0.0; 2]));
+    }
+
+    #[test]
+    fn the_harmonic_gain_applies_while_the_sinusoid_learns_and_the_laws_under_the_table() {
+        let comp = Compensation { adapt_gamma: Some(1000.0), harmonic_gamma: Some(160.0), ..Compensation::product() };
+        let p = LawParams { dt: 0.001, gamma: 20.0, comp, ..LawParams::default() };
+        let lane = Lane::new(p);
+        let (_, steps) = lane.gain(0.001, [0.0; 2]).unwrap();
+        let (_, sine) = lane.gain(0.001, [1.0, 0.0]).unwrap();
+        let (_, eq27) = lane.gain(0.001, [1.0, 0.1]).unwrap();
+        assert!((steps / sine - 1000.0 / 160.0).abs() < 1e-9 && sine == eq27, "{steps} {sine} {eq27}");
+        // the slow wire's sine the table takes over: from then on, the law's 20/s
+        let (c, _) = periodic_pair(slow_wire(), 0.05, 3.0, |_, _| 0.006);
+        assert_eq!(c.lane.per.state, PeriodicState::Active);
+        let mut lane = Lane::new(LawParams { comp: Compensation { harmonic_gamma: Some(160.0), ..c.lane.p.comp }, ..c.lane.p });
+        lane.per = c.lane.per.clone();
+        let (_, carried) = lane.gain(0.001, [0.05, 0.0]).unwrap();
+        let (_, other) = lane.gain(0.001, [0.07, 0.0]).unwrap();
+        assert!((other / carried - 8.0).abs() < 1e-9, "{carried} {other}");
     }
 
     #[test]

@@ -80,6 +80,10 @@ pub struct CompConfig {
     /// (which the paper's law keeps); at most one over the control period.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub adapt_gamma: Option<f64>,
+    /// The KP model's adaptation gain in this mode where the harmonic learner learns (1/s),
+    /// in place of `controller.gamma`; at most one over the control period.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub harmonic_gamma: Option<f64>,
     /// The periodic table's learning rate (fraction of the error per period, 0..1); 0 is off.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub periodic_rate: Option<f64>,
@@ -115,6 +119,7 @@ impl CompConfig {
             harmonic_max_m: Some(c.harmonic_max_m),
             harmonic_lead_s: c.harmonic_lead_s,
             adapt_gamma: c.adapt_gamma,
+            harmonic_gamma: c.harmonic_gamma,
             periodic_rate: Some(c.periodic_rate),
             supply_inversion: Some(c.supply.is_some()),
             supply_tau_s: c.supply.map(|m| m.tau_s),
@@ -136,6 +141,7 @@ impl CompConfig {
         c.harmonic_max_m = self.harmonic_max_m.unwrap_or(c.harmonic_max_m);
         c.harmonic_lead_s = self.harmonic_lead_s.or(c.harmonic_lead_s);
         c.adapt_gamma = self.adapt_gamma.or(c.adapt_gamma);
+        c.harmonic_gamma = self.harmonic_gamma.or(c.harmonic_gamma);
         c.periodic_rate = self.periodic_rate.unwrap_or(c.periodic_rate);
         let on = self.supply_inversion.unwrap_or(c.supply.is_some());
         if on {
@@ -160,6 +166,7 @@ impl CompConfig {
             "comp.harmonic_max_m" => self.harmonic_max_m.is_some(),
             "comp.harmonic_lead_s" => self.harmonic_lead_s.is_some(),
             "comp.adapt_gamma" => self.adapt_gamma.is_some(),
+            "comp.harmonic_gamma" => self.harmonic_gamma.is_some(),
             "comp.periodic_rate" => self.periodic_rate.is_some(),
             "comp.y_ki" => self.y_ki.is_some(),
             "comp.y_int_max" => self.y_int_max_m.is_some(),

@@ -96,6 +96,7 @@ fn a_compensation_written_as_config_keys_applies_back_to_itself_over_either_mode
         y_kp: 0.7,
         harmonic_lead_s: Some(0.02),
         adapt_gamma: Some(200.0),
+        harmonic_gamma: Some(160.0),
         supply: Some(sma_law::SupplyModel { tau_s: 0.0276, slew_a_per_s: 485.0, tau_c_s: 0.009, use_measured_current: true }),
         ..sma_law::Compensation::product()
     };
@@ -131,6 +132,8 @@ fn controller_modes_and_compensation_keys() {
     assert_eq!(e.key, "controller.comp.harmonic_lead_s");
     let e = parse("[controller.comp]\nadapt_gamma = 0.0\n").unwrap_err();
     assert_eq!(e.key, "controller.comp.adapt_gamma");
+    let e = parse("[controller.comp]\nharmonic_gamma = -5.0\n").unwrap_err();
+    assert_eq!(e.key, "controller.comp.harmonic_gamma");
     let e = parse("[controller.comp]\nsupply_tau_s = 0.0\n").unwrap_err();
     assert_eq!(e.key, "controller.comp.supply_tau_s");
     let e = parse("[run]\nchannels = 2\n[[channel]]\nindex = 1\ncomp = { y_kp = -2.0 }\n").unwrap_err();

@@ -35,6 +35,8 @@ pub struct TuneSettings {
     pub beta: f64,
     /// The reference model's rate alpha_m (1/s).
     pub alpha_m: f64,
+    /// The law's own adaptation gain gamma (1/s).
+    pub gamma: f64,
     /// The KP model's s_max.
     pub s_max: f64,
     /// Current ceiling (A).
@@ -476,6 +478,30 @@ pub const HARMONIC_PER_STROKE: f64 = 0.3;
 /// recovery measured worse.
 pub const ADAPT_STEP_PER_TICK: f64 = 1.0;
 
+/// Where the harmonic learner learns, the KP model adapts at the law's `gamma` times the
+/// wire's thermal time constant over the loop delay, `1 / (alpha D)`, divided by this, from
+/// 1 up to [`HARMONIC_GAMMA_MAX_X`]. The model's prediction error holds two things: the
+/// model's own error (the shape of its hysteresis, the dead band after a reversal), which
+/// it should learn, and the loop's lag (the observer's estimate and the supply lagging the
+/// wire by about `alpha D` of its own response), which the harmonic learner and the
+/// feedback are there for, and which a fast model chases instead. On the matrix's rigs
+/// `1 / (alpha D)` is 0.7-7.1 in water (the wire's 25-83 ms against 12-37 ms of delay),
+/// where the law's gain stays, and 7.2-3000 in air, where the model learns up to eight
+/// times faster (the eight on every still-air wire; the three fastest vortex-air wires get
+/// 4.8, 1.35 and 1 times). Full grid (`smactl
+/// matrix`): 149 -> 150 of 150 (still air 0.254 mm physics sine at 50 %, the last miss,
+/// 1.15 -> 0.92 % against a target of 1.0; vortex air Eq. 27 and sines at 25 %
+/// 0.48-1.66 -> 0.27-1.48 %, no water cell changed). At 160/s everywhere, water included:
+/// 149, water worse in 41 of its 90 cells (by up to 75 %); and under the periodic table too:
+/// still air 0.508 mm at 80 % 4.74 -> 4.83 % against a target of 4.77.
+pub const HARMONIC_GAMMA_LAG_RATIO: f64 = 8.0;
+
+/// The most [`HARMONIC_GAMMA_LAG_RATIO`]'s rule raises the model's gain over the law's:
+/// the paper's 20/s times eight is the 160/s the air cells were measured at (still air
+/// 0.254 mm physics, sine at 50 %: 1.15 % at 20/s, 1.04 % at 80/s, 0.96 at 130/s, 0.92 at
+/// 160/s, 0.90 at 250/s; `matrix_ablation` with `GAMMA=`).
+pub const HARMONIC_GAMMA_MAX_X: f64 = 8.0;
+
 /// What [`derive`] chose and why, one line per gain.
 #[derive(Debug, Clone, Serialize)]
 pub struct Rule {
@@ -505,6 +531,8 @@ pub struct Rule {
 ///   0.508 mm, sine at a quarter of the bandwidth 1.47 % against 0.84 % (`matrix_ablation`).
 /// - `y_int_max`, `harmonic_max_m`: fractions of the measured stroke.
 /// - `adapt_gamma`: [`ADAPT_STEP_PER_TICK`] over the control period.
+/// - `harmonic_gamma`: the law's `gamma` times `1 / (alpha D)` over
+///   [`HARMONIC_GAMMA_LAG_RATIO`], from 1 to [`HARMONIC_GAMMA_MAX_X`] times.
 /// - `harmonic_rate`: the product's 1/s; the law bounds it online by the reference's
 ///   frequency (`HARMONIC_RATE_PER_RAD`), which tuning cannot know.
 /// - `periodic_rate`: the product's 0.3 a period. Whether the table takes over depends on
@@ -601,6 +629,16 @@ pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
         value: adapt_gamma,
         why: format!("{ADAPT_STEP_PER_TICK} x the error per tick (the projection algorithm's step) at {:.0} Hz", 1.0 / dt),
     });
+    let lag_ratio = 1.0 / (s.alpha * delay);
+    let harmonic_gamma = s.gamma * (lag_ratio / HARMONIC_GAMMA_LAG_RATIO).clamp(1.0, HARMONIC_GAMMA_MAX_X);
+    rules.push(Rule {
+        key: "harmonic_gamma",
+        value: harmonic_gamma,
+        why: format!(
+            "the law's {:.0}/s x (1 / (alpha x the loop delay) = {lag_ratio:.1}) / {HARMONIC_GAMMA_LAG_RATIO}, from 1 to {HARMONIC_GAMMA_MAX_X} times",
+            s.gamma
+        ),
+    });
     rules.push(Rule {
         key: "periodic_rate",
         value: p.periodic_rate,
@@ -619,6 +657,7 @@ pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
         harmonic_max_m: h_max,
         harmonic_lead_s: Some(lead),
         adapt_gamma: Some(adapt_gamma),
+        harmonic_gamma: Some(harmonic_gamma),
         periodic_rate: p.periodic_rate,
     };
     (c, rules)
@@ -663,6 +702,7 @@ pub fn set_key(cc: &mut sma_settings::controller::CompConfig, spec: &str) -> any
         "harmonic_max_m" => &mut cc.harmonic_max_m,
         "harmonic_lead_s" => &mut cc.harmonic_lead_s,
         "adapt_gamma" => &mut cc.adapt_gamma,
+        "harmonic_gamma" => &mut cc.harmonic_gamma,
         "periodic_rate" => &mut cc.periodic_rate,
         "supply_tau_s" => &mut cc.supply_tau_s,
         "supply_slew_a_per_s" => &mut cc.supply_slew_a_per_s,
@@ -683,6 +723,7 @@ pub fn settings_of(cfg: &sma_settings::Config) -> TuneSettings {
         alpha: cfg.controller.alpha,
         beta: cfg.controller.beta,
         alpha_m: cfg.controller.alpha_m,
+        gamma: cfg.controller.gamma,
         s_max: cfg.controller.kp.s_max,
         i_max: cfg.controller.i_max,
         tol_m: CalSettings::default().tol_m,
@@ -720,7 +761,7 @@ mod tests {
         // own model's shape: identification must find its 24.5 ms and 370 A/s, no transport
         let p = RigParams { medium: Medium::Water0415, variant: Variant::Paper, model: RigModel::WideBand, ..RigParams::default() };
         let mut io = SimCal::new(&p, 1000.0).unwrap();
-        let s = TuneSettings { alpha: 30.76, beta: 3.46, alpha_m: 40.0, s_max: 60.0, i_max: 30.0, tol_m: 60e-6 };
+        let s = TuneSettings { alpha: 30.76, beta: 3.46, alpha_m: 40.0, gamma: 20.0, s_max: 60.0, i_max: 30.0, tol_m: 60e-6 };
         let id = identify(&mut io, s).unwrap();
         assert!((id.supply_tau_s / p.supply.tau_up - 1.0).abs() < 0.05, "{id:?}");
         assert!(id.slew_binding && (id.supply_slew_a_per_s / p.supply.slew - 1.0).abs() < 0.05, "{id:?}");
@@ -763,7 +804,7 @@ mod tests {
     fn a_thin_wire_gets_a_gentler_inversion_or_none() {
         let id = identified();
         // full-stroke current 1.34 A: 2 % of it is 27 mA, so the lead may be at most 2.2x
-        let s = TuneSettings { alpha: 0.06, beta: 1.99, alpha_m: 20.0, s_max: 60.0, i_max: 3.0, tol_m: 60e-6 };
+        let s = TuneSettings { alpha: 0.06, beta: 1.99, alpha_m: 20.0, gamma: 20.0, s_max: 60.0, i_max: 3.0, tol_m: 60e-6 };
         let (c, _) = derive(&id, &s);
         let m = c.supply.unwrap();
         let i_full = (0.06f64 * 60.0 / 1.99).sqrt();
@@ -788,7 +829,7 @@ mod tests {
             y_max_m: 0.0327,
             ..identified()
         };
-        let water = TuneSettings { alpha: 30.76, beta: 3.46, alpha_m: 40.0, s_max: 60.0, i_max: 30.0, tol_m: 60e-6 };
+        let water = TuneSettings { alpha: 30.76, beta: 3.46, alpha_m: 40.0, gamma: 20.0, s_max: 60.0, i_max: 30.0, tol_m: 60e-6 };
         let (w, _) = derive(&id, &water);
         let delay = 3.5e-3 + w.supply.unwrap().tau_c_s;
         let lead = w.harmonic_lead_s.unwrap();
@@ -808,6 +849,15 @@ mod tests {
         let (st, _) = derive(&id, &still);
         assert_eq!(st.ff_horizon_s, Compensation::FF_HORIZON_MAX_S);
         assert!(st.validate().is_ok());
+        // the model keeps the law's gain in water (its thermal time constant 2.6 loop
+        // delays) and learns eight times faster in still air (1400)
+        assert_eq!(w.harmonic_gamma, Some(20.0));
+        assert_eq!(st.harmonic_gamma, Some(160.0));
+        // between, in proportion: vortex air at alpha 3/s
+        let vortex = TuneSettings { alpha: 3.0, ..air };
+        let (v, _) = derive(&id, &vortex);
+        let d = 3.5e-3 + v.supply.unwrap().tau_c_s;
+        assert!((v.harmonic_gamma.unwrap() - 20.0 / (3.0 * d) / 8.0).abs() < 1e-9, "{v:?} {d}");
     }
 
     #[test]
@@ -823,7 +873,7 @@ mod tests {
             let p = RigParams { medium: m, variant: Variant::Paper, model, ..RigParams::default() };
             let (a, b) = m.table1().unwrap_or((30.76, 3.46));
             let mut io = SimCal::new(&p, 1000.0).unwrap();
-            let s = TuneSettings { alpha: a, beta: b, alpha_m: 40.0, s_max: 60.0, i_max: 30.0, tol_m: 60e-6 };
+            let s = TuneSettings { alpha: a, beta: b, alpha_m: 40.0, gamma: 20.0, s_max: 60.0, i_max: 30.0, tol_m: 60e-6 };
             let t0 = std::time::Instant::now();
             let id = identify(&mut io, s);
             eprintln!("{} {:?} {:?}: {:?}", m.name(), model, t0.elapsed(), id);
