@@ -5,7 +5,10 @@
 //! `smactl tune`'s, unless a row says otherwise). With
 //! `TRACE=T0,T1` each command-line row also prints its ticks between T0 and T1 s; `ALPHA_X`,
 //! `KP_K`, `GAMMA` and `ALPHA_M` change the calibration's speed, the model's grid, the
-//! adaptation gain and the thermal law's reference rate.
+//! law's adaptation gain (the paper's law's, and the default's where no harmonic learns or
+//! the periodic table carries a sine; elsewhere the tuned default adapts at
+//! `harmonic_gamma`, which a `harmonic_gamma=G` row changes) and the thermal law's
+//! reference rate.
 
 use sma_settings::config::ControllerMode;
 use sma_settings::Config;
@@ -49,7 +52,7 @@ fn main() -> anyhow::Result<()> {
         cfg.controller.alpha *= x;
         cfg.controller.beta *= x;
     }
-    // KP_K=K and GAMMA=G: another model grid or adaptation gain for every row
+    // KP_K=K and GAMMA=G: another model grid or law's adaptation gain for every row
     if let Some(k) = std::env::var("KP_K").ok().and_then(|v| v.parse::<usize>().ok()) {
         cfg.controller.kp.k = k;
         cfg.controller.kp.w0 = 0.0254 / (k * (k + 1) / 2) as f64;

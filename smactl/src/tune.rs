@@ -499,7 +499,7 @@ pub const HARMONIC_GAMMA_LAG_RATIO: f64 = 8.0;
 /// The most [`HARMONIC_GAMMA_LAG_RATIO`]'s rule raises the model's gain over the law's:
 /// the paper's 20/s times eight is the 160/s the air cells were measured at (still air
 /// 0.254 mm physics, sine at 50 %: 1.15 % at 20/s, 1.04 % at 80/s, 0.96 at 130/s, 0.92 at
-/// 160/s, 0.90 at 250/s; `matrix_ablation` with `GAMMA=`).
+/// 160/s, 0.90 at 250/s; `matrix_ablation` with `harmonic_gamma=` rows).
 pub const HARMONIC_GAMMA_MAX_X: f64 = 8.0;
 
 /// What [`derive`] chose and why, one line per gain.
