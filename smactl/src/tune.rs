@@ -532,7 +532,7 @@ pub struct Rule {
 /// - `y_int_max`, `harmonic_max_m`: fractions of the measured stroke.
 /// - `adapt_gamma`: [`ADAPT_STEP_PER_TICK`] over the control period.
 /// - `harmonic_gamma`: the law's `gamma` times `1 / (alpha D)` over
-///   [`HARMONIC_GAMMA_LAG_RATIO`], from 1 to [`HARMONIC_GAMMA_MAX_X`] times.
+///   [`HARMONIC_GAMMA_LAG_RATIO`], from 1 to [`HARMONIC_GAMMA_MAX_X`] times, at most `1/dt`.
 /// - `harmonic_rate`: the product's 1/s; the law bounds it online by the reference's
 ///   frequency (`HARMONIC_RATE_PER_RAD`), which tuning cannot know.
 /// - `periodic_rate`: the product's 0.3 a period. Whether the table takes over depends on
@@ -630,13 +630,15 @@ pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
         why: format!("{ADAPT_STEP_PER_TICK} x the error per tick (the projection algorithm's step) at {:.0} Hz", 1.0 / dt),
     });
     let lag_ratio = 1.0 / (s.alpha * delay);
-    let harmonic_gamma = s.gamma * (lag_ratio / HARMONIC_GAMMA_LAG_RATIO).clamp(1.0, HARMONIC_GAMMA_MAX_X);
+    // held to one over the control period, as the law holds it (a step never past the error)
+    let harmonic_gamma = (s.gamma * (lag_ratio / HARMONIC_GAMMA_LAG_RATIO).clamp(1.0, HARMONIC_GAMMA_MAX_X)).min(1.0 / dt);
     rules.push(Rule {
         key: "harmonic_gamma",
         value: harmonic_gamma,
         why: format!(
-            "the law's {:.0}/s x (1 / (alpha x the loop delay) = {lag_ratio:.1}) / {HARMONIC_GAMMA_LAG_RATIO}, from 1 to {HARMONIC_GAMMA_MAX_X} times",
-            s.gamma
+            "the law's {:.0}/s x (1 / (alpha x the loop delay) = {lag_ratio:.1}) / {HARMONIC_GAMMA_LAG_RATIO}, from 1 to {HARMONIC_GAMMA_MAX_X} times, at most {:.0}/s (one over the control period)",
+            s.gamma,
+            1.0 / dt
         ),
     });
     rules.push(Rule {
@@ -858,6 +860,9 @@ mod tests {
         let (v, _) = derive(&id, &vortex);
         let d = 3.5e-3 + v.supply.unwrap().tau_c_s;
         assert!((v.harmonic_gamma.unwrap() - 20.0 / (3.0 * d) / 8.0).abs() < 1e-9, "{v:?} {d}");
+        // at the paper's 100 Hz, never more than the whole error a tick, as the law holds it
+        let (st100, _) = derive(&Identified { dt: 0.01, ..id.clone() }, &still);
+        assert_eq!(st100.harmonic_gamma, Some(100.0));
     }
 
     #[test]
