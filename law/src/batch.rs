@@ -709,6 +709,8 @@ mod tests {
                 // channels that differ, as calibrated channels do
                 p.alpha *= 1.0 + 0.05 * ch as f64;
                 p.gamma = 10.0 + ch as f64;
+                // every other channel's model learns at its own gain on periodic references
+                p.comp.harmonic_gamma = (ch % 2 == 1).then_some(40.0 + ch as f64);
                 p.kp.range = range;
                 ChannelController::new(p).unwrap()
             })
