@@ -273,13 +273,21 @@ impl Compensation {
         self.harmonic_lead_s.unwrap_or(self.preview_s)
     }
 
+    /// The largest adaptation gain (1/s) at control period `dt`: a gain the whole normalized
+    /// error per tick, so a step never goes past the error.
+    pub fn max_adaptation_gain(dt: f64) -> f64 {
+        1.0 / dt
+    }
+
+    /// `set` where set, held to [`Self::max_adaptation_gain`]; else the law's `gamma`.
+    fn gain_or(set: Option<f64>, gamma: f64, dt: f64) -> f64 {
+        set.map_or(gamma, |g| g.min(Self::max_adaptation_gain(dt)))
+    }
+
     /// The adaptation gain (1/s) a law whose own is `gamma` runs at control period `dt`:
     /// [`Compensation::adapt_gamma`] where set, at most `1/dt`; else `gamma` unchanged.
     pub fn adaptation_gain(&self, gamma: f64, dt: f64) -> f64 {
-        match self.adapt_gamma {
-            Some(g) => g.min(1.0 / dt),
-            None => gamma,
-        }
+        Self::gain_or(self.adapt_gamma, gamma, dt)
     }
 
     /// The adaptation gain (1/s) a law whose own is `gamma` runs at control period `dt` while
@@ -288,10 +296,7 @@ impl Compensation {
     /// law keeps `gamma` (`Lane::gain`): two learners of one periodic error fight, as the
     /// table and a learning sinusoid did (docs/controller.md).
     pub fn harmonic_gain(&self, gamma: f64, dt: f64) -> f64 {
-        match self.harmonic_gamma {
-            Some(g) => g.min(1.0 / dt),
-            None => gamma,
-        }
+        Self::gain_or(self.harmonic_gamma, gamma, dt)
     }
 
     /// The loop delay `y_kp` is the gain at (s): 1.5 periods of 1 kHz (the sample-and-hold's
@@ -352,6 +357,7 @@ impl Compensation {
     /// Check every parameter; names the first bad one.
     pub fn validate(&self) -> Result<(), &'static str> {
         let nonneg = |v: f64| v.is_finite() && v >= 0.0;
+        let positive = |v: f64| v.is_finite() && v > 0.0;
         if !nonneg(self.preview_s) || self.preview_s > Self::PREVIEW_MAX_S {
             return Err("comp.preview_s");
         }
@@ -360,15 +366,11 @@ impl Compensation {
                 return Err("comp.harmonic_lead_s");
             }
         }
-        if let Some(g) = self.adapt_gamma {
-            if !(g.is_finite() && g > 0.0) {
-                return Err("comp.adapt_gamma");
-            }
+        if self.adapt_gamma.is_some_and(|g| !positive(g)) {
+            return Err("comp.adapt_gamma");
         }
-        if let Some(g) = self.harmonic_gamma {
-            if !(g.is_finite() && g > 0.0) {
-                return Err("comp.harmonic_gamma");
-            }
+        if self.harmonic_gamma.is_some_and(|g| !positive(g)) {
+            return Err("comp.harmonic_gamma");
         }
         if !nonneg(self.ff_horizon_s) || self.ff_horizon_s > Self::FF_HORIZON_MAX_S {
             return Err("comp.ff_horizon_s");
@@ -392,13 +394,13 @@ impl Compensation {
             return Err("comp.periodic_rate");
         }
         if let Some(s) = &self.supply {
-            if !(s.tau_s.is_finite() && s.tau_s > 0.0) {
+            if !positive(s.tau_s) {
                 return Err("comp.supply.tau_s");
             }
-            if !(s.slew_a_per_s.is_finite() && s.slew_a_per_s > 0.0) {
+            if !positive(s.slew_a_per_s) {
                 return Err("comp.supply.slew_a_per_s");
             }
-            if !(s.tau_c_s.is_finite() && s.tau_c_s > 0.0) {
+            if !positive(s.tau_c_s) {
                 return Err("comp.supply.tau_c_s");
             }
         }

@@ -568,12 +568,13 @@ impl Lane {
         // displacement feedback around the inverse, as a temperature correction scaled by the
         // model's mean slope (input range over major-loop stroke)
         let mut t_r = t_ref;
+        let feedback = c.y_kp > 0.0 || c.y_ki > 0.0;
         let periodic = self.periodic_on(x.freqs);
-        if c.y_kp > 0.0 || c.y_ki > 0.0 || periodic {
+        if feedback || periodic {
             let e = if x.y.is_finite() { x.r - x.y } else { 0.0 };
             let stroke = stroke();
             let g = if stroke > 0.0 { (self.p.kp.s_max - self.p.kp.s_min) / stroke } else { 0.0 };
-            if c.y_kp > 0.0 || c.y_ki > 0.0 {
+            if feedback {
                 let (y_kp, y_ki) = self.y_gains;
                 if e * self.sat <= 0.0 {
                     self.z = (self.z + y_ki * e * self.p.dt).clamp(-c.y_int_max, c.y_int_max);

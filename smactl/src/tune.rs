@@ -630,15 +630,16 @@ pub fn derive(id: &Identified, s: &TuneSettings) -> (Compensation, Vec<Rule>) {
         why: format!("{ADAPT_STEP_PER_TICK} x the error per tick (the projection algorithm's step) at {:.0} Hz", 1.0 / dt),
     });
     let lag_ratio = 1.0 / (s.alpha * delay);
-    // held to one over the control period, as the law holds it (a step never past the error)
-    let harmonic_gamma = (s.gamma * (lag_ratio / HARMONIC_GAMMA_LAG_RATIO).clamp(1.0, HARMONIC_GAMMA_MAX_X)).min(1.0 / dt);
+    // held to the law's own bound, so the gain written is the gain that runs
+    let max_gain = Compensation::max_adaptation_gain(dt);
+    let harmonic_gamma = (s.gamma * (lag_ratio / HARMONIC_GAMMA_LAG_RATIO).clamp(1.0, HARMONIC_GAMMA_MAX_X)).min(max_gain);
     rules.push(Rule {
         key: "harmonic_gamma",
         value: harmonic_gamma,
         why: format!(
             "the law's {:.0}/s x (1 / (alpha x the loop delay) = {lag_ratio:.1}) / {HARMONIC_GAMMA_LAG_RATIO}, from 1 to {HARMONIC_GAMMA_MAX_X} times, at most {:.0}/s (one over the control period)",
             s.gamma,
-            1.0 / dt
+            max_gain
         ),
     });
     rules.push(Rule {
