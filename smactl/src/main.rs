@@ -208,14 +208,9 @@ fn run() -> anyhow::Result<()> {
         }
         Cmd::Sweep { medium, variant, model, freqs, amplitude_mm, offset_mm, duration, rate, no_checks, json, plot } => {
             let medium = medium_arg(&medium)?;
-            let variant = sma_plant::Variant::from_name(&variant).ok_or_else(|| {
-                let known: Vec<&str> = sma_plant::Variant::ALL.iter().map(|v| v.name()).collect();
-                anyhow::anyhow!("--variant {variant}: not a variant (there are: {})", known.join(", "))
-            })?;
-            let model = sma_plant::RigModel::from_name(&model).ok_or_else(|| {
-                let known: Vec<&str> = sma_plant::RigModel::ALL.iter().map(|m| m.name()).collect();
-                anyhow::anyhow!("--model {model}: not a rig model (there are: {})", known.join(", "))
-            })?;
+            use sma_plant::{RigModel, Variant};
+            let variant = named("--variant", &variant, "a variant", Variant::from_name(&variant), Variant::ALL.map(Variant::name))?;
+            let model = named("--model", &model, "a rig model", RigModel::from_name(&model), RigModel::ALL.map(RigModel::name))?;
             if freqs.is_empty() {
                 anyhow::bail!("--freqs: give at least one frequency");
             }
@@ -600,12 +595,16 @@ fn run() -> anyhow::Result<()> {
     Ok(())
 }
 
+/// `found`, what `flag`'s `value` names, or an error naming the flag, the value and every
+/// name there is (`what`: "a medium of the rig").
+fn named<T, const N: usize>(flag: &str, value: &str, what: &str, found: Option<T>, names: [&str; N]) -> anyhow::Result<T> {
+    found.ok_or_else(|| anyhow::anyhow!("{flag} {value}: not {what} (there are: {})", names.join(", ")))
+}
+
 /// `--medium`'s value as one of the rig's media, or an error listing them.
 fn medium_arg(m: &str) -> anyhow::Result<sma_plant::Medium> {
-    sma_plant::Medium::from_name(m).ok_or_else(|| {
-        let known: Vec<&str> = sma_plant::Medium::ALL.iter().map(|m| m.name()).collect();
-        anyhow::anyhow!("--medium {m}: not a medium of the rig (there are: {})", known.join(", "))
-    })
+    use sma_plant::Medium;
+    named("--medium", m, "a medium of the rig", Medium::from_name(m), Medium::ALL.map(Medium::name))
 }
 
 fn main() -> ExitCode {

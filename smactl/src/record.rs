@@ -323,7 +323,7 @@ mod tests {
         assert!(c.keep("a", "/ctrl/state", ms(5990), s(6.1)));
         assert!(!c.keep("a", "/ctrl/state", ms(6000), s(6.2)), "5 s after a's first: past the length");
         assert!(!c.done(s(6.2)), "b is still inside its length");
-        assert!(c.keep("a", "/ctrl/state", ms(900), s(6.3)), "an earlier sample of another topic is kept");
+        assert!(c.keep("a", "/ctrl/state", ms(900), s(6.3)), "an earlier sample arriving out of order is kept");
         assert!(!c.keep("b", "/ctrl/state", ms(75_000), s(6.4)));
         assert!(!c.done(s(6.5)), "b's other topics may still bring samples inside");
         assert!(c.keep("b", "/ctrl/state", ms(74_990), s(6.5)));
